@@ -1,0 +1,1 @@
+//! Camera drivers: arrive with their own issue.

@@ -1,0 +1,1 @@
+//! Livox driver: arrives with its own issue.

@@ -1,0 +1,45 @@
+//! `lcec`: the calibration toolbox CLI.
+
+mod demo;
+mod eval;
+mod export;
+mod sim;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "lcec", version, about = "Online, target-free LiDAR–camera extrinsic calibration toolbox")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Render a synthetic scene, perturb its ground truth and report the metrics.
+    Demo(demo::DemoArgs),
+    /// Write a synthetic frame directory with exact ground truth.
+    Sim(sim::SimArgs),
+    /// Compare an estimated extrinsic with a reference (paper, section IV-C).
+    Eval(eval::EvalArgs),
+    /// Convert an extrinsic JSON file to KITTI, ROS or URDF form.
+    Export(export::ExportArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Demo(args) => demo::run(&args),
+        Command::Sim(args) => sim::run(&args),
+        Command::Eval(args) => eval::run(&args),
+        Command::Export(args) => export::run(&args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(error) => {
+            eprintln!("error: {error:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

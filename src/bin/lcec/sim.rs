@@ -1,0 +1,51 @@
+//! `lcec sim`: write a synthetic frame directory.
+
+use anyhow::{Context, Result};
+use clap::Args;
+use lcec::io::frame::{write_frame, FrameContents};
+use lcec::sim::{simulate, LidarModel, SimParams};
+use std::path::PathBuf;
+
+#[derive(Args)]
+pub struct SimArgs {
+    /// Frame directory to create (or overwrite).
+    pub out_dir: PathBuf,
+    /// Scene, mounting and noise seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// LiDAR scan pattern: mid70, mid360 or spin64.
+    #[arg(long, default_value = "mid70")]
+    pub lidar: LidarModel,
+    /// Accumulation window in seconds [default: 1 for Livox, 0.1 for spin64].
+    #[arg(long)]
+    pub seconds: Option<f64>,
+}
+
+pub fn run(args: &SimArgs) -> Result<()> {
+    if let Some(s) = args.seconds {
+        anyhow::ensure!(s.is_finite() && s > 0.0 && s <= 60.0, "--seconds must be in (0, 60], got {s}");
+    }
+    let params = SimParams { seed: args.seed, lidar: args.lidar, seconds: args.seconds, ..Default::default() };
+    let frame = simulate(&params);
+    write_frame(
+        &args.out_dir,
+        FrameContents {
+            cloud: &frame.cloud,
+            image: &frame.image,
+            camera: &frame.camera,
+            ground_truth: Some(&frame.truth),
+            initial: None,
+        },
+    )
+    .with_context(|| format!("writing frame directory {}", args.out_dir.display()))?;
+    println!(
+        "wrote {}: {} points ({}, {:.2} s), {}×{} image, extrinsic_gt.json",
+        args.out_dir.display(),
+        frame.cloud.len(),
+        args.lidar,
+        params.seconds.unwrap_or_else(|| args.lidar.default_seconds()),
+        frame.camera.width,
+        frame.camera.height
+    );
+    Ok(())
+}

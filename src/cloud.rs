@@ -1,0 +1,120 @@
+//! The in-memory LiDAR point cloud every reader produces and every stage consumes.
+
+use nalgebra::Point3;
+
+/// Points in the **LiDAR** frame (metres), structure-of-arrays.
+///
+/// Optional channels are either absent or exactly as long as `points`.
+/// Positions are `f32`: a millimetre at 10 km fits, and a dense accumulated
+/// Livox cloud (millions of points) stays at 12 B per point.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PointCloud {
+    pub points: Vec<Point3<f32>>,
+    /// Reflectivity or intensity in the source's own units (Livox: 0–255,
+    /// KITTI: 0–1); consumers normalise.
+    pub intensity: Option<Vec<f32>>,
+    /// Laser ring (beam) index of spinning LiDARs.
+    pub ring: Option<Vec<u16>>,
+    /// Per-point time (seconds, the source's own clock).
+    pub time: Option<Vec<f64>>,
+}
+
+impl PointCloud {
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+
+    /// Intensity of point `i`, or 0 when the cloud has none.
+    pub fn intensity_at(&self, i: usize) -> f32 {
+        self.intensity.as_ref().map_or(0.0, |v| v[i])
+    }
+}
+
+/// Points a reader dropped while loading, by reason.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct DropCounts {
+    /// x, y or z was NaN or infinite (spinning LiDARs mark missing returns so).
+    pub non_finite: usize,
+    /// x = y = z = 0 exactly (Livox marks missing returns so).
+    pub zero: usize,
+}
+
+impl DropCounts {
+    pub fn total(&self) -> usize {
+        self.non_finite + self.zero
+    }
+}
+
+/// Builds a cloud point by point, dropping invalid points and counting why.
+///
+/// Readers feed every decoded point through [`CloudBuilder::push`], so the
+/// drop policy (non-finite, all-zero) lives in one place.
+#[derive(Debug, Default)]
+pub struct CloudBuilder {
+    cloud: PointCloud,
+    drops: DropCounts,
+}
+
+impl CloudBuilder {
+    pub fn new(capacity: usize, intensity: bool, ring: bool, time: bool) -> Self {
+        Self {
+            cloud: PointCloud {
+                points: Vec::with_capacity(capacity),
+                intensity: intensity.then(|| Vec::with_capacity(capacity)),
+                ring: ring.then(|| Vec::with_capacity(capacity)),
+                time: time.then(|| Vec::with_capacity(capacity)),
+            },
+            drops: DropCounts::default(),
+        }
+    }
+
+    /// Adds a point; `intensity`, `ring` and `time` are ignored for channels the
+    /// builder was not created with.
+    pub fn push(&mut self, xyz: [f64; 3], intensity: f64, ring: f64, time: f64) {
+        if !xyz.iter().all(|c| c.is_finite()) {
+            self.drops.non_finite += 1;
+            return;
+        }
+        if xyz == [0.0; 3] {
+            self.drops.zero += 1;
+            return;
+        }
+        self.cloud.points.push(Point3::new(xyz[0] as f32, xyz[1] as f32, xyz[2] as f32));
+        if let Some(v) = self.cloud.intensity.as_mut() {
+            v.push(intensity as f32);
+        }
+        if let Some(v) = self.cloud.ring.as_mut() {
+            v.push(ring.clamp(0.0, u16::MAX as f64) as u16);
+        }
+        if let Some(v) = self.cloud.time.as_mut() {
+            v.push(time);
+        }
+    }
+
+    pub fn finish(self) -> (PointCloud, DropCounts) {
+        (self.cloud, self.drops)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builder_drops_and_counts_invalid_points() {
+        let mut b = CloudBuilder::new(4, true, false, false);
+        b.push([1.0, 2.0, 3.0], 7.0, 0.0, 0.0);
+        b.push([f64::NAN, 0.0, 1.0], 1.0, 0.0, 0.0);
+        b.push([0.0, f64::INFINITY, 1.0], 1.0, 0.0, 0.0);
+        b.push([0.0, 0.0, 0.0], 1.0, 0.0, 0.0);
+        let (cloud, drops) = b.finish();
+        assert_eq!(cloud.len(), 1);
+        assert_eq!(cloud.intensity, Some(vec![7.0]));
+        assert_eq!(cloud.ring, None);
+        assert_eq!(drops, DropCounts { non_finite: 2, zero: 1 });
+    }
+}

@@ -1,0 +1,12 @@
+//! lcec — online, target-free LiDAR–camera extrinsic calibration.
+//!
+//! The library is the pure core shared by the `lcec` toolbox, the `lcecd`
+//! daemon and the web toolbox: values in, values out. File formats live in
+//! [`io`]; everything else takes in-memory values.
+
+pub mod cloud;
+pub mod geometry;
+pub mod io;
+pub mod metrics;
+pub mod overlay;
+pub mod sim;

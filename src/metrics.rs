@@ -1,0 +1,203 @@
+//! Calibration error metrics (paper, section IV-C) plus the geodesic angle.
+//!
+//! # Why the Euler angles are taken in the LiDAR frame
+//!
+//! The paper's rotation error is e_r = ‖r* − r‖₂ over Euler-angle vectors. Taken
+//! of `R = ^C_L R` itself, this is meaningless for a forward-looking camera:
+//! every such R sits at ZYX pitch −90° (gimbal lock), where yaw and roll trade
+//! off freely, so an estimate 0.1° off can read 10°. We therefore take the ZYX
+//! angles (yaw, pitch, roll) of `R_canonᵀ·R`, the rotation expressed relative to
+//! the canonical axis permutation of eq. 3. For a camera looking roughly along
+//! the LiDAR's x axis this is near the identity, far from any singularity, and
+//! the angles read as the mounting's yaw, pitch and roll. Differences are wrapped
+//! to ±180°. The geodesic angle ‖log(R*ᵀR)‖ is frame-free and is what success is
+//! judged by; e_r is reported beside it for comparison with the paper.
+
+use crate::geometry::{canonical_rotation, CameraModel, Extrinsic};
+use nalgebra::{Point2, Point3, Rotation3, Vector3};
+use serde::Serialize;
+
+/// Errors of an estimated extrinsic against a reference.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ExtrinsicErrors {
+    /// e_r (degrees): ‖r* − r‖₂ of ZYX Euler vectors of `R_canonᵀ·R`, wrapped.
+    pub e_r_deg: f64,
+    /// e_t (metres): ‖−R*⁻¹t* + R⁻¹t‖₂, the distance between camera centres in the LiDAR frame.
+    pub e_t_m: f64,
+    /// Geodesic rotation error (degrees): the angle of R*ᵀ·R.
+    pub geodesic_deg: f64,
+    /// Per-axis Euler differences (degrees): yaw, pitch, roll (estimate − truth).
+    pub euler_delta_deg: [f64; 3],
+    /// Camera-centre difference in the LiDAR frame (metres): x, y, z (estimate − truth).
+    pub translation_delta_m: [f64; 3],
+}
+
+/// ZYX Euler angles (yaw, pitch, roll; radians) of the LiDAR-frame rotation
+/// `R_canonᵀ·R` (see the module doc).
+pub fn lidar_frame_euler(t_camera_lidar: &Extrinsic) -> Vector3<f64> {
+    let relative = canonical_rotation().transpose() * t_camera_lidar.rotation.to_rotation_matrix();
+    let (roll, pitch, yaw) = relative.euler_angles();
+    Vector3::new(yaw, pitch, roll)
+}
+
+/// The camera centre expressed in the LiDAR frame: −R⁻¹t.
+pub fn camera_centre_in_lidar(t_camera_lidar: &Extrinsic) -> Vector3<f64> {
+    t_camera_lidar.inverse().translation.vector
+}
+
+/// Wraps an angle in radians to (−π, π].
+fn wrap_angle(angle: f64) -> f64 {
+    let wrapped = angle.rem_euclid(std::f64::consts::TAU);
+    if wrapped > std::f64::consts::PI {
+        wrapped - std::f64::consts::TAU
+    } else {
+        wrapped
+    }
+}
+
+/// The angle (radians) of the rotation taking one orientation to the other.
+pub fn geodesic_angle(a: &Rotation3<f64>, b: &Rotation3<f64>) -> f64 {
+    a.angle_to(b)
+}
+
+/// Computes e_r, e_t and the geodesic angle of `estimate` against `truth`.
+pub fn extrinsic_errors(estimate: &Extrinsic, truth: &Extrinsic) -> ExtrinsicErrors {
+    let euler_delta = (lidar_frame_euler(estimate) - lidar_frame_euler(truth)).map(wrap_angle);
+    let translation_delta = camera_centre_in_lidar(estimate) - camera_centre_in_lidar(truth);
+    ExtrinsicErrors {
+        e_r_deg: euler_delta.norm().to_degrees(),
+        e_t_m: translation_delta.norm(),
+        geodesic_deg: estimate.rotation.angle_to(&truth.rotation).to_degrees(),
+        euler_delta_deg: [euler_delta.x.to_degrees(), euler_delta.y.to_degrees(), euler_delta.z.to_degrees()],
+        translation_delta_m: [translation_delta.x, translation_delta.y, translation_delta.z],
+    }
+}
+
+/// ε: mean pixel distance between projected LiDAR points and their image pixels
+/// (paper, section IV-C). Pairs whose point lands behind the camera are counted
+/// as missing and excluded; `None` when no pair projects.
+pub fn reprojection_error(
+    camera: &CameraModel,
+    t_camera_lidar: &Extrinsic,
+    points_lidar: &[Point3<f64>],
+    pixels: &[Point2<f64>],
+) -> Option<f64> {
+    let (sum, count) = points_lidar
+        .iter()
+        .zip(pixels)
+        .filter_map(|(p, px)| camera.project(&(t_camera_lidar * p)).map(|q| (q - px).norm()))
+        .fold((0.0, 0usize), |(s, n), d| (s + d, n + 1));
+    (count > 0).then(|| sum / count as f64)
+}
+
+/// Mean pixel displacement between the projections of the same cloud under two
+/// extrinsics, over points that land inside the image under `truth`: the ε a
+/// perfect correspondence set would give when no target is available.
+pub fn projection_displacement(
+    camera: &CameraModel,
+    estimate: &Extrinsic,
+    truth: &Extrinsic,
+    points_lidar: &[Point3<f32>],
+) -> Option<f64> {
+    let (sum, count) = points_lidar
+        .iter()
+        .filter_map(|p| {
+            let p = p.cast::<f64>();
+            let reference = camera.project(&(truth * p)).filter(|px| camera.contains(px))?;
+            let moved = camera.project(&(estimate * p))?;
+            Some((moved - reference).norm())
+        })
+        .fold((0.0, 0usize), |(s, n), d| (s + d, n + 1));
+    (count > 0).then(|| sum / count as f64)
+}
+
+/// Applies a perturbation expressed in the LiDAR frame — yaw/pitch/roll of the
+/// LiDAR-frame rotation (degrees) and a camera-centre shift (metres) — so that
+/// [`extrinsic_errors`] of the result against the input reports exactly it.
+pub fn perturb_in_lidar_frame(t_camera_lidar: &Extrinsic, ypr_deg: [f64; 3], centre_shift_m: [f64; 3]) -> Extrinsic {
+    let euler = lidar_frame_euler(t_camera_lidar);
+    let yaw = euler.x + ypr_deg[0].to_radians();
+    let pitch = euler.y + ypr_deg[1].to_radians();
+    let roll = euler.z + ypr_deg[2].to_radians();
+    let rotation = canonical_rotation() * Rotation3::from_euler_angles(roll, pitch, yaw);
+    let centre = camera_centre_in_lidar(t_camera_lidar) + Vector3::from(centre_shift_m);
+    // p_C = R(p_L − c) ⇒ t = −R c
+    let translation = -(rotation * centre);
+    crate::geometry::extrinsic_from_rt(rotation.matrix(), &translation)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::canonical_extrinsic;
+    use approx::assert_relative_eq;
+
+    fn mounted() -> Extrinsic {
+        perturb_in_lidar_frame(&canonical_extrinsic(), [3.0, -2.0, 1.0], [0.1, -0.2, 0.05])
+    }
+
+    #[test]
+    fn identical_extrinsics_have_zero_errors() {
+        let e = extrinsic_errors(&mounted(), &mounted());
+        assert_relative_eq!(e.e_r_deg, 0.0, epsilon = 1e-9);
+        assert_relative_eq!(e.e_t_m, 0.0, epsilon = 1e-12);
+        assert_relative_eq!(e.geodesic_deg, 0.0, epsilon = 1e-6);
+    }
+
+    #[test]
+    fn pure_yaw_offset_reports_that_angle_in_all_rotation_metrics() {
+        let truth = mounted();
+        let estimate = perturb_in_lidar_frame(&truth, [0.5, 0.0, 0.0], [0.0; 3]);
+        let e = extrinsic_errors(&estimate, &truth);
+        assert_relative_eq!(e.e_r_deg, 0.5, epsilon = 1e-9);
+        assert_relative_eq!(e.euler_delta_deg[0], 0.5, epsilon = 1e-9);
+        // Yaw here is about the LiDAR z axis, so the geodesic angle is the same 0.5°.
+        assert_relative_eq!(e.geodesic_deg, 0.5, epsilon = 1e-6);
+        assert_relative_eq!(e.e_t_m, 0.0, epsilon = 1e-12);
+    }
+
+    #[test]
+    fn translation_error_is_camera_centre_distance() {
+        // Hand-built: R = canonical, t = (0, 0, 0) vs t = (0.03, 0.04, 0) (camera frame)
+        // ⇒ centres −Rᵀt differ by ‖(0.03, 0.04, 0)‖ = 0.05.
+        let truth = canonical_extrinsic();
+        let mut estimate = canonical_extrinsic();
+        estimate.translation.vector = Vector3::new(0.03, 0.04, 0.0);
+        let e = extrinsic_errors(&estimate, &truth);
+        assert_relative_eq!(e.e_t_m, 0.05, epsilon = 1e-12);
+        // camera x = −LiDAR y, camera y = −LiDAR z ⇒ centre shift (0, 0.03, 0.04).
+        assert_relative_eq!(Vector3::from(e.translation_delta_m), Vector3::new(0.0, 0.03, 0.04), epsilon = 1e-12);
+    }
+
+    #[test]
+    fn euler_error_is_well_conditioned_for_forward_camera() {
+        // A 0.1° geodesic error must read ≈ 0.1° in e_r too: the gimbal-lock trap
+        // the LiDAR-frame convention avoids.
+        let truth = mounted();
+        let estimate = perturb_in_lidar_frame(&truth, [0.0, 0.0, 0.1], [0.0; 3]);
+        let e = extrinsic_errors(&estimate, &truth);
+        assert_relative_eq!(e.e_r_deg, 0.1, epsilon = 1e-6);
+        assert!((e.geodesic_deg - 0.1).abs() < 0.01, "{e:?}");
+    }
+
+    #[test]
+    fn angle_differences_wrap_at_180_degrees() {
+        assert_relative_eq!(wrap_angle(3.0 * std::f64::consts::PI / 2.0), -std::f64::consts::FRAC_PI_2);
+        assert_relative_eq!(wrap_angle(-0.1), -0.1, epsilon = 1e-12);
+        let truth = perturb_in_lidar_frame(&canonical_extrinsic(), [179.5, 0.0, 0.0], [0.0; 3]);
+        let estimate = perturb_in_lidar_frame(&canonical_extrinsic(), [-179.5, 0.0, 0.0], [0.0; 3]);
+        assert_relative_eq!(extrinsic_errors(&estimate, &truth).e_r_deg, 1.0, epsilon = 1e-6);
+    }
+
+    #[test]
+    fn reprojection_error_of_exact_pairs_is_zero_and_of_shifted_pairs_is_the_shift() {
+        let camera = CameraModel::pinhole(640, 480, 500.0, 500.0, 320.0, 240.0);
+        let t = canonical_extrinsic();
+        let points = [Point3::new(10.0, 1.0, 0.5), Point3::new(5.0, -1.0, 0.2)];
+        let pixels: Vec<_> = points.iter().map(|p| camera.project(&(t * p)).unwrap()).collect();
+        assert_relative_eq!(reprojection_error(&camera, &t, &points, &pixels).unwrap(), 0.0);
+        let shifted: Vec<_> = pixels.iter().map(|p| Point2::new(p.x + 3.0, p.y + 4.0)).collect();
+        assert_relative_eq!(reprojection_error(&camera, &t, &points, &shifted).unwrap(), 5.0, epsilon = 1e-9);
+        assert!(reprojection_error(&camera, &t, &[Point3::new(-1.0, 0.0, 0.0)], &pixels[..1]).is_none());
+    }
+}

@@ -1,0 +1,267 @@
+//! LiDAR scan patterns and scanning: Livox Mid-70 (non-repetitive rosette),
+//! Livox Mid-360 (360° × −7°..52°, non-repetitive) and a 64-beam spinning
+//! LiDAR, with range noise, intensity noise and dropouts.
+
+use super::scene::Scene;
+use crate::cloud::PointCloud;
+use nalgebra::{Point3, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_distr::{Distribution, Normal};
+use rand_pcg::Pcg64Mcg;
+use std::f64::consts::TAU;
+use std::fmt;
+use std::str::FromStr;
+
+/// The LiDARs the simulator models.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LidarModel {
+    /// Livox Mid-70: 70.4° circular FoV, rosette from two counter-rotating
+    /// prisms, 100 k points/s.
+    Mid70,
+    /// Livox Mid-360: 360° × (−7°..52°), 200 k points/s, non-repetitive.
+    Mid360,
+    /// A 64-beam spinning LiDAR (HDL-64E-like): −24.9°..+2°, 0.18° azimuth
+    /// steps, 10 Hz.
+    Spin64,
+}
+
+impl LidarModel {
+    /// Points per second.
+    pub fn point_rate(self) -> f64 {
+        match self {
+            LidarModel::Mid70 => 100_000.0,
+            LidarModel::Mid360 => 200_000.0,
+            LidarModel::Spin64 => SPIN_BEAMS as f64 * SPIN_STEPS_PER_REV as f64 * SPIN_HZ,
+        }
+    }
+
+    /// A sensible accumulation window: a Livox needs ~1 s to fill its FoV for
+    /// calibration; a spinning LiDAR gives one sweep per revolution.
+    pub fn default_seconds(self) -> f64 {
+        match self {
+            LidarModel::Mid70 | LidarModel::Mid360 => 1.0,
+            LidarModel::Spin64 => 1.0 / SPIN_HZ,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            LidarModel::Mid70 => "mid70",
+            LidarModel::Mid360 => "mid360",
+            LidarModel::Spin64 => "spin64",
+        }
+    }
+}
+
+impl fmt::Display for LidarModel {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for LidarModel {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.to_ascii_lowercase().as_str() {
+            "mid70" | "mid-70" => Ok(LidarModel::Mid70),
+            "mid360" | "mid-360" => Ok(LidarModel::Mid360),
+            "spin64" => Ok(LidarModel::Spin64),
+            other => Err(format!("unknown LiDAR model `{other}` (expected mid70, mid360 or spin64)")),
+        }
+    }
+}
+
+const MID70_FOV_DEG: f64 = 70.4;
+/// Prism rotation rates (Hz). The deflection sum sweeps a petal through the
+/// centre every 1/(f₁ − f₂) s while the pattern turns at (f₁ + f₂)/2; with
+/// (f₁ + f₂)/(f₁ − f₂) the golden ratio's fractional part, successive petals
+/// fall at golden-angle steps, so the rosette never repeats and coverage grows
+/// with integration time, as on the real sensor. The petal rate (403.7 Hz) is
+/// no divisor of the point rate, so samples do not line up into rings.
+const MID70_PRISM_HZ: [f64; 2] = [326.600_16, -77.099_84];
+const MID360_ELEVATION_DEG: (f64, f64) = (-7.0, 52.0);
+const MID360_AZIMUTH_HZ: f64 = 10.0 * 1.003_141;
+const MID360_NOD_HZ: f64 = 1523.7 * 1.000_577;
+const SPIN_BEAMS: usize = 64;
+const SPIN_STEPS_PER_REV: usize = 2000;
+const SPIN_HZ: f64 = 10.0;
+const SPIN_ELEVATION_DEG: (f64, f64) = (-24.9, 2.0);
+
+/// One laser shot: when, where to, which beam.
+#[derive(Debug, Clone, Copy)]
+pub struct Shot {
+    pub time: f64,
+    pub direction: Vector3<f64>,
+    pub ring: u16,
+}
+
+/// The `index`-th shot of a model's scan pattern.
+pub fn shot(model: LidarModel, index: u64) -> Shot {
+    let time = index as f64 / model.point_rate();
+    match model {
+        LidarModel::Mid70 => {
+            // Sum of two prism deflections of half the FoV radius each.
+            let half = (MID70_FOV_DEG / 4.0).to_radians();
+            let (a, b) = (TAU * MID70_PRISM_HZ[0] * time, TAU * MID70_PRISM_HZ[1] * time);
+            let (dy, dz) = (half * (a.cos() + b.cos()), half * (a.sin() + b.sin()));
+            let deviation = (dy * dy + dz * dz).sqrt();
+            let azimuth = dz.atan2(dy);
+            let direction =
+                Vector3::new(deviation.cos(), deviation.sin() * azimuth.cos(), deviation.sin() * azimuth.sin());
+            Shot { time, direction, ring: 0 }
+        }
+        LidarModel::Mid360 => {
+            let (low, high) = (MID360_ELEVATION_DEG.0.to_radians(), MID360_ELEVATION_DEG.1.to_radians());
+            let nod = 0.5 + 0.5 * (TAU * MID360_NOD_HZ * time).sin();
+            let elevation = low + (high - low) * nod;
+            let azimuth = TAU * MID360_AZIMUTH_HZ * time;
+            Shot { time, direction: spherical(azimuth, elevation), ring: 0 }
+        }
+        LidarModel::Spin64 => {
+            let step = index / SPIN_BEAMS as u64;
+            let beam = (index % SPIN_BEAMS as u64) as usize;
+            let time = step as f64 / (SPIN_STEPS_PER_REV as f64 * SPIN_HZ);
+            let azimuth = TAU * (step % SPIN_STEPS_PER_REV as u64) as f64 / SPIN_STEPS_PER_REV as f64;
+            let (low, high) = SPIN_ELEVATION_DEG;
+            let elevation = (low + (high - low) * beam as f64 / (SPIN_BEAMS - 1) as f64).to_radians();
+            Shot { time, direction: spherical(azimuth, elevation), ring: beam as u16 }
+        }
+    }
+}
+
+fn spherical(azimuth: f64, elevation: f64) -> Vector3<f64> {
+    Vector3::new(elevation.cos() * azimuth.cos(), elevation.cos() * azimuth.sin(), elevation.sin())
+}
+
+/// Sensor imperfections.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LidarNoise {
+    /// Range noise σ (m); Livox specifies ≈ 2 cm.
+    pub range_sigma: f64,
+    /// Intensity noise σ (0–255 units).
+    pub intensity_sigma: f64,
+    /// Base probability that a shot returns nothing.
+    pub dropout: f64,
+    /// Returns beyond this range (m) are lost.
+    pub max_range: f64,
+}
+
+impl Default for LidarNoise {
+    fn default() -> Self {
+        Self { range_sigma: 0.02, intensity_sigma: 3.0, dropout: 0.01, max_range: 200.0 }
+    }
+}
+
+/// Scans `scene` for `seconds` with the model's pattern from the LiDAR origin.
+/// Intensity is Livox-style reflectivity 0–255: the surface's reflectivity
+/// with a mild incidence-angle fall-off (no shading, unlike the camera).
+pub fn scan(scene: &Scene, model: LidarModel, seconds: f64, noise: &LidarNoise, seed: u64) -> PointCloud {
+    let shots = (seconds.max(0.0) * model.point_rate()).round() as u64;
+    let mut rng = Pcg64Mcg::seed_from_u64(seed ^ 0x01d4_a50f_5ca9);
+    let range_noise = Normal::new(0.0, noise.range_sigma.max(0.0)).expect("σ ≥ 0");
+    let intensity_noise = Normal::new(0.0, noise.intensity_sigma.max(0.0)).expect("σ ≥ 0");
+    let spinning = model == LidarModel::Spin64;
+    let mut cloud = PointCloud {
+        points: Vec::with_capacity(shots as usize),
+        intensity: Some(Vec::with_capacity(shots as usize)),
+        ring: spinning.then(Vec::new),
+        time: Some(Vec::with_capacity(shots as usize)),
+    };
+    let origin = Point3::origin();
+    for index in 0..shots {
+        let shot = shot(model, index);
+        let Some(hit) = scene.intersect(&origin, &shot.direction) else { continue };
+        if hit.distance > noise.max_range {
+            continue;
+        }
+        let reflectivity = scene.material(&hit).reflectivity(hit.uv[0], hit.uv[1]) as f64;
+        // Dark surfaces return less often.
+        if rng.random::<f64>() < noise.dropout * (1.0 + 4.0 * (1.0 - reflectivity).powi(3)) {
+            continue;
+        }
+        let range = hit.distance + range_noise.sample(&mut rng);
+        let point = shot.direction * range;
+        let incidence = hit.normal.dot(&-shot.direction).clamp(0.0, 1.0);
+        let intensity =
+            (255.0 * reflectivity * (0.75 + 0.25 * incidence) + intensity_noise.sample(&mut rng)).clamp(0.0, 255.0);
+        cloud.points.push(Point3::new(point.x as f32, point.y as f32, point.z as f32));
+        cloud.intensity.as_mut().expect("created with intensity").push(intensity.round() as f32);
+        cloud.time.as_mut().expect("created with time").push(shot.time);
+        if let Some(ring) = cloud.ring.as_mut() {
+            ring.push(shot.ring);
+        }
+    }
+    cloud
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn angles(model: LidarModel, n: u64) -> Vec<(f64, f64)> {
+        (0..n)
+            .map(|i| {
+                let d = shot(model, i).direction;
+                (d.y.atan2(d.x).to_degrees(), d.z.asin().to_degrees())
+            })
+            .collect()
+    }
+
+    #[test]
+    fn mid70_stays_inside_its_circular_fov_and_fills_it() {
+        let mut max_off_axis: f64 = 0.0;
+        let mut quadrants = [0usize; 4];
+        for i in 0..100_000 {
+            let d = shot(LidarModel::Mid70, i).direction;
+            max_off_axis = max_off_axis.max(d.x.acos().to_degrees());
+            quadrants[(d.y > 0.0) as usize * 2 + (d.z > 0.0) as usize] += 1;
+        }
+        assert!(max_off_axis <= 35.2 + 1e-9 && max_off_axis > 34.0, "{max_off_axis}");
+        assert!(quadrants.iter().all(|&q| q > 20_000), "{quadrants:?}");
+    }
+
+    #[test]
+    fn mid70_pattern_does_not_repeat() {
+        // Petals pass through the centre at golden-angle steps: no two of the
+        // first thousand petals share a direction.
+        let petal_period = 1.0 / (MID70_PRISM_HZ[0] - MID70_PRISM_HZ[1]);
+        let mut angles: Vec<f64> = (0..1000)
+            .map(|k| {
+                let d = shot(LidarModel::Mid70, ((k as f64 + 0.25) * petal_period * 100_000.0) as u64).direction;
+                d.z.atan2(d.y).rem_euclid(std::f64::consts::PI)
+            })
+            .collect();
+        angles.sort_by(f64::total_cmp);
+        let closest = angles.windows(2).map(|w| w[1] - w[0]).fold(f64::MAX, f64::min);
+        assert!(closest > 1e-5, "two petals coincide ({closest} rad apart)");
+    }
+
+    #[test]
+    fn mid360_covers_its_elevation_band_all_around() {
+        let a = angles(LidarModel::Mid360, 200_000);
+        let (low, high) = a.iter().fold((f64::MAX, f64::MIN), |(lo, hi), &(_, e)| (lo.min(e), hi.max(e)));
+        assert!((low - -7.0).abs() < 0.1 && (high - 52.0).abs() < 0.1, "{low} {high}");
+        let mut sectors = [false; 36];
+        a.iter().for_each(|&(az, _)| sectors[((az + 180.0) / 10.0) as usize % 36] = true);
+        assert!(sectors.iter().all(|&s| s));
+    }
+
+    #[test]
+    fn spin64_fires_64_rings_per_step() {
+        let shots: Vec<Shot> = (0..128).map(|i| shot(LidarModel::Spin64, i)).collect();
+        assert_eq!(shots[63].ring, 63);
+        assert_eq!(shots[64].ring, 0);
+        assert_eq!(shots[0].time, shots[63].time);
+        assert!((shots[0].direction.z.asin().to_degrees() - -24.9).abs() < 1e-9);
+        assert!((shots[63].direction.z.asin().to_degrees() - 2.0).abs() < 1e-9);
+        assert!((LidarModel::Spin64.point_rate() * LidarModel::Spin64.default_seconds() - 128_000.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn model_names_parse() {
+        for model in [LidarModel::Mid70, LidarModel::Mid360, LidarModel::Spin64] {
+            assert_eq!(model.name().parse::<LidarModel>().unwrap(), model);
+        }
+        assert!("hdl32".parse::<LidarModel>().unwrap_err().contains("hdl32"));
+    }
+}
