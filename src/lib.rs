@@ -4,6 +4,8 @@
 //! daemon and the web toolbox: values in, values out. File formats live in
 //! [`io`]; everything else takes in-memory values.
 
+#![forbid(unsafe_code)]
+
 pub mod cloud;
 pub mod geometry;
 pub mod io;

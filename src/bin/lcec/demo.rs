@@ -44,7 +44,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         },
     )
     .with_context(|| format!("writing {}", frame_dir.display()))?;
-    println!(
+    say!(
         "rendered synthetic Mid-70 scene (seed {}): {} points over 1 s, {}×{} image in {:.2} s → {}",
         args.seed,
         frame.cloud.len(),
@@ -59,7 +59,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     write_extrinsic_json(&perturbed_path, &perturbed, None)?;
     let errors = extrinsic_errors(&perturbed, &frame.truth);
     let eps = projection_displacement(&frame.camera, &perturbed, &frame.truth, &frame.cloud.points);
-    println!(
+    say!(
         "perturbed extrinsic ({}): geodesic {:.3}°  e_r {:.3}°  e_t {:.4} m  ε {:.1} px",
         perturbed_path.display(),
         errors.geodesic_deg,
@@ -71,8 +71,8 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     for (name, t) in [("overlay_truth.png", &frame.truth), ("overlay_perturbed.png", &perturbed)] {
         let path = args.out.join(name);
         write_rgb_image(&path, &draw_overlay(&frame.image, &frame.camera, t, &frame.cloud, &OverlayParams::default()))?;
-        println!("overlay: {}", path.display());
+        say!("overlay: {}", path.display());
     }
-    println!("calibration: not yet available in this build (the calibration core is the next issue)");
+    say!("calibration: not yet available in this build (the calibration core is the next issue)");
     Ok(())
 }

@@ -29,11 +29,11 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let errors = extrinsic_errors(&estimate, &truth);
     let [yaw, pitch, roll] = errors.euler_delta_deg;
     let [x, y, z] = errors.translation_delta_m;
-    println!(
+    say!(
         "rotation:    geodesic {:.4}°   e_r {:.4}°   (yaw {yaw:+.4}° pitch {pitch:+.4}° roll {roll:+.4}°, LiDAR frame)",
         errors.geodesic_deg, errors.e_r_deg
     );
-    println!(
+    say!(
         "translation: e_t {:.4} m   (camera centre Δx {x:+.4} Δy {y:+.4} Δz {z:+.4} m, LiDAR frame)",
         errors.e_t_m
     );
@@ -42,14 +42,14 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         let frame = Frame::load(dir)?;
         reprojection = projection_displacement(&frame.camera, &estimate, &truth, &frame.cloud.points);
         match reprojection {
-            Some(eps) => println!("reprojection: ε {eps:.3} px (mean displacement of the cloud's in-image points)"),
-            None => println!("reprojection: no point of the cloud lands in the image under the reference"),
+            Some(eps) => say!("reprojection: ε {eps:.3} px (mean displacement of the cloud's in-image points)"),
+            None => say!("reprojection: no point of the cloud lands in the image under the reference"),
         }
     }
     if args.json {
         let mut value = serde_json::to_value(errors)?;
         value["reprojection_px"] = serde_json::json!(reprojection);
-        println!("{}", serde_json::to_string(&value)?);
+        say!("{}", serde_json::to_string(&value)?);
     }
     Ok(())
 }

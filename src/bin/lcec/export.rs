@@ -36,6 +36,9 @@ pub fn run(args: &ExportArgs) -> Result<()> {
         ExportFormat::Ros => format_ros_static_transform(&t, &args.lidar_frame, &args.camera_frame),
         ExportFormat::Urdf => format_urdf_joint(&t, &args.lidar_frame, &args.camera_frame),
     };
-    print!("{text}");
+    {
+        use std::io::Write as _;
+        std::io::stdout().write_all(text.as_bytes())?;
+    }
     Ok(())
 }

@@ -38,7 +38,7 @@ pub fn run(args: &SimArgs) -> Result<()> {
         },
     )
     .with_context(|| format!("writing frame directory {}", args.out_dir.display()))?;
-    println!(
+    say!(
         "wrote {}: {} points ({}, {:.2} s), {}×{} image, extrinsic_gt.json",
         args.out_dir.display(),
         frame.cloud.len(),

@@ -1,0 +1,109 @@
+//! The `lcec` command line, end to end, as a user runs it.
+
+use lcec::geometry::Extrinsic;
+use lcec::io::extrinsic::{read_extrinsic_json, write_extrinsic_json};
+use lcec::io::Frame;
+use lcec::metrics::perturb_in_lidar_frame;
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn lcec(args: &[&str], cwd: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_lcec")).args(args).current_dir(cwd).output().expect("lcec runs")
+}
+
+fn stdout(output: &Output) -> String {
+    String::from_utf8_lossy(&output.stdout).into_owned()
+}
+
+fn last_json(output: &Output) -> serde_json::Value {
+    let text = stdout(output);
+    serde_json::from_str(text.lines().last().expect("some output")).expect("last line is JSON")
+}
+
+fn simulate(dir: &Path, lidar: &str, seed: &str) {
+    let out = lcec(&["sim", "frame", "--seed", seed, "--lidar", lidar, "--seconds", "0.2"], dir);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+#[test]
+fn sim_then_eval_of_the_truth_reports_zero_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    simulate(dir.path(), "mid70", "3");
+    let frame = Frame::load(&dir.path().join("frame")).expect("sim writes a loadable frame directory");
+    assert!(frame.cloud.len() > 10_000);
+    let out = lcec(&["eval", "--estimate", "frame/extrinsic_gt.json", "--truth", "frame/extrinsic_gt.json", "--frame", "frame", "--json"], dir.path());
+    assert!(out.status.success());
+    let json = last_json(&out);
+    for key in ["e_r_deg", "e_t_m", "geodesic_deg", "reprojection_px"] {
+        assert!(json[key].as_f64().unwrap().abs() < 1e-6, "{key}: {json}");
+    }
+}
+
+#[test]
+fn eval_reports_a_hand_made_perturbation() {
+    let dir = tempfile::tempdir().unwrap();
+    simulate(dir.path(), "mid360", "4");
+    let truth: Extrinsic = read_extrinsic_json(&dir.path().join("frame/extrinsic_gt.json")).unwrap();
+    let estimate = perturb_in_lidar_frame(&truth, [0.0, 1.0, 0.0], [0.0, 0.06, -0.08]);
+    write_extrinsic_json(&dir.path().join("estimate.json"), &estimate, None).unwrap();
+    let out = lcec(&["eval", "--estimate", "estimate.json", "--truth", "frame/extrinsic_gt.json", "--json"], dir.path());
+    assert!(out.status.success());
+    let json = last_json(&out);
+    assert!((json["e_r_deg"].as_f64().unwrap() - 1.0).abs() < 1e-6, "{json}");
+    assert!((json["geodesic_deg"].as_f64().unwrap() - 1.0).abs() < 1e-6, "{json}");
+    assert!((json["e_t_m"].as_f64().unwrap() - 0.1).abs() < 1e-9, "{json}");
+    assert!(stdout(&out).contains("pitch +1.0000°"));
+}
+
+#[test]
+fn sim_writes_every_lidar_model() {
+    let dir = tempfile::tempdir().unwrap();
+    for (lidar, has_ring) in [("mid70", false), ("mid360", false), ("spin64", true)] {
+        simulate(dir.path(), lidar, "1");
+        let frame = Frame::load(&dir.path().join("frame")).unwrap();
+        assert_eq!(frame.cloud.ring.is_some(), has_ring, "{lidar}");
+        assert!(frame.cloud.time.is_some());
+    }
+}
+
+#[test]
+fn bad_inputs_fail_with_a_message_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("bad.json"), "{\"T_camera_lidar\": [[1, 0]]}").unwrap();
+    let out = lcec(&["eval", "--estimate", "bad.json", "--truth", "missing.json"], dir.path());
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("bad.json") && stderr.contains("T_camera_lidar"), "{stderr}");
+    let out = lcec(&["sim", "x", "--lidar", "hdl32"], dir.path());
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("hdl32"));
+    let out = lcec(&["sim", "x", "--seconds", "0"], dir.path());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--seconds"));
+}
+
+#[test]
+fn export_writes_kitti_ros_and_urdf() {
+    let dir = tempfile::tempdir().unwrap();
+    simulate(dir.path(), "mid70", "2");
+    for (format, marker) in [("kitti", "Tr_velo_to_cam: "), ("ros", " lidar camera_optical"), ("urdf", "<joint ")] {
+        let out = lcec(&["export", "frame/extrinsic_gt.json", "--format", format], dir.path());
+        assert!(out.status.success());
+        assert!(stdout(&out).contains(marker), "{format}: {}", stdout(&out));
+    }
+}
+
+#[test]
+fn demo_renders_perturbs_and_reports() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = lcec(&["demo", "--out", "demo"], dir.path());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = stdout(&out);
+    let truth = read_extrinsic_json(&dir.path().join("demo/frame/extrinsic_gt.json")).unwrap();
+    let perturbed = read_extrinsic_json(&dir.path().join("demo/extrinsic_perturbed.json")).unwrap();
+    let errors = lcec::metrics::extrinsic_errors(&perturbed, &truth);
+    assert!((errors.e_r_deg - (4.0f64 + 1.0 + 0.25).sqrt()).abs() < 1e-9, "the demo's 2°/−1°/0.5° perturbation");
+    assert!(text.contains(&format!("geodesic {:.3}°", errors.geodesic_deg)), "{text}");
+    for file in ["frame/cloud.pcd", "frame/image.png", "frame/extrinsic_gt.json", "overlay_truth.png", "overlay_perturbed.png"] {
+        assert!(dir.path().join("demo").join(file).is_file(), "{file}");
+    }
+}
