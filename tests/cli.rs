@@ -31,7 +31,19 @@ fn sim_then_eval_of_the_truth_reports_zero_errors() {
     simulate(dir.path(), "mid70", "3");
     let frame = Frame::load(&dir.path().join("frame")).expect("sim writes a loadable frame directory");
     assert!(frame.cloud.len() > 10_000);
-    let out = lcec(&["eval", "--estimate", "frame/extrinsic_gt.json", "--truth", "frame/extrinsic_gt.json", "--frame", "frame", "--json"], dir.path());
+    let out = lcec(
+        &[
+            "eval",
+            "--estimate",
+            "frame/extrinsic_gt.json",
+            "--truth",
+            "frame/extrinsic_gt.json",
+            "--frame",
+            "frame",
+            "--json",
+        ],
+        dir.path(),
+    );
     assert!(out.status.success());
     let json = last_json(&out);
     for key in ["e_r_deg", "e_t_m", "geodesic_deg", "reprojection_px"] {
@@ -46,7 +58,8 @@ fn eval_reports_a_hand_made_perturbation() {
     let truth: Extrinsic = read_extrinsic_json(&dir.path().join("frame/extrinsic_gt.json")).unwrap();
     let estimate = perturb_in_lidar_frame(&truth, [0.0, 1.0, 0.0], [0.0, 0.06, -0.08]);
     write_extrinsic_json(&dir.path().join("estimate.json"), &estimate, None).unwrap();
-    let out = lcec(&["eval", "--estimate", "estimate.json", "--truth", "frame/extrinsic_gt.json", "--json"], dir.path());
+    let out =
+        lcec(&["eval", "--estimate", "estimate.json", "--truth", "frame/extrinsic_gt.json", "--json"], dir.path());
     assert!(out.status.success());
     let json = last_json(&out);
     assert!((json["e_r_deg"].as_f64().unwrap() - 1.0).abs() < 1e-6, "{json}");
@@ -103,7 +116,9 @@ fn demo_renders_perturbs_and_reports() {
     let errors = lcec::metrics::extrinsic_errors(&perturbed, &truth);
     assert!((errors.e_r_deg - (4.0f64 + 1.0 + 0.25).sqrt()).abs() < 1e-9, "the demo's 2°/−1°/0.5° perturbation");
     assert!(text.contains(&format!("geodesic {:.3}°", errors.geodesic_deg)), "{text}");
-    for file in ["frame/cloud.pcd", "frame/image.png", "frame/extrinsic_gt.json", "overlay_truth.png", "overlay_perturbed.png"] {
+    for file in
+        ["frame/cloud.pcd", "frame/image.png", "frame/extrinsic_gt.json", "overlay_truth.png", "overlay_perturbed.png"]
+    {
         assert!(dir.path().join("demo").join(file).is_file(), "{file}");
     }
 }

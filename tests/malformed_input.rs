@@ -71,7 +71,10 @@ fn pcd_parser_survives_mutations() {
         ring: Some((0..40).map(|i| i as u16 % 4).collect()),
         time: Some((0..40).map(|i| i as f64 * 1e-3).collect()),
     };
-    let seeds: Vec<Vec<u8>> = [PcdEncoding::Ascii, PcdEncoding::Binary, PcdEncoding::BinaryCompressed].iter().map(|&e| encode_pcd(&cloud, e)).collect();
+    let seeds: Vec<Vec<u8>> = [PcdEncoding::Ascii, PcdEncoding::Binary, PcdEncoding::BinaryCompressed]
+        .iter()
+        .map(|&e| encode_pcd(&cloud, e))
+        .collect();
     fuzz(&seeds, |b| {
         let _ = parse_pcd(b);
     });
@@ -88,7 +91,10 @@ fn raw_cloud_parser_survives_mutations() {
 
 #[test]
 fn text_parsers_survive_mutations() {
-    let camera = CameraModel { distortion: Distortion::PlumbBob { k1: -0.2, k2: 0.05, p1: 0.001, p2: 0.0, k3: 0.0 }, ..CameraModel::pinhole(640, 480, 500.0, 500.0, 320.0, 240.0) };
+    let camera = CameraModel {
+        distortion: Distortion::PlumbBob { k1: -0.2, k2: 0.05, p1: 0.001, p2: 0.0, k3: 0.0 },
+        ..CameraModel::pinhole(640, 480, 500.0, 500.0, 320.0, 240.0)
+    };
     let yaml = format_camera_yaml(&camera).into_bytes();
     let json = format_extrinsic_json(&lcec::geometry::canonical_extrinsic(), None).into_bytes();
     let kitti = b"P2: 700 0 600 46 0 700 180 0 0 0 1 0.005\nR0_rect: 1 0 0 0 1 0 0 0 1\nTr_velo_to_cam: 0 -1 0 0 0 0 -1 0 1 0 0 0\n".to_vec();

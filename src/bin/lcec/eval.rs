@@ -31,12 +31,10 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let [x, y, z] = errors.translation_delta_m;
     say!(
         "rotation:    geodesic {:.4}°   e_r {:.4}°   (yaw {yaw:+.4}° pitch {pitch:+.4}° roll {roll:+.4}°, LiDAR frame)",
-        errors.geodesic_deg, errors.e_r_deg
+        errors.geodesic_deg,
+        errors.e_r_deg
     );
-    say!(
-        "translation: e_t {:.4} m   (camera centre Δx {x:+.4} Δy {y:+.4} Δz {z:+.4} m, LiDAR frame)",
-        errors.e_t_m
-    );
+    say!("translation: e_t {:.4} m   (camera centre Δx {x:+.4} Δy {y:+.4} Δz {z:+.4} m, LiDAR frame)", errors.e_t_m);
     let mut reprojection = None;
     if let Some(dir) = &args.frame {
         let frame = Frame::load(dir)?;
