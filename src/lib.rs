@@ -6,9 +6,14 @@
 
 #![forbid(unsafe_code)]
 
+pub mod c3m;
+pub mod calibrate;
 pub mod cloud;
 pub mod geometry;
 pub mod io;
+pub mod lip;
 pub mod metrics;
 pub mod overlay;
+pub mod pnp;
+pub mod segment;
 pub mod sim;

@@ -1,0 +1,391 @@
+//! The LiDAR intensity projection (LIP): what a virtual camera with the real
+//! camera's intrinsics, at pose ^V_L T, would see of the cloud's intensities
+//! (paper, section III-A).
+//!
+//! A plain z-buffer is too sparse to segment (≈ 0.3 points per pixel for 1 s of
+//! Mid-70, ≈ 0.1 for a Mid-360) and lets background points shine through the
+//! gaps between foreground points. So, in order:
+//! 1. **z-buffer**: the nearest point per pixel wins;
+//! 2. **point spacing**: the fraction of occupied pixels per 16×16 tile gives
+//!    the local spacing between points, in pixels;
+//! 3. **occlusion culling**: a point is background seen through a gap when
+//!    nearer points surround it (in at least three of the four quadrants)
+//!    within twice the local spacing; it is removed;
+//! 4. **nearest-point filling**: every empty pixel takes the nearest surviving
+//!    point (a two-pass vector distance transform), but only within
+//!    `fill_scale ×` the spacing of that point's tile, so the fill adapts to
+//!    density, leaves the sky empty and splits gaps between a near and a far
+//!    surface at their midline instead of smearing one over the other;
+//! 5. **histogram equalisation** of the intensities of the filled pixels.
+//!
+//! Every pixel keeps the index of the 3D point behind it, so a 2D match in the
+//! LIP lifts to an exact 3D point.
+
+use crate::cloud::PointCloud;
+use crate::geometry::{CameraModel, Extrinsic};
+use image::GrayImage;
+
+/// Marks a LIP pixel with no point behind it.
+pub const NO_POINT: u32 = u32::MAX;
+
+/// LIP rendering parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LipParams {
+    /// A point is occluded when nearer points lie in ≥ 3 quadrants around it at
+    /// depths below `(1 − occlusion_depth_ratio) ×` its own. 0.1 separates
+    /// objects from walls behind them and tolerates a ground plane's slope.
+    pub occlusion_depth_ratio: f32,
+    /// Fill radius as a multiple of the local point spacing. 1.5 closes the
+    /// gaps of a regular pattern without growing objects noticeably.
+    pub fill_scale: f32,
+    /// Upper bound of the fill radius (px), whatever the density.
+    pub max_fill_radius: f32,
+    /// Side of the tiles over which the point spacing is estimated (px).
+    pub tile: usize,
+}
+
+impl Default for LipParams {
+    fn default() -> Self {
+        Self { occlusion_depth_ratio: 0.1, fill_scale: 1.5, max_fill_radius: 12.0, tile: 16 }
+    }
+}
+
+/// A rendered LIP image with per-pixel depth and point index.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LipImage {
+    pub width: u32,
+    pub height: u32,
+    /// Equalised intensity, 1–255 where a point is behind the pixel, 0 elsewhere.
+    pub intensity: Vec<u8>,
+    /// Depth (m, virtual camera z) of the point behind each pixel, 0 where none.
+    pub depth: Vec<f32>,
+    /// Index into the cloud of the point behind each pixel, [`NO_POINT`] where none.
+    pub point: Vec<u32>,
+    /// Points that survived the z-buffer and occlusion culling (before filling).
+    pub direct_points: usize,
+}
+
+impl LipImage {
+    pub fn index(&self, x: u32, y: u32) -> usize {
+        y as usize * self.width as usize + x as usize
+    }
+
+    /// The cloud index behind pixel (x, y), if any.
+    pub fn point_at(&self, x: u32, y: u32) -> Option<u32> {
+        (x < self.width && y < self.height).then(|| self.point[self.index(x, y)]).filter(|&p| p != NO_POINT)
+    }
+
+    /// Fraction of the image with a point behind it.
+    pub fn coverage(&self) -> f64 {
+        self.point.iter().filter(|&&p| p != NO_POINT).count() as f64 / self.point.len().max(1) as f64
+    }
+
+    /// Which pixels carry a point.
+    pub fn valid_mask(&self) -> Vec<bool> {
+        self.point.iter().map(|&p| p != NO_POINT).collect()
+    }
+
+    pub fn to_gray_image(&self) -> GrayImage {
+        GrayImage::from_raw(self.width, self.height, self.intensity.clone()).expect("buffer sized width × height")
+    }
+}
+
+/// Renders the LIP of `cloud` for a virtual camera with `camera`'s intrinsics
+/// at `t_virtual_lidar` (LiDAR → virtual camera).
+pub fn render_lip(
+    cloud: &PointCloud,
+    camera: &CameraModel,
+    t_virtual_lidar: &Extrinsic,
+    params: &LipParams,
+) -> LipImage {
+    let (w, h) = (camera.width as usize, camera.height as usize);
+    let mut depth = vec![f32::INFINITY; w * h];
+    let mut point = vec![NO_POINT; w * h];
+    // 1. z-buffer
+    for (i, p) in cloud.points.iter().enumerate() {
+        let p_v = t_virtual_lidar * p.cast::<f64>();
+        let Some(px) = camera.project(&p_v).filter(|px| camera.contains(px)) else { continue };
+        let pixel = px.y as usize * w + px.x as usize;
+        let z = p_v.z as f32;
+        if z < depth[pixel] {
+            depth[pixel] = z;
+            point[pixel] = i as u32;
+        }
+    }
+    // 2. local spacing per tile
+    let spacing = tile_spacing(&point, w, h, params.tile);
+    let spacing_at =
+        |pixel: usize| spacing[(pixel / w / params.tile) * w.div_ceil(params.tile) + (pixel % w) / params.tile];
+    // 3. occlusion culling
+    let occluded: Vec<usize> = (0..w * h)
+        .filter(|&pixel| point[pixel] != NO_POINT)
+        .filter(|&pixel| {
+            let radius = (2.0 * spacing_at(pixel)).ceil().clamp(1.0, params.max_fill_radius) as i64;
+            is_occluded(&depth, w, h, pixel, radius, 1.0 - params.occlusion_depth_ratio)
+        })
+        .collect();
+    for pixel in occluded {
+        point[pixel] = NO_POINT;
+        depth[pixel] = f32::INFINITY;
+    }
+    let direct_points = point.iter().filter(|&&p| p != NO_POINT).count();
+    // 4. nearest-point filling, limited by the source's local spacing
+    let nearest = nearest_source(&point, w, h);
+    let mut filled_point = vec![NO_POINT; w * h];
+    let mut filled_depth = vec![0.0f32; w * h];
+    for pixel in 0..w * h {
+        let Some(source) = nearest[pixel] else { continue };
+        let (dx, dy) = ((pixel % w) as f32 - (source % w) as f32, (pixel / w) as f32 - (source / w) as f32);
+        let limit = (params.fill_scale * spacing_at(source)).clamp(1.0, params.max_fill_radius);
+        if dx * dx + dy * dy <= limit * limit {
+            filled_point[pixel] = point[source];
+            filled_depth[pixel] = depth[source];
+        }
+    }
+    // 5. histogram equalisation of the filled intensities
+    let intensity = equalise(&filled_point, cloud);
+    LipImage {
+        width: camera.width,
+        height: camera.height,
+        intensity,
+        depth: filled_depth,
+        point: filled_point,
+        direct_points,
+    }
+}
+
+/// Mean spacing between occupied pixels (px) per tile: 1/√(occupied fraction).
+/// Empty tiles get the largest spacing any tile has (they are filled only from
+/// their neighbours' points, whose own spacing then applies).
+fn tile_spacing(point: &[u32], w: usize, h: usize, tile: usize) -> Vec<f32> {
+    let (tw, th) = (w.div_ceil(tile), h.div_ceil(tile));
+    let mut counts = vec![0usize; tw * th];
+    for (pixel, &p) in point.iter().enumerate() {
+        if p != NO_POINT {
+            counts[(pixel / w / tile) * tw + (pixel % w) / tile] += 1;
+        }
+    }
+    let spacing: Vec<f32> = counts
+        .iter()
+        .enumerate()
+        .map(|(t, &c)| {
+            let (tx, ty) = (t % tw, t / tw);
+            let area = ((tile).min(w - tx * tile) * (tile).min(h - ty * tile)) as f32;
+            if c == 0 {
+                f32::NAN
+            } else {
+                (area / c as f32).sqrt()
+            }
+        })
+        .collect();
+    let widest = spacing.iter().copied().filter(|s| s.is_finite()).fold(1.0f32, f32::max);
+    spacing.into_iter().map(|s| if s.is_finite() { s } else { widest }).collect()
+}
+
+/// True when nearer points lie in at least three of the four quadrants around
+/// `pixel` within `radius`. A quadrant reaching past the image border counts as
+/// nearer: what lies beyond is unknown, and a foreground lattice's phase would
+/// otherwise leave a strip of background along every border.
+fn is_occluded(depth: &[f32], w: usize, h: usize, pixel: usize, radius: i64, nearer_factor: f32) -> bool {
+    let (x0, y0) = ((pixel % w) as i64, (pixel / w) as i64);
+    let threshold = depth[pixel] * nearer_factor;
+    let (left_out, right_out) = (x0 - radius < 0, x0 + radius >= w as i64);
+    let (top_out, bottom_out) = (y0 - radius < 0, y0 + radius >= h as i64);
+    // Quadrant index: (dx ≥ 0) · 2 + (dy ≥ 0).
+    let mut quadrants = [left_out || top_out, left_out || bottom_out, right_out || top_out, right_out || bottom_out];
+    let mut any_nearer = false;
+    for dy in -radius..=radius {
+        let y = y0 + dy;
+        if y < 0 || y >= h as i64 {
+            continue;
+        }
+        for dx in -radius..=radius {
+            let x = x0 + dx;
+            if x < 0 || x >= w as i64 || (dx == 0 && dy == 0) {
+                continue;
+            }
+            if depth[y as usize * w + x as usize] < threshold {
+                quadrants[(dx >= 0) as usize * 2 + (dy >= 0) as usize] = true;
+                any_nearer = true;
+            }
+        }
+    }
+    any_nearer && quadrants.iter().filter(|&&q| q).count() >= 3
+}
+
+/// For every pixel, the occupied pixel nearest to it (Euclidean), by the
+/// classic two-pass vector propagation (8SSEDT): exact up to rare ties.
+fn nearest_source(point: &[u32], w: usize, h: usize) -> Vec<Option<usize>> {
+    let mut nearest: Vec<Option<usize>> =
+        point.iter().enumerate().map(|(i, &p)| (p != NO_POINT).then_some(i)).collect();
+    let distance = |pixel: usize, source: usize| {
+        let (dx, dy) = ((pixel % w) as i64 - (source % w) as i64, (pixel / w) as i64 - (source / w) as i64);
+        dx * dx + dy * dy
+    };
+    let relax = |nearest: &mut Vec<Option<usize>>, pixel: usize, neighbour: usize| {
+        if let Some(candidate) = nearest[neighbour] {
+            if nearest[pixel].is_none_or(|current| distance(pixel, candidate) < distance(pixel, current)) {
+                nearest[pixel] = Some(candidate);
+            }
+        }
+    };
+    for y in 0..h {
+        for x in 0..w {
+            let p = y * w + x;
+            if x > 0 {
+                relax(&mut nearest, p, p - 1);
+            }
+            if y > 0 {
+                relax(&mut nearest, p, p - w);
+                if x > 0 {
+                    relax(&mut nearest, p, p - w - 1);
+                }
+                if x + 1 < w {
+                    relax(&mut nearest, p, p - w + 1);
+                }
+            }
+        }
+        for x in (0..w.saturating_sub(1)).rev() {
+            relax(&mut nearest, y * w + x, y * w + x + 1);
+        }
+    }
+    for y in (0..h).rev() {
+        for x in (0..w).rev() {
+            let p = y * w + x;
+            if x + 1 < w {
+                relax(&mut nearest, p, p + 1);
+            }
+            if y + 1 < h {
+                relax(&mut nearest, p, p + w);
+                if x + 1 < w {
+                    relax(&mut nearest, p, p + w + 1);
+                }
+                if x > 0 {
+                    relax(&mut nearest, p, p + w - 1);
+                }
+            }
+        }
+        for x in 1..w {
+            relax(&mut nearest, y * w + x, y * w + x - 1);
+        }
+    }
+    nearest
+}
+
+/// Histogram-equalised intensity (1–255) of the pixels with a point; 0 elsewhere.
+fn equalise(point: &[u32], cloud: &PointCloud) -> Vec<u8> {
+    const BINS: usize = 1024;
+    let values: Vec<Option<f32>> =
+        point.iter().map(|&p| (p != NO_POINT).then(|| cloud.intensity_at(p as usize))).collect();
+    let (lo, hi) =
+        values.iter().flatten().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+    if !lo.is_finite() {
+        return vec![0; point.len()];
+    }
+    let span = (hi - lo).max(1e-6);
+    let bin = |v: f32| (((v - lo) / span) * (BINS - 1) as f32).round() as usize;
+    let mut histogram = [0usize; BINS];
+    for v in values.iter().flatten() {
+        histogram[bin(*v)] += 1;
+    }
+    let total: usize = histogram.iter().sum();
+    let mut cumulative = [0usize; BINS];
+    let mut running = 0;
+    for (c, h) in cumulative.iter_mut().zip(histogram) {
+        running += h;
+        *c = running;
+    }
+    values
+        .iter()
+        .map(|v| match v {
+            Some(v) => (1.0 + 254.0 * cumulative[bin(*v)] as f32 / total as f32).round() as u8,
+            None => 0,
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::canonical_extrinsic;
+    use nalgebra::Point3;
+
+    fn camera() -> CameraModel {
+        CameraModel::pinhole(40, 30, 20.0, 20.0, 20.0, 15.0)
+    }
+
+    /// A wall at `x` metres filling the view, sampled every `step` metres, with intensity `value`.
+    fn wall(x: f32, step: f32, value: f32, cloud: &mut PointCloud) {
+        let mut y = -30.0;
+        while y <= 30.0 {
+            let mut z = -25.0;
+            while z <= 25.0 {
+                cloud.points.push(Point3::new(x, y, z));
+                cloud.intensity.get_or_insert_with(Vec::new).push(value);
+                z += step;
+            }
+            y += step;
+        }
+    }
+
+    #[test]
+    fn nearest_point_wins_and_indices_lift_to_points() {
+        let cloud = PointCloud {
+            points: vec![Point3::new(10.0, 0.0, 0.0), Point3::new(5.0, 0.0, 0.0)],
+            intensity: Some(vec![10.0, 200.0]),
+            ..Default::default()
+        };
+        let lip = render_lip(&cloud, &camera(), &canonical_extrinsic(), &LipParams::default());
+        assert_eq!(lip.point_at(20, 15), Some(1), "the nearer point wins the z-buffer");
+        assert_eq!(lip.depth[lip.index(20, 15)], 5.0);
+    }
+
+    #[test]
+    fn fills_sparse_wall_completely_but_not_the_empty_sky() {
+        let mut cloud = PointCloud::default();
+        wall(20.0, 2.0, 50.0, &mut cloud); // ≈ 2 px spacing at 20 m with f = 20
+        cloud.points.retain(|p| p.z < 0.0); // only the lower half has points
+        cloud.intensity = Some(vec![50.0; cloud.points.len()]);
+        let lip = render_lip(&cloud, &camera(), &canonical_extrinsic(), &LipParams::default());
+        let lower = (20..30).all(|y| (0..40).all(|x| lip.point_at(x, y).is_some()));
+        assert!(lower, "the wall's half is filled without holes");
+        assert!((0..10).all(|y| (0..40).all(|x| lip.point_at(x, y).is_none())), "the sky stays empty");
+    }
+
+    #[test]
+    fn culls_background_seen_through_foreground_gaps() {
+        let mut cloud = PointCloud::default();
+        wall(10.0, 1.0, 200.0, &mut cloud); // foreground, 2 px spacing
+        wall(30.0, 0.5, 20.0, &mut cloud); // dense background behind it
+        let lip = render_lip(&cloud, &camera(), &canonical_extrinsic(), &LipParams::default());
+        let background = lip.point.iter().filter(|&&p| p != NO_POINT && cloud.points[p as usize].x > 20.0).count();
+        assert_eq!(background, 0, "no background pixel survives inside the foreground wall");
+    }
+
+    #[test]
+    fn equalisation_spreads_intensities() {
+        let mut cloud = PointCloud::default();
+        wall(10.0, 0.5, 0.0, &mut cloud);
+        let n = cloud.points.len();
+        cloud.intensity = Some((0..n).map(|i| if i < n / 2 { 1.0 } else { 2.0 }).collect());
+        let lip = render_lip(&cloud, &camera(), &canonical_extrinsic(), &LipParams::default());
+        let values: std::collections::BTreeSet<u8> = lip.intensity.iter().copied().collect();
+        assert!(values.contains(&255) && values.iter().any(|&v| (100..160).contains(&v)), "{values:?}");
+    }
+
+    #[test]
+    fn nearest_source_matches_brute_force() {
+        let (w, h) = (23, 17);
+        let mut point = vec![NO_POINT; w * h];
+        for &(x, y) in &[(2, 3), (20, 1), (11, 15), (5, 9), (17, 12)] {
+            point[y * w + x] = 1;
+        }
+        let nearest = nearest_source(&point, w, h);
+        for (pixel, source) in nearest.iter().enumerate() {
+            let d =
+                |s: usize| ((pixel % w) as i64 - (s % w) as i64).pow(2) + ((pixel / w) as i64 - (s / w) as i64).pow(2);
+            let best = (0..w * h).filter(|&s| point[s] != NO_POINT).map(d).min().unwrap();
+            assert_eq!(d(source.unwrap()), best, "pixel {pixel}");
+        }
+    }
+}

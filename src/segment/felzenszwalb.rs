@@ -1,0 +1,338 @@
+//! The weight-free default segmenter: graph-based segmentation after
+//! Felzenszwalb & Huttenlocher (IJCV 2004), with size limits.
+//!
+//! The image is downscaled (segmentation needs objects, not pixels, and this
+//! keeps a 1200×800 image under ~50 ms), smoothed, and turned into an
+//! 8-connected graph whose edge weights are colour distances. Edges are merged
+//! in increasing weight while the weight stays below both components' internal
+//! difference plus `k / size` — the FH criterion that adapts to texture. Small
+//! and thin components (the bands smoothing leaves along hard edges) are then
+//! merged into their most similar neighbour, and masks
+//! outside the area limits are dropped (tiny ones are noise, huge ones are
+//! ground or sky and carry no corner worth matching).
+
+use super::{Mask, SegmentInput, Segmenter};
+
+/// Parameters of [`GraphSegmenter`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GraphSegmenterParams {
+    /// Integer downscale factor before segmenting (masks are returned at full resolution).
+    pub downscale: u32,
+    /// Gaussian smoothing σ (px, at the downscaled resolution). 0.8 as in FH.
+    pub sigma: f32,
+    /// FH scale k (grey levels × pixels): larger gives larger segments.
+    pub k: f32,
+    /// Components below this many (downscaled) pixels merge into a neighbour.
+    pub min_size: usize,
+    /// Masks covering less than this fraction of the image are dropped.
+    pub min_area_fraction: f64,
+    /// Masks covering more than this fraction of the image are dropped.
+    pub max_area_fraction: f64,
+    /// Douglas–Peucker tolerance for contour corners (full-resolution px).
+    pub corner_tolerance: f64,
+}
+
+impl Default for GraphSegmenterParams {
+    fn default() -> Self {
+        Self {
+            downscale: 2,
+            sigma: 0.8,
+            k: 400.0,
+            min_size: 60,
+            min_area_fraction: 0.0008,
+            max_area_fraction: 0.2,
+            corner_tolerance: 4.0,
+        }
+    }
+}
+
+/// Felzenszwalb–Huttenlocher segmentation with region merging and size limits.
+#[derive(Debug, Clone, Default)]
+pub struct GraphSegmenter {
+    pub params: GraphSegmenterParams,
+}
+
+impl GraphSegmenter {
+    pub fn new(params: GraphSegmenterParams) -> Self {
+        Self { params }
+    }
+}
+
+struct DisjointSet {
+    parent: Vec<u32>,
+    size: Vec<u32>,
+    internal: Vec<f32>,
+    /// Bounding box (x0, y0, x1, y1) of each root's component.
+    bbox: Vec<[u16; 4]>,
+}
+
+impl DisjointSet {
+    fn new(width: usize, n: usize) -> Self {
+        let bbox =
+            (0..n).map(|i| [(i % width) as u16, (i / width) as u16, (i % width) as u16, (i / width) as u16]).collect();
+        Self { parent: (0..n as u32).collect(), size: vec![1; n], internal: vec![0.0; n], bbox }
+    }
+
+    /// A component too small, or so thin (area below three times its bounding box's
+    /// half-perimeter) that it is a ring along an edge rather than an object:
+    /// smoothing turns every hard edge into such bands, one or two pixels wide.
+    fn is_fragment(&self, root: u32, min_size: usize) -> bool {
+        let [x0, y0, x1, y1] = self.bbox[root as usize];
+        let half_perimeter = (x1 - x0 + 1) as u32 + (y1 - y0 + 1) as u32;
+        let size = self.size[root as usize];
+        size < min_size as u32 || size < 3 * half_perimeter
+    }
+
+    fn find(&mut self, mut x: u32) -> u32 {
+        while self.parent[x as usize] != x {
+            let grandparent = self.parent[self.parent[x as usize] as usize];
+            self.parent[x as usize] = grandparent;
+            x = grandparent;
+        }
+        x
+    }
+
+    fn union(&mut self, a: u32, b: u32, weight: f32) -> u32 {
+        let (big, small) = if self.size[a as usize] >= self.size[b as usize] { (a, b) } else { (b, a) };
+        self.parent[small as usize] = big;
+        self.size[big as usize] += self.size[small as usize];
+        self.internal[big as usize] = weight.max(self.internal[big as usize]).max(self.internal[small as usize]);
+        let (a, b) = (self.bbox[big as usize], self.bbox[small as usize]);
+        self.bbox[big as usize] = [a[0].min(b[0]), a[1].min(b[1]), a[2].max(b[2]), a[3].max(b[3])];
+        big
+    }
+}
+
+impl Segmenter for GraphSegmenter {
+    fn segment(&self, input: &SegmentInput<'_>) -> Vec<Mask> {
+        let p = &self.params;
+        let f = p.downscale.max(1) as usize;
+        let (w, h) = (input.width as usize, input.height as usize);
+        let (sw, sh) = (w / f, h / f);
+        if sw < 2 || sh < 2 {
+            return Vec::new();
+        }
+        let (channels, valid) = downscale(input, f, sw, sh);
+        let smoothed: Vec<Vec<f32>> = channels.iter().map(|c| gaussian_blur(c, sw, sh, p.sigma)).collect();
+        let diff = |a: usize, b: usize| smoothed.iter().map(|c| (c[a] - c[b]).powi(2)).sum::<f32>().sqrt();
+
+        // 8-connected graph over valid pixels.
+        let mut edges: Vec<(f32, u32, u32)> = Vec::with_capacity(sw * sh * 4);
+        for y in 0..sh {
+            for x in 0..sw {
+                let a = y * sw + x;
+                if !valid[a] {
+                    continue;
+                }
+                let mut push = |b: usize| {
+                    if valid[b] {
+                        edges.push((diff(a, b), a as u32, b as u32));
+                    }
+                };
+                if x + 1 < sw {
+                    push(a + 1);
+                }
+                if y + 1 < sh {
+                    push(a + sw);
+                    if x + 1 < sw {
+                        push(a + sw + 1);
+                    }
+                    if x > 0 {
+                        push(a + sw - 1);
+                    }
+                }
+            }
+        }
+        // Weights are non-negative, so their bit patterns sort like the values.
+        edges.sort_unstable_by_key(|e| (e.0.to_bits(), e.1, e.2));
+
+        let mut sets = DisjointSet::new(sw, sw * sh);
+        for &(weight, a, b) in &edges {
+            let (ra, rb) = (sets.find(a), sets.find(b));
+            if ra == rb {
+                continue;
+            }
+            let threshold_a = sets.internal[ra as usize] + p.k / sets.size[ra as usize] as f32;
+            let threshold_b = sets.internal[rb as usize] + p.k / sets.size[rb as usize] as f32;
+            if weight <= threshold_a.min(threshold_b) {
+                sets.union(ra, rb, weight);
+            }
+        }
+        merge_fragments(&mut sets, &edges, &smoothed, p.min_size);
+
+        // Labels at full resolution (nearest), respecting the full-resolution validity.
+        let mut members: std::collections::BTreeMap<u32, Vec<usize>> = std::collections::BTreeMap::new();
+        for y in 0..sh * f {
+            for x in 0..sw * f {
+                let small = (y / f) * sw + x / f;
+                let full = y * w + x;
+                if !valid[small] || input.valid.is_some_and(|v| !v[full]) {
+                    continue;
+                }
+                members.entry(sets.find(small as u32)).or_default().push(full);
+            }
+        }
+        let total = (w * h) as f64;
+        members
+            .into_values()
+            .filter(|pixels| {
+                let fraction = pixels.len() as f64 / total;
+                fraction >= p.min_area_fraction && fraction <= p.max_area_fraction
+            })
+            .filter_map(|pixels| Mask::from_pixels(input.width, &pixels, p.corner_tolerance))
+            .collect()
+    }
+}
+
+/// Merges every fragment into the neighbouring component of most similar mean
+/// colour, in rounds until none is left (or no fragment has a neighbour).
+fn merge_fragments(sets: &mut DisjointSet, edges: &[(f32, u32, u32)], channels: &[Vec<f32>], min_size: usize) {
+    let n = sets.parent.len();
+    for _round in 0..8 {
+        let mut sums = vec![[0.0f64; 3]; n];
+        for pixel in 0..n {
+            let root = sets.find(pixel as u32) as usize;
+            for (c, channel) in channels.iter().enumerate() {
+                sums[root][c] += channel[pixel] as f64;
+            }
+        }
+        let mean = |sets: &DisjointSet, root: u32| -> [f64; 3] {
+            let size = sets.size[root as usize] as f64;
+            sums[root as usize].map(|s| s / size)
+        };
+        let mut best: std::collections::BTreeMap<u32, (f64, u32)> = std::collections::BTreeMap::new();
+        for &(_, a, b) in edges {
+            let (ra, rb) = (sets.find(a), sets.find(b));
+            if ra == rb {
+                continue;
+            }
+            for (fragment, other) in [(ra, rb), (rb, ra)] {
+                if sets.is_fragment(fragment, min_size) {
+                    let (mf, mo) = (mean(sets, fragment), mean(sets, other));
+                    let distance: f64 = mf.iter().zip(mo).map(|(x, y)| (x - y).powi(2)).sum();
+                    let entry = best.entry(fragment).or_insert((f64::INFINITY, other));
+                    if distance < entry.0 {
+                        *entry = (distance, other);
+                    }
+                }
+            }
+        }
+        if best.is_empty() {
+            return;
+        }
+        for (fragment, (_, other)) in best {
+            let (ra, rb) = (sets.find(fragment), sets.find(other));
+            if ra != rb {
+                let internal = sets.internal[ra as usize].max(sets.internal[rb as usize]);
+                sets.union(ra, rb, internal);
+            }
+        }
+    }
+}
+
+/// Box-filter downscale of each channel; a downscaled pixel is valid when most
+/// of its source pixels are.
+fn downscale(input: &SegmentInput<'_>, f: usize, sw: usize, sh: usize) -> (Vec<Vec<f32>>, Vec<bool>) {
+    let w = input.width as usize;
+    let mut channels = vec![vec![0.0f32; sw * sh]; input.channels];
+    let mut valid = vec![true; sw * sh];
+    for sy in 0..sh {
+        for sx in 0..sw {
+            let mut sums = [0.0f32; 3];
+            let mut count = 0usize;
+            for y in sy * f..(sy + 1) * f {
+                for x in sx * f..(sx + 1) * f {
+                    let full = y * w + x;
+                    if input.valid.is_some_and(|v| !v[full]) {
+                        continue;
+                    }
+                    count += 1;
+                    for (c, sum) in sums.iter_mut().enumerate().take(input.channels) {
+                        *sum += input.pixels[full * input.channels + c] as f32;
+                    }
+                }
+            }
+            let small = sy * sw + sx;
+            valid[small] = 2 * count > f * f;
+            for (c, channel) in channels.iter_mut().enumerate() {
+                channel[small] = if count > 0 { sums[c] / count as f32 } else { 0.0 };
+            }
+        }
+    }
+    (channels, valid)
+}
+
+/// Separable Gaussian blur with clamped borders.
+fn gaussian_blur(channel: &[f32], w: usize, h: usize, sigma: f32) -> Vec<f32> {
+    if sigma <= 0.0 {
+        return channel.to_vec();
+    }
+    let radius = (3.0 * sigma).ceil() as i64;
+    let kernel: Vec<f32> = (-radius..=radius).map(|i| (-(i * i) as f32 / (2.0 * sigma * sigma)).exp()).collect();
+    let norm: f32 = kernel.iter().sum();
+    let kernel: Vec<f32> = kernel.iter().map(|k| k / norm).collect();
+    let pass = |src: &[f32], horizontal: bool| -> Vec<f32> {
+        let mut out = vec![0.0f32; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let mut acc = 0.0;
+                for (k, weight) in kernel.iter().enumerate() {
+                    let o = k as i64 - radius;
+                    let (sx, sy) = if horizontal {
+                        ((x as i64 + o).clamp(0, w as i64 - 1), y as i64)
+                    } else {
+                        (x as i64, (y as i64 + o).clamp(0, h as i64 - 1))
+                    };
+                    acc += weight * src[sy as usize * w + sx as usize];
+                }
+                out[y * w + x] = acc;
+            }
+        }
+        out
+    };
+    pass(&pass(channel, true), false)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use image::{Rgb, RgbImage};
+
+    fn shapes_image() -> RgbImage {
+        // Grey background, a red rectangle and a blue rectangle.
+        RgbImage::from_fn(200, 120, |x, y| {
+            if (20..80).contains(&x) && (20..70).contains(&y) {
+                Rgb([220, 30, 30])
+            } else if (110..180).contains(&x) && (40..100).contains(&y) {
+                Rgb([30, 40, 210])
+            } else {
+                Rgb([120, 120, 120])
+            }
+        })
+    }
+
+    #[test]
+    fn flat_shapes_give_one_mask_each() {
+        let segmenter = GraphSegmenter::new(GraphSegmenterParams { max_area_fraction: 0.5, ..Default::default() });
+        let image = shapes_image();
+        let masks = segmenter.segment(&SegmentInput::rgb(&image));
+        assert_eq!(masks.len(), 2, "background exceeds the area limit; the two shapes remain");
+        let red = masks.iter().find(|m| m.contains(50, 45)).expect("a mask on the red shape");
+        assert!((red.bbox.x0 as i64 - 20).abs() <= 2 && (red.bbox.x1 as i64 - 79).abs() <= 2, "{:?}", red.bbox);
+        assert!((red.area as i64 - 60 * 50).abs() < 300, "area {}", red.area);
+        assert_eq!(red.corners.len(), 4, "{:?}", red.corners);
+        assert!(masks.iter().any(|m| m.contains(150, 70)));
+    }
+
+    #[test]
+    fn invalid_pixels_belong_to_no_mask_and_output_is_deterministic() {
+        let image = shapes_image();
+        let valid: Vec<bool> = (0..200 * 120).map(|i| i % 200 < 100).collect();
+        let gray: Vec<u8> = image.pixels().map(|p| p.0[0]).collect();
+        let input = SegmentInput { width: 200, height: 120, channels: 1, pixels: &gray, valid: Some(&valid) };
+        let segmenter = GraphSegmenter::new(GraphSegmenterParams { max_area_fraction: 0.5, ..Default::default() });
+        let masks = segmenter.segment(&input);
+        assert!(masks.iter().all(|m| m.bbox.x1 < 100));
+        assert_eq!(masks, segmenter.segment(&input));
+    }
+}

@@ -1,0 +1,110 @@
+//! Image segmentation into object-level masks, for both the LIP and the RGB
+//! image. [`Segmenter`] is the seam: the weight-free [`GraphSegmenter`] is the
+//! default; MobileSAM comes behind the same trait.
+
+mod contour;
+mod felzenszwalb;
+
+pub use contour::{douglas_peucker, trace_outer_contour};
+pub use felzenszwalb::{GraphSegmenter, GraphSegmenterParams};
+
+use crate::lip::LipImage;
+use image::RgbImage;
+
+/// A borrowed 8-bit image with 1 or 3 channels and an optional validity mask
+/// (the LIP's empty pixels belong to no mask).
+#[derive(Debug, Clone, Copy)]
+pub struct SegmentInput<'a> {
+    pub width: u32,
+    pub height: u32,
+    pub channels: usize,
+    pub pixels: &'a [u8],
+    pub valid: Option<&'a [bool]>,
+}
+
+impl<'a> SegmentInput<'a> {
+    pub fn rgb(image: &'a RgbImage) -> Self {
+        Self { width: image.width(), height: image.height(), channels: 3, pixels: image.as_raw(), valid: None }
+    }
+
+    pub fn lip(lip: &'a LipImage, valid: &'a [bool]) -> Self {
+        Self { width: lip.width, height: lip.height, channels: 1, pixels: &lip.intensity, valid: Some(valid) }
+    }
+}
+
+/// Axis-aligned bounding box, inclusive pixel bounds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BBox {
+    pub x0: u32,
+    pub y0: u32,
+    pub x1: u32,
+    pub y1: u32,
+}
+
+impl BBox {
+    pub fn width(&self) -> u32 {
+        self.x1 - self.x0 + 1
+    }
+
+    pub fn height(&self) -> u32 {
+        self.y1 - self.y0 + 1
+    }
+}
+
+/// One segment: a bitmap over its bounding box plus the geometry C3M uses.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Mask {
+    pub bbox: BBox,
+    /// Row-major bitmap of `bbox.width() × bbox.height()`.
+    pub bitmap: Vec<bool>,
+    pub area: usize,
+    /// Centre of the bounding box (the paper's o), pixels.
+    pub centre: [f64; 2],
+    /// Corner points of the outer contour (polygon vertices), pixels.
+    pub corners: Vec<[f64; 2]>,
+}
+
+impl Mask {
+    /// True when image pixel (x, y) belongs to the mask.
+    pub fn contains(&self, x: u32, y: u32) -> bool {
+        x >= self.bbox.x0
+            && x <= self.bbox.x1
+            && y >= self.bbox.y0
+            && y <= self.bbox.y1
+            && self.bitmap[((y - self.bbox.y0) * self.bbox.width() + (x - self.bbox.x0)) as usize]
+    }
+
+    /// Builds a mask from the image pixels of one label, computing its bbox,
+    /// area, centre and contour corners (`corner_tolerance` px for Douglas–Peucker).
+    pub fn from_pixels(width: u32, pixels: &[usize], corner_tolerance: f64) -> Option<Self> {
+        let (mut x0, mut y0, mut x1, mut y1) = (u32::MAX, u32::MAX, 0, 0);
+        for &p in pixels {
+            let (x, y) = ((p % width as usize) as u32, (p / width as usize) as u32);
+            x0 = x0.min(x);
+            y0 = y0.min(y);
+            x1 = x1.max(x);
+            y1 = y1.max(y);
+        }
+        if pixels.is_empty() {
+            return None;
+        }
+        let bbox = BBox { x0, y0, x1, y1 };
+        let mut bitmap = vec![false; (bbox.width() * bbox.height()) as usize];
+        for &p in pixels {
+            let (x, y) = ((p % width as usize) as u32, (p / width as usize) as u32);
+            bitmap[((y - y0) * bbox.width() + (x - x0)) as usize] = true;
+        }
+        let contour = trace_outer_contour(&bitmap, bbox.width() as usize, bbox.height() as usize);
+        let corners = douglas_peucker(&contour, corner_tolerance)
+            .into_iter()
+            .map(|[x, y]| [x + x0 as f64, y + y0 as f64])
+            .collect();
+        let centre = [(x0 + x1) as f64 / 2.0, (y0 + y1) as f64 / 2.0];
+        Some(Self { bbox, bitmap, area: pixels.len(), centre, corners })
+    }
+}
+
+/// Cuts an image into masks. Implementations are deterministic.
+pub trait Segmenter: Send + Sync {
+    fn segment(&self, image: &SegmentInput<'_>) -> Vec<Mask>;
+}
