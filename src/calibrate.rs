@@ -8,13 +8,19 @@
 //! the pose no longer moves. Several frames of one rig are solved jointly by
 //! pooling their correspondences into one PnP.
 //!
+//! Beyond the paper: the kept iteration is chosen by NID (see [`crate::refine`]),
+//! which every iteration is scored on with the same points; a final dense NID
+//! refinement polishes the C3M estimate; and a result that does not lower the
+//! NID of the start is refused ([`CalibrationError::NoImprovement`]).
+//!
 //! Wall-clock times are measured for diagnostics only; they never steer the result.
 
 use crate::c3m::{match_masks, C3mParams, Correspondence, MaskMatch};
 use crate::cloud::PointCloud;
 use crate::geometry::{CameraModel, Extrinsic};
 use crate::lip::{render_lip, LipImage, LipParams};
-use crate::pnp::{solve_pnp_ransac, PnpError, PnpParams};
+use crate::pnp::{solve_pnp_ransac, PnpError, PnpParams, PnpSolution};
+use crate::refine::{nid_at_level, pattern_search, GreyImage, LidarSamples, NidParams};
 use crate::segment::{GraphSegmenter, Mask, SegmentInput, Segmenter};
 use image::RgbImage;
 use nalgebra::{Matrix3, Matrix6, Point2, Point3, SymmetricEigen, Vector3};
@@ -38,8 +44,29 @@ pub struct CalibrateParams {
     pub max_iterations: usize,
     /// Fewer pooled correspondences than this end an iteration without a pose.
     pub min_correspondences: usize,
+    /// Which iteration to keep, and when to stop iterating.
+    pub stop: StopRule,
+    /// Finish with the dense NID refinement from the kept iteration.
+    pub refine: bool,
+    pub nid: NidParams,
+    /// A result must lower the NID of the start by at least this much, or it
+    /// is reported as no improvement (0.002 is about what 0.1° changes on a
+    /// structured scene; below that the start was already as good).
+    pub min_nid_gain: f64,
     /// Keep LIPs, masks and matches of every iteration (for `--debug-dir` and the UI).
     pub keep_debug: bool,
+}
+
+/// The rule that picks the kept iteration and ends the loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopRule {
+    /// The paper's: stop when ε_{k+1} > ε_k and keep iteration k. ε is measured
+    /// on each iteration's own correspondences, so it often keeps iteration 1
+    /// although iteration 2 has twice the inliers.
+    ReprojectionError,
+    /// Stop when the NID of the new estimate (on all points, the same data for
+    /// every iteration) stops falling; keep the lowest.
+    Nid,
 }
 
 impl Default for CalibrateParams {
@@ -50,6 +77,10 @@ impl Default for CalibrateParams {
             pnp: PnpParams::default(),
             max_iterations: 5,
             min_correspondences: 8,
+            stop: StopRule::Nid,
+            refine: true,
+            nid: NidParams::default(),
+            min_nid_gain: 0.002,
             keep_debug: false,
         }
     }
@@ -72,6 +103,8 @@ pub enum CalibrationError {
     TooFewCorrespondences { found: usize, required: usize },
     #[error("PnP failed: {0}")]
     Pnp(#[from] PnpError),
+    #[error("the result does not improve on the initial extrinsic (NID {start_nid:.4} → {result_nid:.4}){}: keeping the start is safer", failure.as_ref().map(|f| format!("; matching: {f}")).unwrap_or_default())]
+    NoImprovement { start_nid: f64, result_nid: f64, failure: Option<String> },
 }
 
 /// Wall time per stage, summed over iterations and frames.
@@ -81,11 +114,12 @@ pub struct StageTimes {
     pub segment: Duration,
     pub c3m: Duration,
     pub pnp: Duration,
+    pub refine: Duration,
     pub total: Duration,
 }
 
 /// What one iteration did.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct IterationReport {
     /// The virtual camera pose ^V_L T_k this iteration rendered from.
     pub virtual_pose: Extrinsic,
@@ -98,6 +132,8 @@ pub struct IterationReport {
     /// ε_k (px); `None` when no pose was solved.
     pub mean_error_px: Option<f64>,
     pub pose: Option<Extrinsic>,
+    /// NID of `pose` over all frames.
+    pub nid: Option<f64>,
 }
 
 /// Per-iteration pictures and matches (with `keep_debug`), first frame only.
@@ -113,11 +149,30 @@ pub struct IterationDebug {
 /// Conditions under which a result is numerically fine but weakly constrained.
 #[derive(Debug, Clone, PartialEq)]
 pub enum CalibrationWarning {
-    FewInliers { inliers: usize },
-    PointsNearlyPlanar { thickness_ratio: f64 },
-    PointsNearlyCollinear { width_ratio: f64 },
-    PixelsInOneRegion { spread_x: f64, spread_y: f64 },
-    HighUncertainty { rotation_deg: f64, translation_m: f64 },
+    FewInliers {
+        inliers: usize,
+    },
+    PointsNearlyPlanar {
+        thickness_ratio: f64,
+    },
+    PointsNearlyCollinear {
+        width_ratio: f64,
+    },
+    PixelsInOneRegion {
+        spread_x: f64,
+        spread_y: f64,
+    },
+    HighUncertainty {
+        rotation_deg: f64,
+        translation_m: f64,
+    },
+    /// C3M gave no pose; the result comes from the dense refinement alone.
+    DenseOnly {
+        reason: String,
+    },
+    /// Too few points land in the image to score the start: the guard against
+    /// returning something worse could not run.
+    Unverified,
 }
 
 impl std::fmt::Display for CalibrationWarning {
@@ -139,6 +194,10 @@ impl std::fmt::Display for CalibrationWarning {
             Self::HighUncertainty { rotation_deg, translation_m } => {
                 write!(f, "high uncertainty: {rotation_deg:.2}° / {translation_m:.3} m (1σ)")
             }
+            Self::DenseOnly { reason } => {
+                write!(f, "mask matching gave no pose ({reason}); the result is from the dense NID refinement alone")
+            }
+            Self::Unverified => write!(f, "the start could not be scored, so improvement over it is unverified"),
         }
     }
 }
@@ -148,16 +207,22 @@ impl std::fmt::Display for CalibrationWarning {
 pub struct Calibration {
     pub t_camera_lidar: Extrinsic,
     pub iterations: Vec<IterationReport>,
-    /// Index into `iterations` of the kept estimate.
-    pub best_iteration: usize,
+    /// Index into `iterations` of the kept C3M estimate (`None`: dense refinement only).
+    pub best_iteration: Option<usize>,
     pub inliers: usize,
     pub correspondences: usize,
-    /// ε of the kept estimate (px).
+    /// ε of the kept C3M estimate (px; NaN when there is none).
     pub mean_error_px: f64,
-    /// 6×6 covariance of the left perturbation (ω rad, v m).
+    /// 6×6 covariance of the left perturbation (ω rad, v m) from the PnP
+    /// Jacobian at the C3M estimate (infinite when there is none).
     pub covariance: Matrix6<f64>,
     pub rotation_sigma_deg: [f64; 3],
     pub translation_sigma_m: [f64; 3],
+    /// NID at the initial extrinsic and at the result.
+    pub start_nid: Option<f64>,
+    pub final_nid: Option<f64>,
+    /// Whether the dense refinement moved the C3M estimate.
+    pub refined: bool,
     pub warnings: Vec<CalibrationWarning>,
     pub times: StageTimes,
     pub debug: Vec<IterationDebug>,
@@ -195,24 +260,30 @@ impl Calibrator {
             }
         }
         let camera = first.camera;
+        let params = &self.params;
         let mut times = StageTimes::default();
 
         let t = Instant::now();
         let rgb_masks: Vec<Vec<Mask>> =
             frames.iter().map(|f| self.segmenter.segment(&SegmentInput::rgb(f.image))).collect();
         times.segment += t.elapsed();
+        let t = Instant::now();
+        let scorer = NidScorer::new(frames, camera, &params.nid);
+        times.refine += t.elapsed();
+        let start_nid = scorer.score(initial);
 
         let mut iterations: Vec<IterationReport> = Vec::new();
         let mut debug = Vec::new();
-        let mut best: Option<(usize, crate::pnp::PnpSolution, Vec<Correspondence>)> = None;
+        // The kept estimate: iteration, PnP solution, its correspondences, its NID.
+        let mut best: Option<(usize, PnpSolution, Vec<Correspondence>, Option<f64>)> = None;
         let mut virtual_pose = *initial;
-        let mut last_error: Option<(CalibrationError, usize)> = None;
-        for k in 0..self.params.max_iterations.max(1) {
+        let mut failure: Option<CalibrationError> = None;
+        for k in 0..params.max_iterations.max(1) {
             let mut pooled: Vec<Correspondence> = Vec::new();
-            let (mut lip_count, mut rgb_count, mut reference_count, mut match_count) = (0, 0, 0, 0);
+            let mut report = IterationReport { virtual_pose, ..IterationReport::default() };
             for (f, frame) in frames.iter().enumerate() {
                 let t = Instant::now();
-                let lip = render_lip(frame.cloud, camera, &virtual_pose, &self.params.lip);
+                let lip = render_lip(frame.cloud, camera, &virtual_pose, &params.lip);
                 times.lip += t.elapsed();
                 if lip.direct_points == 0 {
                     return Err(CalibrationError::NoOverlap { frame: f });
@@ -222,14 +293,14 @@ impl Calibrator {
                 let lip_masks = self.segmenter.segment(&SegmentInput::lip(&lip, &valid));
                 times.segment += t.elapsed();
                 let t = Instant::now();
-                let result = match_masks(&lip_masks, &rgb_masks[f], &lip, frame.cloud, &self.params.c3m);
+                let result = match_masks(&lip_masks, &rgb_masks[f], &lip, frame.cloud, &params.c3m);
                 times.c3m += t.elapsed();
-                lip_count += lip_masks.len();
-                rgb_count += rgb_masks[f].len();
-                reference_count += result.references.len();
-                match_count += result.matches.len();
+                report.lip_masks += lip_masks.len();
+                report.rgb_masks += rgb_masks[f].len();
+                report.references += result.references.len();
+                report.mask_matches += result.matches.len();
                 pooled.extend(&result.correspondences);
-                if self.params.keep_debug && f == 0 {
+                if params.keep_debug && f == 0 {
                     debug.push(IterationDebug {
                         lip,
                         lip_masks,
@@ -239,57 +310,55 @@ impl Calibrator {
                     });
                 }
             }
-            let mut report = IterationReport {
-                virtual_pose,
-                lip_masks: lip_count,
-                rgb_masks: rgb_count,
-                references: reference_count,
-                mask_matches: match_count,
-                correspondences: pooled.len(),
-                inliers: 0,
-                mean_error_px: None,
-                pose: None,
-            };
-            if lip_count == 0 || rgb_count == 0 {
-                last_error = Some((CalibrationError::NoMasks { lip: lip_count, rgb: rgb_count }, k));
+            report.correspondences = pooled.len();
+            if report.lip_masks == 0 || report.rgb_masks == 0 {
+                failure = Some(CalibrationError::NoMasks { lip: report.lip_masks, rgb: report.rgb_masks });
                 iterations.push(report);
                 break;
             }
-            if pooled.len() < self.params.min_correspondences {
-                last_error = Some((
-                    CalibrationError::TooFewCorrespondences {
-                        found: pooled.len(),
-                        required: self.params.min_correspondences,
-                    },
-                    k,
-                ));
+            if pooled.len() < params.min_correspondences {
+                failure = Some(CalibrationError::TooFewCorrespondences {
+                    found: pooled.len(),
+                    required: params.min_correspondences,
+                });
                 iterations.push(report);
                 break;
             }
             let points: Vec<Point3<f64>> = pooled.iter().map(|c| c.point).collect();
             let pixels: Vec<Point2<f64>> = pooled.iter().map(|c| c.pixel).collect();
             let t = Instant::now();
-            let solved = solve_pnp_ransac(camera, &points, &pixels, Some(&virtual_pose), &self.params.pnp);
+            let solved = solve_pnp_ransac(camera, &points, &pixels, Some(&virtual_pose), &params.pnp);
             times.pnp += t.elapsed();
             let solution = match solved {
                 Ok(solution) => solution,
                 Err(e) => {
-                    last_error = Some((e.into(), k));
+                    failure = Some(e.into());
                     iterations.push(report);
                     break;
                 }
             };
+            let t = Instant::now();
+            let nid = scorer.score(&solution.pose);
+            times.refine += t.elapsed();
             report.inliers = solution.inliers.len();
             report.mean_error_px = Some(solution.mean_error_px);
             report.pose = Some(solution.pose);
+            report.nid = nid;
             iterations.push(report);
             let moved = virtual_pose.rotation.angle_to(&solution.pose.rotation).to_degrees() > 0.005
                 || (virtual_pose.translation.vector - solution.pose.translation.vector).norm() > 5e-4;
-            // Paper's rule: stop once ε rises, keeping the best iteration.
-            let improved = best.as_ref().is_none_or(|(_, b, _)| solution.mean_error_px <= b.mean_error_px);
             virtual_pose = solution.pose;
+            let improved = match (&best, params.stop) {
+                (None, _) => true,
+                (Some((_, b, _, _)), StopRule::ReprojectionError) => solution.mean_error_px <= b.mean_error_px,
+                (Some((_, _, _, b)), StopRule::Nid) => match (nid, b) {
+                    (Some(n), Some(b)) => n < *b,
+                    (Some(_), None) => true,
+                    _ => false,
+                },
+            };
             if improved {
-                best = Some((k, solution, pooled));
+                best = Some((k, solution, pooled, nid));
             } else {
                 break;
             }
@@ -297,29 +366,131 @@ impl Calibrator {
                 break;
             }
         }
-        let Some((best_iteration, solution, pooled)) = best else {
-            let (error, _) = last_error.unwrap_or((
-                CalibrationError::TooFewCorrespondences { found: 0, required: self.params.min_correspondences },
-                0,
-            ));
-            return Err(error);
+        let (best_iteration, pose, solution, pooled, mut final_nid) = match best {
+            Some((k, solution, pooled, nid)) => (Some(k), solution.pose, Some(solution), pooled, nid),
+            // C3M found nothing usable: the dense refinement alone may still
+            // improve on the start, and the guard below decides.
+            None if params.refine && start_nid.is_some() => (None, *initial, None, Vec::new(), start_nid),
+            None => {
+                return Err(failure.unwrap_or(CalibrationError::TooFewCorrespondences {
+                    found: 0,
+                    required: params.min_correspondences,
+                }))
+            }
         };
-        let warnings = assess(&solution, &pooled, camera);
+        let mut t_camera_lidar = pose;
+        let mut refined = false;
+        let mut warnings_extra = Vec::new();
+        if params.refine {
+            let t = Instant::now();
+            if let Some(r) = pattern_search(&pose, &params.nid, params.nid.pyramid_levels, |p, l| scorer.score_at(p, l))
+            {
+                if r.final_nid < r.start_nid {
+                    t_camera_lidar = r.pose;
+                    final_nid = Some(r.final_nid);
+                    refined = true;
+                }
+            }
+            // A wrong C3M consensus lands in a poor local minimum of NID; the
+            // refinement from the start itself is the competing hypothesis, and
+            // the lower NID wins.
+            if best_iteration.is_some() {
+                if let Some(r) =
+                    pattern_search(initial, &params.nid, params.nid.pyramid_levels, |p, l| scorer.score_at(p, l))
+                {
+                    if final_nid.is_none_or(|n| r.final_nid < n) {
+                        t_camera_lidar = r.pose;
+                        final_nid = Some(r.final_nid);
+                        refined = true;
+                        warnings_extra.push(CalibrationWarning::DenseOnly {
+                            reason: "the refinement from the start scored better than the mask-matching estimate"
+                                .into(),
+                        });
+                    }
+                }
+            }
+            times.refine += t.elapsed();
+        }
+        // Never return something no better than the start.
+        if let (Some(start), Some(end)) = (start_nid, final_nid) {
+            if end > start - params.min_nid_gain {
+                return Err(CalibrationError::NoImprovement {
+                    start_nid: start,
+                    result_nid: end,
+                    failure: failure.map(|f| f.to_string()),
+                });
+            }
+        }
+        let mut warnings = match &solution {
+            Some(solution) => assess(solution, &pooled, camera),
+            None => vec![CalibrationWarning::DenseOnly { reason: failure.map(|f| f.to_string()).unwrap_or_default() }],
+        };
+        warnings.extend(warnings_extra);
+        if start_nid.is_none() {
+            warnings.push(CalibrationWarning::Unverified);
+        }
         times.total = started.elapsed();
+        let (inliers, mean_error_px, covariance) = match &solution {
+            Some(s) => (s.inliers.len(), s.mean_error_px, s.covariance),
+            None => (0, f64::NAN, Matrix6::from_diagonal_element(f64::INFINITY)),
+        };
+        let sigma = |range: std::ops::Range<usize>, convert: fn(f64) -> f64| -> [f64; 3] {
+            let v: Vec<f64> = range.map(|i| convert(covariance[(i, i)].max(0.0).sqrt())).collect();
+            [v[0], v[1], v[2]]
+        };
         Ok(Calibration {
-            t_camera_lidar: solution.pose,
+            t_camera_lidar,
             best_iteration,
-            inliers: solution.inliers.len(),
+            inliers,
             correspondences: pooled.len(),
-            mean_error_px: solution.mean_error_px,
-            covariance: solution.covariance,
-            rotation_sigma_deg: solution.rotation_sigma_deg(),
-            translation_sigma_m: solution.translation_sigma_m(),
+            mean_error_px,
+            covariance,
+            rotation_sigma_deg: sigma(0..3, f64::to_degrees),
+            translation_sigma_m: sigma(3..6, |v| v),
+            start_nid,
+            final_nid,
+            refined,
             warnings,
             iterations,
             times,
             debug,
         })
+    }
+}
+
+/// Mean NID over the frames of a calibration (see [`crate::refine`]).
+struct NidScorer<'a> {
+    camera: &'a CameraModel,
+    params: &'a NidParams,
+    frames: Vec<(GreyImage, LidarSamples)>,
+}
+
+impl<'a> NidScorer<'a> {
+    fn new(frames: &[FrameInput<'_>], camera: &'a CameraModel, params: &'a NidParams) -> Self {
+        let frames = frames
+            .iter()
+            .map(|f| {
+                (
+                    GreyImage::pyramid(f.image, params.blur_sigma, params.pyramid_levels),
+                    LidarSamples::from_cloud(f.cloud, params),
+                )
+            })
+            .collect();
+        Self { camera, params, frames }
+    }
+
+    /// Mean NID at full resolution; `None` unless every frame can be scored.
+    fn score(&self, pose: &Extrinsic) -> Option<f64> {
+        self.score_at(pose, 0)
+    }
+
+    fn score_at(&self, pose: &Extrinsic, level: usize) -> Option<f64> {
+        let total: Option<f64> = self
+            .frames
+            .iter()
+            .map(|(grey, samples)| nid_at_level(self.camera, grey, level, samples, pose, self.params))
+            .sum();
+        total.map(|t| t / self.frames.len() as f64)
     }
 }
 
@@ -378,4 +549,50 @@ pub fn spread_eigenvalues(points: &[Vector3<f64>]) -> [f64; 3] {
     let mut values: Vec<f64> = SymmetricEigen::new(covariance / n).eigenvalues.iter().copied().collect();
     values.sort_by(|a, b| b.total_cmp(a));
     [values[0], values[1], values[2]]
+}
+
+impl Calibration {
+    /// Diagnostics as JSON (what `lcec calibrate --output` stores beside the matrix).
+    pub fn diagnostics_json(&self) -> serde_json::Value {
+        let ms = |d: Duration| (d.as_secs_f64() * 1e4).round() / 10.0;
+        let finite = |v: f64| if v.is_finite() { serde_json::json!(v) } else { serde_json::Value::Null };
+        let iterations: Vec<serde_json::Value> = self
+            .iterations
+            .iter()
+            .map(|it| {
+                serde_json::json!({
+                    "lip_masks": it.lip_masks,
+                    "rgb_masks": it.rgb_masks,
+                    "references": it.references,
+                    "mask_matches": it.mask_matches,
+                    "correspondences": it.correspondences,
+                    "inliers": it.inliers,
+                    "mean_error_px": it.mean_error_px,
+                    "nid": it.nid,
+                })
+            })
+            .collect();
+        serde_json::json!({
+            "method": "MIAS-LCEC (LIP + C3M + PnP) with NID refinement",
+            "best_iteration": self.best_iteration,
+            "iterations": iterations,
+            "correspondences": self.correspondences,
+            "inliers": self.inliers,
+            "mean_error_px": finite(self.mean_error_px),
+            "rotation_sigma_deg": self.rotation_sigma_deg.map(finite),
+            "translation_sigma_m": self.translation_sigma_m.map(finite),
+            "start_nid": self.start_nid,
+            "final_nid": self.final_nid,
+            "refined": self.refined,
+            "warnings": self.warnings.iter().map(|w| w.to_string()).collect::<Vec<_>>(),
+            "times_ms": {
+                "lip": ms(self.times.lip),
+                "segment": ms(self.times.segment),
+                "c3m": ms(self.times.c3m),
+                "pnp": ms(self.times.pnp),
+                "refine": ms(self.times.refine),
+                "total": ms(self.times.total),
+            },
+        })
+    }
 }

@@ -15,5 +15,6 @@ pub mod lip;
 pub mod metrics;
 pub mod overlay;
 pub mod pnp;
+pub mod refine;
 pub mod segment;
 pub mod sim;

@@ -55,7 +55,6 @@ pub fn draw_overlay(
         visible.iter().map(|v| if params.colour_by == ColourBy::Depth { v.2 } else { v.3 as f64 }).collect();
     let (low, high) = percentile_range(&values, 0.02, 0.98);
     visible.sort_by(|a, b| b.2.total_cmp(&a.2));
-    let r = params.point_radius as i64;
     for (x, y, depth, intensity) in visible {
         let value = if params.colour_by == ColourBy::Depth { depth } else { intensity as f64 };
         let s = ((value - low) / (high - low).max(1e-9)).clamp(0.0, 1.0);
@@ -66,12 +65,7 @@ pub fn draw_overlay(
                 Rgb([g, g, 0])
             }
         };
-        let (cx, cy) = (x as i64, y as i64);
-        for yy in (cy - r).max(0)..=(cy + r).min(out.height() as i64 - 1) {
-            for xx in (cx - r).max(0)..=(cx + r).min(out.width() as i64 - 1) {
-                out.put_pixel(xx as u32, yy as u32, colour);
-            }
-        }
+        draw_square(&mut out, x, y, params.point_radius as i64, colour);
     }
     out
 }
@@ -93,6 +87,66 @@ fn rainbow(s: f64) -> Rgb<u8> {
         _ => (0.0, (4.0 - h).max(0.0), 1.0),
     };
     Rgb([(255.0 * r) as u8, (255.0 * g) as u8, (255.0 * b) as u8])
+}
+
+/// A distinct colour per mask index (golden-ratio hue steps).
+fn mask_colour(i: usize) -> Rgb<u8> {
+    let s = (i as f64 * 0.618_033_988_75).fract();
+    let Rgb([r, g, b]) = rainbow(s);
+    Rgb([r / 2 + 64, g / 2 + 64, b / 2 + 64])
+}
+
+/// Paints masks in distinct colours over a darkened copy of `background`,
+/// with their contour corners in white.
+pub fn draw_masks(background: &RgbImage, masks: &[crate::segment::Mask]) -> RgbImage {
+    let mut out = RgbImage::from_fn(background.width(), background.height(), |x, y| {
+        let Rgb([r, g, b]) = *background.get_pixel(x, y);
+        Rgb([r / 3, g / 3, b / 3])
+    });
+    for (i, mask) in masks.iter().enumerate() {
+        let colour = mask_colour(i);
+        for y in mask.bbox.y0..=mask.bbox.y1 {
+            for x in mask.bbox.x0..=mask.bbox.x1 {
+                if mask.contains(x, y) {
+                    out.put_pixel(x, y, colour);
+                }
+            }
+        }
+        for corner in &mask.corners {
+            draw_square(&mut out, corner[0], corner[1], 1, Rgb([255, 255, 255]));
+        }
+    }
+    out
+}
+
+/// The LIP and the RGB image side by side with a line per 2D–2D match
+/// (LIP corner → RGB corner), coloured by match.
+pub fn draw_matches(lip: &RgbImage, rgb: &RgbImage, pairs: &[([f64; 2], [f64; 2])]) -> RgbImage {
+    let (w, h) = (lip.width().max(rgb.width()), lip.height().max(rgb.height()));
+    let mut out = RgbImage::new(2 * w, h);
+    image::imageops::overlay(&mut out, lip, 0, 0);
+    image::imageops::overlay(&mut out, rgb, w as i64, 0);
+    for (i, (a, b)) in pairs.iter().enumerate() {
+        let colour = mask_colour(i);
+        let (x0, y0, x1, y1) = (a[0], a[1], b[0] + w as f64, b[1]);
+        let steps = ((x1 - x0).abs().max((y1 - y0).abs()) as usize).max(1);
+        for s in 0..=steps {
+            let t = s as f64 / steps as f64;
+            draw_square(&mut out, x0 + t * (x1 - x0), y0 + t * (y1 - y0), 0, colour);
+        }
+        draw_square(&mut out, x0, y0, 2, colour);
+        draw_square(&mut out, x1, y1, 2, colour);
+    }
+    out
+}
+
+fn draw_square(image: &mut RgbImage, x: f64, y: f64, radius: i64, colour: Rgb<u8>) {
+    let (cx, cy) = (x as i64, y as i64);
+    for yy in (cy - radius).max(0)..=(cy + radius).min(image.height() as i64 - 1) {
+        for xx in (cx - radius).max(0)..=(cx + radius).min(image.width() as i64 - 1) {
+            image.put_pixel(xx as u32, yy as u32, colour);
+        }
+    }
 }
 
 #[cfg(test)]

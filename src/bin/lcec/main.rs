@@ -9,6 +9,7 @@ macro_rules! say {
     }};
 }
 
+mod calibrate;
 mod demo;
 mod eval;
 mod export;
@@ -26,8 +27,10 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Render a synthetic scene, perturb its ground truth and report the metrics.
+    /// Render a synthetic scene, calibrate it from the canonical pose and report against ground truth.
     Demo(demo::DemoArgs),
+    /// Calibrate the LiDAR→camera extrinsic from frame directories, target-free.
+    Calibrate(calibrate::CalibrateArgs),
     /// Write a synthetic frame directory with exact ground truth.
     Sim(sim::SimArgs),
     /// Compare an estimated extrinsic with a reference (paper, section IV-C).
@@ -40,6 +43,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Demo(args) => demo::run(&args),
+        Command::Calibrate(args) => calibrate::run(&args),
         Command::Sim(args) => sim::run(&args),
         Command::Eval(args) => eval::run(&args),
         Command::Export(args) => export::run(&args),

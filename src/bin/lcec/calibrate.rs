@@ -1,0 +1,126 @@
+//! `lcec calibrate`: target-free calibration of one rig from frame directories.
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, ValueEnum};
+use lcec::calibrate::{CalibrateParams, Calibrator, FrameInput};
+use lcec::geometry::{canonical_extrinsic, Extrinsic};
+use lcec::io::extrinsic::{matrix_rows, read_extrinsic_json, write_extrinsic_json};
+use lcec::io::image::write_rgb_image;
+use lcec::io::Frame;
+use lcec::overlay::{draw_masks, draw_matches, draw_overlay, OverlayParams};
+use lcec::segment::GraphSegmenter;
+use std::path::{Path, PathBuf};
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum SegmenterChoice {
+    /// Weight-free graph segmentation (Felzenszwalb–Huttenlocher).
+    Classic,
+    /// MobileSAM over ONNX Runtime.
+    Sam,
+}
+
+#[derive(Args)]
+pub struct CalibrateArgs {
+    /// Frame directories of one rig (solved jointly).
+    #[arg(required = true)]
+    pub frames: Vec<PathBuf>,
+    /// Initial extrinsic [default: the first frame's extrinsic_init.json, else the canonical pose].
+    #[arg(long)]
+    pub initial: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "classic")]
+    pub segmenter: SegmenterChoice,
+    /// Maximum virtual-camera iterations.
+    #[arg(long, default_value_t = 5)]
+    pub iterations: usize,
+    /// Write the result (project JSON with diagnostics).
+    #[arg(long)]
+    pub output: Option<PathBuf>,
+    /// Write the first frame's image with the cloud overlaid under the result.
+    #[arg(long)]
+    pub overlay: Option<PathBuf>,
+    /// Write LIP, masks and matches of every iteration as PNGs.
+    #[arg(long)]
+    pub debug_dir: Option<PathBuf>,
+}
+
+pub fn run(args: &CalibrateArgs) -> Result<()> {
+    if matches!(args.segmenter, SegmenterChoice::Sam) {
+        bail!("the MobileSAM segmenter is not available in this build yet; use --segmenter classic");
+    }
+    anyhow::ensure!((1..=50).contains(&args.iterations), "--iterations must be 1..50, got {}", args.iterations);
+    let frames: Vec<Frame> = args.frames.iter().map(|dir| Frame::load(dir)).collect::<Result<_, _>>()?;
+    let (initial, initial_source) = initial_extrinsic(args, &frames[0])?;
+    let params =
+        CalibrateParams { max_iterations: args.iterations, keep_debug: args.debug_dir.is_some(), ..Default::default() };
+    let calibrator = Calibrator::new(params, Box::new(GraphSegmenter::default()));
+    let inputs: Vec<FrameInput> =
+        frames.iter().map(|f| FrameInput { cloud: &f.cloud, image: &f.image, camera: &f.camera }).collect();
+    let calibration = calibrator.calibrate(&inputs, &initial).context("calibration failed; no result written")?;
+
+    let t = calibration.t_camera_lidar;
+    say!(
+        "calibrated {} frame(s) from {initial_source} in {:.2} s",
+        frames.len(),
+        calibration.times.total.as_secs_f64()
+    );
+    let (r, p) = (calibration.rotation_sigma_deg, calibration.translation_sigma_m);
+    say!(
+        "  correspondences {}  inliers {}  ε {:.2} px  NID {:.4} → {:.4}{}",
+        calibration.correspondences,
+        calibration.inliers,
+        calibration.mean_error_px,
+        calibration.start_nid.unwrap_or(f64::NAN),
+        calibration.final_nid.unwrap_or(f64::NAN),
+        if calibration.refined { " (refined)" } else { "" }
+    );
+    say!("  1σ: rotation {:.3}° {:.3}° {:.3}°  translation {:.3} {:.3} {:.3} m", r[0], r[1], r[2], p[0], p[1], p[2]);
+    for row in matrix_rows(&t) {
+        say!("  [{:>10.6} {:>10.6} {:>10.6} {:>10.5}]", row[0], row[1], row[2], row[3]);
+    }
+    for warning in &calibration.warnings {
+        say!("  warning: {warning}");
+    }
+    if let Some(path) = &args.output {
+        let mut diagnostics = calibration.diagnostics_json();
+        diagnostics["initial"] =
+            serde_json::json!({ "source": initial_source, "T_camera_lidar": matrix_rows(&initial) });
+        diagnostics["frames"] =
+            serde_json::json!(args.frames.iter().map(|f| f.display().to_string()).collect::<Vec<_>>());
+        write_extrinsic_json(path, &t, Some(&diagnostics))?;
+        say!("wrote {}", path.display());
+    }
+    if let Some(path) = &args.overlay {
+        let frame = &frames[0];
+        write_rgb_image(path, &draw_overlay(&frame.image, &frame.camera, &t, &frame.cloud, &OverlayParams::default()))?;
+        say!("wrote {}", path.display());
+    }
+    if let Some(dir) = &args.debug_dir {
+        write_debug_images(dir, &frames[0], &calibration)?;
+        say!("wrote debug images to {}", dir.display());
+    }
+    Ok(())
+}
+
+fn initial_extrinsic(args: &CalibrateArgs, first: &Frame) -> Result<(Extrinsic, String)> {
+    Ok(match (&args.initial, first.initial) {
+        (Some(path), _) => (read_extrinsic_json(path)?, path.display().to_string()),
+        (None, Some(t)) => (t, first.dir.join("extrinsic_init.json").display().to_string()),
+        (None, None) => (canonical_extrinsic(), "the canonical pose (eq. 3)".to_string()),
+    })
+}
+
+fn write_debug_images(dir: &Path, frame: &Frame, calibration: &lcec::calibrate::Calibration) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    if let Some(first) = calibration.debug.first() {
+        write_rgb_image(&dir.join("rgb_masks.png"), &draw_masks(&frame.image, &first.rgb_masks))?;
+    }
+    for (k, it) in calibration.debug.iter().enumerate() {
+        let lip = image::DynamicImage::ImageLuma8(it.lip.to_gray_image()).into_rgb8();
+        write_rgb_image(&dir.join(format!("lip_{k}.png")), &lip)?;
+        write_rgb_image(&dir.join(format!("lip_masks_{k}.png")), &draw_masks(&lip, &it.lip_masks))?;
+        let pairs: Vec<([f64; 2], [f64; 2])> =
+            it.correspondences.iter().map(|c| ([c.lip_pixel.x, c.lip_pixel.y], [c.pixel.x, c.pixel.y])).collect();
+        write_rgb_image(&dir.join(format!("matches_{k}.png")), &draw_matches(&lip, &frame.image, &pairs))?;
+    }
+    Ok(())
+}

@@ -1,0 +1,396 @@
+//! Dense alignment score and refinement: the normalised information distance
+//! (NID) between LiDAR intensities and the image grey levels under the points'
+//! projections, and a coarse-to-fine pattern search that minimises it.
+//!
+//! C3M + PnP locate the extrinsic from a few dozen mask corners, each good to
+//! a few pixels. NID uses every point in the image, so it is the natural final
+//! stage (as DVL does) and a yardstick that compares poses on the same data —
+//! unlike ε, which each iteration measures on its own correspondences. It also
+//! tells the calibrator when a result is no better than where it started.
+//!
+//! NID(X, Y) = 1 − I(X; Y) / H(X, Y) ∈ [0, 1]; lower is better aligned.
+
+use crate::cloud::PointCloud;
+use crate::geometry::{CameraModel, Extrinsic};
+use crate::metrics::perturb_in_lidar_frame;
+use image::RgbImage;
+use nalgebra::{Point2, Point3};
+use rayon::prelude::*;
+
+/// Parameters of the NID score and its pattern search.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NidParams {
+    /// Histogram bins per modality (16: enough to separate materials, few
+    /// enough to fill the 256 joint cells from ~10 k points).
+    pub bins: usize,
+    /// Points used at most (an even subsample of the cloud).
+    pub max_points: usize,
+    /// Gaussian σ (px) of the blur applied to the grey image, widening the
+    /// score's basin to a few pixels.
+    pub blur_sigma: f32,
+    /// Rotation step (°) and translation step (m) of the search on the
+    /// full-resolution image; on pyramid level l they are 2^l times larger.
+    pub rotation_step_deg: f64,
+    pub translation_step_m: f64,
+    /// Image pyramid levels (each halves the resolution). The coarse levels
+    /// widen NID's basin so that a start several degrees off still descends to
+    /// the right minimum; the finest level gives the precision.
+    pub pyramid_levels: usize,
+    /// Extra step halvings on the finest level.
+    pub fine_halvings: usize,
+    /// Fewer in-image points than this make the score meaningless.
+    pub min_points: usize,
+}
+
+impl Default for NidParams {
+    fn default() -> Self {
+        Self {
+            bins: 16,
+            max_points: 60_000,
+            blur_sigma: 1.5,
+            rotation_step_deg: 0.2,
+            translation_step_m: 0.02,
+            pyramid_levels: 4,
+            fine_halvings: 3,
+            min_points: 2_000,
+        }
+    }
+}
+
+/// The image side of the NID score: a pyramid of blurred grey images, level 0
+/// at full resolution, each next level at half the previous one.
+#[derive(Debug, Clone)]
+pub struct GreyImage {
+    pub width: usize,
+    pub height: usize,
+    pub values: Vec<f32>,
+    /// Coarser levels (level 1 first); empty for a single level.
+    pub coarser: Vec<GreyImage>,
+}
+
+impl GreyImage {
+    pub fn from_rgb(image: &RgbImage, blur_sigma: f32) -> Self {
+        Self::pyramid(image, blur_sigma, 1)
+    }
+
+    /// A pyramid of `levels` levels (at least 1).
+    pub fn pyramid(image: &RgbImage, blur_sigma: f32, levels: usize) -> Self {
+        let (width, height) = (image.width() as usize, image.height() as usize);
+        let values: Vec<f32> =
+            image.pixels().map(|p| 0.299 * p.0[0] as f32 + 0.587 * p.0[1] as f32 + 0.114 * p.0[2] as f32).collect();
+        let mut coarser = Vec::new();
+        let (mut w, mut h, mut current) = (width, height, values.clone());
+        for _ in 1..levels.max(1) {
+            if w < 8 || h < 8 {
+                break;
+            }
+            let (nw, nh) = (w / 2, h / 2);
+            let half: Vec<f32> = (0..nw * nh)
+                .map(|i| {
+                    let (x, y) = (2 * (i % nw), 2 * (i / nw));
+                    (current[y * w + x]
+                        + current[y * w + x + 1]
+                        + current[(y + 1) * w + x]
+                        + current[(y + 1) * w + x + 1])
+                        / 4.0
+                })
+                .collect();
+            coarser.push(GreyImage {
+                width: nw,
+                height: nh,
+                values: blur(&half, nw, nh, blur_sigma),
+                coarser: Vec::new(),
+            });
+            (w, h, current) = (nw, nh, half);
+        }
+        Self { width, height, values: blur(&values, width, height, blur_sigma), coarser }
+    }
+
+    /// Pyramid level `l` (0: full resolution), clamped to the coarsest.
+    pub fn level(&self, l: usize) -> &GreyImage {
+        if l == 0 || self.coarser.is_empty() {
+            self
+        } else {
+            &self.coarser[(l - 1).min(self.coarser.len() - 1)]
+        }
+    }
+
+    pub fn levels(&self) -> usize {
+        1 + self.coarser.len()
+    }
+
+    /// Bilinear sample at a pixel position (pixel centres at +0.5).
+    fn sample(&self, p: &Point2<f64>) -> Option<f32> {
+        let (x, y) = (p.x - 0.5, p.y - 0.5);
+        if x < 0.0 || y < 0.0 || x >= (self.width - 1) as f64 || y >= (self.height - 1) as f64 {
+            return None;
+        }
+        let (x0, y0) = (x as usize, y as usize);
+        let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
+        let at = |xx: usize, yy: usize| self.values[yy * self.width + xx];
+        let top = at(x0, y0) * (1.0 - fx) + at(x0 + 1, y0) * fx;
+        let bottom = at(x0, y0 + 1) * (1.0 - fx) + at(x0 + 1, y0 + 1) * fx;
+        Some(top * (1.0 - fy) + bottom * fy)
+    }
+}
+
+fn blur(values: &[f32], w: usize, h: usize, sigma: f32) -> Vec<f32> {
+    if sigma <= 0.0 {
+        return values.to_vec();
+    }
+    let radius = (3.0 * sigma).ceil() as i64;
+    let kernel: Vec<f32> = (-radius..=radius).map(|i| (-(i * i) as f32 / (2.0 * sigma * sigma)).exp()).collect();
+    let norm: f32 = kernel.iter().sum();
+    let pass = |src: &[f32], dx: i64, dy: i64| -> Vec<f32> {
+        let mut out = vec![0.0; w * h];
+        for y in 0..h as i64 {
+            for x in 0..w as i64 {
+                let mut acc = 0.0;
+                for (k, weight) in kernel.iter().enumerate() {
+                    let o = k as i64 - radius;
+                    let (sx, sy) = ((x + o * dx).clamp(0, w as i64 - 1), (y + o * dy).clamp(0, h as i64 - 1));
+                    acc += weight * src[sy as usize * w + sx as usize];
+                }
+                out[y as usize * w + x as usize] = acc / norm;
+            }
+        }
+        out
+    };
+    pass(&pass(values, 1, 0), 0, 1)
+}
+
+/// The LiDAR side of the NID score: a subsample of points with their
+/// intensities quantised by rank (equal-count bins), robust to any intensity scale.
+#[derive(Debug, Clone)]
+pub struct LidarSamples {
+    pub points: Vec<Point3<f64>>,
+    pub bins: Vec<u8>,
+}
+
+impl LidarSamples {
+    pub fn from_cloud(cloud: &PointCloud, params: &NidParams) -> Self {
+        let stride = cloud.len().div_ceil(params.max_points.max(1)).max(1);
+        let indices: Vec<usize> = (0..cloud.len()).step_by(stride).collect();
+        let mut order: Vec<usize> = (0..indices.len()).collect();
+        order.sort_by(|&a, &b| cloud.intensity_at(indices[a]).total_cmp(&cloud.intensity_at(indices[b])));
+        let mut bins = vec![0u8; indices.len()];
+        for (rank, &i) in order.iter().enumerate() {
+            bins[i] = (rank * params.bins / indices.len().max(1)).min(params.bins - 1) as u8;
+        }
+        // Equal intensities must share a bin: give ties the bin of their first rank.
+        for w in 1..order.len() {
+            let (a, b) = (order[w - 1], order[w]);
+            if cloud.intensity_at(indices[a]) == cloud.intensity_at(indices[b]) {
+                bins[b] = bins[a];
+            }
+        }
+        Self { points: indices.iter().map(|&i| cloud.points[i].cast::<f64>()).collect(), bins }
+    }
+}
+
+/// NID of the alignment at `pose` on the full-resolution image; `None` when
+/// too few points land in the image.
+pub fn nid(
+    camera: &CameraModel,
+    grey: &GreyImage,
+    samples: &LidarSamples,
+    pose: &Extrinsic,
+    params: &NidParams,
+) -> Option<f64> {
+    nid_at_level(camera, grey, 0, samples, pose, params)
+}
+
+/// NID on pyramid level `level` (pixel coordinates scaled by 2^−level).
+pub fn nid_at_level(
+    camera: &CameraModel,
+    pyramid: &GreyImage,
+    level: usize,
+    samples: &LidarSamples,
+    pose: &Extrinsic,
+    params: &NidParams,
+) -> Option<f64> {
+    let grey = pyramid.level(level);
+    let scale = grey.width as f64 / pyramid.width as f64;
+    let b = params.bins;
+    // Coarse levels need fewer points: every 2^level-th one.
+    let stride = 1usize << level.min(4);
+    let accumulate = |(mut joint, mut count): (Vec<f64>, usize), (p, &lidar_bin): (&Point3<f64>, &u8)| {
+        let Some(px) = camera.project(&(pose * p)) else { return (joint, count) };
+        let Some(g) = grey.sample(&Point2::new(px.x * scale, px.y * scale)) else { return (joint, count) };
+        // Soft assignment of the grey value to its two nearest bins keeps the score smooth.
+        let position = (g / 256.0 * b as f32 - 0.5).clamp(0.0, (b - 1) as f32);
+        let low = position.floor() as usize;
+        let frac = (position - low as f32) as f64;
+        let high = (low + 1).min(b - 1);
+        joint[lidar_bin as usize * b + low] += 1.0 - frac;
+        joint[lidar_bin as usize * b + high] += frac;
+        count += 1;
+        (joint, count)
+    };
+    let (joint, count) = samples
+        .points
+        .par_iter()
+        .zip(samples.bins.par_iter())
+        .step_by(stride)
+        .fold(|| (vec![0.0f64; b * b], 0usize), accumulate)
+        .reduce(
+            || (vec![0.0f64; b * b], 0usize),
+            |(mut a, na), (bb, nb)| {
+                a.iter_mut().zip(bb).for_each(|(x, y)| *x += y);
+                (a, na + nb)
+            },
+        );
+    let min_points = params.min_points / stride;
+    if count < min_points {
+        return None;
+    }
+    let total = count as f64;
+    let entropy = |values: &mut dyn Iterator<Item = f64>| -> f64 {
+        values
+            .filter(|&v| v > 0.0)
+            .map(|v| {
+                let p = v / total;
+                -p * p.ln()
+            })
+            .sum()
+    };
+    let h_joint = entropy(&mut joint.iter().copied());
+    let h_lidar = entropy(&mut (0..b).map(|r| joint[r * b..(r + 1) * b].iter().sum::<f64>()));
+    let h_grey = entropy(&mut (0..b).map(|c| (0..b).map(|r| joint[r * b + c]).sum::<f64>()));
+    if h_joint <= 0.0 {
+        return None;
+    }
+    let mutual = h_lidar + h_grey - h_joint;
+    Some(1.0 - mutual / h_joint)
+}
+
+/// Result of [`refine_nid`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Refinement {
+    pub pose: Extrinsic,
+    pub start_nid: f64,
+    pub final_nid: f64,
+    pub evaluations: usize,
+}
+
+/// Minimises NID of one frame from `start`; see [`pattern_search`].
+pub fn refine_nid(
+    camera: &CameraModel,
+    grey: &GreyImage,
+    samples: &LidarSamples,
+    start: &Extrinsic,
+    params: &NidParams,
+) -> Option<Refinement> {
+    pattern_search(start, params, grey.levels(), |pose, level| nid_at_level(camera, grey, level, samples, pose, params))
+}
+
+/// Minimises `score(pose, level)` over yaw, pitch, roll and the camera centre
+/// (LiDAR frame) by a coarse-to-fine pattern search from `start`: from the
+/// coarsest pyramid level down, each axis is tried ± one step, the first
+/// improvement is taken, and when no axis improves the step halves (twice per
+/// level, `fine_halvings` more on the finest). `None` when the score cannot be
+/// evaluated at the start. The reported NIDs are on the finest level.
+pub fn pattern_search(
+    start: &Extrinsic,
+    params: &NidParams,
+    levels: usize,
+    score: impl Fn(&Extrinsic, usize) -> Option<f64>,
+) -> Option<Refinement> {
+    let start_nid = score(start, 0)?;
+    let mut pose = *start;
+    let mut evaluations = 1;
+    for level in (0..levels.max(1)).rev() {
+        let Some(mut best) = score(&pose, level) else { continue };
+        let factor = (1u32 << level) as f64;
+        let (mut rotation_step, mut translation_step) =
+            (params.rotation_step_deg * factor, params.translation_step_m * factor);
+        let halvings = if level == 0 { 2 + params.fine_halvings } else { 2 };
+        for _ in 0..halvings {
+            loop {
+                let mut improved = false;
+                for axis in 0..6 {
+                    for sign in [1.0, -1.0] {
+                        let mut ypr = [0.0; 3];
+                        let mut shift = [0.0; 3];
+                        if axis < 3 {
+                            ypr[axis] = sign * rotation_step;
+                        } else {
+                            shift[axis - 3] = sign * translation_step;
+                        }
+                        let candidate = perturb_in_lidar_frame(&pose, ypr, shift);
+                        evaluations += 1;
+                        if let Some(value) = score(&candidate, level) {
+                            if value < best - 1e-7 {
+                                best = value;
+                                pose = candidate;
+                                improved = true;
+                                break;
+                            }
+                        }
+                    }
+                }
+                if !improved {
+                    break;
+                }
+            }
+            rotation_step /= 2.0;
+            translation_step /= 2.0;
+        }
+    }
+    let final_nid = score(&pose, 0)?;
+    if final_nid >= start_nid {
+        return Some(Refinement { pose: *start, start_nid, final_nid: start_nid, evaluations });
+    }
+    Some(Refinement { pose, start_nid, final_nid, evaluations })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::metrics::extrinsic_errors;
+    use crate::sim::{simulate, LidarModel, SimParams};
+
+    fn small_frame() -> crate::sim::SimFrame {
+        simulate(&SimParams {
+            seed: 4,
+            lidar: LidarModel::Mid70,
+            seconds: Some(0.5),
+            camera: CameraModel::pinhole(600, 400, 450.0, 450.0, 300.0, 200.0),
+            ..Default::default()
+        })
+    }
+
+    #[test]
+    fn nid_is_lowest_at_the_true_extrinsic() {
+        let frame = small_frame();
+        let params = NidParams::default();
+        let grey = GreyImage::from_rgb(&frame.image, params.blur_sigma);
+        let samples = LidarSamples::from_cloud(&frame.cloud, &params);
+        let at_truth = nid(&frame.camera, &grey, &samples, &frame.truth, &params).unwrap();
+        assert!((0.0..1.0).contains(&at_truth));
+        for (ypr, shift) in [
+            ([1.0, 0.0, 0.0], [0.0; 3]),
+            ([0.0, 0.5, 0.0], [0.0; 3]),
+            ([0.0; 3], [0.0, 0.1, 0.0]),
+            ([0.0, 0.0, 1.0], [0.0; 3]),
+        ] {
+            let off = nid(&frame.camera, &grey, &samples, &perturb_in_lidar_frame(&frame.truth, ypr, shift), &params)
+                .unwrap();
+            assert!(off > at_truth, "{ypr:?} {shift:?}: {off} ≤ {at_truth}");
+        }
+    }
+
+    #[test]
+    fn refinement_pulls_a_perturbed_extrinsic_back() {
+        let frame = small_frame();
+        let params = NidParams::default();
+        let grey = GreyImage::pyramid(&frame.image, params.blur_sigma, params.pyramid_levels);
+        let samples = LidarSamples::from_cloud(&frame.cloud, &params);
+        let start = perturb_in_lidar_frame(&frame.truth, [0.8, -0.6, 0.5], [0.05, -0.04, 0.03]);
+        let refined = refine_nid(&frame.camera, &grey, &samples, &start, &params).unwrap();
+        let before = extrinsic_errors(&start, &frame.truth);
+        let after = extrinsic_errors(&refined.pose, &frame.truth);
+        assert!(refined.final_nid < refined.start_nid);
+        assert!(after.geodesic_deg < 0.3 * before.geodesic_deg, "{before:?} → {after:?}");
+    }
+}
