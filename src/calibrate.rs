@@ -20,7 +20,7 @@ use crate::cloud::PointCloud;
 use crate::geometry::{CameraModel, Extrinsic};
 use crate::lip::{render_lip, LipImage, LipParams};
 use crate::pnp::{solve_pnp_ransac, PnpError, PnpParams, PnpSolution};
-use crate::refine::{nid_at_level, pattern_search, GreyImage, LidarSamples, NidParams};
+use crate::refine::{nid_at_level, pattern_search_levels, GreyImage, LidarSamples, NidParams};
 use crate::segment::{GraphSegmenter, Mask, SegmentInput, Segmenter};
 use image::RgbImage;
 use nalgebra::{Matrix3, Matrix6, Point2, Point3, SymmetricEigen, Vector3};
@@ -383,29 +383,31 @@ impl Calibrator {
         let mut warnings_extra = Vec::new();
         if params.refine {
             let t = Instant::now();
-            if let Some(r) = pattern_search(&pose, &params.nid, params.nid.pyramid_levels, |p, l| scorer.score_at(p, l))
-            {
-                if r.final_nid < r.start_nid {
-                    t_camera_lidar = r.pose;
-                    final_nid = Some(r.final_nid);
-                    refined = true;
-                }
-            }
-            // A wrong C3M consensus lands in a poor local minimum of NID; the
-            // refinement from the start itself is the competing hypothesis, and
-            // the lower NID wins.
-            if best_iteration.is_some() {
-                if let Some(r) =
-                    pattern_search(initial, &params.nid, params.nid.pyramid_levels, |p, l| scorer.score_at(p, l))
-                {
+            let levels = params.nid.pyramid_levels;
+            let score = |p: &Extrinsic, l: usize| scorer.score_at(p, l);
+            // Coarse levels from the C3M estimate — and from the start itself,
+            // the competing hypothesis for when a wrong C3M consensus sits in a
+            // poor minimum. Both are compared on the same level; only the
+            // winner is refined on the full-resolution image.
+            let from_estimate = pattern_search_levels(&pose, &params.nid, levels, 1, score);
+            let from_start = best_iteration.and_then(|_| pattern_search_levels(initial, &params.nid, levels, 1, score));
+            let (winner, from_start_won) = match (from_estimate, from_start) {
+                (Some(a), Some(b)) if b.final_nid < a.final_nid => (Some(b), true),
+                (Some(a), _) => (Some(a), false),
+                (None, b) => (b, b.is_some()),
+            };
+            if let Some(coarse) = winner {
+                if let Some(r) = pattern_search_levels(&coarse.pose, &params.nid, 1, 0, score) {
                     if final_nid.is_none_or(|n| r.final_nid < n) {
                         t_camera_lidar = r.pose;
                         final_nid = Some(r.final_nid);
                         refined = true;
-                        warnings_extra.push(CalibrationWarning::DenseOnly {
-                            reason: "the refinement from the start scored better than the mask-matching estimate"
-                                .into(),
-                        });
+                        if from_start_won {
+                            warnings_extra.push(CalibrationWarning::DenseOnly {
+                                reason: "the refinement from the start scored better than the mask-matching estimate"
+                                    .into(),
+                            });
+                        }
                     }
                 }
             }

@@ -12,7 +12,7 @@
 //!    nearer points surround it (in at least three of the four quadrants)
 //!    within twice the local spacing; it is removed;
 //! 4. **nearest-point filling**: every empty pixel takes the nearest surviving
-//!    point (a two-pass vector distance transform), but only within
+//!    point (an exact, row-parallel distance search), but only within
 //!    `fill_scale ×` the spacing of that point's tile, so the fill adapts to
 //!    density, leaves the sky empty and splits gaps between a near and a far
 //!    surface at their midline instead of smearing one over the other;
@@ -24,6 +24,7 @@
 use crate::cloud::PointCloud;
 use crate::geometry::{CameraModel, Extrinsic};
 use image::GrayImage;
+use rayon::prelude::*;
 
 /// Marks a LIP pixel with no point behind it.
 pub const NO_POINT: u32 = u32::MAX;
@@ -118,6 +119,7 @@ pub fn render_lip(
         |pixel: usize| spacing[(pixel / w / params.tile) * w.div_ceil(params.tile) + (pixel % w) / params.tile];
     // 3. occlusion culling
     let occluded: Vec<usize> = (0..w * h)
+        .into_par_iter()
         .filter(|&pixel| point[pixel] != NO_POINT)
         .filter(|&pixel| {
             let radius = (2.0 * spacing_at(pixel)).ceil().clamp(1.0, params.max_fill_radius) as i64;
@@ -130,18 +132,21 @@ pub fn render_lip(
     }
     let direct_points = point.iter().filter(|&&p| p != NO_POINT).count();
     // 4. nearest-point filling, limited by the source's local spacing
-    let nearest = nearest_source(&point, w, h);
-    let mut filled_point = vec![NO_POINT; w * h];
-    let mut filled_depth = vec![0.0f32; w * h];
-    for pixel in 0..w * h {
-        let Some(source) = nearest[pixel] else { continue };
-        let (dx, dy) = ((pixel % w) as f32 - (source % w) as f32, (pixel / w) as f32 - (source / w) as f32);
-        let limit = (params.fill_scale * spacing_at(source)).clamp(1.0, params.max_fill_radius);
-        if dx * dx + dy * dy <= limit * limit {
-            filled_point[pixel] = point[source];
-            filled_depth[pixel] = depth[source];
-        }
-    }
+    let nearest = nearest_source(&point, w, h, params.max_fill_radius.ceil() as usize);
+    let (filled_point, filled_depth): (Vec<u32>, Vec<f32>) = nearest
+        .par_iter()
+        .enumerate()
+        .map(|(pixel, source)| {
+            let Some(source) = *source else { return (NO_POINT, 0.0) };
+            let (dx, dy) = ((pixel % w) as f32 - (source % w) as f32, (pixel / w) as f32 - (source / w) as f32);
+            let limit = (params.fill_scale * spacing_at(source)).clamp(1.0, params.max_fill_radius);
+            if dx * dx + dy * dy <= limit * limit {
+                (point[source], depth[source])
+            } else {
+                (NO_POINT, 0.0)
+            }
+        })
+        .unzip();
     // 5. histogram equalisation of the filled intensities
     let intensity = equalise(&filled_point, cloud);
     LipImage {
@@ -213,63 +218,61 @@ fn is_occluded(depth: &[f32], w: usize, h: usize, pixel: usize, radius: i64, nea
     any_nearer && quadrants.iter().filter(|&&q| q).count() >= 3
 }
 
-/// For every pixel, the occupied pixel nearest to it (Euclidean), by the
-/// classic two-pass vector propagation (8SSEDT): exact up to rare ties.
-fn nearest_source(point: &[u32], w: usize, h: usize) -> Vec<Option<usize>> {
-    let mut nearest: Vec<Option<usize>> =
-        point.iter().enumerate().map(|(i, &p)| (p != NO_POINT).then_some(i)).collect();
-    let distance = |pixel: usize, source: usize| {
-        let (dx, dy) = ((pixel % w) as i64 - (source % w) as i64, (pixel / w) as i64 - (source / w) as i64);
-        dx * dx + dy * dy
-    };
-    let relax = |nearest: &mut Vec<Option<usize>>, pixel: usize, neighbour: usize| {
-        if let Some(candidate) = nearest[neighbour] {
-            if nearest[pixel].is_none_or(|current| distance(pixel, candidate) < distance(pixel, current)) {
-                nearest[pixel] = Some(candidate);
-            }
-        }
-    };
-    for y in 0..h {
-        for x in 0..w {
-            let p = y * w + x;
-            if x > 0 {
-                relax(&mut nearest, p, p - 1);
-            }
-            if y > 0 {
-                relax(&mut nearest, p, p - w);
-                if x > 0 {
-                    relax(&mut nearest, p, p - w - 1);
+/// For every pixel, the occupied pixel nearest to it (Euclidean) if one lies
+/// within `radius` rows, exactly: first, per row, the nearest occupied column to
+/// the left and right of every pixel; then, per pixel, the best of those over
+/// the rows within `radius`. Rows are independent, so both passes run in parallel.
+fn nearest_source(point: &[u32], w: usize, h: usize, radius: usize) -> Vec<Option<usize>> {
+    // Nearest occupied column in the same row, per pixel.
+    let row_nearest: Vec<Option<u32>> = point
+        .par_chunks(w)
+        .flat_map_iter(|row| {
+            let mut left = vec![None; w];
+            let mut last = None;
+            for x in 0..w {
+                if row[x] != NO_POINT {
+                    last = Some(x);
                 }
-                if x + 1 < w {
-                    relax(&mut nearest, p, p - w + 1);
+                left[x] = last;
+            }
+            let mut next = None;
+            let mut out = vec![None; w];
+            for x in (0..w).rev() {
+                if row[x] != NO_POINT {
+                    next = Some(x);
+                }
+                out[x] = match (left[x], next) {
+                    (Some(l), Some(r)) => Some(if x - l <= r - x { l } else { r } as u32),
+                    (Some(l), None) => Some(l as u32),
+                    (None, Some(r)) => Some(r as u32),
+                    (None, None) => None,
+                };
+            }
+            out
+        })
+        .collect();
+    (0..w * h)
+        .into_par_iter()
+        .map(|pixel| {
+            let (x, y) = ((pixel % w) as i64, (pixel / w) as i64);
+            let mut best: Option<(i64, usize)> = None;
+            let (y0, y1) = ((y - radius as i64).max(0), (y + radius as i64).min(h as i64 - 1));
+            for yy in y0..=y1 {
+                let dy = yy - y;
+                if best.is_some_and(|(d, _)| dy * dy > d) {
+                    continue;
+                }
+                if let Some(column) = row_nearest[yy as usize * w + x as usize] {
+                    let dx = column as i64 - x;
+                    let d = dx * dx + dy * dy;
+                    if best.is_none_or(|(bd, _)| d < bd) {
+                        best = Some((d, yy as usize * w + column as usize));
+                    }
                 }
             }
-        }
-        for x in (0..w.saturating_sub(1)).rev() {
-            relax(&mut nearest, y * w + x, y * w + x + 1);
-        }
-    }
-    for y in (0..h).rev() {
-        for x in (0..w).rev() {
-            let p = y * w + x;
-            if x + 1 < w {
-                relax(&mut nearest, p, p + 1);
-            }
-            if y + 1 < h {
-                relax(&mut nearest, p, p + w);
-                if x + 1 < w {
-                    relax(&mut nearest, p, p + w + 1);
-                }
-                if x > 0 {
-                    relax(&mut nearest, p, p + w - 1);
-                }
-            }
-        }
-        for x in 1..w {
-            relax(&mut nearest, y * w + x, y * w + x - 1);
-        }
-    }
-    nearest
+            best.map(|(_, source)| source)
+        })
+        .collect()
 }
 
 /// Histogram-equalised intensity (1–255) of the pixels with a point; 0 elsewhere.
@@ -380,7 +383,7 @@ mod tests {
         for &(x, y) in &[(2, 3), (20, 1), (11, 15), (5, 9), (17, 12)] {
             point[y * w + x] = 1;
         }
-        let nearest = nearest_source(&point, w, h);
+        let nearest = nearest_source(&point, w, h, h);
         for (pixel, source) in nearest.iter().enumerate() {
             let d =
                 |s: usize| ((pixel % w) as i64 - (s % w) as i64).pow(2) + ((pixel / w) as i64 - (s / w) as i64).pow(2);

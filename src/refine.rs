@@ -46,12 +46,12 @@ impl Default for NidParams {
     fn default() -> Self {
         Self {
             bins: 16,
-            max_points: 60_000,
+            max_points: 40_000,
             blur_sigma: 1.5,
             rotation_step_deg: 0.2,
             translation_step_m: 0.02,
             pyramid_levels: 4,
-            fine_halvings: 3,
+            fine_halvings: 2,
             min_points: 2_000,
         }
     }
@@ -296,10 +296,22 @@ pub fn pattern_search(
     levels: usize,
     score: impl Fn(&Extrinsic, usize) -> Option<f64>,
 ) -> Option<Refinement> {
-    let start_nid = score(start, 0)?;
+    pattern_search_levels(start, params, levels, 0, score)
+}
+
+/// [`pattern_search`] over pyramid levels `levels − 1` down to `finest`; the
+/// reported NIDs are on level `finest`.
+pub fn pattern_search_levels(
+    start: &Extrinsic,
+    params: &NidParams,
+    levels: usize,
+    finest: usize,
+    score: impl Fn(&Extrinsic, usize) -> Option<f64>,
+) -> Option<Refinement> {
+    let start_nid = score(start, finest)?;
     let mut pose = *start;
     let mut evaluations = 1;
-    for level in (0..levels.max(1)).rev() {
+    for level in (finest..levels.max(finest + 1)).rev() {
         let Some(mut best) = score(&pose, level) else { continue };
         let factor = (1u32 << level) as f64;
         let (mut rotation_step, mut translation_step) =
@@ -337,7 +349,7 @@ pub fn pattern_search(
             translation_step /= 2.0;
         }
     }
-    let final_nid = score(&pose, 0)?;
+    let final_nid = score(&pose, finest)?;
     if final_nid >= start_nid {
         return Some(Refinement { pose: *start, start_nid, final_nid: start_nid, evaluations });
     }

@@ -106,19 +106,64 @@ fn export_writes_kitti_ros_and_urdf() {
 }
 
 #[test]
-fn demo_renders_perturbs_and_reports() {
+fn demo_calibrates_the_embedded_scene() {
     let dir = tempfile::tempdir().unwrap();
     let out = lcec(&["demo", "--out", "demo"], dir.path());
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let text = stdout(&out);
     let truth = read_extrinsic_json(&dir.path().join("demo/frame/extrinsic_gt.json")).unwrap();
-    let perturbed = read_extrinsic_json(&dir.path().join("demo/extrinsic_perturbed.json")).unwrap();
-    let errors = lcec::metrics::extrinsic_errors(&perturbed, &truth);
-    assert!((errors.e_r_deg - (4.0f64 + 1.0 + 0.25).sqrt()).abs() < 1e-9, "the demo's 2°/−1°/0.5° perturbation");
+    let result = read_extrinsic_json(&dir.path().join("demo/extrinsic_calibrated.json")).unwrap();
+    let errors = lcec::metrics::extrinsic_errors(&result, &truth);
+    assert!(errors.geodesic_deg < 0.2 && errors.e_t_m < 0.05, "{errors:?}");
     assert!(text.contains(&format!("geodesic {:.3}°", errors.geodesic_deg)), "{text}");
-    for file in
-        ["frame/cloud.pcd", "frame/image.png", "frame/extrinsic_gt.json", "overlay_truth.png", "overlay_perturbed.png"]
-    {
+    for file in ["frame/cloud.pcd", "frame/image.png", "overlay_start.png", "overlay_calibrated.png"] {
         assert!(dir.path().join("demo").join(file).is_file(), "{file}");
     }
+}
+
+#[test]
+fn calibrate_writes_result_overlay_and_debug_pictures() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = lcec(&["sim", "frame", "--seed", "2"], dir.path());
+    assert!(out.status.success());
+    let out = lcec(
+        &["calibrate", "frame", "--output", "result.json", "--overlay", "overlay.png", "--debug-dir", "debug"],
+        dir.path(),
+    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout(&out).contains("inliers"));
+    let result: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("result.json")).unwrap()).unwrap();
+    assert!(result["inliers"].as_u64().unwrap() > 0 && result["iterations"].as_array().is_some_and(|i| !i.is_empty()));
+    assert_eq!(result["initial"]["source"], "the canonical pose (eq. 3)");
+    let eval = lcec(&["eval", "--estimate", "result.json", "--truth", "frame/extrinsic_gt.json", "--json"], dir.path());
+    let json = last_json(&eval);
+    assert!(json["geodesic_deg"].as_f64().unwrap() < 0.2 && json["e_t_m"].as_f64().unwrap() < 0.05, "{json}");
+    for file in
+        ["overlay.png", "debug/rgb_masks.png", "debug/lip_0.png", "debug/lip_masks_0.png", "debug/matches_0.png"]
+    {
+        assert!(dir.path().join(file).is_file(), "{file}");
+    }
+}
+
+#[test]
+fn calibrate_failures_exit_non_zero_and_write_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = lcec(&["calibrate", "missing", "--output", "result.json"], dir.path());
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("missing"));
+    assert!(!dir.path().join("result.json").exists());
+    // Starting at the truth: nothing to improve, so no result is written.
+    assert!(lcec(&["sim", "frame", "--seed", "1"], dir.path()).status.success());
+    let out =
+        lcec(&["calibrate", "frame", "--initial", "frame/extrinsic_gt.json", "--output", "result.json"], dir.path());
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("does not improve"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(!dir.path().join("result.json").exists());
+    let out = lcec(&["calibrate", "frame", "--segmenter", "sam"], dir.path());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("MobileSAM"));
 }

@@ -1,6 +1,7 @@
 //! Readers and writers of the formats lcec exchanges. Every reader reports bad
 //! input as an [`Error`] naming the file and the line, byte offset or key.
 //! Parsers take bytes or text and are pure; the `read_*` wrappers add the path.
+pub mod datasets;
 pub mod error;
 pub mod extrinsic;
 pub mod frame;

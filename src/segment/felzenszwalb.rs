@@ -12,6 +12,7 @@
 //! ground or sky and carry no corner worth matching).
 
 use super::{Mask, SegmentInput, Segmenter};
+use rayon::prelude::*;
 
 /// Parameters of [`GraphSegmenter`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -113,38 +114,42 @@ impl Segmenter for GraphSegmenter {
             return Vec::new();
         }
         let (channels, valid) = downscale(input, f, sw, sh);
-        let smoothed: Vec<Vec<f32>> = channels.iter().map(|c| gaussian_blur(c, sw, sh, p.sigma)).collect();
+        let smoothed: Vec<Vec<f32>> = channels.par_iter().map(|c| gaussian_blur(c, sw, sh, p.sigma)).collect();
         let diff = |a: usize, b: usize| smoothed.iter().map(|c| (c[a] - c[b]).powi(2)).sum::<f32>().sqrt();
 
-        // 8-connected graph over valid pixels.
-        let mut edges: Vec<(f32, u32, u32)> = Vec::with_capacity(sw * sh * 4);
-        for y in 0..sh {
-            for x in 0..sw {
-                let a = y * sw + x;
-                if !valid[a] {
-                    continue;
-                }
-                let mut push = |b: usize| {
-                    if valid[b] {
-                        edges.push((diff(a, b), a as u32, b as u32));
+        // 8-connected graph over valid pixels (rows in parallel, order kept).
+        let mut edges: Vec<(f32, u32, u32)> = (0..sh)
+            .into_par_iter()
+            .flat_map_iter(|y| {
+                let mut row = Vec::with_capacity(sw * 4);
+                for x in 0..sw {
+                    let a = y * sw + x;
+                    if !valid[a] {
+                        continue;
                     }
-                };
-                if x + 1 < sw {
-                    push(a + 1);
-                }
-                if y + 1 < sh {
-                    push(a + sw);
+                    let mut push = |b: usize| {
+                        if valid[b] {
+                            row.push((diff(a, b), a as u32, b as u32));
+                        }
+                    };
                     if x + 1 < sw {
-                        push(a + sw + 1);
+                        push(a + 1);
                     }
-                    if x > 0 {
-                        push(a + sw - 1);
+                    if y + 1 < sh {
+                        push(a + sw);
+                        if x + 1 < sw {
+                            push(a + sw + 1);
+                        }
+                        if x > 0 {
+                            push(a + sw - 1);
+                        }
                     }
                 }
-            }
-        }
+                row
+            })
+            .collect();
         // Weights are non-negative, so their bit patterns sort like the values.
-        edges.sort_unstable_by_key(|e| (e.0.to_bits(), e.1, e.2));
+        edges.par_sort_unstable_by_key(|e| (e.0.to_bits(), e.1, e.2));
 
         let mut sets = DisjointSet::new(sw, sw * sh);
         for &(weight, a, b) in &edges {
@@ -175,6 +180,8 @@ impl Segmenter for GraphSegmenter {
         let total = (w * h) as f64;
         members
             .into_values()
+            .collect::<Vec<_>>()
+            .into_par_iter()
             .filter(|pixels| {
                 let fraction = pixels.len() as f64 / total;
                 fraction >= p.min_area_fraction && fraction <= p.max_area_fraction

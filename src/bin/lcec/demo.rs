@@ -1,26 +1,24 @@
 //! `lcec demo`: the embedded-default run. Renders a synthetic Livox Mid-70
-//! scene, perturbs its ground truth the way a knocked sensor would be, and
-//! reports the metrics and overlays. (Calibration joins when the calibration
-//! core lands.)
+//! scene (1 s of points, a 1200×800 image), calibrates it target-free from the
+//! canonical pose of eq. 3, and reports the result against the ground truth,
+//! with overlays before and after.
 
 use anyhow::{Context, Result};
 use clap::Args;
+use lcec::calibrate::{Calibrator, FrameInput};
+use lcec::geometry::canonical_extrinsic;
 use lcec::io::extrinsic::write_extrinsic_json;
 use lcec::io::frame::{write_frame, FrameContents};
 use lcec::io::image::write_rgb_image;
-use lcec::metrics::{extrinsic_errors, perturb_in_lidar_frame, projection_displacement};
+use lcec::metrics::{extrinsic_errors, projection_displacement};
 use lcec::overlay::{draw_overlay, OverlayParams};
 use lcec::sim::{simulate, LidarModel, SimParams};
 use std::path::PathBuf;
 use std::time::Instant;
 
-/// The demo's perturbation: yaw, pitch, roll (°) and camera-centre shift (m).
-const PERTURBATION_DEG: [f64; 3] = [2.0, -1.0, 0.5];
-const PERTURBATION_M: [f64; 3] = [0.05, -0.03, 0.04];
-
 #[derive(Args)]
 pub struct DemoArgs {
-    /// Where to write the frame directory, overlays and extrinsics.
+    /// Where to write the frame directory, overlays and the result.
     #[arg(long, default_value = "lcec-demo")]
     pub out: PathBuf,
     #[arg(long, default_value_t = 1)]
@@ -29,8 +27,7 @@ pub struct DemoArgs {
 
 pub fn run(args: &DemoArgs) -> Result<()> {
     let started = Instant::now();
-    let params = SimParams { seed: args.seed, lidar: LidarModel::Mid70, ..Default::default() };
-    let frame = simulate(&params);
+    let frame = simulate(&SimParams { seed: args.seed, lidar: LidarModel::Mid70, ..Default::default() });
     let rendered = started.elapsed();
     let frame_dir = args.out.join("frame");
     write_frame(
@@ -53,26 +50,43 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         rendered.as_secs_f64(),
         frame_dir.display()
     );
-
-    let perturbed = perturb_in_lidar_frame(&frame.truth, PERTURBATION_DEG, PERTURBATION_M);
-    let perturbed_path = args.out.join("extrinsic_perturbed.json");
-    write_extrinsic_json(&perturbed_path, &perturbed, None)?;
-    let errors = extrinsic_errors(&perturbed, &frame.truth);
-    let eps = projection_displacement(&frame.camera, &perturbed, &frame.truth, &frame.cloud.points);
+    let start = canonical_extrinsic();
+    let before = extrinsic_errors(&start, &frame.truth);
     say!(
-        "perturbed extrinsic ({}): geodesic {:.3}°  e_r {:.3}°  e_t {:.4} m  ε {:.1} px",
-        perturbed_path.display(),
-        errors.geodesic_deg,
-        errors.e_r_deg,
-        errors.e_t_m,
-        eps.unwrap_or(f64::NAN)
+        "start (canonical pose, eq. 3): geodesic {:.3}°  e_t {:.3} m from the truth",
+        before.geodesic_deg,
+        before.e_t_m
     );
 
-    for (name, t) in [("overlay_truth.png", &frame.truth), ("overlay_perturbed.png", &perturbed)] {
+    let calibration = Calibrator::default()
+        .calibrate(&[FrameInput { cloud: &frame.cloud, image: &frame.image, camera: &frame.camera }], &start)
+        .context("the demo calibration failed")?;
+    let t = calibration.t_camera_lidar;
+    let after = extrinsic_errors(&t, &frame.truth);
+    let eps = projection_displacement(&frame.camera, &t, &frame.truth, &frame.cloud.points);
+    say!(
+        "calibrated in {:.2} s: geodesic {:.3}°  e_r {:.3}°  e_t {:.4} m  ε {:.2} px  ({} inliers of {} correspondences)",
+        calibration.times.total.as_secs_f64(),
+        after.geodesic_deg,
+        after.e_r_deg,
+        after.e_t_m,
+        eps.unwrap_or(f64::NAN),
+        calibration.inliers,
+        calibration.correspondences
+    );
+    for warning in &calibration.warnings {
+        say!("warning: {warning}");
+    }
+    let result_path = args.out.join("extrinsic_calibrated.json");
+    write_extrinsic_json(&result_path, &t, Some(&calibration.diagnostics_json()))?;
+    say!("result: {}", result_path.display());
+    for (name, pose) in [("overlay_start.png", &start), ("overlay_calibrated.png", &t)] {
         let path = args.out.join(name);
-        write_rgb_image(&path, &draw_overlay(&frame.image, &frame.camera, t, &frame.cloud, &OverlayParams::default()))?;
+        write_rgb_image(
+            &path,
+            &draw_overlay(&frame.image, &frame.camera, pose, &frame.cloud, &OverlayParams::default()),
+        )?;
         say!("overlay: {}", path.display());
     }
-    say!("calibration: not yet available in this build (the calibration core is the next issue)");
     Ok(())
 }

@@ -9,6 +9,7 @@ macro_rules! say {
     }};
 }
 
+mod bench;
 mod calibrate;
 mod demo;
 mod eval;
@@ -35,6 +36,8 @@ enum Command {
     Sim(sim::SimArgs),
     /// Compare an estimated extrinsic with a reference (paper, section IV-C).
     Eval(eval::EvalArgs),
+    /// Measure accuracy and speed (tables for the README).
+    Bench(bench::BenchArgs),
     /// Convert an extrinsic JSON file to KITTI, ROS or URDF form.
     Export(export::ExportArgs),
 }
@@ -47,6 +50,7 @@ fn main() -> ExitCode {
         Command::Sim(args) => sim::run(&args),
         Command::Eval(args) => eval::run(&args),
         Command::Export(args) => export::run(&args),
+        Command::Bench(args) => bench::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,280 @@
+//! `lcec bench`: accuracy over synthetic and real scenes, and calibration speed.
+//! Benchmarks, not tests: they print measured tables for the README.
+
+use anyhow::{Context, Result};
+use clap::{Args, Subcommand};
+use lcec::calibrate::{Calibrator, FrameInput};
+use lcec::cloud::PointCloud;
+use lcec::geometry::{canonical_extrinsic, extrinsic_from_rt, CameraModel, Extrinsic};
+use lcec::io::datasets;
+use lcec::metrics::{camera_centre_in_lidar, extrinsic_errors, projection_displacement};
+use lcec::sim::{simulate, LidarModel, SimParams};
+use nalgebra::{Rotation3, Unit, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(Args)]
+pub struct BenchArgs {
+    #[command(subcommand)]
+    pub what: BenchKind,
+}
+
+#[derive(Subcommand)]
+pub enum BenchKind {
+    /// Calibration error per scene: synthetic suites from the canonical pose and
+    /// real frames from a perturbed reference.
+    Accuracy(AccuracyArgs),
+    /// Wall time of one calibration (one frame pair, 1200×800, ~400 k points).
+    Speed(SpeedArgs),
+}
+
+#[derive(Args)]
+pub struct AccuracyArgs {
+    /// Synthetic seeds per LiDAR model (0 skips the synthetic suite).
+    #[arg(long, default_value_t = 20)]
+    pub seeds: u64,
+    /// LiDAR models of the synthetic suite.
+    #[arg(long, value_delimiter = ',', default_value = "mid70,mid360,spin64")]
+    pub models: Vec<LidarModel>,
+    /// A `data/real/`-style folder of real frames [default: ../shared/data/real if present].
+    #[arg(long)]
+    pub real: Option<PathBuf>,
+    /// Skip the real frames.
+    #[arg(long)]
+    pub no_real: bool,
+}
+
+#[derive(Args)]
+pub struct SpeedArgs {
+    #[arg(long, default_value_t = 5)]
+    pub runs: usize,
+    /// Seconds of Mid-70 points (5.5 s ≈ 400 k points).
+    #[arg(long, default_value_t = 5.5)]
+    pub seconds: f64,
+}
+
+pub fn run(args: &BenchArgs) -> Result<()> {
+    match &args.what {
+        BenchKind::Accuracy(a) => accuracy(a),
+        BenchKind::Speed(s) => speed(s),
+    }
+}
+
+/// Accumulation used for each model in the synthetic suite: 1 s of Livox
+/// Mid-70, 3 s of Mid-360 (its 360° spreads points thin in the camera's view),
+/// one revolution of the spinning LiDAR.
+fn suite_seconds(model: LidarModel) -> f64 {
+    match model {
+        LidarModel::Mid70 => 1.0,
+        LidarModel::Mid360 => 3.0,
+        LidarModel::Spin64 => 0.1,
+    }
+}
+
+struct Row {
+    group: String,
+    name: String,
+    start_geodesic: f64,
+    start_e_t: f64,
+    outcome: Result<(f64, f64, f64, Option<f64>), String>,
+    seconds: f64,
+}
+
+fn run_scene(
+    group: &str,
+    name: String,
+    cloud: &PointCloud,
+    image: &image::RgbImage,
+    camera: &CameraModel,
+    truth: &Extrinsic,
+    start: &Extrinsic,
+) -> Row {
+    let before = extrinsic_errors(start, truth);
+    let started = Instant::now();
+    let result = Calibrator::default().calibrate(&[FrameInput { cloud, image, camera }], start);
+    let seconds = started.elapsed().as_secs_f64();
+    let outcome = result
+        .map(|c| {
+            let e = extrinsic_errors(&c.t_camera_lidar, truth);
+            (
+                e.geodesic_deg,
+                e.e_r_deg,
+                e.e_t_m,
+                projection_displacement(camera, &c.t_camera_lidar, truth, &cloud.points),
+            )
+        })
+        .map_err(|e| e.to_string());
+    Row { group: group.into(), name, start_geodesic: before.geodesic_deg, start_e_t: before.e_t_m, outcome, seconds }
+}
+
+fn print_row(row: &Row) -> Result<()> {
+    match &row.outcome {
+        Ok((geo, e_r, e_t, eps)) => say!(
+            "| {} | {} | {:.2}° / {:.3} m | {:.3} | {:.3} | {:.4} | {} | {:.2} |",
+            row.group,
+            row.name,
+            row.start_geodesic,
+            row.start_e_t,
+            geo,
+            e_r,
+            e_t,
+            eps.map_or("–".into(), |e| format!("{e:.2}")),
+            row.seconds
+        ),
+        Err(e) => say!(
+            "| {} | {} | {:.2}° / {:.3} m | refused: {} | | | | {:.2} |",
+            row.group,
+            row.name,
+            row.start_geodesic,
+            row.start_e_t,
+            e.chars().take(90).collect::<String>(),
+            row.seconds
+        ),
+    }
+    Ok(())
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        (v[n / 2 - 1] + v[n / 2]) / 2.0
+    }
+}
+
+/// A perturbation of exactly `angle_deg` about a random axis and `shift_m`
+/// of the camera centre in a random direction, both in the LiDAR frame.
+fn perturb_randomly(t: &Extrinsic, angle_deg: f64, shift_m: f64, rng: &mut Pcg64Mcg) -> Extrinsic {
+    let mut unit = || {
+        Unit::new_normalize(Vector3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+        ))
+    };
+    let (axis, direction) = (unit(), unit());
+    let rotation = t.rotation.to_rotation_matrix() * Rotation3::from_axis_angle(&axis, angle_deg.to_radians());
+    let centre = camera_centre_in_lidar(t) + direction.into_inner() * shift_m;
+    extrinsic_from_rt(rotation.matrix(), &-(rotation * centre))
+}
+
+fn summarise(rows: &[Row]) -> Result<()> {
+    say!("");
+    say!("| group | scenes | solved | median geodesic | median e_r | median e_t | within 1° & 0.1 m | median time |");
+    say!("|---|---|---|---|---|---|---|---|");
+    let mut groups: Vec<&str> = rows.iter().map(|r| r.group.as_str()).collect();
+    groups.dedup();
+    for group in groups {
+        let of: Vec<&Row> = rows.iter().filter(|r| r.group == group).collect();
+        let solved: Vec<(f64, f64, f64)> =
+            of.iter().filter_map(|r| r.outcome.as_ref().ok().map(|o| (o.0, o.1, o.2))).collect();
+        let within = solved.iter().filter(|(g, _, t)| *g <= 1.0 && *t <= 0.1).count();
+        // Refused scenes count as misses in the medians: the value is +∞.
+        let with_misses = |f: fn(&(f64, f64, f64)) -> f64| {
+            median(of.iter().map(|r| r.outcome.as_ref().ok().map_or(f64::INFINITY, |o| f(&(o.0, o.1, o.2)))).collect())
+        };
+        say!(
+            "| {group} | {} | {} | {:.3}° | {:.3}° | {:.4} m | {}/{} ({:.0} %) | {:.2} s |",
+            of.len(),
+            solved.len(),
+            with_misses(|o| o.0),
+            with_misses(|o| o.1),
+            with_misses(|o| o.2),
+            within,
+            of.len(),
+            100.0 * within as f64 / of.len().max(1) as f64,
+            median(of.iter().map(|r| r.seconds).collect())
+        );
+    }
+    Ok(())
+}
+
+fn accuracy(args: &AccuracyArgs) -> Result<()> {
+    say!("| group | scene | start (geodesic / e_t) | geodesic ° | e_r ° | e_t m | ε px | time s |");
+    say!("|---|---|---|---|---|---|---|---|");
+    let mut rows = Vec::new();
+    for &model in &args.models {
+        for seed in 0..args.seeds {
+            let frame =
+                simulate(&SimParams { seed, lidar: model, seconds: Some(suite_seconds(model)), ..Default::default() });
+            let row = run_scene(
+                &format!("synthetic {model}"),
+                format!("seed {seed}"),
+                &frame.cloud,
+                &frame.image,
+                &frame.camera,
+                &frame.truth,
+                &canonical_extrinsic(),
+            );
+            print_row(&row)?;
+            rows.push(row);
+        }
+    }
+    let real = args.real.clone().or_else(|| {
+        let default = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/real");
+        default.is_dir().then_some(default)
+    });
+    if let (false, Some(dir)) = (args.no_real, real) {
+        let frames =
+            datasets::discover(&dir).with_context(|| format!("reading real frames under {}", dir.display()))?;
+        for (i, frame) in frames.iter().enumerate() {
+            let mut rng = Pcg64Mcg::seed_from_u64(1000 + i as u64);
+            let start = perturb_randomly(&frame.reference, 3.0, 0.15, &mut rng);
+            let group = if frame.reference_doubtful { "real (doubtful reference)" } else { "real" };
+            let row = run_scene(
+                group,
+                frame.name.clone(),
+                &frame.cloud,
+                &frame.image,
+                &frame.camera,
+                &frame.reference,
+                &start,
+            );
+            print_row(&row)?;
+            rows.push(row);
+        }
+    }
+    summarise(&rows)
+}
+
+fn speed(args: &SpeedArgs) -> Result<()> {
+    let frame =
+        simulate(&SimParams { seed: 1, lidar: LidarModel::Mid70, seconds: Some(args.seconds), ..Default::default() });
+    say!(
+        "scene: synthetic Mid-70, {} points, {}×{} image; {} runs on {} threads",
+        frame.cloud.len(),
+        frame.camera.width,
+        frame.camera.height,
+        args.runs,
+        rayon::current_num_threads()
+    );
+    let calibrator = Calibrator::default();
+    let mut times = Vec::new();
+    for _ in 0..args.runs.max(1) {
+        let c = calibrator.calibrate(
+            &[FrameInput { cloud: &frame.cloud, image: &frame.image, camera: &frame.camera }],
+            &canonical_extrinsic(),
+        )?;
+        let ms = |d: std::time::Duration| d.as_secs_f64() * 1e3;
+        say!(
+            "total {:.0} ms  (LIP {:.0}, segment {:.0}, C3M {:.0}, PnP {:.0}, NID {:.0}; {} iterations)",
+            ms(c.times.total),
+            ms(c.times.lip),
+            ms(c.times.segment),
+            ms(c.times.c3m),
+            ms(c.times.pnp),
+            ms(c.times.refine),
+            c.iterations.len()
+        );
+        times.push(c.times.total.as_secs_f64());
+    }
+    say!("median {:.3} s", median(times));
+    Ok(())
+}

@@ -1,0 +1,104 @@
+//! The calibration core end to end on synthetic scenes with exact ground truth,
+//! and every way it must refuse to answer.
+
+use lcec::calibrate::{CalibrationError, Calibrator, FrameInput};
+use lcec::cloud::PointCloud;
+use lcec::geometry::{canonical_extrinsic, Extrinsic};
+use lcec::metrics::{extrinsic_errors, perturb_in_lidar_frame};
+use lcec::sim::{random_mounting, simulate, LidarModel, SimFrame, SimParams};
+
+fn frame(seed: u64, lidar: LidarModel, extrinsic: Option<Extrinsic>) -> SimFrame {
+    simulate(&SimParams { seed, lidar, extrinsic, ..Default::default() })
+}
+
+fn input(f: &SimFrame) -> FrameInput<'_> {
+    FrameInput { cloud: &f.cloud, image: &f.image, camera: &f.camera }
+}
+
+#[test]
+fn calibrates_fixed_mid70_seeds_from_the_canonical_pose_within_targets() {
+    // Targets of the calibration issue: ≤ 0.2° and ≤ 0.05 m (the README's
+    // table gives the whole 20-seed suite, failures included).
+    for seed in [1, 2, 5] {
+        let f = frame(seed, LidarModel::Mid70, None);
+        let c = Calibrator::default().calibrate(&[input(&f)], &canonical_extrinsic()).expect("calibrates");
+        let e = extrinsic_errors(&c.t_camera_lidar, &f.truth);
+        assert!(e.geodesic_deg <= 0.2 && e.e_t_m <= 0.05, "seed {seed}: {e:?}");
+        assert!(c.final_nid.unwrap() < c.start_nid.unwrap());
+        assert!(c.inliers >= 8 && c.rotation_sigma_deg.iter().all(|s| s.is_finite() && *s > 0.0));
+        assert!(!c.iterations.is_empty() && c.iterations[0].virtual_pose == canonical_extrinsic());
+    }
+}
+
+#[test]
+fn recalibrates_a_drifted_extrinsic() {
+    // The daemon's case: start from the extrinsic in service, off by 1.5° / 10 cm.
+    let f = frame(2, LidarModel::Mid70, None);
+    let start = perturb_in_lidar_frame(&f.truth, [1.0, -1.0, 0.5], [0.06, -0.05, 0.06]);
+    let c = Calibrator::default().calibrate(&[input(&f)], &start).expect("calibrates");
+    let e = extrinsic_errors(&c.t_camera_lidar, &f.truth);
+    assert!(e.geodesic_deg <= 0.2 && e.e_t_m <= 0.05, "{e:?}");
+}
+
+#[test]
+fn solves_several_frames_of_one_rig_jointly() {
+    let truth = random_mounting(40);
+    let (a, b) = (frame(11, LidarModel::Mid70, Some(truth)), frame(12, LidarModel::Mid70, Some(truth)));
+    let c = Calibrator::default().calibrate(&[input(&a), input(&b)], &canonical_extrinsic()).expect("calibrates");
+    let e = extrinsic_errors(&c.t_camera_lidar, &truth);
+    assert!(e.geodesic_deg <= 0.3 && e.e_t_m <= 0.08, "{e:?}");
+    let single =
+        Calibrator::default().calibrate(&[input(&a)], &canonical_extrinsic()).map(|c| c.correspondences).unwrap_or(0);
+    assert!(c.correspondences > single, "pooled {} vs single {single}", c.correspondences);
+}
+
+#[test]
+fn refuses_to_return_something_no_better_than_the_start() {
+    let f = frame(1, LidarModel::Mid70, None);
+    match Calibrator::default().calibrate(&[input(&f)], &f.truth) {
+        Err(CalibrationError::NoImprovement { start_nid, result_nid, .. }) => assert!(result_nid > start_nid - 0.002),
+        other => panic!("starting at the truth must not claim an improvement: {:?}", other.map(|c| c.t_camera_lidar)),
+    }
+}
+
+#[test]
+fn rejects_bad_input_with_a_reason() {
+    let f = frame(1, LidarModel::Mid70, None);
+    let empty = PointCloud::default();
+    let calibrator = Calibrator::default();
+    assert_eq!(calibrator.calibrate(&[], &canonical_extrinsic()).unwrap_err(), CalibrationError::NoFrames);
+    let err = calibrator.calibrate(&[FrameInput { cloud: &empty, ..input(&f) }], &canonical_extrinsic()).unwrap_err();
+    assert_eq!(err, CalibrationError::EmptyCloud { frame: 0 });
+    // Looking backwards: nothing of the (forward) cloud is in view.
+    let backwards = perturb_in_lidar_frame(&canonical_extrinsic(), [180.0, 0.0, 0.0], [0.0; 3]);
+    let cloud_ahead =
+        PointCloud { points: f.cloud.points.iter().copied().filter(|p| p.x > 0.5).collect(), ..Default::default() };
+    let err = calibrator.calibrate(&[FrameInput { cloud: &cloud_ahead, ..input(&f) }], &backwards).unwrap_err();
+    assert_eq!(err, CalibrationError::NoOverlap { frame: 0 });
+    assert!(err.to_string().contains("initial guess"));
+    // A featureless view: flat image, constant intensity.
+    let flat = image::RgbImage::from_pixel(f.camera.width, f.camera.height, image::Rgb([90, 90, 90]));
+    let constant = PointCloud { intensity: Some(vec![10.0; f.cloud.len()]), ..f.cloud.clone() };
+    let err = calibrator
+        .calibrate(&[FrameInput { cloud: &constant, image: &flat, camera: &f.camera }], &canonical_extrinsic())
+        .unwrap_err();
+    assert!(
+        matches!(
+            err,
+            CalibrationError::NoMasks { .. }
+                | CalibrationError::TooFewCorrespondences { .. }
+                | CalibrationError::NoImprovement { .. }
+        ),
+        "{err}"
+    );
+    // Frames of different cameras cannot be pooled.
+    let other = simulate(&SimParams {
+        seed: 1,
+        camera: lcec::geometry::CameraModel::pinhole(600, 400, 450.0, 450.0, 300.0, 200.0),
+        ..Default::default()
+    });
+    assert_eq!(
+        calibrator.calibrate(&[input(&f), input(&other)], &canonical_extrinsic()).unwrap_err(),
+        CalibrationError::MixedCameras { frame: 1 }
+    );
+}
