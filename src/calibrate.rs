@@ -413,12 +413,17 @@ impl Calibrator {
             }
             times.refine += t.elapsed();
         }
-        // Never return something no better than the start.
-        if let (Some(start), Some(end)) = (start_nid, final_nid) {
-            if end > start - params.min_nid_gain {
+        // Never return something no better than the start, judged on the
+        // validation points: both quarters must improve, and on average by
+        // at least `min_nid_gain`.
+        let start_check = scorer.validate(initial);
+        let result_check = scorer.validate(&t_camera_lidar);
+        if let (Some(start), Some(end)) = (start_check, result_check) {
+            let gains = [start[0] - end[0], start[1] - end[1]];
+            if gains[0] <= 0.0 || gains[1] <= 0.0 || (gains[0] + gains[1]) / 2.0 < params.min_nid_gain {
                 return Err(CalibrationError::NoImprovement {
-                    start_nid: start,
-                    result_nid: end,
+                    start_nid: (start[0] + start[1]) / 2.0,
+                    result_nid: (end[0] + end[1]) / 2.0,
                     failure: failure.map(|f| f.to_string()),
                 });
             }
@@ -428,7 +433,7 @@ impl Calibrator {
             None => vec![CalibrationWarning::DenseOnly { reason: failure.map(|f| f.to_string()).unwrap_or_default() }],
         };
         warnings.extend(warnings_extra);
-        if start_nid.is_none() {
+        if start_check.is_none() || result_check.is_none() {
             warnings.push(CalibrationWarning::Unverified);
         }
         times.total = started.elapsed();
@@ -461,10 +466,21 @@ impl Calibrator {
 }
 
 /// Mean NID over the frames of a calibration (see [`crate::refine`]).
+///
+/// The sampled points are split, interleaved, into a fitting half (which every
+/// search and iteration choice uses) and two validation quarters that nothing
+/// is optimised on: the no-worse-than-start guard asks the validation points,
+/// so a minimum that exists only in the fitted points' noise is not believed.
 struct NidScorer<'a> {
     camera: &'a CameraModel,
     params: &'a NidParams,
-    frames: Vec<(GreyImage, LidarSamples)>,
+    frames: Vec<ScoredFrame>,
+}
+
+struct ScoredFrame {
+    grey: GreyImage,
+    fit: LidarSamples,
+    validation: [LidarSamples; 2],
 }
 
 impl<'a> NidScorer<'a> {
@@ -472,26 +488,35 @@ impl<'a> NidScorer<'a> {
         let frames = frames
             .iter()
             .map(|f| {
-                (
-                    GreyImage::pyramid(f.image, params.blur_sigma, params.pyramid_levels),
-                    LidarSamples::from_cloud(f.cloud, params),
-                )
+                let samples = LidarSamples::from_cloud(f.cloud, params);
+                ScoredFrame {
+                    grey: GreyImage::pyramid(f.image, params.blur_sigma, params.pyramid_levels),
+                    fit: samples.every_nth(2, 0),
+                    validation: [samples.every_nth(4, 1), samples.every_nth(4, 3)],
+                }
             })
             .collect();
         Self { camera, params, frames }
     }
 
-    /// Mean NID at full resolution; `None` unless every frame can be scored.
+    /// Mean NID of the fitting points at full resolution; `None` unless every frame can be scored.
     fn score(&self, pose: &Extrinsic) -> Option<f64> {
         self.score_at(pose, 0)
     }
 
     fn score_at(&self, pose: &Extrinsic, level: usize) -> Option<f64> {
-        let total: Option<f64> = self
-            .frames
-            .iter()
-            .map(|(grey, samples)| nid_at_level(self.camera, grey, level, samples, pose, self.params))
-            .sum();
+        self.mean(|f| nid_at_level(self.camera, &f.grey, level, &f.fit, pose, self.params))
+    }
+
+    /// Mean NID of each validation quarter at full resolution.
+    fn validate(&self, pose: &Extrinsic) -> Option<[f64; 2]> {
+        let quarter =
+            |q: usize| self.mean(|f| nid_at_level(self.camera, &f.grey, 0, &f.validation[q], pose, self.params));
+        Some([quarter(0)?, quarter(1)?])
+    }
+
+    fn mean(&self, per_frame: impl Fn(&ScoredFrame) -> Option<f64>) -> Option<f64> {
+        let total: Option<f64> = self.frames.iter().map(per_frame).sum();
         total.map(|t| t / self.frames.len() as f64)
     }
 }

@@ -10,6 +10,7 @@ pub mod c3m;
 pub mod calibrate;
 pub mod cloud;
 pub mod geometry;
+pub mod imgproc;
 pub mod io;
 pub mod lip;
 pub mod metrics;

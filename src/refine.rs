@@ -12,7 +12,8 @@
 
 use crate::cloud::PointCloud;
 use crate::geometry::{CameraModel, Extrinsic};
-use crate::metrics::perturb_in_lidar_frame;
+use crate::imgproc::gaussian_blur;
+use crate::metrics::{camera_centre_in_lidar, perturb_in_lidar_frame};
 use image::RgbImage;
 use nalgebra::{Point2, Point3};
 use rayon::prelude::*;
@@ -40,19 +41,26 @@ pub struct NidParams {
     pub fine_halvings: usize,
     /// Fewer in-image points than this make the score meaningless.
     pub min_points: usize,
+    /// The search never leaves this rotation (°) / camera-centre shift (m)
+    /// around its start: on sparse real sweeps NID is flat enough a few degrees
+    /// out that an unbounded search can wander into a distant false minimum.
+    pub max_rotation_deg: f64,
+    pub max_translation_m: f64,
 }
 
 impl Default for NidParams {
     fn default() -> Self {
         Self {
             bins: 16,
-            max_points: 40_000,
+            max_points: 60_000,
             blur_sigma: 1.5,
             rotation_step_deg: 0.2,
             translation_step_m: 0.02,
             pyramid_levels: 4,
             fine_halvings: 2,
-            min_points: 2_000,
+            min_points: 800,
+            max_rotation_deg: 12.0,
+            max_translation_m: 0.6,
         }
     }
 }
@@ -98,12 +106,12 @@ impl GreyImage {
             coarser.push(GreyImage {
                 width: nw,
                 height: nh,
-                values: blur(&half, nw, nh, blur_sigma),
+                values: gaussian_blur(&half, nw, nh, blur_sigma),
                 coarser: Vec::new(),
             });
             (w, h, current) = (nw, nh, half);
         }
-        Self { width, height, values: blur(&values, width, height, blur_sigma), coarser }
+        Self { width, height, values: gaussian_blur(&values, width, height, blur_sigma), coarser }
     }
 
     /// Pyramid level `l` (0: full resolution), clamped to the coarsest.
@@ -134,31 +142,6 @@ impl GreyImage {
     }
 }
 
-fn blur(values: &[f32], w: usize, h: usize, sigma: f32) -> Vec<f32> {
-    if sigma <= 0.0 {
-        return values.to_vec();
-    }
-    let radius = (3.0 * sigma).ceil() as i64;
-    let kernel: Vec<f32> = (-radius..=radius).map(|i| (-(i * i) as f32 / (2.0 * sigma * sigma)).exp()).collect();
-    let norm: f32 = kernel.iter().sum();
-    let pass = |src: &[f32], dx: i64, dy: i64| -> Vec<f32> {
-        let mut out = vec![0.0; w * h];
-        for y in 0..h as i64 {
-            for x in 0..w as i64 {
-                let mut acc = 0.0;
-                for (k, weight) in kernel.iter().enumerate() {
-                    let o = k as i64 - radius;
-                    let (sx, sy) = ((x + o * dx).clamp(0, w as i64 - 1), (y + o * dy).clamp(0, h as i64 - 1));
-                    acc += weight * src[sy as usize * w + sx as usize];
-                }
-                out[y as usize * w + x as usize] = acc / norm;
-            }
-        }
-        out
-    };
-    pass(&pass(values, 1, 0), 0, 1)
-}
-
 /// The LiDAR side of the NID score: a subsample of points with their
 /// intensities quantised by rank (equal-count bins), robust to any intensity scale.
 #[derive(Debug, Clone)]
@@ -185,6 +168,16 @@ impl LidarSamples {
             }
         }
         Self { points: indices.iter().map(|&i| cloud.points[i].cast::<f64>()).collect(), bins }
+    }
+
+    /// The samples whose index is `offset` modulo `n` (bins kept from the whole
+    /// set): interleaved, disjoint subsets for fitting and for validating.
+    pub fn every_nth(&self, n: usize, offset: usize) -> Self {
+        let keep = |i: &usize| i % n == offset;
+        Self {
+            points: (0..self.points.len()).filter(keep).map(|i| self.points[i]).collect(),
+            bins: (0..self.bins.len()).filter(keep).map(|i| self.bins[i]).collect(),
+        }
     }
 }
 
@@ -264,6 +257,11 @@ pub fn nid_at_level(
     Some(1.0 - mutual / h_joint)
 }
 
+fn within_trust_region(start: &Extrinsic, candidate: &Extrinsic, params: &NidParams) -> bool {
+    start.rotation.angle_to(&candidate.rotation).to_degrees() <= params.max_rotation_deg
+        && (camera_centre_in_lidar(start) - camera_centre_in_lidar(candidate)).norm() <= params.max_translation_m
+}
+
 /// Result of [`refine_nid`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Refinement {
@@ -330,6 +328,9 @@ pub fn pattern_search_levels(
                             shift[axis - 3] = sign * translation_step;
                         }
                         let candidate = perturb_in_lidar_frame(&pose, ypr, shift);
+                        if !within_trust_region(start, &candidate, params) {
+                            continue;
+                        }
                         evaluations += 1;
                         if let Some(value) = score(&candidate, level) {
                             if value < best - 1e-7 {

@@ -12,6 +12,7 @@
 //! ground or sky and carry no corner worth matching).
 
 use super::{Mask, SegmentInput, Segmenter};
+use crate::imgproc::gaussian_blur;
 use rayon::prelude::*;
 
 /// Parameters of [`GraphSegmenter`].
@@ -267,37 +268,6 @@ fn downscale(input: &SegmentInput<'_>, f: usize, sw: usize, sh: usize) -> (Vec<V
         }
     }
     (channels, valid)
-}
-
-/// Separable Gaussian blur with clamped borders.
-fn gaussian_blur(channel: &[f32], w: usize, h: usize, sigma: f32) -> Vec<f32> {
-    if sigma <= 0.0 {
-        return channel.to_vec();
-    }
-    let radius = (3.0 * sigma).ceil() as i64;
-    let kernel: Vec<f32> = (-radius..=radius).map(|i| (-(i * i) as f32 / (2.0 * sigma * sigma)).exp()).collect();
-    let norm: f32 = kernel.iter().sum();
-    let kernel: Vec<f32> = kernel.iter().map(|k| k / norm).collect();
-    let pass = |src: &[f32], horizontal: bool| -> Vec<f32> {
-        let mut out = vec![0.0f32; w * h];
-        for y in 0..h {
-            for x in 0..w {
-                let mut acc = 0.0;
-                for (k, weight) in kernel.iter().enumerate() {
-                    let o = k as i64 - radius;
-                    let (sx, sy) = if horizontal {
-                        ((x as i64 + o).clamp(0, w as i64 - 1), y as i64)
-                    } else {
-                        (x as i64, (y as i64 + o).clamp(0, h as i64 - 1))
-                    };
-                    acc += weight * src[sy as usize * w + sx as usize];
-                }
-                out[y * w + x] = acc;
-            }
-        }
-        out
-    };
-    pass(&pass(channel, true), false)
 }
 
 #[cfg(test)]

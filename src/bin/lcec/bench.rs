@@ -169,8 +169,12 @@ fn summarise(rows: &[Row]) -> Result<()> {
     say!("");
     say!("| group | scenes | solved | median geodesic | median e_r | median e_t | within 1° & 0.1 m | median time |");
     say!("|---|---|---|---|---|---|---|---|");
-    let mut groups: Vec<&str> = rows.iter().map(|r| r.group.as_str()).collect();
-    groups.dedup();
+    let mut groups: Vec<&str> = Vec::new();
+    for row in rows {
+        if !groups.contains(&row.group.as_str()) {
+            groups.push(&row.group);
+        }
+    }
     for group in groups {
         let of: Vec<&Row> = rows.iter().filter(|r| r.group == group).collect();
         let solved: Vec<(f64, f64, f64)> =

@@ -8,7 +8,6 @@ use clap::Args;
 use lcec::calibrate::{Calibrator, FrameInput};
 use lcec::geometry::canonical_extrinsic;
 use lcec::io::extrinsic::write_extrinsic_json;
-use lcec::io::frame::{write_frame, FrameContents};
 use lcec::io::image::write_rgb_image;
 use lcec::metrics::{extrinsic_errors, projection_displacement};
 use lcec::overlay::{draw_overlay, OverlayParams};
@@ -30,17 +29,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let frame = simulate(&SimParams { seed: args.seed, lidar: LidarModel::Mid70, ..Default::default() });
     let rendered = started.elapsed();
     let frame_dir = args.out.join("frame");
-    write_frame(
-        &frame_dir,
-        FrameContents {
-            cloud: &frame.cloud,
-            image: &frame.image,
-            camera: &frame.camera,
-            ground_truth: Some(&frame.truth),
-            initial: None,
-        },
-    )
-    .with_context(|| format!("writing {}", frame_dir.display()))?;
+    super::sim::write_sim_frame(&frame_dir, &frame)?;
     say!(
         "rendered synthetic Mid-70 scene (seed {}): {} points over 1 s, {}×{} image in {:.2} s → {}",
         args.seed,

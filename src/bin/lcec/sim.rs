@@ -3,8 +3,8 @@
 use anyhow::{Context, Result};
 use clap::Args;
 use lcec::io::frame::{write_frame, FrameContents};
-use lcec::sim::{simulate, LidarModel, SimParams};
-use std::path::PathBuf;
+use lcec::sim::{simulate, LidarModel, SimFrame, SimParams};
+use std::path::{Path, PathBuf};
 
 #[derive(Args)]
 pub struct SimArgs {
@@ -21,23 +21,25 @@ pub struct SimArgs {
     pub seconds: Option<f64>,
 }
 
+/// Writes a simulated frame as a frame directory with its `extrinsic_gt.json`.
+pub fn write_sim_frame(dir: &Path, frame: &SimFrame) -> Result<()> {
+    let contents = FrameContents {
+        cloud: &frame.cloud,
+        image: &frame.image,
+        camera: &frame.camera,
+        ground_truth: Some(&frame.truth),
+        initial: None,
+    };
+    write_frame(dir, contents).with_context(|| format!("writing frame directory {}", dir.display()))
+}
+
 pub fn run(args: &SimArgs) -> Result<()> {
     if let Some(s) = args.seconds {
         anyhow::ensure!(s.is_finite() && s > 0.0 && s <= 60.0, "--seconds must be in (0, 60], got {s}");
     }
     let params = SimParams { seed: args.seed, lidar: args.lidar, seconds: args.seconds, ..Default::default() };
     let frame = simulate(&params);
-    write_frame(
-        &args.out_dir,
-        FrameContents {
-            cloud: &frame.cloud,
-            image: &frame.image,
-            camera: &frame.camera,
-            ground_truth: Some(&frame.truth),
-            initial: None,
-        },
-    )
-    .with_context(|| format!("writing frame directory {}", args.out_dir.display()))?;
+    write_sim_frame(&args.out_dir, &frame)?;
     say!(
         "wrote {}: {} points ({}, {:.2} s), {}×{} image, extrinsic_gt.json",
         args.out_dir.display(),
