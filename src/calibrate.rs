@@ -19,6 +19,7 @@ use crate::c3m::{match_masks, C3mParams, Correspondence, MaskMatch};
 use crate::cloud::PointCloud;
 use crate::geometry::{CameraModel, Extrinsic};
 use crate::lip::{render_lip, LipImage, LipParams};
+use crate::metrics::{camera_centre_in_lidar, perturb_in_lidar_frame};
 use crate::pnp::{solve_pnp_ransac, PnpError, PnpParams, PnpSolution};
 use crate::refine::{nid_at_level, pattern_search_levels, GreyImage, LidarSamples, NidParams};
 use crate::segment::{GraphSegmenter, Mask, SegmentInput, Segmenter};
@@ -53,8 +54,30 @@ pub struct CalibrateParams {
     /// is reported as no improvement (0.002 is about what 0.1° changes on a
     /// structured scene; below that the start was already as good).
     pub min_nid_gain: f64,
+    /// Coarse NID grid over yaw and pitch before the first LIP (`None`: start
+    /// the virtual camera exactly at the initial extrinsic, as the paper does).
+    pub coarse_search: Option<CoarseSearch>,
     /// Keep LIPs, masks and matches of every iteration (for `--debug-dir` and the UI).
     pub keep_debug: bool,
+}
+
+/// The coarse pre-alignment grid.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CoarseSearch {
+    /// Half-width of the yaw/pitch grid (°): 10 covers the mounting tolerance
+    /// the synthetic suite draws (±8° yaw, ±5° pitch) with margin.
+    pub half_range_deg: f64,
+    /// Grid spacing (°): 2° is ~30 px at fx = 900, inside the basin of the
+    /// coarsest pyramid level.
+    pub step_deg: f64,
+    /// Pyramid level the grid is scored on.
+    pub level: usize,
+}
+
+impl Default for CoarseSearch {
+    fn default() -> Self {
+        Self { half_range_deg: 10.0, step_deg: 2.0, level: 1 }
+    }
 }
 
 /// The rule that picks the kept iteration and ends the loop.
@@ -81,6 +104,7 @@ impl Default for CalibrateParams {
             refine: true,
             nid: NidParams::default(),
             min_nid_gain: 0.002,
+            coarse_search: Some(CoarseSearch::default()),
             keep_debug: false,
         }
     }
@@ -105,6 +129,8 @@ pub enum CalibrationError {
     Pnp(#[from] PnpError),
     #[error("the result does not improve on the initial extrinsic (NID {start_nid:.4} → {result_nid:.4}){}: keeping the start is safer", failure.as_ref().map(|f| format!("; matching: {f}")).unwrap_or_default())]
     NoImprovement { start_nid: f64, result_nid: f64, failure: Option<String> },
+    #[error("the result lies {rotation_deg:.1}° / {translation_m:.2} m from the initial extrinsic, beyond the plausible {max_rotation_deg}° / {max_translation_m} m: most likely a mismatch — check the initial guess")]
+    Implausible { rotation_deg: f64, translation_m: f64, max_rotation_deg: f64, max_translation_m: f64 },
 }
 
 /// Wall time per stage, summed over iterations and frames.
@@ -271,12 +297,176 @@ impl Calibrator {
         let scorer = NidScorer::new(frames, camera, &params.nid);
         times.refine += t.elapsed();
         let start_nid = scorer.score(initial);
+        // Beyond the paper: a cheap coarse NID search for yaw and pitch around
+        // the start gives the virtual camera a first pose closer to the real
+        // one, so the first LIP already resembles the image and C3M's strict
+        // stage 1 finds references even from a start several degrees off.
+        let t = Instant::now();
+        let coarse_start = match params.coarse_search {
+            Some(search) => coarse_align(&scorer, initial, &search, &params.nid),
+            None => *initial,
+        };
+        times.refine += t.elapsed();
 
+        let mut outcome = self.iterate(frames, &rgb_masks, &scorer, &coarse_start, &mut times)?;
+        // The coarse pre-alignment can pick a false minimum: when the loop from
+        // it finds nothing clearly better than the start, run it from the start too.
+        let clearly_better = |o: &LoopOutcome| match (&o.best, start_nid) {
+            (Some((_, _, _, Some(n))), Some(s)) => *n < s - params.min_nid_gain,
+            (Some(_), None) => true,
+            _ => false,
+        };
+        if coarse_start != *initial && !clearly_better(&outcome) {
+            let second = self.iterate(frames, &rgb_masks, &scorer, initial, &mut times)?;
+            let nid_of = |o: &LoopOutcome| o.best.as_ref().and_then(|b| b.3).unwrap_or(f64::INFINITY);
+            let offset = outcome.iterations.len();
+            if nid_of(&second) < nid_of(&outcome) {
+                let LoopOutcome { iterations, debug, best, failure } = second;
+                outcome.iterations.extend(iterations);
+                outcome.debug.extend(debug);
+                outcome.best = best.map(|(k, s, p, n)| (k + offset, s, p, n));
+                outcome.failure = failure;
+            } else {
+                outcome.iterations.extend(second.iterations);
+                outcome.debug.extend(second.debug);
+            }
+        }
+        let LoopOutcome { iterations, debug, best, failure } = outcome;
+        let (best_iteration, pose, solution, pooled, mut final_nid) = match best {
+            Some((k, solution, pooled, nid)) => (Some(k), solution.pose, Some(solution), pooled, nid),
+            // C3M found nothing usable: the dense refinement alone may still
+            // improve on the start, and the guard below decides.
+            None if params.refine && start_nid.is_some() => (None, *initial, None, Vec::new(), start_nid),
+            None => {
+                return Err(failure.unwrap_or(CalibrationError::TooFewCorrespondences {
+                    found: 0,
+                    required: params.min_correspondences,
+                }))
+            }
+        };
+        let mut t_camera_lidar = pose;
+        let mut refined = false;
+        let mut warnings_extra = Vec::new();
+        if params.refine {
+            let t = Instant::now();
+            let levels = params.nid.pyramid_levels;
+            let score = |p: &Extrinsic, l: usize| scorer.score_at(p, l);
+            // Coarse levels from the C3M estimate — and from the start itself,
+            // the competing hypothesis for when a wrong C3M consensus sits in a
+            // poor minimum. Both are compared on the same level; only the
+            // winner is refined on the full-resolution image.
+            let from_estimate = pattern_search_levels(&pose, &params.nid, levels, 1, score);
+            let mut from_start = None;
+            if best_iteration.is_some() {
+                for start in [coarse_start, *initial] {
+                    if let Some(r) = pattern_search_levels(&start, &params.nid, levels, 1, score) {
+                        if from_start.as_ref().is_none_or(|b: &crate::refine::Refinement| r.final_nid < b.final_nid) {
+                            from_start = Some(r);
+                        }
+                    }
+                }
+            }
+            let (winner, from_start_won) = match (from_estimate, from_start) {
+                (Some(a), Some(b)) if b.final_nid < a.final_nid => (Some(b), true),
+                (Some(a), _) => (Some(a), false),
+                (None, b) => (b, b.is_some()),
+            };
+            if let Some(coarse) = winner {
+                if let Some(r) = pattern_search_levels(&coarse.pose, &params.nid, 1, 0, score) {
+                    if final_nid.is_none_or(|n| r.final_nid < n) {
+                        t_camera_lidar = r.pose;
+                        final_nid = Some(r.final_nid);
+                        refined = true;
+                        if from_start_won {
+                            warnings_extra.push(CalibrationWarning::DenseOnly {
+                                reason: "the refinement from the start scored better than the mask-matching estimate"
+                                    .into(),
+                            });
+                        }
+                    }
+                }
+            }
+            times.refine += t.elapsed();
+        }
+        // Never return something implausibly far from the start: the NID search
+        // is bounded by this region, and a C3M estimate beyond it is a mismatch.
+        let moved_deg = initial.rotation.angle_to(&t_camera_lidar.rotation).to_degrees();
+        let moved_m = (camera_centre_in_lidar(initial) - camera_centre_in_lidar(&t_camera_lidar)).norm();
+        if moved_deg > params.nid.max_rotation_deg || moved_m > params.nid.max_translation_m {
+            return Err(CalibrationError::Implausible {
+                rotation_deg: moved_deg,
+                translation_m: moved_m,
+                max_rotation_deg: params.nid.max_rotation_deg,
+                max_translation_m: params.nid.max_translation_m,
+            });
+        }
+        // Never return something no better than the start, judged on the
+        // validation points: both quarters must improve, and on average by
+        // at least `min_nid_gain`.
+        let start_check = scorer.validate(initial);
+        let result_check = scorer.validate(&t_camera_lidar);
+        if let (Some(start), Some(end)) = (start_check, result_check) {
+            let gains = [start[0] - end[0], start[1] - end[1]];
+            if gains[0] <= 0.0 || gains[1] <= 0.0 || (gains[0] + gains[1]) / 2.0 < params.min_nid_gain {
+                return Err(CalibrationError::NoImprovement {
+                    start_nid: (start[0] + start[1]) / 2.0,
+                    result_nid: (end[0] + end[1]) / 2.0,
+                    failure: failure.map(|f| f.to_string()),
+                });
+            }
+        }
+        let mut warnings = match &solution {
+            Some(solution) => assess(solution, &pooled, camera),
+            None => vec![CalibrationWarning::DenseOnly { reason: failure.map(|f| f.to_string()).unwrap_or_default() }],
+        };
+        warnings.extend(warnings_extra);
+        if start_check.is_none() || result_check.is_none() {
+            warnings.push(CalibrationWarning::Unverified);
+        }
+        times.total = started.elapsed();
+        let (inliers, mean_error_px, covariance) = match &solution {
+            Some(s) => (s.inliers.len(), s.mean_error_px, s.covariance),
+            None => (0, f64::NAN, Matrix6::from_diagonal_element(f64::INFINITY)),
+        };
+        let sigma = |range: std::ops::Range<usize>, convert: fn(f64) -> f64| -> [f64; 3] {
+            let v: Vec<f64> = range.map(|i| convert(covariance[(i, i)].max(0.0).sqrt())).collect();
+            [v[0], v[1], v[2]]
+        };
+        Ok(Calibration {
+            t_camera_lidar,
+            best_iteration,
+            inliers,
+            correspondences: pooled.len(),
+            mean_error_px,
+            covariance,
+            rotation_sigma_deg: sigma(0..3, f64::to_degrees),
+            translation_sigma_m: sigma(3..6, |v| v),
+            start_nid,
+            final_nid,
+            refined,
+            warnings,
+            iterations,
+            times,
+            debug,
+        })
+    }
+    /// The virtual-camera loop of section III-A from `start`: LIP, masks, C3M,
+    /// PnP, repeat. Errors only when no point projects at all.
+    fn iterate(
+        &self,
+        frames: &[FrameInput<'_>],
+        rgb_masks: &[Vec<Mask>],
+        scorer: &NidScorer<'_>,
+        start: &Extrinsic,
+        times: &mut StageTimes,
+    ) -> Result<LoopOutcome, CalibrationError> {
+        let camera = frames[0].camera;
+        let params = &self.params;
         let mut iterations: Vec<IterationReport> = Vec::new();
         let mut debug = Vec::new();
         // The kept estimate: iteration, PnP solution, its correspondences, its NID.
         let mut best: Option<(usize, PnpSolution, Vec<Correspondence>, Option<f64>)> = None;
-        let mut virtual_pose = *initial;
+        let mut virtual_pose = *start;
         let mut failure: Option<CalibrationError> = None;
         for k in 0..params.max_iterations.max(1) {
             let mut pooled: Vec<Correspondence> = Vec::new();
@@ -366,103 +556,44 @@ impl Calibrator {
                 break;
             }
         }
-        let (best_iteration, pose, solution, pooled, mut final_nid) = match best {
-            Some((k, solution, pooled, nid)) => (Some(k), solution.pose, Some(solution), pooled, nid),
-            // C3M found nothing usable: the dense refinement alone may still
-            // improve on the start, and the guard below decides.
-            None if params.refine && start_nid.is_some() => (None, *initial, None, Vec::new(), start_nid),
-            None => {
-                return Err(failure.unwrap_or(CalibrationError::TooFewCorrespondences {
-                    found: 0,
-                    required: params.min_correspondences,
-                }))
-            }
-        };
-        let mut t_camera_lidar = pose;
-        let mut refined = false;
-        let mut warnings_extra = Vec::new();
-        if params.refine {
-            let t = Instant::now();
-            let levels = params.nid.pyramid_levels;
-            let score = |p: &Extrinsic, l: usize| scorer.score_at(p, l);
-            // Coarse levels from the C3M estimate — and from the start itself,
-            // the competing hypothesis for when a wrong C3M consensus sits in a
-            // poor minimum. Both are compared on the same level; only the
-            // winner is refined on the full-resolution image.
-            let from_estimate = pattern_search_levels(&pose, &params.nid, levels, 1, score);
-            let from_start = best_iteration.and_then(|_| pattern_search_levels(initial, &params.nid, levels, 1, score));
-            let (winner, from_start_won) = match (from_estimate, from_start) {
-                (Some(a), Some(b)) if b.final_nid < a.final_nid => (Some(b), true),
-                (Some(a), _) => (Some(a), false),
-                (None, b) => (b, b.is_some()),
-            };
-            if let Some(coarse) = winner {
-                if let Some(r) = pattern_search_levels(&coarse.pose, &params.nid, 1, 0, score) {
-                    if final_nid.is_none_or(|n| r.final_nid < n) {
-                        t_camera_lidar = r.pose;
-                        final_nid = Some(r.final_nid);
-                        refined = true;
-                        if from_start_won {
-                            warnings_extra.push(CalibrationWarning::DenseOnly {
-                                reason: "the refinement from the start scored better than the mask-matching estimate"
-                                    .into(),
-                            });
-                        }
-                    }
+        Ok(LoopOutcome { iterations, debug, best, failure })
+    }
+}
+
+/// What one run of the virtual-camera loop produced.
+struct LoopOutcome {
+    iterations: Vec<IterationReport>,
+    debug: Vec<IterationDebug>,
+    /// The kept estimate: iteration, PnP solution, its correspondences, its NID.
+    best: Option<(usize, PnpSolution, Vec<Correspondence>, Option<f64>)>,
+    failure: Option<CalibrationError>,
+}
+
+/// The best pose of a yaw × pitch grid around `initial` on a coarse pyramid
+/// level, polished by the pattern search on the coarse levels; `initial`
+/// itself when nothing scores better there.
+fn coarse_align(scorer: &NidScorer<'_>, initial: &Extrinsic, search: &CoarseSearch, nid: &NidParams) -> Extrinsic {
+    let level = search.level.min(nid.pyramid_levels.saturating_sub(1));
+    let Some(mut best_score) = scorer.score_at(initial, level) else { return *initial };
+    let mut best = *initial;
+    let steps = (search.half_range_deg / search.step_deg).round() as i64;
+    for i in -steps..=steps {
+        for j in -steps..=steps {
+            let candidate = perturb_in_lidar_frame(
+                initial,
+                [i as f64 * search.step_deg, j as f64 * search.step_deg, 0.0],
+                [0.0; 3],
+            );
+            if let Some(score) = scorer.score_at(&candidate, level) {
+                if score < best_score {
+                    (best, best_score) = (candidate, score);
                 }
             }
-            times.refine += t.elapsed();
         }
-        // Never return something no better than the start, judged on the
-        // validation points: both quarters must improve, and on average by
-        // at least `min_nid_gain`.
-        let start_check = scorer.validate(initial);
-        let result_check = scorer.validate(&t_camera_lidar);
-        if let (Some(start), Some(end)) = (start_check, result_check) {
-            let gains = [start[0] - end[0], start[1] - end[1]];
-            if gains[0] <= 0.0 || gains[1] <= 0.0 || (gains[0] + gains[1]) / 2.0 < params.min_nid_gain {
-                return Err(CalibrationError::NoImprovement {
-                    start_nid: (start[0] + start[1]) / 2.0,
-                    result_nid: (end[0] + end[1]) / 2.0,
-                    failure: failure.map(|f| f.to_string()),
-                });
-            }
-        }
-        let mut warnings = match &solution {
-            Some(solution) => assess(solution, &pooled, camera),
-            None => vec![CalibrationWarning::DenseOnly { reason: failure.map(|f| f.to_string()).unwrap_or_default() }],
-        };
-        warnings.extend(warnings_extra);
-        if start_check.is_none() || result_check.is_none() {
-            warnings.push(CalibrationWarning::Unverified);
-        }
-        times.total = started.elapsed();
-        let (inliers, mean_error_px, covariance) = match &solution {
-            Some(s) => (s.inliers.len(), s.mean_error_px, s.covariance),
-            None => (0, f64::NAN, Matrix6::from_diagonal_element(f64::INFINITY)),
-        };
-        let sigma = |range: std::ops::Range<usize>, convert: fn(f64) -> f64| -> [f64; 3] {
-            let v: Vec<f64> = range.map(|i| convert(covariance[(i, i)].max(0.0).sqrt())).collect();
-            [v[0], v[1], v[2]]
-        };
-        Ok(Calibration {
-            t_camera_lidar,
-            best_iteration,
-            inliers,
-            correspondences: pooled.len(),
-            mean_error_px,
-            covariance,
-            rotation_sigma_deg: sigma(0..3, f64::to_degrees),
-            translation_sigma_m: sigma(3..6, |v| v),
-            start_nid,
-            final_nid,
-            refined,
-            warnings,
-            iterations,
-            times,
-            debug,
-        })
     }
+    let finest = level.saturating_sub(1);
+    let score = |p: &Extrinsic, l: usize| scorer.score_at(p, l);
+    pattern_search_levels(&best, nid, level + 1, finest, score).map_or(best, |r| r.pose)
 }
 
 /// Mean NID over the frames of a calibration (see [`crate::refine`]).

@@ -1,10 +1,11 @@
 //! The calibration core end to end on synthetic scenes with exact ground truth,
 //! and every way it must refuse to answer.
 
-use lcec::calibrate::{CalibrationError, Calibrator, FrameInput};
+use lcec::calibrate::{CalibrateParams, CalibrationError, Calibrator, FrameInput};
 use lcec::cloud::PointCloud;
 use lcec::geometry::{canonical_extrinsic, Extrinsic};
 use lcec::metrics::{extrinsic_errors, perturb_in_lidar_frame};
+use lcec::segment::GraphSegmenter;
 use lcec::sim::{random_mounting, simulate, LidarModel, SimFrame, SimParams};
 
 fn frame(seed: u64, lidar: LidarModel, extrinsic: Option<Extrinsic>) -> SimFrame {
@@ -26,8 +27,20 @@ fn calibrates_fixed_mid70_seeds_from_the_canonical_pose_within_targets() {
         assert!(e.geodesic_deg <= 0.2 && e.e_t_m <= 0.05, "seed {seed}: {e:?}");
         assert!(c.final_nid.unwrap() < c.start_nid.unwrap());
         assert!(c.inliers >= 8 && c.rotation_sigma_deg.iter().all(|s| s.is_finite() && *s > 0.0));
-        assert!(!c.iterations.is_empty() && c.iterations[0].virtual_pose == canonical_extrinsic());
+        assert!(c.iterations.iter().any(|it| it.inliers > 0), "C3M contributed: {:?}", c.best_iteration);
     }
+}
+
+#[test]
+fn without_coarse_search_the_first_lip_is_rendered_at_the_initial_extrinsic() {
+    let f = frame(1, LidarModel::Mid70, None);
+    let params = CalibrateParams { coarse_search: None, max_iterations: 1, ..Default::default() };
+    let calibrator = Calibrator::new(params, Box::new(GraphSegmenter::default()));
+    let iterations = match calibrator.calibrate(&[input(&f)], &canonical_extrinsic()) {
+        Ok(c) => c.iterations,
+        Err(e) => panic!("{e}"),
+    };
+    assert_eq!(iterations[0].virtual_pose, canonical_extrinsic());
 }
 
 #[test]
