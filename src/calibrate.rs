@@ -50,9 +50,11 @@ pub struct CalibrateParams {
     /// Finish with the dense NID refinement from the kept iteration.
     pub refine: bool,
     pub nid: NidParams,
-    /// A result must lower the NID of the start by at least this much, or it
-    /// is reported as no improvement (0.002 is about what 0.1° changes on a
-    /// structured scene; below that the start was already as good).
+    /// A result must lower the NID of the start by at least this much on each
+    /// validation quarter, or it is reported as no improvement. Real sweeps
+    /// show NID differences of a few 0.001 between unrelated poses, so 0.005
+    /// is the margin that noise alone rarely clears; a genuine correction of
+    /// a few degrees on a structured scene gains 0.03–0.1.
     pub min_nid_gain: f64,
     /// Coarse NID grid over yaw and pitch before the first LIP (`None`: start
     /// the virtual camera exactly at the initial extrinsic, as the paper does).
@@ -103,7 +105,7 @@ impl Default for CalibrateParams {
             stop: StopRule::Nid,
             refine: true,
             nid: NidParams::default(),
-            min_nid_gain: 0.002,
+            min_nid_gain: 0.005,
             coarse_search: Some(CoarseSearch::default()),
             keep_debug: false,
         }
@@ -401,13 +403,12 @@ impl Calibrator {
             });
         }
         // Never return something no better than the start, judged on the
-        // validation points: both quarters must improve, and on average by
-        // at least `min_nid_gain`.
+        // validation points: each quarter must improve by at least `min_nid_gain`.
         let start_check = scorer.validate(initial);
         let result_check = scorer.validate(&t_camera_lidar);
         if let (Some(start), Some(end)) = (start_check, result_check) {
             let gains = [start[0] - end[0], start[1] - end[1]];
-            if gains[0] <= 0.0 || gains[1] <= 0.0 || (gains[0] + gains[1]) / 2.0 < params.min_nid_gain {
+            if gains[0] < params.min_nid_gain || gains[1] < params.min_nid_gain {
                 return Err(CalibrationError::NoImprovement {
                     start_nid: (start[0] + start[1]) / 2.0,
                     result_nid: (end[0] + end[1]) / 2.0,

@@ -3,11 +3,12 @@
 
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
-use lcec::calibrate::{Calibrator, FrameInput};
+use lcec::calibrate::{CalibrateParams, Calibrator, FrameInput};
 use lcec::cloud::PointCloud;
 use lcec::geometry::{canonical_extrinsic, extrinsic_from_rt, CameraModel, Extrinsic};
 use lcec::io::datasets;
 use lcec::metrics::{camera_centre_in_lidar, extrinsic_errors, projection_displacement};
+use lcec::segment::GraphSegmenter;
 use lcec::sim::{simulate, LidarModel, SimParams};
 use nalgebra::{Rotation3, Unit, Vector3};
 use rand::{Rng, SeedableRng};
@@ -62,6 +63,10 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     }
 }
 
+/// The real frames start from their reference perturbed by this much.
+const REAL_PERTURBATION_DEG: f64 = 3.0;
+const REAL_PERTURBATION_M: f64 = 0.15;
+
 /// Accumulation used for each model in the synthetic suite: 1 s of Livox
 /// Mid-70, 3 s of Mid-360 (its 360° spreads points thin in the camera's view),
 /// one revolution of the spinning LiDAR.
@@ -82,18 +87,21 @@ struct Row {
     seconds: f64,
 }
 
-fn run_scene(
-    group: &str,
-    name: String,
-    cloud: &PointCloud,
-    image: &image::RgbImage,
-    camera: &CameraModel,
-    truth: &Extrinsic,
-    start: &Extrinsic,
-) -> Row {
+/// One calibration case: a frame pair, its reference and where to start.
+struct Scene<'a> {
+    cloud: &'a PointCloud,
+    image: &'a image::RgbImage,
+    camera: &'a CameraModel,
+    truth: &'a Extrinsic,
+    start: Extrinsic,
+}
+
+fn run_scene(group: &str, name: String, scene: &Scene<'_>, params: &CalibrateParams) -> Row {
+    let (cloud, camera, truth, start) = (scene.cloud, scene.camera, scene.truth, &scene.start);
     let before = extrinsic_errors(start, truth);
     let started = Instant::now();
-    let result = Calibrator::default().calibrate(&[FrameInput { cloud, image, camera }], start);
+    let calibrator = Calibrator::new(*params, Box::new(GraphSegmenter::default()));
+    let result = calibrator.calibrate(&[FrameInput { cloud, image: scene.image, camera }], start);
     let seconds = started.elapsed().as_secs_f64();
     let outcome = result
         .map(|c| {
@@ -208,15 +216,15 @@ fn accuracy(args: &AccuracyArgs) -> Result<()> {
         for seed in 0..args.seeds {
             let frame =
                 simulate(&SimParams { seed, lidar: model, seconds: Some(suite_seconds(model)), ..Default::default() });
-            let row = run_scene(
-                &format!("synthetic {model}"),
-                format!("seed {seed}"),
-                &frame.cloud,
-                &frame.image,
-                &frame.camera,
-                &frame.truth,
-                &canonical_extrinsic(),
-            );
+            let scene = Scene {
+                cloud: &frame.cloud,
+                image: &frame.image,
+                camera: &frame.camera,
+                truth: &frame.truth,
+                start: canonical_extrinsic(),
+            };
+            let row =
+                run_scene(&format!("synthetic {model}"), format!("seed {seed}"), &scene, &CalibrateParams::default());
             print_row(&row)?;
             rows.push(row);
         }
@@ -228,19 +236,22 @@ fn accuracy(args: &AccuracyArgs) -> Result<()> {
     if let (false, Some(dir)) = (args.no_real, real) {
         let frames =
             datasets::discover(&dir).with_context(|| format!("reading real frames under {}", dir.display()))?;
+        // A start known to within 3° / 0.15 m: accept corrections up to twice that.
+        let mut recalibration = CalibrateParams::default();
+        recalibration.nid.max_rotation_deg = 2.0 * REAL_PERTURBATION_DEG;
+        recalibration.nid.max_translation_m = 2.0 * REAL_PERTURBATION_M;
         for (i, frame) in frames.iter().enumerate() {
             let mut rng = Pcg64Mcg::seed_from_u64(1000 + i as u64);
-            let start = perturb_randomly(&frame.reference, 3.0, 0.15, &mut rng);
+            let start = perturb_randomly(&frame.reference, REAL_PERTURBATION_DEG, REAL_PERTURBATION_M, &mut rng);
             let group = if frame.reference_doubtful { "real (doubtful reference)" } else { "real" };
-            let row = run_scene(
-                group,
-                frame.name.clone(),
-                &frame.cloud,
-                &frame.image,
-                &frame.camera,
-                &frame.reference,
-                &start,
-            );
+            let scene = Scene {
+                cloud: &frame.cloud,
+                image: &frame.image,
+                camera: &frame.camera,
+                truth: &frame.reference,
+                start,
+            };
+            let row = run_scene(group, frame.name.clone(), &scene, &recalibration);
             print_row(&row)?;
             rows.push(row);
         }

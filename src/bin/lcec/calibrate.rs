@@ -41,6 +41,11 @@ pub struct CalibrateArgs {
     /// Write LIP, masks and matches of every iteration as PNGs.
     #[arg(long)]
     pub debug_dir: Option<PathBuf>,
+    /// Largest correction to accept, as DEGREES,METRES from the initial
+    /// extrinsic; results beyond are refused as mismatches [default: 12,0.6,
+    /// for a first calibration from the canonical pose].
+    #[arg(long, value_delimiter = ',', num_args = 2, value_names = ["DEG", "M"])]
+    pub max_correction: Option<Vec<f64>>,
 }
 
 pub fn run(args: &CalibrateArgs) -> Result<()> {
