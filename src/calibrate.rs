@@ -198,6 +198,9 @@ pub enum CalibrationWarning {
     DenseOnly {
         reason: String,
     },
+    /// The dense refinement from the start (or the coarse pre-alignment)
+    /// scored better than from the C3M estimate, so the result rests on NID alone.
+    StartHypothesisWon,
     /// Too few points land in the image to score the start: the guard against
     /// returning something worse could not run.
     Unverified,
@@ -224,6 +227,9 @@ impl std::fmt::Display for CalibrationWarning {
             }
             Self::DenseOnly { reason } => {
                 write!(f, "mask matching gave no pose ({reason}); the result is from the dense NID refinement alone")
+            }
+            Self::StartHypothesisWon => {
+                write!(f, "the dense refinement from the start scored better than from the mask-matching estimate; the result rests on NID alone")
             }
             Self::Unverified => write!(f, "the start could not be scored, so improvement over it is unverified"),
         }
@@ -349,6 +355,7 @@ impl Calibrator {
         let mut t_camera_lidar = pose;
         let mut refined = false;
         let mut warnings_extra = Vec::new();
+        let mut from_start_won = false;
         if params.refine {
             let t = Instant::now();
             let levels = params.nid.pyramid_levels;
@@ -357,36 +364,33 @@ impl Calibrator {
             // the competing hypothesis for when a wrong C3M consensus sits in a
             // poor minimum. Both are compared on the same level; only the
             // winner is refined on the full-resolution image.
-            let from_estimate = pattern_search_levels(&pose, &params.nid, levels, 1, score);
-            let mut from_start = None;
+            // Hypotheses: the C3M estimate, the coarse pre-alignment and the
+            // start itself, each searched on the coarse levels. The coarse
+            // level ranks them, but it can mislead, so the best two are
+            // finished on the full-resolution image and the lower NID wins.
+            let mut candidates: Vec<(crate::refine::Refinement, bool)> = Vec::new();
+            if let Some(r) = pattern_search_levels(&pose, &params.nid, levels, 1, score) {
+                candidates.push((r, false));
+            }
             if best_iteration.is_some() {
                 for start in [coarse_start, *initial] {
                     if let Some(r) = pattern_search_levels(&start, &params.nid, levels, 1, score) {
-                        if from_start.as_ref().is_none_or(|b: &crate::refine::Refinement| r.final_nid < b.final_nid) {
-                            from_start = Some(r);
-                        }
+                        candidates.push((r, true));
                     }
                 }
             }
-            let (winner, from_start_won) = match (from_estimate, from_start) {
-                (Some(a), Some(b)) if b.final_nid < a.final_nid => (Some(b), true),
-                (Some(a), _) => (Some(a), false),
-                (None, b) => (b, b.is_some()),
-            };
-            if let Some(coarse) = winner {
-                if let Some(r) = pattern_search_levels(&coarse.pose, &params.nid, 1, 0, score) {
-                    if final_nid.is_none_or(|n| r.final_nid < n) {
-                        t_camera_lidar = r.pose;
-                        final_nid = Some(r.final_nid);
-                        refined = true;
-                        if from_start_won {
-                            warnings_extra.push(CalibrationWarning::DenseOnly {
-                                reason: "the refinement from the start scored better than the mask-matching estimate"
-                                    .into(),
-                            });
-                        }
-                    }
+            candidates.sort_by(|a, b| a.0.final_nid.total_cmp(&b.0.final_nid));
+            for (coarse, from_start) in candidates.into_iter().take(2) {
+                let Some(r) = pattern_search_levels(&coarse.pose, &params.nid, 1, 0, score) else { continue };
+                if final_nid.is_none_or(|n| r.final_nid < n) {
+                    t_camera_lidar = r.pose;
+                    final_nid = Some(r.final_nid);
+                    refined = true;
+                    from_start_won = from_start;
                 }
+            }
+            if from_start_won && best_iteration.is_some() {
+                warnings_extra.push(CalibrationWarning::StartHypothesisWon);
             }
             times.refine += t.elapsed();
         }

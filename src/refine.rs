@@ -52,7 +52,7 @@ impl Default for NidParams {
     fn default() -> Self {
         Self {
             bins: 16,
-            max_points: 60_000,
+            max_points: 40_000,
             blur_sigma: 1.5,
             rotation_step_deg: 0.2,
             translation_step_m: 0.02,
