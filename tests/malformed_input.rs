@@ -49,7 +49,7 @@ fn mutate(rng: &mut Pcg64Mcg, seed: &[u8]) -> Vec<u8> {
     bytes
 }
 
-fn fuzz(seeds: &[Vec<u8>], parse: impl Fn(&[u8])) {
+fn fuzz(seeds: &[Vec<u8>], mut parse: impl FnMut(&[u8])) {
     let mut rng = Pcg64Mcg::seed_from_u64(0x00f0_22ed);
     for seed in seeds {
         parse(seed);
@@ -106,5 +106,61 @@ fn text_parsers_survive_mutations() {
     });
     fuzz(&[kitti], |b| {
         let _ = parse_kitti_object_calib(&text(b));
+    });
+}
+
+#[test]
+fn livox_decoders_survive_mutations() {
+    use lcec_livox::{sdk1, sdk2, PointBatch};
+    let mut sdk1_frame = Vec::new();
+    sdk1::Command::Handshake { host_ip: [127, 0, 0, 1], data_port: 56001, cmd_port: 55501, imu_port: 56001 }
+        .encode(3, &mut sdk1_frame);
+    let header = sdk1::PointHeader {
+        slot: 1,
+        id: 1,
+        status: 0,
+        timestamp_type: 3,
+        data_type: sdk1::DataType::DualExtendedSpherical,
+        timestamp: [24, 1, 1, 0, 0, 0, 0, 0],
+    };
+    let returns: Vec<sdk1::RawReturn> = (0..96)
+        .map(|i| sdk1::RawReturn { depth_mm: 5000 + i, theta: 9000, phi: 100, reflectivity: 9, ..Default::default() })
+        .collect();
+    let mut sdk1_points = Vec::new();
+    sdk1::encode_points(&header, &returns, &[], &mut sdk1_points);
+    let mut sdk2_frame = Vec::new();
+    let data = sdk2::set_params_request(&[sdk2::KeyValue::byte(sdk2::key::WORK_TARGET_MODE, 1)]);
+    sdk2::encode_frame(
+        &sdk2::Frame { seq: 1, cmd_id: sdk2::CMD_SET_PARAMS, cmd_type: 0, sender_type: 0, data: &data },
+        &mut sdk2_frame,
+    );
+    let sdk2_header = sdk2::PointHeader {
+        version: 0,
+        length: 0,
+        time_interval: 4750,
+        dot_num: 4,
+        udp_cnt: 9,
+        frame_cnt: 0,
+        data_type: sdk2::DataType::Spherical,
+        time_type: 0,
+        crc32: 0,
+        timestamp_ns: 1,
+    };
+    let mut sdk2_points = Vec::new();
+    sdk2::encode_points(&sdk2_header, &[7u8; 40], true, &mut sdk2_points);
+    let (mut batch, mut imu) = (PointBatch::default(), Vec::new());
+    fuzz(&[sdk1_frame, sdk1_points, sdk2_frame, sdk2_points], |b| {
+        batch.clear();
+        imu.clear();
+        let _ = sdk1::decode_frame(b).map(|f| sdk1::Command::parse(&f));
+        let _ = sdk1::decode_points(b, 10_000, &mut batch, &mut imu);
+        let _ = sdk1::HeartbeatAck::parse(b);
+        if let Ok(frame) = sdk2::decode_frame(b) {
+            let _ = sdk2::parse_set_params_request(frame.data);
+            let _ = sdk2::parse_inquire_ack(frame.data);
+            let _ = sdk2::DiscoveryAck::parse(frame.data);
+        }
+        let _ = sdk2::parse_inquire_ack(b);
+        let _ = sdk2::decode_points(b, &mut batch, &mut imu);
     });
 }

@@ -29,6 +29,15 @@ pub enum BenchKind {
     Accuracy(AccuracyArgs),
     /// Wall time of one calibration (one frame pair, 1200×800, ~400 k points).
     Speed(SpeedArgs),
+    /// Livox packet decode throughput (SDK1 type 2, SDK2 type 1), points/s on one core.
+    Decode(DecodeArgs),
+}
+
+#[derive(Args)]
+pub struct DecodeArgs {
+    /// Packets decoded per measurement.
+    #[arg(long, default_value_t = 200_000)]
+    pub packets: usize,
 }
 
 #[derive(Args)]
@@ -60,6 +69,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     match &args.what {
         BenchKind::Accuracy(a) => accuracy(a),
         BenchKind::Speed(s) => speed(s),
+        BenchKind::Decode(d) => decode(d),
     }
 }
 
@@ -291,5 +301,67 @@ fn speed(args: &SpeedArgs) -> Result<()> {
         times.push(c.times.total.as_secs_f64());
     }
     say!("median {:.3} s", median(times));
+    Ok(())
+}
+
+fn decode(args: &DecodeArgs) -> Result<()> {
+    use lcec_livox::{sdk1, sdk2, PointBatch};
+    let header = sdk1::PointHeader {
+        slot: 1,
+        id: 1,
+        status: 0,
+        timestamp_type: 0,
+        data_type: sdk1::DataType::ExtendedCartesian,
+        timestamp: [0; 8],
+    };
+    let returns: Vec<sdk1::RawReturn> = (0..96)
+        .map(|i| sdk1::RawReturn {
+            xyz_mm: [10_000 + i, -2_000, 500],
+            reflectivity: 20,
+            tag: 0x10,
+            ..Default::default()
+        })
+        .collect();
+    let mut sdk1_packet = Vec::new();
+    sdk1::encode_points(&header, &returns, &[], &mut sdk1_packet);
+    let records: Vec<u8> = (0..96i32)
+        .flat_map(|i| [10_000 + i, -2_000, 500].into_iter().flat_map(i32::to_le_bytes).chain([20u8, 0x10]))
+        .collect();
+    let sdk2_header = sdk2::PointHeader {
+        version: 0,
+        length: 0,
+        time_interval: 4750,
+        dot_num: 96,
+        udp_cnt: 0,
+        frame_cnt: 0,
+        data_type: sdk2::DataType::CartesianHigh,
+        time_type: 0,
+        crc32: 0,
+        timestamp_ns: 0,
+    };
+    let mut sdk2_packet = Vec::new();
+    sdk2::encode_points(&sdk2_header, &records, false, &mut sdk2_packet);
+    say!("| packet | points/packet | decoded points/s (one core) | input GB/s |");
+    say!("|---|---|---|---|");
+    let (mut batch, mut imu) = (PointBatch::default(), Vec::new());
+    for (name, packet) in [("SDK1 type 2 (1362 B)", &sdk1_packet), ("SDK2 type 1 (1380 B)", &sdk2_packet)] {
+        let started = Instant::now();
+        let mut points = 0usize;
+        for _ in 0..args.packets {
+            batch.clear();
+            let summary = if packet[0] == sdk1::POINT_PACKET_VERSION {
+                sdk1::decode_points(packet, sdk1::MID70_POINT_INTERVAL_NS, &mut batch, &mut imu)?.points
+            } else {
+                sdk2::decode_points(packet, &mut batch, &mut imu)?.points
+            };
+            points += std::hint::black_box(summary);
+        }
+        let seconds = started.elapsed().as_secs_f64();
+        say!(
+            "| {name} | 96 | {:.1} M | {:.2} |",
+            points as f64 / seconds / 1e6,
+            (args.packets * packet.len()) as f64 / seconds / 1e9
+        );
+    }
     Ok(())
 }

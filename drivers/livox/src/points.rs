@@ -1,0 +1,119 @@
+//! Caller-owned output buffers: decoders append to them, so a receive loop
+//! that clears and reuses one batch allocates nothing in steady state.
+
+/// Decoded points (LiDAR frame, metres) with per-point sensor time.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PointBatch {
+    pub x: Vec<f32>,
+    pub y: Vec<f32>,
+    pub z: Vec<f32>,
+    /// Livox reflectivity: 0–150 diffuse, 151–255 retro-reflective.
+    pub reflectivity: Vec<u8>,
+    /// Livox tag byte (noise confidences, return number); 0 where the type has none.
+    pub tag: Vec<u8>,
+    /// Sensor time of the point (ns, the packet's time base; see [`SensorTime`]).
+    pub time_ns: Vec<u64>,
+}
+
+impl PointBatch {
+    pub fn len(&self) -> usize {
+        self.x.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.x.is_empty()
+    }
+
+    /// Empties the batch, keeping its capacity.
+    pub fn clear(&mut self) {
+        self.x.clear();
+        self.y.clear();
+        self.z.clear();
+        self.reflectivity.clear();
+        self.tag.clear();
+        self.time_ns.clear();
+    }
+
+    /// Makes room for `n` more points (no allocation once the batch has grown).
+    pub(crate) fn reserve(&mut self, n: usize) {
+        self.x.reserve(n);
+        self.y.reserve(n);
+        self.z.reserve(n);
+        self.reflectivity.reserve(n);
+        self.tag.reserve(n);
+        self.time_ns.reserve(n);
+    }
+
+    /// Appends the cartesian records (x, y, z i32 mm, reflectivity, tag; `stride`
+    /// bytes apart, one return each) spaced `step_ns` apart from `t0`; returns
+    /// (points appended, zero points skipped). The hot path of both protocols:
+    /// fixed-size records, no per-field bounds checks.
+    pub(crate) fn extend_cartesian_mm(
+        &mut self,
+        records: &[u8],
+        stride: usize,
+        t0: u64,
+        step_ns: u64,
+    ) -> (usize, usize) {
+        self.reserve(records.len() / stride);
+        let (mut kept, mut zero) = (0, 0);
+        for (k, rec) in records.chunks_exact(stride).enumerate() {
+            let rec = &rec[..14];
+            let x = i32::from_le_bytes([rec[0], rec[1], rec[2], rec[3]]);
+            let y = i32::from_le_bytes([rec[4], rec[5], rec[6], rec[7]]);
+            let z = i32::from_le_bytes([rec[8], rec[9], rec[10], rec[11]]);
+            if x == 0 && y == 0 && z == 0 {
+                zero += 1;
+                continue;
+            }
+            self.x.push(x as f32 / 1000.0);
+            self.y.push(y as f32 / 1000.0);
+            self.z.push(z as f32 / 1000.0);
+            self.reflectivity.push(rec[12]);
+            self.tag.push(rec[13]);
+            self.time_ns.push(t0 + k as u64 * step_ns);
+            kept += 1;
+        }
+        (kept, zero)
+    }
+
+    pub(crate) fn push(&mut self, xyz: [f32; 3], reflectivity: u8, tag: u8, time_ns: u64) {
+        self.x.push(xyz[0]);
+        self.y.push(xyz[1]);
+        self.z.push(xyz[2]);
+        self.reflectivity.push(reflectivity);
+        self.tag.push(tag);
+        self.time_ns.push(time_ns);
+    }
+}
+
+/// One IMU sample: angular rate (rad/s) and acceleration (g).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImuSample {
+    pub time_ns: u64,
+    pub gyro: [f32; 3],
+    pub acc: [f32; 3],
+}
+
+/// Which clock a packet's timestamp is on. Decoders never substitute host
+/// time; consumers decide how to relate clocks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TimeBase {
+    /// Nanoseconds since the sensor powered on.
+    NoSync,
+    /// IEEE 1588 / gPTP master time.
+    Ptp,
+    /// GPS/UTC (SDK1 type 3 is decoded from its calendar struct to Unix ns).
+    Gps,
+    /// Nanoseconds since the last PPS edge (SDK1 type 4).
+    PpsOnly,
+    /// A value the protocol reserves or does not define.
+    Unknown(u8),
+}
+
+/// A packet's decoded timestamp.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SensorTime {
+    pub base: TimeBase,
+    pub ns: u64,
+}
