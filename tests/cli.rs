@@ -167,3 +167,95 @@ fn calibrate_failures_exit_non_zero_and_write_nothing() {
     let out = lcec(&["calibrate", "frame", "--segmenter", "sam"], dir.path());
     assert!(String::from_utf8_lossy(&out.stderr).contains("MobileSAM"));
 }
+
+mod livox {
+    use super::{lcec, stdout};
+    use lcec_livox::{capture, lvx, sdk1, sdk2};
+
+    fn sdk2_packet(udp_cnt: u16, t: u64) -> Vec<u8> {
+        let records: Vec<u8> = (0..96i32)
+            .flat_map(|i| [4000 + i, -300, 200].into_iter().flat_map(i32::to_le_bytes).chain([50u8, 0]))
+            .collect();
+        let header = sdk2::PointHeader {
+            version: 0,
+            length: 0,
+            time_interval: 4750,
+            dot_num: 96,
+            udp_cnt,
+            frame_cnt: 0,
+            data_type: sdk2::DataType::CartesianHigh,
+            time_type: 0,
+            crc32: 0,
+            timestamp_ns: t,
+        };
+        let mut out = Vec::new();
+        sdk2::encode_points(&header, &records, false, &mut out);
+        out
+    }
+
+    fn sdk1_packet(t: u64) -> Vec<u8> {
+        let header = sdk1::PointHeader {
+            slot: 1,
+            id: 1,
+            status: 0,
+            timestamp_type: 0,
+            data_type: sdk1::DataType::ExtendedCartesian,
+            timestamp: t.to_le_bytes(),
+        };
+        let returns: Vec<sdk1::RawReturn> = (0..96)
+            .map(|i| sdk1::RawReturn { xyz_mm: [8000 + i, 100, -50], reflectivity: 20, ..Default::default() })
+            .collect();
+        let mut out = Vec::new();
+        sdk1::encode_points(&header, &returns, &[], &mut out);
+        out
+    }
+
+    #[test]
+    fn info_and_decode_read_a_pcap_of_mid360_traffic() {
+        let dir = tempfile::tempdir().unwrap();
+        // 10 packets 480 µs apart with one lost (udp_cnt 5 missing).
+        let datagrams: Vec<capture::Datagram> = [0u16, 1, 2, 3, 4, 6, 7, 8, 9, 10]
+            .iter()
+            .map(|&c| capture::Datagram {
+                capture_ns: 1_000 + c as u64,
+                source: ([192, 168, 1, 116], 56300),
+                destination: ([192, 168, 1, 50], 56301),
+                payload: sdk2_packet(c, c as u64 * 480_000),
+            })
+            .collect();
+        std::fs::write(dir.path().join("mid360.pcap"), capture::write_pcap(&datagrams)).unwrap();
+        let out = lcec(&["livox", "info", "mid360.pcap"], dir.path());
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let text = stdout(&out);
+        assert!(
+            text.contains("Sdk2Points(CartesianHigh): 10 packets")
+                && text.contains("1 lost")
+                && text.contains("points 960"),
+            "{text}"
+        );
+        let out = lcec(&["livox", "decode", "mid360.pcap", "--output", "cloud.pcd", "--seconds", "0.002"], dir.path());
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let cloud = lcec::io::pcd::read_pcd(&dir.path().join("cloud.pcd")).unwrap().cloud;
+        // Packets start every 0.48 ms and spread their 96 points over 0.475 ms
+        // (4948 ns apart): the first four fit in 2 ms whole, of the fifth
+        // (from 1.92 ms) points 0..=16.
+        assert_eq!(cloud.len(), 4 * 96 + 17);
+        assert_eq!(cloud.points[0], nalgebra::Point3::new(4.0, -0.3, 0.2));
+        assert_eq!(cloud.intensity.as_ref().unwrap()[0], 50.0);
+    }
+
+    #[test]
+    fn decode_reads_an_lvx_recording_and_rejects_garbage() {
+        let dir = tempfile::tempdir().unwrap();
+        let frames = vec![vec![sdk1_packet(0), sdk1_packet(960_000)], vec![sdk1_packet(1_920_000)]];
+        std::fs::write(dir.path().join("mid70.lvx"), lvx::write_lvx_v1(&frames)).unwrap();
+        let out = lcec(&["livox", "decode", "mid70.lvx", "--output", "cloud.pcd"], dir.path());
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert_eq!(lcec::io::pcd::read_pcd(&dir.path().join("cloud.pcd")).unwrap().cloud.len(), 3 * 96);
+        assert!(stdout(&lcec(&["livox", "info", "mid70.lvx"], dir.path())).contains("LVX v1.1 (SDK1)"));
+        std::fs::write(dir.path().join("junk.pcap"), b"junk junk junk junk junk junk").unwrap();
+        let out = lcec(&["livox", "info", "junk.pcap"], dir.path());
+        assert!(!out.status.success());
+        assert!(String::from_utf8_lossy(&out.stderr).contains("junk.pcap"));
+    }
+}

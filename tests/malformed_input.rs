@@ -149,6 +149,18 @@ fn livox_decoders_survive_mutations() {
     let mut sdk2_points = Vec::new();
     sdk2::encode_points(&sdk2_header, &[7u8; 40], true, &mut sdk2_points);
     let (mut batch, mut imu) = (PointBatch::default(), Vec::new());
+    let pcap = lcec_livox::capture::write_pcap(&[lcec_livox::capture::Datagram {
+        capture_ns: 5,
+        source: ([10, 0, 0, 2], 56300),
+        destination: ([10, 0, 0, 1], 56301),
+        payload: sdk2_points.clone(),
+    }]);
+    let lvx = lcec_livox::lvx::write_lvx_v1(&[vec![sdk1_points.clone()]]);
+    let lvx2 = lcec_livox::lvx::write_lvx2(&[vec![sdk2_points.clone()]]).unwrap_or_default();
+    fuzz(&[pcap, lvx, lvx2], |b| {
+        let _ = lcec_livox::capture::read_capture(b);
+        let _ = lcec_livox::lvx::read_recording(b);
+    });
     fuzz(&[sdk1_frame, sdk1_points, sdk2_frame, sdk2_points], |b| {
         batch.clear();
         imu.clear();

@@ -12,14 +12,52 @@
 //! - [`sdk2`]: Mid-360-class point/IMU packets (types 0, 1, 2, 3, 0x11),
 //!   `udp_cnt` gap tracking, control frames (CRC-16/IBM-3740, CRC-32/ISO-HDLC)
 //!   with discovery and the 0x0100/0x0101/0x0102 key-value commands.
+//! - [`capture`]: pcap/pcapng captures in, pcap out; [`lvx`]: LVX v0/v1 and
+//!   LVX2 recordings, replayed as the same wire packets; [`classify`] tells
+//!   which protocol a datagram speaks from its own bytes.
 
+pub mod capture;
 pub mod crc;
 mod error;
+pub mod lvx;
 mod points;
 pub mod sdk1;
 pub mod sdk2;
 
 pub use error::DecodeError;
+
+/// What a UDP payload is, judged from its own bytes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PacketKind {
+    Sdk1Points(sdk1::DataType),
+    Sdk2Points(sdk2::DataType),
+    Sdk1Control,
+    Sdk2Control,
+    Unknown,
+}
+
+/// Classifies a datagram: SDK2 point packets carry version 0 and their own
+/// length; SDK1 point packets version 5 and a whole number of points of their
+/// type; control frames start with 0xAA and their protocol version (1 or 0).
+pub fn classify(payload: &[u8]) -> PacketKind {
+    let length_matches = |declared: usize| declared == payload.len();
+    match payload {
+        [0xAA, 1, a, b, ..] if length_matches(u16::from_le_bytes([*a, *b]) as usize) => PacketKind::Sdk1Control,
+        [0xAA, 0, a, b, ..] if length_matches(u16::from_le_bytes([*a, *b]) as usize) => PacketKind::Sdk2Control,
+        [0, a, b, ..]
+            if payload.len() >= sdk2::POINT_HEADER_LEN && length_matches(u16::from_le_bytes([*a, *b]) as usize) =>
+        {
+            sdk2::DataType::from_u8(payload[10]).map_or(PacketKind::Unknown, PacketKind::Sdk2Points)
+        }
+        [sdk1::POINT_PACKET_VERSION, ..] if payload.len() > sdk1::POINT_HEADER_LEN => {
+            match sdk1::DataType::from_u8(payload[9]) {
+                Some(t) if (payload.len() - sdk1::POINT_HEADER_LEN) % t.point_size() == 0 => PacketKind::Sdk1Points(t),
+                _ => PacketKind::Unknown,
+            }
+        }
+        _ => PacketKind::Unknown,
+    }
+}
 pub use points::{ImuSample, PointBatch, SensorTime, TimeBase};
 
 #[cfg(test)]

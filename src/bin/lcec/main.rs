@@ -14,6 +14,7 @@ mod calibrate;
 mod demo;
 mod eval;
 mod export;
+mod livox;
 mod sim;
 
 use clap::{Parser, Subcommand};
@@ -36,6 +37,8 @@ enum Command {
     Sim(sim::SimArgs),
     /// Compare an estimated extrinsic with a reference (paper, section IV-C).
     Eval(eval::EvalArgs),
+    /// Inspect or convert Livox captures (pcap/pcapng) and recordings (LVX/LVX2).
+    Livox(livox::LivoxArgs),
     /// Measure accuracy and speed (tables for the README).
     Bench(bench::BenchArgs),
     /// Convert an extrinsic JSON file to KITTI, ROS or URDF form.
@@ -51,6 +54,7 @@ fn main() -> ExitCode {
         Command::Eval(args) => eval::run(&args),
         Command::Export(args) => export::run(&args),
         Command::Bench(args) => bench::run(&args),
+        Command::Livox(args) => livox::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,181 @@
+//! `lcec livox`: inspect and convert Livox captures (pcap/pcapng) and
+//! recordings (LVX, LVX2). The protocol and data type are read from the
+//! packets themselves.
+
+use anyhow::{Context, Result};
+use clap::{Args, Subcommand};
+use lcec::cloud::PointCloud;
+use lcec::io::pcd::{write_pcd, PcdEncoding};
+use lcec_livox::{capture, classify, lvx, sdk1, sdk2, ImuSample, PacketKind, PointBatch};
+use nalgebra::Point3;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+#[derive(Args)]
+pub struct LivoxArgs {
+    #[command(subcommand)]
+    pub what: LivoxCommand,
+}
+
+#[derive(Subcommand)]
+pub enum LivoxCommand {
+    /// Devices, data types, packet counts, gaps and time span of a capture or recording.
+    Info { input: PathBuf },
+    /// Convert a capture or recording to a binary PCD (x y z m, intensity = reflectivity, time s).
+    Decode {
+        input: PathBuf,
+        #[arg(long)]
+        output: PathBuf,
+        /// Keep only the first S seconds of sensor time.
+        #[arg(long)]
+        seconds: Option<f64>,
+    },
+}
+
+/// A packet to decode, with where it came from.
+struct Packet {
+    source: String,
+    payload: Vec<u8>,
+}
+
+fn load(input: &Path) -> Result<(String, Vec<Packet>)> {
+    let bytes = std::fs::read(input).with_context(|| format!("reading {}", input.display()))?;
+    let context = || format!("decoding {}", input.display());
+    if bytes.starts_with(b"livox_tech") {
+        let recording = lvx::read_recording(&bytes).with_context(context)?;
+        let format = match recording.protocol {
+            lvx::Protocol::Sdk1 => format!(
+                "LVX v{}.{} (SDK1), {} device(s)",
+                recording.version[0], recording.version[1], recording.device_count
+            ),
+            lvx::Protocol::Sdk2 => format!("LVX2 (SDK2), {} device(s)", recording.device_count),
+        };
+        let packets =
+            recording.packets.into_iter().map(|payload| Packet { source: "recording".into(), payload }).collect();
+        Ok((format, packets))
+    } else {
+        let (datagrams, stats) = capture::read_capture(&bytes).with_context(context)?;
+        let format = format!(
+            "capture: {} frames, {} UDP datagrams, {} other frames skipped",
+            stats.frames, stats.udp, stats.skipped
+        );
+        let packets = datagrams
+            .into_iter()
+            .map(|d| {
+                let [a, b, c, e] = d.source.0;
+                Packet { source: format!("{a}.{b}.{c}.{e}:{}", d.source.1), payload: d.payload }
+            })
+            .collect();
+        Ok((format, packets))
+    }
+}
+
+/// A decoded point/IMU packet: its kind, sensor time and (SDK2) udp_cnt.
+struct Decoded {
+    kind: PacketKind,
+    time_ns: u64,
+    udp_cnt: Option<u16>,
+}
+
+/// Decodes one packet of either protocol; `None` for control frames and unknown payloads.
+fn decode(
+    payload: &[u8],
+    points: &mut PointBatch,
+    imu: &mut Vec<ImuSample>,
+) -> Option<Result<Decoded, lcec_livox::DecodeError>> {
+    let kind = classify(payload);
+    Some(match kind {
+        PacketKind::Sdk1Points(_) => sdk1::decode_points(payload, sdk1::MID70_POINT_INTERVAL_NS, points, imu)
+            .map(|s| Decoded { kind, time_ns: s.time.ns, udp_cnt: None }),
+        PacketKind::Sdk2Points(_) => sdk2::decode_points(payload, points, imu).map(|s| Decoded {
+            kind,
+            time_ns: s.header.timestamp_ns,
+            udp_cnt: Some(s.header.udp_cnt),
+        }),
+        _ => return None,
+    })
+}
+
+pub fn run(args: &LivoxArgs) -> Result<()> {
+    match &args.what {
+        LivoxCommand::Info { input } => info(input),
+        LivoxCommand::Decode { input, output, seconds } => decode_to_pcd(input, output, *seconds),
+    }
+}
+
+fn info(input: &Path) -> Result<()> {
+    let (format, packets) = load(input)?;
+    say!("{}: {format}", input.display());
+    let mut kinds: BTreeMap<String, usize> = BTreeMap::new();
+    let mut sources: BTreeMap<String, usize> = BTreeMap::new();
+    let mut counters: BTreeMap<String, sdk2::UdpCounter> = BTreeMap::new();
+    let (mut points, mut imu) = (PointBatch::default(), Vec::new());
+    let (mut total_points, mut errors, mut first, mut last) = (0usize, 0usize, u64::MAX, 0u64);
+    for packet in &packets {
+        *sources.entry(packet.source.clone()).or_default() += 1;
+        points.clear();
+        match decode(&packet.payload, &mut points, &mut imu) {
+            None => *kinds.entry(format!("{:?}", classify(&packet.payload))).or_default() += 1,
+            Some(Err(_)) => errors += 1,
+            Some(Ok(Decoded { kind, time_ns: time, udp_cnt })) => {
+                *kinds.entry(format!("{kind:?}")).or_default() += 1;
+                total_points += points.len();
+                first = first.min(time);
+                last = last.max(time);
+                if let Some(cnt) = udp_cnt {
+                    counters.entry(packet.source.clone()).or_default().observe(cnt);
+                }
+            }
+        }
+    }
+    for (source, n) in &sources {
+        say!("  source {source}: {n} packets");
+    }
+    for (kind, n) in &kinds {
+        say!("  {kind}: {n} packets");
+    }
+    say!("  points {total_points}, IMU samples {}, decode errors {errors}", imu.len());
+    for (source, c) in &counters {
+        say!("  udp_cnt {source}: {} received, {} lost, {} restarts", c.received, c.lost, c.restarts);
+    }
+    if first <= last {
+        say!("  sensor time span {:.3} s (from {} ns)", (last - first) as f64 / 1e9, first);
+    }
+    Ok(())
+}
+
+fn decode_to_pcd(input: &Path, output: &Path, seconds: Option<f64>) -> Result<()> {
+    if let Some(s) = seconds {
+        anyhow::ensure!(s.is_finite() && s > 0.0, "--seconds must be positive, got {s}");
+    }
+    let (_, packets) = load(input)?;
+    let (mut batch, mut imu) = (PointBatch::default(), Vec::new());
+    let mut cloud = PointCloud { intensity: Some(Vec::new()), time: Some(Vec::new()), ..Default::default() };
+    let mut start: Option<u64> = None;
+    let mut errors = 0;
+    for packet in &packets {
+        batch.clear();
+        match decode(&packet.payload, &mut batch, &mut imu) {
+            Some(Ok(_)) => {}
+            Some(Err(_)) => {
+                errors += 1;
+                continue;
+            }
+            None => continue,
+        }
+        for i in 0..batch.len() {
+            let t0 = *start.get_or_insert(batch.time_ns[i]);
+            let t = batch.time_ns[i].saturating_sub(t0) as f64 / 1e9;
+            if seconds.is_some_and(|s| t > s) {
+                continue;
+            }
+            cloud.points.push(Point3::new(batch.x[i], batch.y[i], batch.z[i]));
+            cloud.intensity.as_mut().expect("created with intensity").push(batch.reflectivity[i] as f32);
+            cloud.time.as_mut().expect("created with time").push(t);
+        }
+    }
+    anyhow::ensure!(!cloud.is_empty(), "{}: no Livox point packets found ({} decode errors)", input.display(), errors);
+    write_pcd(output, &cloud, PcdEncoding::Binary)?;
+    say!("wrote {}: {} points ({} decode errors skipped)", output.display(), cloud.len(), errors);
+    Ok(())
+}
