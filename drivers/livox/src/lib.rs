@@ -23,6 +23,7 @@ pub mod lvx;
 mod points;
 pub mod sdk1;
 pub mod sdk2;
+pub mod session;
 
 pub use error::DecodeError;
 
