@@ -18,8 +18,10 @@
 
 pub mod capture;
 pub mod crc;
+pub mod emulator;
 mod error;
 pub mod lvx;
+pub mod net;
 mod points;
 pub mod sdk1;
 pub mod sdk2;

@@ -30,6 +30,8 @@ pub struct SessionConfig {
     pub data_port: u16,
     pub cmd_port: u16,
     pub imu_port: u16,
+    /// The LiDAR's command port (65000 on real sensors; configurable for the emulator).
+    pub lidar_cmd_port: u16,
     /// Heartbeat period (SDK: 800 ms; the protocol requires ≥ 1 Hz).
     pub heartbeat_interval: Duration,
     /// A handshake or start command unanswered this long is retried from discovery (SDK: 500 ms).
@@ -48,6 +50,7 @@ impl SessionConfig {
             data_port: 56001,
             cmd_port: 55501,
             imu_port: 56001,
+            lidar_cmd_port: LIDAR_COMMAND_PORT,
             heartbeat_interval: Duration::from_millis(800),
             ack_timeout: Duration::from_millis(500),
             loss_timeout: Duration::from_secs(3),
@@ -147,7 +150,7 @@ impl Session {
         self.seq = if self.seq == u16::MAX { 1 } else { self.seq + 1 };
         let mut payload = Vec::new();
         command.encode(self.seq, &mut payload);
-        self.transmits.push_back(Transmit { destination: (ip, LIDAR_COMMAND_PORT), payload });
+        self.transmits.push_back(Transmit { destination: (ip, self.config.lidar_cmd_port), payload });
     }
 
     fn matches(&self, ip: [u8; 4], code: &[u8; 16]) -> bool {

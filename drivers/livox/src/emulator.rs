@@ -1,0 +1,111 @@
+//! An SDK1 LiDAR on a socket: broadcasts itself, answers handshake, heartbeat
+//! and sampling commands with real frames, and streams type-2 point packets at
+//! the Mid-70's 100 k points/s — so session tests run the real protocol over
+//! real sockets. The broadcast address is configuration: tests send it to
+//! 127.0.0.1, never to 255.255.255.255 on real interfaces.
+
+use crate::net::bind_udp;
+use crate::sdk1::{self, decode_frame, encode_frame, Command, Frame, FrameKind, HeartbeatAck, RawReturn};
+use std::io;
+use std::net::{Ipv4Addr, SocketAddrV4};
+use std::time::Duration;
+use tokio::sync::watch;
+
+/// Emulator parameters.
+#[derive(Debug, Clone)]
+pub struct EmulatorConfig {
+    /// Address the emulator's command socket binds (the "LiDAR IP").
+    pub bind: SocketAddrV4,
+    /// Where broadcasts go (a vehicle network would use 255.255.255.255:55000).
+    pub broadcast_to: SocketAddrV4,
+    pub broadcast_code: [u8; 16],
+    /// 6 = Mid-70.
+    pub device_type: u8,
+    pub points_per_second: u32,
+}
+
+impl EmulatorConfig {
+    pub fn loopback(broadcast_port: u16) -> Self {
+        Self {
+            bind: SocketAddrV4::new(Ipv4Addr::LOCALHOST, 0),
+            broadcast_to: SocketAddrV4::new(Ipv4Addr::LOCALHOST, broadcast_port),
+            broadcast_code: *b"3GGDJ6K00100191\0",
+            device_type: 6,
+            points_per_second: 100_000,
+        }
+    }
+}
+
+/// Runs the emulator until `shutdown` turns true, streaming `scene` (returns
+/// in integer mm, looped) once sampling starts. Returns the bound command port
+/// through `bound` as soon as it is known.
+pub async fn run_sdk1_emulator(
+    config: EmulatorConfig,
+    scene: Vec<RawReturn>,
+    bound: tokio::sync::oneshot::Sender<u16>,
+    mut shutdown: watch::Receiver<bool>,
+) -> io::Result<()> {
+    let (socket, _) = bind_udp(config.bind, 1 << 16)?;
+    let _ = bound.send(socket.local_addr()?.port());
+    let mut broadcast_timer = tokio::time::interval(Duration::from_secs(1));
+    // Send packets in bursts every 10 ms (timer resolution), keeping the average rate.
+    let burst = Duration::from_millis(10);
+    let packets_per_burst = ((config.points_per_second as f64 * burst.as_secs_f64()) / 96.0).round().max(1.0) as usize;
+    let mut stream_timer = tokio::time::interval(burst);
+    let mut host_data: Option<SocketAddrV4> = None;
+    let mut sampling = false;
+    let (mut buf, mut out, mut frame_out) = (vec![0u8; 2048], Vec::new(), Vec::new());
+    let mut cursor = 0usize;
+    let started = tokio::time::Instant::now();
+    let mut seq = 0u16;
+    loop {
+        tokio::select! {
+            _ = broadcast_timer.tick() => {
+                if host_data.is_none() {
+                    seq = seq.wrapping_add(1);
+                    Command::Broadcast { broadcast_code: config.broadcast_code, device_type: config.device_type }.encode(seq, &mut frame_out);
+                    let _ = socket.send_to(&frame_out, config.broadcast_to).await;
+                }
+            }
+            r = socket.recv_from(&mut buf) => {
+                let Ok((n, std::net::SocketAddr::V4(from))) = r else { continue };
+                let Ok(frame) = decode_frame(&buf[..n]) else { continue };
+                if frame.kind != FrameKind::Command {
+                    continue;
+                }
+                let reply: Vec<u8> = match Command::parse(&frame) {
+                    Ok(Command::Handshake { host_ip, data_port, .. }) => {
+                        host_data = Some(SocketAddrV4::new(Ipv4Addr::from(host_ip), data_port));
+                        vec![0]
+                    }
+                    Ok(Command::Heartbeat) => HeartbeatAck { ret_code: 0, work_state: if sampling { 2 } else { 1 }, feature: 0, status: 0 }.payload(),
+                    Ok(Command::Sampling(on)) => {
+                        sampling = on;
+                        vec![0]
+                    }
+                    Ok(Command::Disconnect) => {
+                        host_data = None;
+                        sampling = false;
+                        vec![0]
+                    }
+                    Ok(_) => vec![0],
+                    Err(_) => vec![1],
+                };
+                encode_frame(&Frame { kind: FrameKind::Ack, seq: frame.seq, cmd_set: frame.cmd_set, cmd_id: frame.cmd_id, data: &reply }, &mut frame_out);
+                let _ = socket.send_to(&frame_out, from).await;
+            }
+            _ = stream_timer.tick() => {
+                let (Some(host), true, false) = (host_data, sampling, scene.is_empty()) else { continue };
+                for _ in 0..packets_per_burst {
+                    let returns: Vec<RawReturn> = (0..96).map(|k| scene[(cursor + k) % scene.len()]).collect();
+                    cursor = (cursor + 96) % scene.len();
+                    let ns = started.elapsed().as_nanos() as u64;
+                    let header = sdk1::PointHeader { slot: 1, id: 1, status: 0, timestamp_type: 0, data_type: sdk1::DataType::ExtendedCartesian, timestamp: ns.to_le_bytes() };
+                    sdk1::encode_points(&header, &returns, &[], &mut out);
+                    let _ = socket.send_to(&out, host).await;
+                }
+            }
+            _ = shutdown.changed() => return Ok(()),
+        }
+    }
+}

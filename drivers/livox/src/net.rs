@@ -1,0 +1,169 @@
+//! The thin async layer: UDP sockets (socket2 for the receive buffer, tokio
+//! for I/O) around the sans-IO [`Session`]; it only shuttles bytes, time and
+//! decoded batches. Addresses and ports all come from configuration — tests
+//! use 127.0.0.1 only.
+
+use crate::points::{ImuSample, PointBatch};
+use crate::sdk1;
+use crate::session::{Session, SessionConfig, SessionEvent, SessionState};
+use std::io;
+use std::net::{Ipv4Addr, SocketAddrV4};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use tokio::net::UdpSocket;
+use tokio::sync::{mpsc, watch};
+use tokio::time::Instant;
+
+/// The receive buffer the driver asks for: a Mid-360 at line rate fills 8 MB in ~40 ms.
+pub const RECEIVE_BUFFER: usize = 8 << 20;
+
+/// A bound UDP socket and the receive buffer the kernel actually granted
+/// (Linux caps it at `net.core.rmem_max` and reports twice the request).
+pub fn bind_udp(addr: SocketAddrV4, receive_buffer: usize) -> io::Result<(UdpSocket, usize)> {
+    use socket2::{Domain, Protocol, Socket, Type};
+    let socket = Socket::new(Domain::IPV4, Type::DGRAM, Some(Protocol::UDP))?;
+    socket.set_reuse_address(true)?;
+    socket.set_recv_buffer_size(receive_buffer)?;
+    let granted = socket.recv_buffer_size()?;
+    socket.set_nonblocking(true)?;
+    socket.bind(&addr.into())?;
+    Ok((UdpSocket::from_std(socket.into())?, granted))
+}
+
+/// Counters of one driver, shared with whoever reports health.
+#[derive(Debug, Default)]
+pub struct Counters {
+    pub packets: AtomicU64,
+    pub points: AtomicU64,
+    pub imu_samples: AtomicU64,
+    pub decode_errors: AtomicU64,
+    /// Datagrams from an address other than the connected LiDAR's.
+    pub foreign: AtomicU64,
+    /// Batches dropped because the consumer was slow.
+    pub dropped_batches: AtomicU64,
+}
+
+impl Counters {
+    fn add(counter: &AtomicU64, n: u64) {
+        counter.fetch_add(n, Ordering::Relaxed);
+    }
+}
+
+/// What the driver hands its consumer.
+#[derive(Debug, Clone)]
+pub enum DriverMessage {
+    Points(PointBatch),
+    Imu(Vec<ImuSample>),
+    Event(SessionEvent),
+    State(SessionState),
+}
+
+/// The three sockets of an SDK1 host: broadcast listener, commands, data.
+pub struct Sdk1Sockets {
+    pub broadcast: UdpSocket,
+    pub command: UdpSocket,
+    pub data: UdpSocket,
+    /// Receive buffer granted on the data socket.
+    pub granted_receive_buffer: usize,
+}
+
+impl Sdk1Sockets {
+    /// Binds on `ip`: broadcast listener on `broadcast_port` (55000 on a vehicle),
+    /// command and data sockets on the given ports (0 picks free ones).
+    pub fn bind(ip: Ipv4Addr, broadcast_port: u16, cmd_port: u16, data_port: u16) -> io::Result<Self> {
+        let (broadcast, _) = bind_udp(SocketAddrV4::new(ip, broadcast_port), 1 << 16)?;
+        let (command, _) = bind_udp(SocketAddrV4::new(ip, cmd_port), 1 << 16)?;
+        let (data, granted_receive_buffer) = bind_udp(SocketAddrV4::new(ip, data_port), RECEIVE_BUFFER)?;
+        Ok(Self { broadcast, command, data, granted_receive_buffer })
+    }
+
+    fn port(socket: &UdpSocket) -> io::Result<u16> {
+        Ok(socket.local_addr()?.port())
+    }
+
+    /// Fills in the ports actually bound (the handshake tells the LiDAR).
+    pub fn configure(&self, mut config: SessionConfig) -> io::Result<SessionConfig> {
+        config.cmd_port = Self::port(&self.command)?;
+        config.data_port = Self::port(&self.data)?;
+        config.imu_port = config.data_port;
+        Ok(config)
+    }
+}
+
+/// Runs an SDK1 session until `shutdown` turns true: discovery, handshake,
+/// heartbeat and reconnect via [`Session`]; point/IMU packets from the
+/// connected LiDAR decoded into batches on `out` (bounded: a full channel
+/// drops the batch and counts it, so a slow consumer never grows memory).
+pub async fn run_sdk1(
+    sockets: Sdk1Sockets,
+    config: SessionConfig,
+    out: mpsc::Sender<DriverMessage>,
+    counters: Arc<Counters>,
+    mut shutdown: watch::Receiver<bool>,
+) -> io::Result<()> {
+    let mut session = Session::new(config);
+    let (mut b1, mut b2, mut b3) = (vec![0u8; 2048], vec![0u8; 2048], vec![0u8; 2048]);
+    let mut state = session.state();
+    loop {
+        let deadline = session
+            .poll_timeout()
+            .map(Instant::from_std)
+            .unwrap_or_else(|| Instant::now() + std::time::Duration::from_secs(1));
+        tokio::select! {
+            r = sockets.broadcast.recv_from(&mut b1) => {
+                if let Ok((n, std::net::SocketAddr::V4(from))) = r {
+                    session.handle_datagram(std::time::Instant::now(), (from.ip().octets(), from.port()), &b1[..n]);
+                }
+            }
+            r = sockets.command.recv_from(&mut b2) => {
+                if let Ok((n, std::net::SocketAddr::V4(from))) = r {
+                    session.handle_datagram(std::time::Instant::now(), (from.ip().octets(), from.port()), &b2[..n]);
+                }
+            }
+            r = sockets.data.recv_from(&mut b3) => {
+                if let Ok((n, std::net::SocketAddr::V4(from))) = r {
+                    if session.lidar_ip() != Some(from.ip().octets()) {
+                        Counters::add(&counters.foreign, 1);
+                    } else {
+                        Counters::add(&counters.packets, 1);
+                        let (mut batch, mut imu) = (PointBatch::default(), Vec::new());
+                        match sdk1::decode_points(&b3[..n], sdk1::MID70_POINT_INTERVAL_NS, &mut batch, &mut imu) {
+                            Ok(summary) => {
+                                session.handle_data(std::time::Instant::now());
+                                Counters::add(&counters.points, summary.points as u64);
+                                Counters::add(&counters.imu_samples, summary.imu_samples as u64);
+                                let message = if imu.is_empty() { DriverMessage::Points(batch) } else { DriverMessage::Imu(imu) };
+                                if out.try_send(message).is_err() {
+                                    Counters::add(&counters.dropped_batches, 1);
+                                }
+                            }
+                            Err(_) => Counters::add(&counters.decode_errors, 1),
+                        }
+                    }
+                }
+            }
+            _ = tokio::time::sleep_until(deadline) => session.handle_timeout(std::time::Instant::now()),
+            _ = shutdown.changed() => {
+                session.close();
+                flush(&sockets.command, &mut session).await;
+                return Ok(());
+            }
+        }
+        flush(&sockets.command, &mut session).await;
+        while let Some(event) = session.poll_event() {
+            let _ = out.try_send(DriverMessage::Event(event));
+        }
+        if session.state() != state {
+            state = session.state();
+            let _ = out.try_send(DriverMessage::State(state));
+        }
+    }
+}
+
+async fn flush(socket: &UdpSocket, session: &mut Session) {
+    while let Some(t) = session.poll_transmit() {
+        let destination = SocketAddrV4::new(Ipv4Addr::from(t.destination.0), t.destination.1);
+        // A failed send is retried by the protocol itself (heartbeats, rediscovery).
+        let _ = socket.send_to(&t.payload, destination).await;
+    }
+}
