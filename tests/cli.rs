@@ -259,3 +259,32 @@ mod livox {
         assert!(String::from_utf8_lossy(&out.stderr).contains("junk.pcap"));
     }
 }
+
+#[test]
+fn livox_emulate_broadcasts_real_sdk1_frames_on_loopback() {
+    let listener = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    listener.set_read_timeout(Some(std::time::Duration::from_secs(5))).unwrap();
+    let port = listener.local_addr().unwrap().port();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_lcec"))
+        .args([
+            "livox",
+            "emulate",
+            "--scene",
+            "1",
+            "--bind",
+            "127.0.0.1:0",
+            "--broadcast",
+            &format!("127.0.0.1:{port}"),
+            "--duration",
+            "3",
+        ])
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut buf = [0u8; 256];
+    let (n, _) = listener.recv_from(&mut buf).expect("a broadcast within 5 s");
+    let frame = lcec_livox::sdk1::decode_frame(&buf[..n]).expect("a valid SDK1 frame");
+    let command = lcec_livox::sdk1::Command::parse(&frame).unwrap();
+    assert!(matches!(command, lcec_livox::sdk1::Command::Broadcast { device_type: 6, .. }), "{command:?}");
+    assert!(child.wait().unwrap().success());
+}

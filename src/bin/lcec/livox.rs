@@ -21,6 +21,26 @@ pub struct LivoxArgs {
 pub enum LivoxCommand {
     /// Devices, data types, packet counts, gaps and time span of a capture or recording.
     Info { input: PathBuf },
+    /// Act as a Livox Mid-70 (SDK1) streaming a synthetic scene: broadcasts,
+    /// answers handshake/heartbeat/sampling, streams type-2 packets at 100 k points/s.
+    Emulate {
+        /// Only `mid70` (SDK1) is emulated so far.
+        #[arg(long, default_value = "mid70")]
+        model: String,
+        /// Seed of the synthetic scene whose 1 s Mid-70 scan is streamed in a loop.
+        #[arg(long, default_value_t = 0)]
+        scene: u64,
+        /// The emulator's command address (a real Mid-70 listens on :65000).
+        #[arg(long, default_value = "127.0.0.1:65000")]
+        bind: std::net::SocketAddrV4,
+        /// Where broadcasts go. The default stays on this machine; on a vehicle
+        /// network a real LiDAR uses 255.255.255.255:55000.
+        #[arg(long, default_value = "127.0.0.1:55000")]
+        broadcast: std::net::SocketAddrV4,
+        /// Stop after this many seconds (default: run until killed).
+        #[arg(long)]
+        duration: Option<f64>,
+    },
     /// Convert a capture or recording to a binary PCD (x y z m, intensity = reflectivity, time s).
     Decode {
         input: PathBuf,
@@ -100,7 +120,53 @@ pub fn run(args: &LivoxArgs) -> Result<()> {
     match &args.what {
         LivoxCommand::Info { input } => info(input),
         LivoxCommand::Decode { input, output, seconds } => decode_to_pcd(input, output, *seconds),
+        LivoxCommand::Emulate { model, scene, bind, broadcast, duration } => {
+            emulate(model, *scene, *bind, *broadcast, *duration)
+        }
     }
+}
+
+fn emulate(
+    model: &str,
+    seed: u64,
+    bind: std::net::SocketAddrV4,
+    broadcast: std::net::SocketAddrV4,
+    duration: Option<f64>,
+) -> Result<()> {
+    use lcec::sim::{lidar, LidarModel, Scene};
+    use lcec_livox::emulator::{run_sdk1_emulator, EmulatorConfig};
+    anyhow::ensure!(model == "mid70", "--model {model}: only mid70 (SDK1) is emulated so far");
+    let cloud = lidar::scan(&Scene::generate(seed), LidarModel::Mid70, 1.0, &lidar::LidarNoise::default(), seed);
+    let returns: Vec<sdk1::RawReturn> = (0..cloud.len())
+        .map(|i| {
+            let p = cloud.points[i];
+            let mm = |v: f32| (v * 1000.0).round() as i32;
+            sdk1::RawReturn {
+                xyz_mm: [mm(p.x), mm(p.y), mm(p.z)],
+                reflectivity: cloud.intensity_at(i).clamp(0.0, 255.0) as u8,
+                ..Default::default()
+            }
+        })
+        .collect();
+    let config = EmulatorConfig { bind, broadcast_to: broadcast, ..EmulatorConfig::loopback(broadcast.port()) };
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    runtime.block_on(async {
+        let (stop, stopped) = tokio::sync::watch::channel(false);
+        let (bound_tx, bound_rx) = tokio::sync::oneshot::channel();
+        let emulator = tokio::spawn(run_sdk1_emulator(config, returns, bound_tx, stopped));
+        let port = bound_rx.await.context("the emulator did not start")?;
+        say!(
+            "emulating a Mid-70 (scene {seed}, {} points per second of scan) on {}:{port}, broadcasting to {broadcast}",
+            cloud.len(),
+            bind.ip()
+        );
+        if let Some(seconds) = duration {
+            tokio::time::sleep(std::time::Duration::from_secs_f64(seconds.max(0.0))).await;
+            let _ = stop.send(true);
+        }
+        emulator.await.context("emulator task")?.with_context(|| format!("emulator on {bind}"))?;
+        Ok(())
+    })
 }
 
 fn info(input: &Path) -> Result<()> {
