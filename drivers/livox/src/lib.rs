@@ -16,6 +16,7 @@
 //!   LVX2 recordings, replayed as the same wire packets; [`classify`] tells
 //!   which protocol a datagram speaks from its own bytes.
 
+pub mod accumulate;
 pub mod capture;
 pub mod crc;
 pub mod emulator;
