@@ -39,7 +39,13 @@ pub struct Accumulator {
 
 impl Accumulator {
     pub fn new(window_ns: u64) -> Self {
-        Self { window_ns: window_ns.max(1), current: PointBatch::default(), imu: Vec::new(), start_ns: None, last_ns: None }
+        Self {
+            window_ns: window_ns.max(1),
+            current: PointBatch::default(),
+            imu: Vec::new(),
+            start_ns: None,
+            last_ns: None,
+        }
     }
 
     fn take(&mut self) -> Option<Window> {

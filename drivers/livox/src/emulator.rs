@@ -109,3 +109,79 @@ pub async fn run_sdk1_emulator(
         }
     }
 }
+
+/// A Mid-360 (SDK2) on a socket: answers discovery, 0x0100 and 0x0101 with
+/// real frames and streams type-1 packets (96 points, `udp_cnt` counting) at
+/// 200 k points/s to its stored point destination while in SAMPLING — which
+/// it is from the start, as a real Mid-360 after boot.
+pub async fn run_sdk2_emulator(
+    bind: SocketAddrV4,
+    initial_destination: SocketAddrV4,
+    scene: Vec<RawReturn>,
+    bound: tokio::sync::oneshot::Sender<u16>,
+    mut shutdown: watch::Receiver<bool>,
+) -> io::Result<()> {
+    use crate::sdk2::{self, key, DiscoveryAck, KeyValue, SetParamsAck};
+    let (socket, _) = bind_udp(bind, 1 << 16)?;
+    let _ = bound.send(socket.local_addr()?.port());
+    let burst = Duration::from_millis(10);
+    let packets_per_burst = (200_000.0 * burst.as_secs_f64() / 96.0).round() as usize;
+    let mut stream_timer = tokio::time::interval(burst);
+    let mut destination = initial_destination;
+    let mut work_state = 1u8; // SAMPLING
+    let (mut buf, mut out, mut frame_out, mut records) = (vec![0u8; 2048], Vec::new(), Vec::new(), Vec::new());
+    let (mut cursor, mut udp_cnt) = (0usize, 0u16);
+    let started = tokio::time::Instant::now();
+    loop {
+        tokio::select! {
+            r = socket.recv_from(&mut buf) => {
+                let Ok((n, std::net::SocketAddr::V4(from))) = r else { continue };
+                let Ok(frame) = sdk2::decode_frame(&buf[..n]) else { continue };
+                if frame.cmd_type != 0 {
+                    continue;
+                }
+                let reply = match frame.cmd_id {
+                    sdk2::CMD_DISCOVERY => DiscoveryAck { ret_code: 0, device_type: 9, serial: *b"47MDL9F0050B16\0\0", lidar_ip: bind.ip().octets(), cmd_port: socket.local_addr()?.port() }.payload(),
+                    sdk2::CMD_SET_PARAMS => match sdk2::parse_set_params_request(frame.data) {
+                        Ok(entries) => {
+                            for e in &entries {
+                                match (e.key, e.value.as_slice()) {
+                                    (key::POINT_CLOUD_HOST, [a, b, c, d, p0, p1, ..]) => destination = SocketAddrV4::new(Ipv4Addr::new(*a, *b, *c, *d), u16::from_le_bytes([*p0, *p1])),
+                                    (key::WORK_TARGET_MODE, [mode]) => work_state = *mode,
+                                    _ => {}
+                                }
+                            }
+                            SetParamsAck { ret_code: 0, error_key: 0 }.payload()
+                        }
+                        Err(_) => SetParamsAck { ret_code: 0x03, error_key: 0 }.payload(),
+                    },
+                    sdk2::CMD_INQUIRE_PARAMS => sdk2::inquire_ack(0, &[KeyValue::byte(key::CURRENT_WORK_STATE, work_state)]),
+                    _ => continue,
+                };
+                sdk2::encode_frame(&sdk2::Frame { seq: frame.seq, cmd_id: frame.cmd_id, cmd_type: 1, sender_type: 1, data: &reply }, &mut frame_out);
+                let _ = socket.send_to(&frame_out, from).await;
+            }
+            _ = stream_timer.tick() => {
+                if work_state != 1 || scene.is_empty() {
+                    continue;
+                }
+                for _ in 0..packets_per_burst {
+                    records.clear();
+                    for k in 0..96 {
+                        let r = scene[(cursor + k) % scene.len()];
+                        for v in r.xyz_mm {
+                            records.extend_from_slice(&v.to_le_bytes());
+                        }
+                        records.extend_from_slice(&[r.reflectivity, r.tag]);
+                    }
+                    cursor = (cursor + 96) % scene.len();
+                    let header = sdk2::PointHeader { version: 0, length: 0, time_interval: 4750, dot_num: 96, udp_cnt, frame_cnt: 0, data_type: sdk2::DataType::CartesianHigh, time_type: 0, crc32: 0, timestamp_ns: started.elapsed().as_nanos() as u64 };
+                    sdk2::encode_points(&header, &records, false, &mut out);
+                    udp_cnt = udp_cnt.wrapping_add(1);
+                    let _ = socket.send_to(&out, destination).await;
+                }
+            }
+            _ = shutdown.changed() => return Ok(()),
+        }
+    }
+}

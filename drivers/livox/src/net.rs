@@ -41,6 +41,8 @@ pub struct Counters {
     pub foreign: AtomicU64,
     /// Batches dropped because the consumer was slow.
     pub dropped_batches: AtomicU64,
+    /// Datagrams the sensor sent that never arrived (SDK2 `udp_cnt` gaps).
+    pub lost: AtomicU64,
 }
 
 impl Counters {
@@ -166,4 +168,128 @@ async fn flush(socket: &UdpSocket, session: &mut Session) {
         // A failed send is retried by the protocol itself (heartbeats, rediscovery).
         let _ = socket.send_to(&t.payload, destination).await;
     }
+}
+
+/// Receives SDK2 point and IMU packets passively (a Mid-360 streams to its
+/// stored destination without any command), accepting only datagrams from
+/// `lidars`, tracking `udp_cnt` losses per LiDAR into `counters.lost`.
+pub async fn run_sdk2(
+    points_socket: UdpSocket,
+    imu_socket: UdpSocket,
+    lidars: Vec<Ipv4Addr>,
+    out: mpsc::Sender<DriverMessage>,
+    counters: Arc<Counters>,
+    mut shutdown: watch::Receiver<bool>,
+) -> io::Result<()> {
+    let mut udp_counters: std::collections::HashMap<Ipv4Addr, crate::sdk2::UdpCounter> =
+        std::collections::HashMap::new();
+    let (mut b1, mut b2) = (vec![0u8; 2048], vec![0u8; 2048]);
+    loop {
+        let (n, from, from_points) = tokio::select! {
+            r = points_socket.recv_from(&mut b1) => match r { Ok((n, std::net::SocketAddr::V4(from))) => (n, from, true), _ => continue },
+            r = imu_socket.recv_from(&mut b2) => match r { Ok((n, std::net::SocketAddr::V4(from))) => (n, from, false), _ => continue },
+            _ = shutdown.changed() => return Ok(()),
+        };
+        if !lidars.contains(from.ip()) {
+            Counters::add(&counters.foreign, 1);
+            continue;
+        }
+        Counters::add(&counters.packets, 1);
+        let payload = if from_points { &b1[..n] } else { &b2[..n] };
+        let (mut batch, mut imu) = (PointBatch::default(), Vec::new());
+        match crate::sdk2::decode_points(payload, &mut batch, &mut imu) {
+            Ok(summary) => {
+                if from_points {
+                    let lost = udp_counters.entry(*from.ip()).or_default().observe(summary.header.udp_cnt);
+                    Counters::add(&counters.lost, lost);
+                }
+                Counters::add(&counters.points, summary.points as u64);
+                Counters::add(&counters.imu_samples, summary.imu_samples as u64);
+                let message = if imu.is_empty() { DriverMessage::Points(batch) } else { DriverMessage::Imu(imu) };
+                if out.try_send(message).is_err() {
+                    Counters::add(&counters.dropped_batches, 1);
+                }
+            }
+            Err(_) => Counters::add(&counters.decode_errors, 1),
+        }
+    }
+}
+
+/// Where a Mid-360 should send its streams (0x0100 keys 0x0005–0x0007).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Sdk2Destinations {
+    pub host_ip: Ipv4Addr,
+    pub push_port: u16,
+    pub point_port: u16,
+    pub imu_port: u16,
+}
+
+/// Pins a Mid-360's destinations and puts it into SAMPLING with 0x0100, then
+/// reads its work state back with 0x0101. Retries three times, 1 s apart.
+pub async fn configure_sdk2(
+    command: &UdpSocket,
+    lidar: SocketAddrV4,
+    destinations: Sdk2Destinations,
+) -> io::Result<u8> {
+    use crate::sdk2::{self, key, KeyValue};
+    let ip = destinations.host_ip.octets();
+    let entries = [
+        KeyValue::host_destination(key::STATE_INFO_HOST, ip, destinations.push_port, 56200),
+        KeyValue::host_destination(key::POINT_CLOUD_HOST, ip, destinations.point_port, 56300),
+        KeyValue::host_destination(key::IMU_HOST, ip, destinations.imu_port, 56400),
+        KeyValue::byte(key::WORK_TARGET_MODE, 1),
+    ];
+    let request = |seq: u32, cmd_id: u16, data: &[u8]| {
+        let mut out = Vec::new();
+        sdk2::encode_frame(&sdk2::Frame { seq, cmd_id, cmd_type: 0, sender_type: 0, data }, &mut out);
+        out
+    };
+    let exchange = |bytes: Vec<u8>, seq: u32, cmd_id: u16| async move {
+        let mut buf = vec![0u8; 2048];
+        for _ in 0..3 {
+            command.send_to(&bytes, lidar).await?;
+            let reply = tokio::time::timeout(std::time::Duration::from_secs(1), async {
+                loop {
+                    let (n, from) = command.recv_from(&mut buf).await?;
+                    if from != std::net::SocketAddr::V4(lidar) {
+                        continue;
+                    }
+                    if let Ok(frame) = sdk2::decode_frame(&buf[..n]) {
+                        if frame.cmd_type == 1 && frame.cmd_id == cmd_id && frame.seq == seq {
+                            return Ok::<Vec<u8>, io::Error>(frame.data.to_vec());
+                        }
+                    }
+                }
+            })
+            .await;
+            if let Ok(reply) = reply {
+                return reply;
+            }
+        }
+        Err(io::Error::new(
+            io::ErrorKind::TimedOut,
+            format!("no acknowledgement of command {cmd_id:#06x} from {lidar}"),
+        ))
+    };
+    let ack = exchange(request(1, sdk2::CMD_SET_PARAMS, &sdk2::set_params_request(&entries)), 1, sdk2::CMD_SET_PARAMS)
+        .await?;
+    let ack = sdk2::SetParamsAck::parse(&ack).map_err(|e| io::Error::new(io::ErrorKind::InvalidData, e))?;
+    if ack.ret_code != 0 {
+        return Err(io::Error::other(format!(
+            "{lidar} refused the configuration: return code {:#04x} on key {:#06x}",
+            ack.ret_code, ack.error_key
+        )));
+    }
+    let reply = exchange(
+        request(2, sdk2::CMD_INQUIRE_PARAMS, &sdk2::inquire_request(&[key::CURRENT_WORK_STATE])),
+        2,
+        sdk2::CMD_INQUIRE_PARAMS,
+    )
+    .await?;
+    let (_, entries) = sdk2::parse_inquire_ack(&reply).map_err(|e| io::Error::new(io::ErrorKind::InvalidData, e))?;
+    entries
+        .iter()
+        .find(|e| e.key == key::CURRENT_WORK_STATE)
+        .and_then(|e| e.value.first().copied())
+        .ok_or_else(|| io::Error::new(io::ErrorKind::InvalidData, format!("{lidar} did not report its work state")))
 }

@@ -97,3 +97,48 @@ async fn connects_streams_notices_loss_and_reconnects() {
     emulator_stop.send(true).unwrap();
     timeout(Duration::from_secs(2), driver).await.expect("driver stops").unwrap().unwrap();
 }
+
+#[tokio::test(flavor = "current_thread")]
+async fn mid360_streams_passively_and_can_be_redirected_with_0x0100() {
+    use lcec_livox::emulator::run_sdk2_emulator;
+    use lcec_livox::net::{bind_udp, configure_sdk2, run_sdk2, Sdk2Destinations};
+    let bind = |port| bind_udp(SocketAddrV4::new(Ipv4Addr::LOCALHOST, port), 1 << 20).unwrap().0;
+    let (points_socket, imu_socket, command) = (bind(0), bind(0), bind(0));
+    let point_port = points_socket.local_addr().unwrap().port();
+    // The emulated LiDAR first streams to a stale destination (another port), as
+    // one configured by a previous host would.
+    let stale = bind(0);
+    let (stop, stopped) = watch::channel(false);
+    let (bound_tx, bound_rx) = oneshot::channel();
+    tokio::spawn(run_sdk2_emulator(
+        SocketAddrV4::new(Ipv4Addr::LOCALHOST, 0),
+        SocketAddrV4::new(Ipv4Addr::LOCALHOST, stale.local_addr().unwrap().port()),
+        scene(),
+        bound_tx,
+        stopped,
+    ));
+    let lidar = SocketAddrV4::new(Ipv4Addr::LOCALHOST, bound_rx.await.unwrap());
+    let mut buf = [0u8; 2048];
+    let (n, _) = timeout(Duration::from_secs(2), stale.recv_from(&mut buf))
+        .await
+        .expect("streams to its stored destination")
+        .unwrap();
+    assert_eq!(n, 1380);
+
+    let (tx, mut rx) = mpsc::channel(4096);
+    let counters = Arc::new(Counters::default());
+    let (driver_stop, driver_stopped) = watch::channel(false);
+    tokio::spawn(run_sdk2(points_socket, imu_socket, vec![Ipv4Addr::LOCALHOST], tx, counters.clone(), driver_stopped));
+    let destinations = Sdk2Destinations { host_ip: Ipv4Addr::LOCALHOST, push_port: 1, point_port, imu_port: 1 };
+    let state = configure_sdk2(&command, lidar, destinations).await.unwrap();
+    assert_eq!(state, 1, "SAMPLING");
+    assert!(
+        wait_for(&mut rx, Duration::from_secs(2), |m| matches!(m, DriverMessage::Points(b) if b.len() == 96)).await,
+        "redirected stream arrives"
+    );
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert!(counters.packets.load(Ordering::Relaxed) > 100, "≈ 2083 packets/s");
+    assert_eq!(counters.lost.load(Ordering::Relaxed), 0, "no udp_cnt gaps on loopback");
+    driver_stop.send(true).unwrap();
+    stop.send(true).unwrap();
+}
