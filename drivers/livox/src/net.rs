@@ -132,12 +132,7 @@ pub async fn run_sdk1(
                         match sdk1::decode_points(&b3[..n], sdk1::MID70_POINT_INTERVAL_NS, &mut batch, &mut imu) {
                             Ok(summary) => {
                                 session.handle_data(std::time::Instant::now());
-                                Counters::add(&counters.points, summary.points as u64);
-                                Counters::add(&counters.imu_samples, summary.imu_samples as u64);
-                                let message = if imu.is_empty() { DriverMessage::Points(batch) } else { DriverMessage::Imu(imu) };
-                                if out.try_send(message).is_err() {
-                                    Counters::add(&counters.dropped_batches, 1);
-                                }
+                                deliver(&out, &counters, summary.points, batch, imu);
                             }
                             Err(_) => Counters::add(&counters.decode_errors, 1),
                         }
@@ -159,6 +154,23 @@ pub async fn run_sdk1(
             state = session.state();
             let _ = out.try_send(DriverMessage::State(state));
         }
+    }
+}
+
+/// Counts a decoded packet and hands it on without ever blocking the receive
+/// loop: a full channel drops the batch and counts the drop.
+fn deliver(
+    out: &mpsc::Sender<DriverMessage>,
+    counters: &Counters,
+    points: usize,
+    batch: PointBatch,
+    imu: Vec<ImuSample>,
+) {
+    Counters::add(&counters.points, points as u64);
+    Counters::add(&counters.imu_samples, imu.len() as u64);
+    let message = if imu.is_empty() { DriverMessage::Points(batch) } else { DriverMessage::Imu(imu) };
+    if out.try_send(message).is_err() {
+        Counters::add(&counters.dropped_batches, 1);
     }
 }
 
@@ -203,12 +215,7 @@ pub async fn run_sdk2(
                     let lost = udp_counters.entry(*from.ip()).or_default().observe(summary.header.udp_cnt);
                     Counters::add(&counters.lost, lost);
                 }
-                Counters::add(&counters.points, summary.points as u64);
-                Counters::add(&counters.imu_samples, summary.imu_samples as u64);
-                let message = if imu.is_empty() { DriverMessage::Points(batch) } else { DriverMessage::Imu(imu) };
-                if out.try_send(message).is_err() {
-                    Counters::add(&counters.dropped_batches, 1);
-                }
+                deliver(&out, &counters, summary.points, batch, imu);
             }
             Err(_) => Counters::add(&counters.decode_errors, 1),
         }
