@@ -288,3 +288,35 @@ fn livox_emulate_broadcasts_real_sdk1_frames_on_loopback() {
     assert!(matches!(command, lcec_livox::sdk1::Command::Broadcast { device_type: 6, .. }), "{command:?}");
     assert!(child.wait().unwrap().success());
 }
+
+#[test]
+fn livox_emulate_mid360_streams_type_1_packets_to_its_destination() {
+    let listener = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    listener.set_read_timeout(Some(std::time::Duration::from_secs(5))).unwrap();
+    let port = listener.local_addr().unwrap().port();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_lcec"))
+        .args([
+            "livox",
+            "emulate",
+            "--model",
+            "mid360",
+            "--scene",
+            "2",
+            "--bind",
+            "127.0.0.1:0",
+            "--broadcast",
+            &format!("127.0.0.1:{port}"),
+            "--duration",
+            "2",
+        ])
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut buf = [0u8; 2048];
+    let (n, _) = listener.recv_from(&mut buf).expect("a point packet within 5 s");
+    assert_eq!(
+        lcec_livox::classify(&buf[..n]),
+        lcec_livox::PacketKind::Sdk2Points(lcec_livox::sdk2::DataType::CartesianHigh)
+    );
+    assert!(child.wait().unwrap().success());
+}

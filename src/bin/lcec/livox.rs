@@ -21,10 +21,11 @@ pub struct LivoxArgs {
 pub enum LivoxCommand {
     /// Devices, data types, packet counts, gaps and time span of a capture or recording.
     Info { input: PathBuf },
-    /// Act as a Livox Mid-70 (SDK1) streaming a synthetic scene: broadcasts,
-    /// answers handshake/heartbeat/sampling, streams type-2 packets at 100 k points/s.
+    /// Act as a Livox LiDAR streaming a synthetic scene: a Mid-70 (SDK1, type-2
+    /// packets at 100 k points/s) or a Mid-360 (SDK2, type-1 packets at 200 k points/s).
     Emulate {
-        /// Only `mid70` (SDK1) is emulated so far.
+        /// `mid70` (SDK1: broadcast, handshake, heartbeat) or `mid360` (SDK2:
+        /// streams to its stored destination, obeys 0x0100/0x0101).
         #[arg(long, default_value = "mid70")]
         model: String,
         /// Seed of the synthetic scene whose 1 s Mid-70 scan is streamed in a loop.
@@ -33,8 +34,9 @@ pub enum LivoxCommand {
         /// The emulator's command address (a real Mid-70 listens on :65000).
         #[arg(long, default_value = "127.0.0.1:65000")]
         bind: std::net::SocketAddrV4,
-        /// Where broadcasts go. The default stays on this machine; on a vehicle
-        /// network a real LiDAR uses 255.255.255.255:55000.
+        /// Mid-70: where broadcasts go (the default stays on this machine; on a
+        /// vehicle network a real LiDAR uses 255.255.255.255:55000). Mid-360:
+        /// its stored point-cloud destination.
         #[arg(long, default_value = "127.0.0.1:55000")]
         broadcast: std::net::SocketAddrV4,
         /// Stop after this many seconds (default: run until killed).
@@ -134,9 +136,13 @@ fn emulate(
     duration: Option<f64>,
 ) -> Result<()> {
     use lcec::sim::{lidar, LidarModel, Scene};
-    use lcec_livox::emulator::{run_sdk1_emulator, EmulatorConfig};
-    anyhow::ensure!(model == "mid70", "--model {model}: only mid70 (SDK1) is emulated so far");
-    let cloud = lidar::scan(&Scene::generate(seed), LidarModel::Mid70, 1.0, &lidar::LidarNoise::default(), seed);
+    use lcec_livox::emulator::{run_sdk1_emulator, run_sdk2_emulator, EmulatorConfig};
+    let lidar_model: LidarModel = model.parse().map_err(anyhow::Error::msg)?;
+    anyhow::ensure!(
+        lidar_model != LidarModel::Spin64,
+        "--model spin64: only the Livox models mid70 and mid360 are emulated"
+    );
+    let cloud = lidar::scan(&Scene::generate(seed), lidar_model, 1.0, &lidar::LidarNoise::default(), seed);
     let returns: Vec<sdk1::RawReturn> = (0..cloud.len())
         .map(|i| {
             let p = cloud.points[i];
@@ -148,15 +154,25 @@ fn emulate(
             }
         })
         .collect();
-    let config = EmulatorConfig { bind, broadcast_to: broadcast, ..EmulatorConfig::loopback(broadcast.port()) };
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     runtime.block_on(async {
         let (stop, stopped) = tokio::sync::watch::channel(false);
         let (bound_tx, bound_rx) = tokio::sync::oneshot::channel();
-        let emulator = tokio::spawn(run_sdk1_emulator(config, returns, bound_tx, stopped));
+        let emulator = match lidar_model {
+            LidarModel::Mid360 => {
+                // A Mid-360 streams to its stored destination; "broadcast" names it here.
+                tokio::spawn(run_sdk2_emulator(bind, broadcast, returns, bound_tx, stopped))
+            }
+            _ => {
+                let config =
+                    EmulatorConfig { bind, broadcast_to: broadcast, ..EmulatorConfig::loopback(broadcast.port()) };
+                tokio::spawn(run_sdk1_emulator(config, returns, bound_tx, stopped))
+            }
+        };
         let port = bound_rx.await.context("the emulator did not start")?;
+        let role = if lidar_model == LidarModel::Mid360 { "streaming to" } else { "broadcasting to" };
         say!(
-            "emulating a Mid-70 (scene {seed}, {} points per second of scan) on {}:{port}, broadcasting to {broadcast}",
+            "emulating a {lidar_model} (scene {seed}, {} points per second of scan) on {}:{port}, {role} {broadcast}",
             cloud.len(),
             bind.ip()
         );
