@@ -59,9 +59,17 @@ pub struct CalibrateParams {
     /// Coarse NID grid over yaw and pitch before the first LIP (`None`: start
     /// the virtual camera exactly at the initial extrinsic, as the paper does).
     pub coarse_search: Option<CoarseSearch>,
+    /// Clip RGB masks to the LIP's coverage before matching, dropping those
+    /// with less than this fraction covered (`None`: match whole masks, as the
+    /// paper does). Off by default: on the 20-seed suites it measured no gain
+    /// (Mid-70 85 % → 75–80 % within 1°/0.1 m at 0.5/0.3; Mid-360 45 % → 45–50 %, fewer answers).
+    pub clip_rgb_to_lip: Option<f64>,
     /// Keep LIPs, masks and matches of every iteration (for `--debug-dir` and the UI).
     pub keep_debug: bool,
 }
+
+/// Douglas–Peucker tolerance for the corners of clipped masks (px), as the segmenter's.
+const CLIP_CORNER_TOLERANCE: f64 = 4.0;
 
 /// The coarse pre-alignment grid.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -107,6 +115,7 @@ impl Default for CalibrateParams {
             nid: NidParams::default(),
             min_nid_gain: 0.005,
             coarse_search: Some(CoarseSearch::default()),
+            clip_rgb_to_lip: None,
             keep_debug: false,
         }
     }
@@ -488,10 +497,17 @@ impl Calibrator {
                 let lip_masks = self.segmenter.segment(&SegmentInput::lip(&lip, &valid));
                 times.segment += t.elapsed();
                 let t = Instant::now();
-                let result = match_masks(&lip_masks, &rgb_masks[f], &lip, frame.cloud, &params.c3m);
+                let rgb_clipped: Vec<Mask> = match params.clip_rgb_to_lip {
+                    Some(min_fraction) => rgb_masks[f]
+                        .iter()
+                        .filter_map(|m| m.clipped(&valid, camera.width, min_fraction, CLIP_CORNER_TOLERANCE))
+                        .collect(),
+                    None => rgb_masks[f].clone(),
+                };
+                let result = match_masks(&lip_masks, &rgb_clipped, &lip, frame.cloud, &params.c3m);
                 times.c3m += t.elapsed();
                 report.lip_masks += lip_masks.len();
-                report.rgb_masks += rgb_masks[f].len();
+                report.rgb_masks += rgb_clipped.len();
                 report.references += result.references.len();
                 report.mask_matches += result.matches.len();
                 pooled.extend(&result.correspondences);
@@ -499,7 +515,7 @@ impl Calibrator {
                     debug.push(IterationDebug {
                         lip,
                         lip_masks,
-                        rgb_masks: rgb_masks[f].clone(),
+                        rgb_masks: rgb_clipped.clone(),
                         matches: result.matches,
                         correspondences: result.correspondences,
                     });

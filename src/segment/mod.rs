@@ -74,6 +74,32 @@ impl Mask {
             && self.bitmap[((y - self.bbox.y0) * self.bbox.width() + (x - self.bbox.x0)) as usize]
     }
 
+    /// The part of the mask where `valid` (a full-image bitmap of `width`
+    /// columns) holds, with its geometry recomputed; `None` when less than
+    /// `min_fraction` of the mask remains. C3M compares RGB masks with LIP masks
+    /// only over the LIP's coverage: an object half outside the LiDAR's field
+    /// of view is half a box in the LIP.
+    pub fn clipped(&self, valid: &[bool], width: u32, min_fraction: f64, corner_tolerance: f64) -> Option<Self> {
+        let w = self.bbox.width();
+        let mut kept = Vec::with_capacity(self.area);
+        for y in self.bbox.y0..=self.bbox.y1 {
+            for x in self.bbox.x0..=self.bbox.x1 {
+                let inside = self.bitmap[((y - self.bbox.y0) * w + (x - self.bbox.x0)) as usize];
+                let pixel = y as usize * width as usize + x as usize;
+                if inside && valid.get(pixel).copied().unwrap_or(false) {
+                    kept.push(pixel);
+                }
+            }
+        }
+        if kept.len() == self.area {
+            return Some(self.clone());
+        }
+        if (kept.len() as f64) < min_fraction * self.area as f64 {
+            return None;
+        }
+        Self::from_pixels(width, &kept, corner_tolerance)
+    }
+
     /// Builds a mask from the image pixels of one label, computing its bbox,
     /// area, centre and contour corners (`corner_tolerance` px for Douglas–Peucker).
     pub fn from_pixels(width: u32, pixels: &[usize], corner_tolerance: f64) -> Option<Self> {
@@ -107,4 +133,23 @@ impl Mask {
 /// Cuts an image into masks. Implementations are deterministic.
 pub trait Segmenter: Send + Sync {
     fn segment(&self, image: &SegmentInput<'_>) -> Vec<Mask>;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn clipping_recomputes_geometry_and_drops_mostly_hidden_masks() {
+        let width = 20;
+        let pixels: Vec<usize> = (2..8).flat_map(|y| (2..12).map(move |x| y * width + x)).collect();
+        let mask = Mask::from_pixels(width as u32, &pixels, 0.5).unwrap();
+        let valid: Vec<bool> = (0..width * 10).map(|p| p % width < 7).collect();
+        let clipped = mask.clipped(&valid, width as u32, 0.3, 0.5).unwrap();
+        assert_eq!((clipped.bbox.x0, clipped.bbox.x1, clipped.area), (2, 6, 30));
+        assert_eq!(clipped.centre, [4.0, 4.5]);
+        let mostly_hidden: Vec<bool> = (0..width * 10).map(|p| p % width < 3).collect();
+        assert!(mask.clipped(&mostly_hidden, width as u32, 0.3, 0.5).is_none());
+        assert_eq!(mask.clipped(&vec![true; width * 10], width as u32, 0.3, 0.5).unwrap(), mask);
+    }
 }
