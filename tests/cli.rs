@@ -170,43 +170,26 @@ fn calibrate_failures_exit_non_zero_and_write_nothing() {
 
 mod livox {
     use super::{lcec, stdout};
-    use lcec_livox::{capture, lvx, sdk1, sdk2};
+    use lcec_livox::{capture, lvx, sdk1, sdk2, RawReturn};
+
+    fn returns(x0: i32, y: i32, z: i32, reflectivity: u8) -> Vec<RawReturn> {
+        (0..96).map(|i| RawReturn { xyz_mm: [x0 + i, y, z], reflectivity, ..Default::default() }).collect()
+    }
 
     fn sdk2_packet(udp_cnt: u16, t: u64) -> Vec<u8> {
-        let records: Vec<u8> = (0..96i32)
-            .flat_map(|i| [4000 + i, -300, 200].into_iter().flat_map(i32::to_le_bytes).chain([50u8, 0]))
-            .collect();
-        let header = sdk2::PointHeader {
-            version: 0,
-            length: 0,
-            time_interval: 4750,
-            dot_num: 96,
-            udp_cnt,
-            frame_cnt: 0,
-            data_type: sdk2::DataType::CartesianHigh,
-            time_type: 0,
-            crc32: 0,
-            timestamp_ns: t,
-        };
         let mut out = Vec::new();
-        sdk2::encode_points(&header, &records, false, &mut out);
+        sdk2::encode_points(
+            &sdk2::PointHeader::cartesian_high(udp_cnt, t),
+            &sdk2::cartesian_high_records(&returns(4000, -300, 200, 50)),
+            false,
+            &mut out,
+        );
         out
     }
 
     fn sdk1_packet(t: u64) -> Vec<u8> {
-        let header = sdk1::PointHeader {
-            slot: 1,
-            id: 1,
-            status: 0,
-            timestamp_type: 0,
-            data_type: sdk1::DataType::ExtendedCartesian,
-            timestamp: t.to_le_bytes(),
-        };
-        let returns: Vec<sdk1::RawReturn> = (0..96)
-            .map(|i| sdk1::RawReturn { xyz_mm: [8000 + i, 100, -50], reflectivity: 20, ..Default::default() })
-            .collect();
         let mut out = Vec::new();
-        sdk1::encode_points(&header, &returns, &[], &mut out);
+        sdk1::encode_points(&sdk1::PointHeader::extended_cartesian(t), &returns(8000, 100, -50, 20), &[], &mut out);
         out
     }
 

@@ -99,8 +99,7 @@ pub async fn run_sdk1_emulator(
                 for _ in 0..packets_per_burst {
                     let returns: Vec<RawReturn> = (0..96).map(|k| scene[(cursor + k) % scene.len()]).collect();
                     cursor = (cursor + 96) % scene.len();
-                    let ns = started.elapsed().as_nanos() as u64;
-                    let header = sdk1::PointHeader { slot: 1, id: 1, status: 0, timestamp_type: 0, data_type: sdk1::DataType::ExtendedCartesian, timestamp: ns.to_le_bytes() };
+                    let header = sdk1::PointHeader::extended_cartesian(started.elapsed().as_nanos() as u64);
                     sdk1::encode_points(&header, &returns, &[], &mut out);
                     let _ = socket.send_to(&out, host).await;
                 }
@@ -129,7 +128,7 @@ pub async fn run_sdk2_emulator(
     let mut stream_timer = tokio::time::interval(burst);
     let mut destination = initial_destination;
     let mut work_state = 1u8; // SAMPLING
-    let (mut buf, mut out, mut frame_out, mut records) = (vec![0u8; 2048], Vec::new(), Vec::new(), Vec::new());
+    let (mut buf, mut out, mut frame_out) = (vec![0u8; 2048], Vec::new(), Vec::new());
     let (mut cursor, mut udp_cnt) = (0usize, 0u16);
     let started = tokio::time::Instant::now();
     loop {
@@ -166,17 +165,10 @@ pub async fn run_sdk2_emulator(
                     continue;
                 }
                 for _ in 0..packets_per_burst {
-                    records.clear();
-                    for k in 0..96 {
-                        let r = scene[(cursor + k) % scene.len()];
-                        for v in r.xyz_mm {
-                            records.extend_from_slice(&v.to_le_bytes());
-                        }
-                        records.extend_from_slice(&[r.reflectivity, r.tag]);
-                    }
+                    let returns: Vec<RawReturn> = (0..96).map(|k| scene[(cursor + k) % scene.len()]).collect();
                     cursor = (cursor + 96) % scene.len();
-                    let header = sdk2::PointHeader { version: 0, length: 0, time_interval: 4750, dot_num: 96, udp_cnt, frame_cnt: 0, data_type: sdk2::DataType::CartesianHigh, time_type: 0, crc32: 0, timestamp_ns: started.elapsed().as_nanos() as u64 };
-                    sdk2::encode_points(&header, &records, false, &mut out);
+                    let header = sdk2::PointHeader::cartesian_high(udp_cnt, started.elapsed().as_nanos() as u64);
+                    sdk2::encode_points(&header, &sdk2::cartesian_high_records(&returns), false, &mut out);
                     udp_cnt = udp_cnt.wrapping_add(1);
                     let _ = socket.send_to(&out, destination).await;
                 }

@@ -63,7 +63,7 @@ pub fn classify(payload: &[u8]) -> PacketKind {
         _ => PacketKind::Unknown,
     }
 }
-pub use points::{ImuSample, PointBatch, SensorTime, TimeBase};
+pub use points::{ImuSample, PointBatch, RawReturn, SensorTime, TimeBase};
 
 #[cfg(test)]
 pub(crate) mod tests {

@@ -304,43 +304,23 @@ pub fn write_lvx2(frames: &[Vec<Vec<u8>>]) -> Result<Vec<u8>, DecodeError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::points::PointBatch;
+    use crate::points::{PointBatch, RawReturn};
+
+    fn returns() -> Vec<RawReturn> {
+        (0..96).map(|i| RawReturn { xyz_mm: [5000 + i, 0, 100], reflectivity: 10, ..Default::default() }).collect()
+    }
 
     fn sdk1_packet(t: u64) -> Vec<u8> {
-        let header = sdk1::PointHeader {
-            slot: 1,
-            id: 1,
-            status: 0,
-            timestamp_type: 0,
-            data_type: sdk1::DataType::ExtendedCartesian,
-            timestamp: t.to_le_bytes(),
-        };
-        let returns: Vec<sdk1::RawReturn> = (0..96)
-            .map(|i| sdk1::RawReturn { xyz_mm: [5000 + i, 0, 100], reflectivity: 10, ..Default::default() })
-            .collect();
         let mut out = Vec::new();
-        sdk1::encode_points(&header, &returns, &[], &mut out);
+        sdk1::encode_points(&sdk1::PointHeader::extended_cartesian(t), &returns(), &[], &mut out);
         out
     }
 
     fn sdk2_packet(t: u64) -> Vec<u8> {
-        let records: Vec<u8> = (0..96i32)
-            .flat_map(|i| [5000 + i, 0, 100].into_iter().flat_map(i32::to_le_bytes).chain([10u8, 0]))
-            .collect();
-        let header = sdk2::PointHeader {
-            version: 0,
-            length: 0,
-            time_interval: 0,
-            dot_num: 96,
-            udp_cnt: t as u16,
-            frame_cnt: 0,
-            data_type: sdk2::DataType::CartesianHigh,
-            time_type: 0,
-            crc32: 0,
-            timestamp_ns: t,
-        };
+        let mut header = sdk2::PointHeader::cartesian_high(t as u16, t);
+        header.time_interval = 0; // LVX2 does not record it
         let mut out = Vec::new();
-        sdk2::encode_points(&header, &records, false, &mut out);
+        sdk2::encode_points(&header, &sdk2::cartesian_high_records(&returns()), false, &mut out);
         out
     }
 

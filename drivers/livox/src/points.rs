@@ -117,3 +117,18 @@ pub struct SensorTime {
     pub base: TimeBase,
     pub ns: u64,
 }
+
+/// One return in the integer units of the wire, for the encoders (`sdk1::encode_points`,
+/// `sdk2::cartesian_high_records`):
+/// cartesian types use `xyz_mm`, spherical ones `depth_mm`, `theta`, `phi`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct RawReturn {
+    pub xyz_mm: [i32; 3],
+    pub depth_mm: u32,
+    /// Zenith angle, 0.01°.
+    pub theta: u16,
+    /// Azimuth, 0.01°.
+    pub phi: u16,
+    pub reflectivity: u8,
+    pub tag: u8,
+}

@@ -62,24 +62,14 @@ mod tests {
     use super::*;
 
     fn packets(n: u64, spacing_ns: u64) -> Vec<TimedPacket> {
-        let records: Vec<u8> =
-            (0..96i32).flat_map(|i| [1000 + i, 0, 0].into_iter().flat_map(i32::to_le_bytes).chain([1u8, 0])).collect();
+        let returns: Vec<crate::RawReturn> = (0..96)
+            .map(|i| crate::RawReturn { xyz_mm: [1000 + i, 0, 0], reflectivity: 1, ..Default::default() })
+            .collect();
+        let records = sdk2::cartesian_high_records(&returns);
         (0..n)
             .map(|k| {
-                let header = sdk2::PointHeader {
-                    version: 0,
-                    length: 0,
-                    time_interval: 0,
-                    dot_num: 96,
-                    udp_cnt: k as u16,
-                    frame_cnt: 0,
-                    data_type: sdk2::DataType::CartesianHigh,
-                    time_type: 0,
-                    crc32: 0,
-                    timestamp_ns: k,
-                };
                 let mut payload = Vec::new();
-                sdk2::encode_points(&header, &records, false, &mut payload);
+                sdk2::encode_points(&sdk2::PointHeader::cartesian_high(k as u16, k), &records, false, &mut payload);
                 TimedPacket { at_ns: 1_000_000_000 + k * spacing_ns, payload }
             })
             .collect()

@@ -102,6 +102,20 @@ pub struct PointHeader {
     pub timestamp: [u8; 8],
 }
 
+impl PointHeader {
+    /// A direct LiDAR's (slot 1, id 1) type-2 packet header at a power-on time.
+    pub fn extended_cartesian(timestamp_ns: u64) -> Self {
+        Self {
+            slot: 1,
+            id: 1,
+            status: 0,
+            timestamp_type: 0,
+            data_type: DataType::ExtendedCartesian,
+            timestamp: timestamp_ns.to_le_bytes(),
+        }
+    }
+}
+
 /// What a decoded packet held.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct PacketSummary {
@@ -227,19 +241,7 @@ pub fn decode_points(
     Ok(summary)
 }
 
-/// One return in the integer units of the wire, for [`encode_points`]:
-/// cartesian types use `xyz_mm`, spherical ones `depth_mm`, `theta`, `phi`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct RawReturn {
-    pub xyz_mm: [i32; 3],
-    pub depth_mm: u32,
-    /// Zenith angle, 0.01°.
-    pub theta: u16,
-    /// Azimuth, 0.01°.
-    pub phi: u16,
-    pub reflectivity: u8,
-    pub tag: u8,
-}
+pub use crate::points::RawReturn;
 
 /// Encodes a point packet; for dual/triple types consecutive returns form one
 /// point (the first return's θ/φ is the point's direction). `imu` is used for

@@ -4,7 +4,7 @@
 
 use crate::crc::{sdk2_crc16, sdk2_crc32};
 use crate::error::{DecodeError, Reader};
-use crate::points::{ImuSample, PointBatch, SensorTime, TimeBase};
+use crate::points::{ImuSample, PointBatch, RawReturn, SensorTime, TimeBase};
 
 pub const POINT_HEADER_LEN: usize = 36;
 
@@ -63,6 +63,22 @@ pub struct PointHeader {
 }
 
 impl PointHeader {
+    /// A Mid-360 type-1 packet header: 96 points over 475 µs, no time sync.
+    pub fn cartesian_high(udp_cnt: u16, timestamp_ns: u64) -> Self {
+        Self {
+            version: 0,
+            length: 0,
+            time_interval: 4750,
+            dot_num: 96,
+            udp_cnt,
+            frame_cnt: 0,
+            data_type: DataType::CartesianHigh,
+            time_type: 0,
+            crc32: 0,
+            timestamp_ns,
+        }
+    }
+
     pub fn time(&self) -> SensorTime {
         let base = match self.time_type {
             0 => TimeBase::NoSync,
@@ -191,6 +207,18 @@ pub fn decode_points(
         }
     }
     Ok(summary)
+}
+
+/// Type-1 wire records (x, y, z i32 mm, reflectivity, tag) of `returns`.
+pub fn cartesian_high_records(returns: &[RawReturn]) -> Vec<u8> {
+    let mut records = Vec::with_capacity(returns.len() * 14);
+    for r in returns {
+        for v in r.xyz_mm {
+            records.extend_from_slice(&v.to_le_bytes());
+        }
+        records.extend_from_slice(&[r.reflectivity, r.tag]);
+    }
+    records
 }
 
 /// Encodes a point packet from raw wire records (`records` holds `dot_num`

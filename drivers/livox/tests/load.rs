@@ -4,7 +4,7 @@
 //! process's memory must stay flat. Loopback only, bounded to ~11 s.
 
 use lcec_livox::net::{bind_udp, run_sdk2, Counters, DriverMessage, RECEIVE_BUFFER};
-use lcec_livox::sdk2;
+use lcec_livox::{sdk2, RawReturn};
 use std::net::{Ipv4Addr, SocketAddrV4, UdpSocket};
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
@@ -38,27 +38,17 @@ fn twice_mid360_line_rate_for_10_s_loses_nothing_the_kernel_does_not_report() {
 
     let sender = std::thread::spawn(move || {
         let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
-        let records: Vec<u8> = (0..96i32)
-            .flat_map(|i| [4000 + i, -300, 200].into_iter().flat_map(i32::to_le_bytes).chain([50u8, 0]))
+        let returns: Vec<RawReturn> = (0..96)
+            .map(|i| RawReturn { xyz_mm: [4000 + i, -300, 200], reflectivity: 50, ..Default::default() })
             .collect();
+        let records = sdk2::cartesian_high_records(&returns);
         let mut packet = Vec::new();
         let start = Instant::now();
         let mut sent = 0u64;
         while start.elapsed() < Duration::from_secs(SECONDS) {
             let due = start.elapsed().as_micros() as u64 * PACKETS_PER_SECOND / 1_000_000;
             while sent < due {
-                let header = sdk2::PointHeader {
-                    version: 0,
-                    length: 0,
-                    time_interval: 4750,
-                    dot_num: 96,
-                    udp_cnt: sent as u16,
-                    frame_cnt: 0,
-                    data_type: sdk2::DataType::CartesianHigh,
-                    time_type: 0,
-                    crc32: 0,
-                    timestamp_ns: sent * 240_000,
-                };
+                let header = sdk2::PointHeader::cartesian_high(sent as u16, sent * 240_000);
                 sdk2::encode_points(&header, &records, false, &mut packet);
                 let _ = socket.send_to(&packet, target);
                 sent += 1;

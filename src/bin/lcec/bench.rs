@@ -305,42 +305,19 @@ fn speed(args: &SpeedArgs) -> Result<()> {
 }
 
 fn decode(args: &DecodeArgs) -> Result<()> {
-    use lcec_livox::{sdk1, sdk2, PointBatch};
-    let header = sdk1::PointHeader {
-        slot: 1,
-        id: 1,
-        status: 0,
-        timestamp_type: 0,
-        data_type: sdk1::DataType::ExtendedCartesian,
-        timestamp: [0; 8],
-    };
-    let returns: Vec<sdk1::RawReturn> = (0..96)
-        .map(|i| sdk1::RawReturn {
-            xyz_mm: [10_000 + i, -2_000, 500],
-            reflectivity: 20,
-            tag: 0x10,
-            ..Default::default()
-        })
+    use lcec_livox::{sdk1, sdk2, PointBatch, RawReturn};
+    let returns: Vec<RawReturn> = (0..96)
+        .map(|i| RawReturn { xyz_mm: [10_000 + i, -2_000, 500], reflectivity: 20, tag: 0x10, ..Default::default() })
         .collect();
     let mut sdk1_packet = Vec::new();
-    sdk1::encode_points(&header, &returns, &[], &mut sdk1_packet);
-    let records: Vec<u8> = (0..96i32)
-        .flat_map(|i| [10_000 + i, -2_000, 500].into_iter().flat_map(i32::to_le_bytes).chain([20u8, 0x10]))
-        .collect();
-    let sdk2_header = sdk2::PointHeader {
-        version: 0,
-        length: 0,
-        time_interval: 4750,
-        dot_num: 96,
-        udp_cnt: 0,
-        frame_cnt: 0,
-        data_type: sdk2::DataType::CartesianHigh,
-        time_type: 0,
-        crc32: 0,
-        timestamp_ns: 0,
-    };
+    sdk1::encode_points(&sdk1::PointHeader::extended_cartesian(0), &returns, &[], &mut sdk1_packet);
     let mut sdk2_packet = Vec::new();
-    sdk2::encode_points(&sdk2_header, &records, false, &mut sdk2_packet);
+    sdk2::encode_points(
+        &sdk2::PointHeader::cartesian_high(0, 0),
+        &sdk2::cartesian_high_records(&returns),
+        false,
+        &mut sdk2_packet,
+    );
     say!("| packet | points/packet | decoded points/s (one core) | input GB/s |");
     say!("|---|---|---|---|");
     let (mut batch, mut imu) = (PointBatch::default(), Vec::new());
