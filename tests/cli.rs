@@ -243,30 +243,27 @@ mod livox {
     }
 }
 
-#[test]
-fn livox_emulate_broadcasts_real_sdk1_frames_on_loopback() {
+/// Runs `lcec livox emulate` with `args`, its broadcast/destination pointed at
+/// a fresh loopback socket, and returns the first datagram it sends there.
+fn first_datagram_from_emulator(args: &[&str]) -> (Vec<u8>, std::process::Child) {
     let listener = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     listener.set_read_timeout(Some(std::time::Duration::from_secs(5))).unwrap();
-    let port = listener.local_addr().unwrap().port();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_lcec"))
-        .args([
-            "livox",
-            "emulate",
-            "--scene",
-            "1",
-            "--bind",
-            "127.0.0.1:0",
-            "--broadcast",
-            &format!("127.0.0.1:{port}"),
-            "--duration",
-            "3",
-        ])
+    let destination = format!("127.0.0.1:{}", listener.local_addr().unwrap().port());
+    let child = Command::new(env!("CARGO_BIN_EXE_lcec"))
+        .args(["livox", "emulate", "--bind", "127.0.0.1:0", "--broadcast", &destination])
+        .args(args)
         .stdout(std::process::Stdio::null())
         .spawn()
         .unwrap();
-    let mut buf = [0u8; 256];
-    let (n, _) = listener.recv_from(&mut buf).expect("a broadcast within 5 s");
-    let frame = lcec_livox::sdk1::decode_frame(&buf[..n]).expect("a valid SDK1 frame");
+    let mut buf = [0u8; 2048];
+    let (n, _) = listener.recv_from(&mut buf).expect("a datagram within 5 s");
+    (buf[..n].to_vec(), child)
+}
+
+#[test]
+fn livox_emulate_broadcasts_real_sdk1_frames_on_loopback() {
+    let (datagram, mut child) = first_datagram_from_emulator(&["--scene", "1", "--duration", "3"]);
+    let frame = lcec_livox::sdk1::decode_frame(&datagram).expect("a valid SDK1 frame");
     let command = lcec_livox::sdk1::Command::parse(&frame).unwrap();
     assert!(matches!(command, lcec_livox::sdk1::Command::Broadcast { device_type: 6, .. }), "{command:?}");
     assert!(child.wait().unwrap().success());
@@ -274,31 +271,9 @@ fn livox_emulate_broadcasts_real_sdk1_frames_on_loopback() {
 
 #[test]
 fn livox_emulate_mid360_streams_type_1_packets_to_its_destination() {
-    let listener = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
-    listener.set_read_timeout(Some(std::time::Duration::from_secs(5))).unwrap();
-    let port = listener.local_addr().unwrap().port();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_lcec"))
-        .args([
-            "livox",
-            "emulate",
-            "--model",
-            "mid360",
-            "--scene",
-            "2",
-            "--bind",
-            "127.0.0.1:0",
-            "--broadcast",
-            &format!("127.0.0.1:{port}"),
-            "--duration",
-            "2",
-        ])
-        .stdout(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut buf = [0u8; 2048];
-    let (n, _) = listener.recv_from(&mut buf).expect("a point packet within 5 s");
+    let (datagram, mut child) = first_datagram_from_emulator(&["--model", "mid360", "--scene", "2", "--duration", "2"]);
     assert_eq!(
-        lcec_livox::classify(&buf[..n]),
+        lcec_livox::classify(&datagram),
         lcec_livox::PacketKind::Sdk2Points(lcec_livox::sdk2::DataType::CartesianHigh)
     );
     assert!(child.wait().unwrap().success());

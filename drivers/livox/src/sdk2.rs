@@ -662,18 +662,26 @@ mod tests {
         }
     }
 
-    #[test]
-    fn accepts_zero_crc_and_rejects_a_wrong_one() {
+    /// A full type-1 packet of the test records, with or without its crc32.
+    fn type1_packet(with_crc: bool) -> Vec<u8> {
         let mut bytes = Vec::new();
         encode_points(
             &header(DataType::CartesianHigh, 96, 0),
             &records(DataType::CartesianHigh, 96),
-            false,
+            with_crc,
             &mut bytes,
         );
+        bytes
+    }
+
+    #[test]
+    fn accepts_zero_crc_and_rejects_a_wrong_one() {
         let (mut batch, mut imu) = (PointBatch::default(), Vec::new());
-        assert!(decode_points(&bytes, &mut batch, &mut imu).is_ok(), "crc32 = 0 as a real Mid-360 sends it");
-        encode_points(&header(DataType::CartesianHigh, 96, 0), &records(DataType::CartesianHigh, 96), true, &mut bytes);
+        assert!(
+            decode_points(&type1_packet(false), &mut batch, &mut imu).is_ok(),
+            "crc32 = 0 as a real Mid-360 sends it"
+        );
+        let mut bytes = type1_packet(true);
         assert!(decode_points(&bytes, &mut batch, &mut imu).is_ok());
         bytes[40] ^= 1;
         assert!(matches!(decode_points(&bytes, &mut batch, &mut imu), Err(DecodeError::Checksum { offset: 24, .. })));
@@ -706,13 +714,7 @@ mod tests {
 
     #[test]
     fn reused_batch_does_not_grow_its_capacity() {
-        let mut bytes = Vec::new();
-        encode_points(
-            &header(DataType::CartesianHigh, 96, 0),
-            &records(DataType::CartesianHigh, 96),
-            false,
-            &mut bytes,
-        );
+        let bytes = type1_packet(false);
         let (mut batch, mut imu) = (PointBatch::default(), Vec::new());
         decode_points(&bytes, &mut batch, &mut imu).unwrap();
         let capacity = batch.x.capacity();
