@@ -19,3 +19,4 @@ pub mod pnp;
 pub mod refine;
 pub mod segment;
 pub mod sim;
+pub mod undistort;

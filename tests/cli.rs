@@ -278,3 +278,115 @@ fn livox_emulate_mid360_streams_type_1_packets_to_its_destination() {
     );
     assert!(child.wait().unwrap().success());
 }
+
+fn stderr(output: &Output) -> String {
+    String::from_utf8_lossy(&output.stderr).into_owned()
+}
+
+#[test]
+fn camera_grab_from_the_fake_genicam_camera_then_replay_the_grab() {
+    let dir = tempfile::tempdir().unwrap();
+    let out =
+        lcec(&["camera", "grab", "genicam:Fake_1", "--count", "3", "--out", "cam", "--format", "Mono8"], dir.path());
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stdout(&out).contains("genicam:Fake_1: 3 frames 512x512"), "{}", stdout(&out));
+    let listing = std::fs::read_to_string(dir.path().join("cam/timestamps.txt")).unwrap();
+    let rows: Vec<Vec<&str>> =
+        listing.lines().filter(|l| !l.starts_with('#')).map(|l| l.split(' ').collect()).collect();
+    assert_eq!(rows.len(), 3);
+    assert_eq!(rows[2][0], "frame_000002.png");
+    assert!(rows.iter().all(|row| row[4] == "Device"));
+    let image = image::open(dir.path().join("cam/frame_000000.png")).unwrap().to_rgb8();
+    assert_eq!(image.dimensions(), (512, 512));
+    assert!(image.pixels().all(|p| p.0[0] == p.0[1] && p.0[1] == p.0[2]), "Mono8 comes out grey");
+
+    // The grab directory is a replay source with the recorded times.
+    let out = lcec(&["camera", "grab", "dir:cam", "--count", "3", "--out", "again", "--fast"], dir.path());
+    assert!(out.status.success(), "{}", stderr(&out));
+    let replayed = std::fs::read_to_string(dir.path().join("again/timestamps.txt")).unwrap();
+    let capture = |text: &str| -> Vec<String> {
+        text.lines().filter(|l| !l.starts_with('#')).map(|l| l.split(' ').nth(1).unwrap().to_string()).collect()
+    };
+    assert_eq!(capture(&replayed), capture(&listing), "replay keeps the recorded capture times to the nanosecond");
+    let again = image::open(dir.path().join("again/frame_000000.png")).unwrap().to_rgb8();
+    assert_eq!(again, image);
+
+    let out = lcec(&["camera", "grab", "dir:cam", "--count", "4", "--out", "more", "--fast"], dir.path());
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("after 3 frames: dir:cam: end of recording"), "{}", stderr(&out));
+}
+
+#[test]
+fn camera_grab_bad_sources_and_settings_name_the_problem() {
+    let dir = tempfile::tempdir().unwrap();
+    let cases: [(&[&str], &str); 5] = [
+        (&["camera", "grab", "/dev/video0", "--out", "x"], "is not KIND:ADDRESS"),
+        (
+            &["camera", "grab", "v4l2:/dev/video9", "--size", "640x480", "--out", "x"],
+            "v4l2:/dev/video9 (/dev/video9): cannot open",
+        ),
+        (
+            &["camera", "grab", "v4l2:/dev/video9", "--out", "x"],
+            "v4l2:/dev/video9: size: a V4L2 source needs a frame size",
+        ),
+        (
+            &["camera", "grab", "genicam:Fake_1", "--format", "NV12", "--out", "x"],
+            "genicam:Fake_1: pixel_format: YCbCr420_8_YY_CbCr_Semiplanar is not offered",
+        ),
+        (&["camera", "grab", "genicam:Fake_1", "--trigger", "sometimes", "--out", "x"], "--trigger: unknown trigger"),
+    ];
+    for (args, expected) in cases {
+        let out = lcec(args, dir.path());
+        assert!(!out.status.success(), "{args:?}");
+        assert!(stderr(&out).contains(expected), "{args:?}: {}", stderr(&out));
+    }
+    assert!(!dir.path().join("x").exists(), "nothing is written when the source does not open");
+}
+
+#[test]
+fn camera_list_in_a_private_network_namespace_shows_the_fake_camera() {
+    // GenICam discovery broadcasts: run it where the only interface is a private loopback.
+    let out = Command::new("unshare")
+        .args(["-n", "--", "sh", "-c", "ip link set lo up && exec \"$0\" camera list --fake"])
+        .arg(env!("CARGO_BIN_EXE_lcec"))
+        .output()
+        .expect("unshare runs");
+    assert!(out.status.success(), "needs root for `unshare -n`: {}", stderr(&out));
+    let text = stdout(&out);
+    assert!(text.contains("genicam:Fake_1  Aravis Fake"), "{text}");
+    assert!(text.contains("V4L2 devices:"), "{text}");
+}
+
+#[test]
+fn camera_grab_undistorts_with_the_given_intrinsics() {
+    use lcec::geometry::{CameraModel, Distortion};
+    let dir = tempfile::tempdir().unwrap();
+    let camera = CameraModel {
+        distortion: Distortion::PlumbBob { k1: -0.3, k2: 0.08, p1: 0.0, p2: 0.0, k3: 0.0 },
+        ..CameraModel::pinhole(512, 512, 400.0, 400.0, 256.0, 256.0)
+    };
+    lcec::io::intrinsics::write_camera_yaml(&dir.path().join("cam.yaml"), &camera).unwrap();
+    let grab = |out: &str, extra: &[&str]| {
+        let mut args = vec!["camera", "grab", "genicam:Fake_1", "--count", "1", "--format", "RGB8", "--out", out];
+        args.extend_from_slice(extra);
+        lcec(&args, dir.path())
+    };
+    assert!(grab("raw", &[]).status.success());
+    let out = grab("rect", &["--undistort", "cam.yaml"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let raw = image::open(dir.path().join("raw/frame_000000.png")).unwrap().to_rgb8();
+    let rect = image::open(dir.path().join("rect/frame_000000.png")).unwrap().to_rgb8();
+    assert_eq!(rect.dimensions(), raw.dimensions());
+    let differing = raw.pixels().zip(rect.pixels()).filter(|(a, b)| a != b).count();
+    assert!(differing > 10_000, "rectification changed only {differing} pixels");
+
+    let small = CameraModel::pinhole(640, 480, 500.0, 500.0, 320.0, 240.0);
+    lcec::io::intrinsics::write_camera_yaml(&dir.path().join("small.yaml"), &small).unwrap();
+    let out = grab("bad", &["--undistort", "small.yaml"]);
+    assert!(!out.status.success());
+    assert!(
+        stderr(&out).contains("--undistort small.yaml: image is 512x512, the camera model is 640x480"),
+        "{}",
+        stderr(&out)
+    );
+}

@@ -70,6 +70,9 @@ impl CameraError {
     /// True for errors after which the same source can deliver frames again: the stream
     /// reports them and keeps pulling. Anything else ends the stream.
     pub fn is_transient(&self) -> bool {
-        matches!(self, Self::Disconnected { .. } | Self::Reconnecting { .. } | Self::Timeout { .. } | Self::Frame { .. })
+        matches!(
+            self,
+            Self::Disconnected { .. } | Self::Reconnecting { .. } | Self::Timeout { .. } | Self::Frame { .. }
+        )
     }
 }

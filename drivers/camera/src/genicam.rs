@@ -291,13 +291,7 @@ fn connect(name: &str, config: &GenicamConfig) -> Result<Session, CameraError> {
         stream.push_buffer(Buffer::new_allocate(payload as usize));
     }
     camera.start_acquisition().map_err(failed("start acquisition"))?;
-    Ok(Session {
-        exposure_us: camera.exposure_time().ok(),
-        gain_db: camera.gain().ok(),
-        camera,
-        stream,
-        format,
-    })
+    Ok(Session { exposure_us: camera.exposure_time().ok(), gain_db: camera.gain().ok(), camera, stream, format })
 }
 
 impl CameraSource for GenicamSource {

@@ -331,10 +331,8 @@ impl<'a> RawImage<'a> {
                 for channel in 0..3 {
                     rgb[channel] = if channel == own {
                         self.data[y * self.stride + x]
-                    } else if count[channel] > 0 {
-                        ((sum[channel] + count[channel] / 2) / count[channel]) as u8
                     } else {
-                        0
+                        (sum[channel] + count[channel] / 2).checked_div(count[channel]).map_or(0, |mean| mean as u8)
                     };
                 }
                 out.put_pixel(x as u32, y as u32, image::Rgb(rgb));
@@ -392,7 +390,8 @@ mod tests {
     fn padded_lines_are_skipped() {
         // 2x2 YUYV with a stride of 8 (4 bytes of padding per line, set to junk).
         let data = [16, 128, 16, 128, 9, 9, 9, 9, 235, 128, 235, 128];
-        let image = RawImage { format: PixelFormat::Yuyv, width: 2, height: 2, stride: 8, data: &data }.to_rgb().unwrap();
+        let image =
+            RawImage { format: PixelFormat::Yuyv, width: 2, height: 2, stride: 8, data: &data }.to_rgb().unwrap();
         assert_eq!(rgb(&image, 1, 0), [0, 0, 0]);
         assert_eq!(rgb(&image, 0, 1), [255, 255, 255]);
     }

@@ -119,11 +119,8 @@ impl ReplaySource {
             nominal_times(files.len(), options.fps)
         };
         if let Some(i) = times.windows(2).position(|w| w[1] <= w[0]) {
-            let reason = format!(
-                "timestamps must increase, but {} is not after {}",
-                files[i + 1].display(),
-                files[i].display()
-            );
+            let reason =
+                format!("timestamps must increase, but {} is not after {}", files[i + 1].display(), files[i].display());
             return Err(config("timestamps", reason));
         }
         Ok(Self::new(name, Frames::Files(files), times, options))
@@ -170,13 +167,13 @@ impl ReplaySource {
     fn load(&self, index: usize) -> Result<RgbImage, CameraError> {
         match &self.frames {
             Frames::Memory(images) => Ok(images[index].clone()),
-            Frames::Files(files) => image::open(&files[index]).map(|image| image.to_rgb8()).map_err(|err| {
-                CameraError::Config {
+            Frames::Files(files) => {
+                image::open(&files[index]).map(|image| image.to_rgb8()).map_err(|err| CameraError::Config {
                     device: self.name.clone(),
                     setting: "image".into(),
                     reason: format!("{}: {err}", files[index].display()),
-                }
-            }),
+                })
+            }
         }
     }
 }
@@ -243,22 +240,32 @@ fn nominal_times(count: usize, fps: f64) -> Vec<Duration> {
 
 /// Seconds (`12.5`) or a KITTI raw date-time (`2011-09-26 13:02:25.964389445`, UTC).
 fn parse_time(text: &str) -> Option<Duration> {
-    if let Ok(seconds) = text.parse::<f64>() {
-        return (seconds.is_finite() && seconds >= 0.0).then(|| Duration::from_secs_f64(seconds));
+    if let Some(time) = parse_decimal_seconds(text) {
+        return Some(time);
     }
     let (date, time) = text.split_once(' ')?;
     let mut ymd = date.split('-').map(str::parse::<i64>);
     let (year, month, day) = (ymd.next()?.ok()?, ymd.next()?.ok()?, ymd.next()?.ok()?);
     let mut hms = time.trim().split(':');
     let (hour, minute) = (hms.next()?.parse::<u64>().ok()?, hms.next()?.parse::<u64>().ok()?);
-    let second: f64 = hms.next()?.parse().ok()?;
-    if !(1..=12).contains(&month) || !(1..=31).contains(&day) || hour > 23 || minute > 59 || !(0.0..61.0).contains(&second)
-    {
+    let second = parse_decimal_seconds(hms.next()?)?;
+    if !(1..=12).contains(&month) || !(1..=31).contains(&day) || hour > 23 || minute > 59 || second.as_secs() > 60 {
         return None;
     }
     let days = days_from_civil(year, month, day);
     let whole = u64::try_from(days).ok()? * 86_400 + hour * 3600 + minute * 60;
-    Some(Duration::from_secs(whole) + Duration::from_secs_f64(second))
+    Some(Duration::from_secs(whole) + second)
+}
+
+/// `SECONDS[.FRACTION]` exactly to the nanosecond (an f64 would lose the last digits of
+/// an epoch time).
+fn parse_decimal_seconds(text: &str) -> Option<Duration> {
+    let (whole, fraction) = text.split_once('.').unwrap_or((text, ""));
+    if whole.is_empty() || !whole.bytes().all(|b| b.is_ascii_digit()) || !fraction.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    let digits: String = fraction.chars().chain(std::iter::repeat('0')).take(9).collect();
+    Some(Duration::new(whole.parse().ok()?, digits.parse().ok()?))
 }
 
 /// Days since 1970-01-01 of a proleptic Gregorian date (H. Hinnant's algorithm).
@@ -298,7 +305,9 @@ fn times_from_listing(text: &str, files: &[PathBuf]) -> Result<Vec<Duration>, St
     }
     files
         .iter()
-        .map(|file| by_name.get(&file_name(file)).copied().ok_or_else(|| format!("no time listed for {}", file_name(file))))
+        .map(|file| {
+            by_name.get(&file_name(file)).copied().ok_or_else(|| format!("no time listed for {}", file_name(file)))
+        })
         .collect()
 }
 
@@ -342,7 +351,9 @@ mod tests {
         let t = parse_time("2011-09-26 13:02:25.964389445").unwrap();
         // 2011-09-26 is day 15243 since the epoch.
         assert_eq!(t.as_secs(), 15_243 * 86_400 + 13 * 3600 + 2 * 60 + 25);
-        assert!((t.subsec_nanos() as i64 - 964_389_445).abs() < 1_000);
+        assert_eq!(t.subsec_nanos(), 964_389_445);
+        assert_eq!(parse_time("1797096930.440140963"), Some(Duration::new(1_797_096_930, 440_140_963)));
+        assert_eq!(parse_time("-1.0"), None);
         assert_eq!(parse_time("2011-13-26 13:02:25"), None);
     }
 
@@ -391,7 +402,8 @@ mod tests {
     #[test]
     fn recorded_pace_waits_between_frames() {
         let images = vec![RgbImage::new(2, 2); 4];
-        let options = ReplayOptions { pace: Pace::Recorded { speed: 2.0 }, stamp: Stamp::Arrival, ..Default::default() };
+        let options =
+            ReplayOptions { pace: Pace::Recorded { speed: 2.0 }, stamp: Stamp::Arrival, ..Default::default() };
         let mut source = ReplaySource::from_images("seq:paced", images, Duration::from_millis(40), options).unwrap();
         let start = Instant::now();
         let frames = drain(&mut source);

@@ -24,9 +24,9 @@ impl FromStr for SourceSpec {
     type Err = String;
 
     fn from_str(text: &str) -> Result<Self, String> {
-        let (kind, address) = text
-            .split_once(':')
-            .ok_or_else(|| format!("camera source {text:?} is not KIND:ADDRESS (v4l2:/dev/video0, genicam:Fake_1, dir:PATH)"))?;
+        let (kind, address) = text.split_once(':').ok_or_else(|| {
+            format!("camera source {text:?} is not KIND:ADDRESS (v4l2:/dev/video0, genicam:Fake_1, dir:PATH)")
+        })?;
         if address.is_empty() {
             return Err(format!("camera source {text:?} has no address after {kind:?}"));
         }

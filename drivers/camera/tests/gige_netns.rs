@@ -60,7 +60,8 @@ fn inside_the_namespace() {
         }
         std::thread::sleep(Duration::from_millis(200));
     };
-    let device = found.iter().find(|d| d.protocol == "GigEVision").unwrap_or_else(|| panic!("not discovered: {found:?}"));
+    let device =
+        found.iter().find(|d| d.protocol == "GigEVision").unwrap_or_else(|| panic!("not discovered: {found:?}"));
     assert!(device.id.contains("LCEC01"), "{device:?}");
     assert_eq!(device.address, "127.0.0.1");
 

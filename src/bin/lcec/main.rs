@@ -11,6 +11,7 @@ macro_rules! say {
 
 mod bench;
 mod calibrate;
+mod camera;
 mod demo;
 mod eval;
 mod export;
@@ -39,6 +40,8 @@ enum Command {
     Eval(eval::EvalArgs),
     /// Inspect or convert Livox captures (pcap/pcapng) and recordings (LVX/LVX2).
     Livox(livox::LivoxArgs),
+    /// List cameras and grab frames from V4L2, GenICam or replay sources.
+    Camera(camera::CameraArgs),
     /// Measure accuracy and speed (tables for the README).
     Bench(bench::BenchArgs),
     /// Convert an extrinsic JSON file to KITTI, ROS or URDF form.
@@ -55,6 +58,7 @@ fn main() -> ExitCode {
         Command::Export(args) => export::run(&args),
         Command::Bench(args) => bench::run(&args),
         Command::Livox(args) => livox::run(&args),
+        Command::Camera(args) => camera::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -39,7 +39,11 @@ pub struct V4l2Format {
 pub enum FrameSizes {
     Discrete(Vec<(u32, u32)>),
     /// Any size from `min` to `max` in multiples of `step` (continuous devices report step 1).
-    Stepwise { min: (u32, u32), max: (u32, u32), step: (u32, u32) },
+    Stepwise {
+        min: (u32, u32),
+        max: (u32, u32),
+        step: (u32, u32),
+    },
 }
 
 impl FrameSizes {

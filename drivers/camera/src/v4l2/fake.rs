@@ -91,7 +91,15 @@ pub struct FakeBackend {
 
 impl FakeBackend {
     pub fn new(spec: FakeSpec) -> Self {
-        Self { state: Arc::new(Mutex::new(State { spec, log: FakeLog::default(), plugged: true, absent_left: 0, generation: 0 })) }
+        Self {
+            state: Arc::new(Mutex::new(State {
+                spec,
+                log: FakeLog::default(),
+                plugged: true,
+                absent_left: 0,
+                generation: 0,
+            })),
+        }
     }
 
     pub fn log(&self) -> FakeLog {
@@ -219,7 +227,8 @@ impl V4l2Device for FakeDevice {
             .cloned()
             .ok_or_else(|| errno(rustix::io::Errno::INVAL))?;
         let distance = |&(w, h): &(u32, u32)| w.abs_diff(requested.width) + h.abs_diff(requested.height);
-        let (width, height) = sizes.iter().copied().min_by_key(distance).ok_or_else(|| errno(rustix::io::Errno::INVAL))?;
+        let (width, height) =
+            sizes.iter().copied().min_by_key(distance).ok_or_else(|| errno(rustix::io::Errno::INVAL))?;
         let stride = match format {
             PixelFormat::Mjpeg => 0,
             _ => format.min_stride(width) as u32 + state.spec.line_padding,

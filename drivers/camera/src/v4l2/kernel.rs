@@ -76,7 +76,13 @@ impl V4l2Device for KernelDevice {
     fn set_format(&mut self, requested: &V4l2Format) -> io::Result<V4l2Format> {
         let wanted = Format::new(requested.width, requested.height, FourCC::new(&requested.fourcc));
         let set = Capture::set_format(&self.device, &wanted)?;
-        Ok(V4l2Format { fourcc: set.fourcc.repr, width: set.width, height: set.height, stride: set.stride, size: set.size })
+        Ok(V4l2Format {
+            fourcc: set.fourcc.repr,
+            width: set.width,
+            height: set.height,
+            stride: set.stride,
+            size: set.size,
+        })
     }
 
     fn set_frame_rate(&mut self, fps: f64) -> io::Result<Option<f64>> {

@@ -263,12 +263,15 @@ fn connect(
     backend: &dyn V4l2Backend,
 ) -> Result<(Box<dyn V4l2Device>, Negotiated), CameraError> {
     let path = locate(name, &config.device, backend)?;
-    let mut device =
-        backend.open(&path).map_err(|source| CameraError::Open { device: format!("{name} ({})", path.display()), source })?;
+    let mut device = backend
+        .open(&path)
+        .map_err(|source| CameraError::Open { device: format!("{name} ({})", path.display()), source })?;
     let negotiated = negotiate(name, path, device.as_mut(), config)?;
-    device
-        .start(config.buffers)
-        .map_err(|source| CameraError::Io { device: name.to_string(), operation: "VIDIOC_REQBUFS/STREAMON", source })?;
+    device.start(config.buffers).map_err(|source| CameraError::Io {
+        device: name.to_string(),
+        operation: "VIDIOC_REQBUFS/STREAMON",
+        source,
+    })?;
     Ok((device, negotiated))
 }
 
@@ -283,25 +286,39 @@ pub fn negotiate(
     let io = |operation: &'static str| {
         move |source: std::io::Error| CameraError::Io { device: name.to_string(), operation, source }
     };
-    let bad = |setting: &str, reason: String| CameraError::Config { device: name.to_string(), setting: setting.into(), reason };
+    let bad = |setting: &str, reason: String| CameraError::Config {
+        device: name.to_string(),
+        setting: setting.into(),
+        reason,
+    };
     let identity = device.identity().map_err(io("VIDIOC_QUERYCAP"))?;
     if !identity.can_capture || !identity.can_stream {
-        return Err(bad("device", format!("{} ({}) is not a streaming video capture device", path.display(), identity.card)));
+        return Err(bad(
+            "device",
+            format!("{} ({}) is not a streaming video capture device", path.display(), identity.card),
+        ));
     }
     let offered = device.formats().map_err(io("VIDIOC_ENUM_FMT"))?;
-    let offered_names = || offered.iter().map(|f| String::from_utf8_lossy(f).into_owned()).collect::<Vec<_>>().join(", ");
+    let offered_names =
+        || offered.iter().map(|f| String::from_utf8_lossy(f).into_owned()).collect::<Vec<_>>().join(", ");
     let format = match config.format {
         Some(format) if offered.contains(&format.fourcc()) => format,
-        Some(format) => return Err(bad("format", format!("{format} is not offered; the device offers {}", offered_names()))),
+        Some(format) => {
+            return Err(bad("format", format!("{format} is not offered; the device offers {}", offered_names())))
+        }
         None => PixelFormat::ALL.into_iter().find(|f| offered.contains(&f.fourcc())).ok_or_else(|| {
             bad("format", format!("the device offers only formats lcec cannot convert: {}", offered_names()))
         })?,
     };
     let sizes = device.frame_sizes(format.fourcc()).map_err(io("VIDIOC_ENUM_FRAMESIZES"))?;
     if !sizes.contains(config.width, config.height) {
-        return Err(bad("size", format!("{}x{} is not offered in {format}; offered: {sizes}", config.width, config.height)));
+        return Err(bad(
+            "size",
+            format!("{}x{} is not offered in {format}; offered: {sizes}", config.width, config.height),
+        ));
     }
-    let requested = V4l2Format { fourcc: format.fourcc(), width: config.width, height: config.height, stride: 0, size: 0 };
+    let requested =
+        V4l2Format { fourcc: format.fourcc(), width: config.width, height: config.height, stride: 0, size: 0 };
     let set = device.set_format(&requested).map_err(io("VIDIOC_S_FMT"))?;
     if set.fourcc != requested.fourcc || (set.width, set.height) != (config.width, config.height) {
         return Err(bad(
@@ -319,7 +336,10 @@ pub fn negotiate(
     let min_stride = format.min_stride(set.width);
     let stride = if set.stride == 0 { min_stride } else { set.stride as usize };
     if stride < min_stride {
-        return Err(bad("format", format!("the driver reports {stride} bytes per line, below the {min_stride} needed")));
+        return Err(bad(
+            "format",
+            format!("the driver reports {stride} bytes per line, below the {min_stride} needed"),
+        ));
     }
     let fps = match config.fps {
         None => None,

@@ -186,9 +186,12 @@ fn devices_are_found_by_name_or_bus_id() {
         assert_eq!(source.negotiated().unwrap().path, std::path::Path::new("/dev/video0"));
     }
     let backend = FakeBackend::new(FakeSpec::default());
-    let err = V4l2Source::open_with(V4l2Config { device: DeviceSelector::parse("C920"), ..config(32, 24) }, Box::new(backend))
-        .err()
-        .unwrap();
+    let err = V4l2Source::open_with(
+        V4l2Config { device: DeviceSelector::parse("C920"), ..config(32, 24) },
+        Box::new(backend),
+    )
+    .err()
+    .unwrap();
     assert_eq!(
         err.to_string(),
         "v4l2:C920: device: no device has bus id or name \"C920\"; found: /dev/video0 (Fake UVC Camera, usb-fake-1)"
