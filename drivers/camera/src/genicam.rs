@@ -138,11 +138,16 @@ struct Session {
     format: PixelFormat,
     exposure_us: Option<f64>,
     gain_db: Option<f64>,
+    /// False once the camera stopped answering: stopping it then only waits out
+    /// aravis's command retries (seconds) for nothing.
+    reachable: bool,
 }
 
 impl Drop for Session {
     fn drop(&mut self) {
-        let _ = self.camera.stop_acquisition();
+        if self.reachable {
+            let _ = self.camera.stop_acquisition();
+        }
     }
 }
 
@@ -291,7 +296,14 @@ fn connect(name: &str, config: &GenicamConfig) -> Result<Session, CameraError> {
         stream.push_buffer(Buffer::new_allocate(payload as usize));
     }
     camera.start_acquisition().map_err(failed("start acquisition"))?;
-    Ok(Session { exposure_us: camera.exposure_time().ok(), gain_db: camera.gain().ok(), camera, stream, format })
+    Ok(Session {
+        exposure_us: camera.exposure_time().ok(),
+        gain_db: camera.gain().ok(),
+        camera,
+        stream,
+        format,
+        reachable: true,
+    })
 }
 
 impl CameraSource for GenicamSource {
@@ -319,7 +331,12 @@ impl CameraSource for GenicamSource {
             let Some(buffer) = session.stream.timeout_pop_buffer(timeout_us) else {
                 self.timeouts_in_a_row += 1;
                 if self.timeouts_in_a_row >= self.config.lost_after_timeouts {
-                    self.session = None;
+                    if let Some(mut lost) = self.session.take() {
+                        lost.reachable = false;
+                        // Releasing a dead GigE device waits out aravis's GVCP retries
+                        // (≈ 9 s); do it off the caller's thread.
+                        let _ = std::thread::Builder::new().name("genicam teardown".into()).spawn(move || drop(lost));
+                    }
                     return Err(CameraError::Disconnected {
                         device: self.name.clone(),
                         reason: format!("{} buffer timeouts in a row", self.timeouts_in_a_row),

@@ -9,8 +9,8 @@
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use lcec_camera::genicam::{self, GenicamConfig, GenicamSource};
-use lcec_camera::{CameraSource, PixelFormat, SensorClock};
+use lcec_camera::genicam::{self, Backoff, GenicamConfig, GenicamSource};
+use lcec_camera::{CameraError, CameraSource, PixelFormat, SensorClock};
 
 const INSIDE: &str = "LCEC_TEST_IN_NETNS";
 const FAKE_CAMERA: &str = "arv-fake-gv-camera-0.8";
@@ -42,14 +42,18 @@ fn fake_gige_vision_camera_on_loopback_in_a_network_namespace() {
     assert!(log.contains("1 passed"), "the inner test did not run:\n{log}");
 }
 
-fn inside_the_namespace() {
+fn start_fake_camera() -> Killed {
     let camera = Command::new(FAKE_CAMERA)
         .args(["-i", "127.0.0.1", "-s", "LCEC01"])
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
         .unwrap_or_else(|err| panic!("{FAKE_CAMERA} (Debian package aravis-tools) must be installed: {err}"));
-    let _camera = Killed(camera);
+    Killed(camera)
+}
+
+fn inside_the_namespace() {
+    let camera = start_fake_camera();
 
     // Discovery is safe here: the only interface is this namespace's loopback.
     let deadline = Instant::now() + Duration::from_secs(10);
@@ -68,7 +72,9 @@ fn inside_the_namespace() {
     let config = GenicamConfig {
         pixel_format: Some(PixelFormat::Grey),
         frame_rate: Some(20.0),
-        timeout: Duration::from_secs(3),
+        timeout: Duration::from_secs(1),
+        lost_after_timeouts: 2,
+        reconnect: Backoff { initial: Duration::from_millis(100), max: Duration::from_millis(400) },
         ..GenicamConfig::new(&device.id)
     };
     let mut source = GenicamSource::open(config).expect("opens the fake GigE Vision camera");
@@ -81,4 +87,31 @@ fn inside_the_namespace() {
     let spread = frames[4].time.capture.duration_since(frames[0].time.capture).unwrap();
     // Five frames at 20 fps span four intervals of 50 ms.
     assert!(spread >= Duration::from_millis(150) && spread <= Duration::from_millis(400), "{spread:?}");
+
+    // The camera loses power: timeouts, then the loss is reported.
+    drop(camera);
+    let mut errors = Vec::new();
+    loop {
+        let err = source.next_frame().err().expect("no frames from a dead camera");
+        assert!(err.is_transient(), "{err}");
+        let lost = matches!(err, CameraError::Disconnected { .. });
+        errors.push(err);
+        if lost {
+            break;
+        }
+        assert!(errors.len() < 5, "{errors:?}");
+    }
+    assert!(matches!(errors[0], CameraError::Timeout { .. }), "{errors:?}");
+    // It comes back: failed reopen attempts are reported until it answers, then frames flow.
+    let _camera = start_fake_camera();
+    let deadline = Instant::now() + Duration::from_secs(15);
+    let frame = loop {
+        match source.next_frame() {
+            Ok(frame) => break frame,
+            Err(err) if err.is_transient() && Instant::now() < deadline => {}
+            Err(err) => panic!("camera did not come back: {err}"),
+        }
+    };
+    assert_eq!(frame.sequence, 5, "our sequence continues across the reconnect");
+    assert_eq!(source.reconnects(), 1);
 }
