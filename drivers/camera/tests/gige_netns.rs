@@ -92,7 +92,7 @@ fn inside_the_namespace() {
     drop(camera);
     let mut errors = Vec::new();
     loop {
-        let err = source.next_frame().err().expect("no frames from a dead camera");
+        let err = source.next_frame().expect_err("no frames from a dead camera");
         assert!(err.is_transient(), "{err}");
         let lost = matches!(err, CameraError::Disconnected { .. });
         errors.push(err);
