@@ -202,6 +202,18 @@ pub fn nid_at_level(
     pose: &Extrinsic,
     params: &NidParams,
 ) -> Option<f64> {
+    nid_and_count(camera, pyramid, level, samples, pose, params).map(|(score, _)| score)
+}
+
+/// NID on pyramid level `level` and the number of samples that landed in the image.
+pub fn nid_and_count(
+    camera: &CameraModel,
+    pyramid: &GreyImage,
+    level: usize,
+    samples: &LidarSamples,
+    pose: &Extrinsic,
+    params: &NidParams,
+) -> Option<(f64, usize)> {
     let grey = pyramid.level(level);
     let scale = grey.width as f64 / pyramid.width as f64;
     let b = params.bins;
@@ -254,7 +266,7 @@ pub fn nid_at_level(
         return None;
     }
     let mutual = h_lidar + h_grey - h_joint;
-    Some(1.0 - mutual / h_joint)
+    Some((1.0 - mutual / h_joint, count))
 }
 
 fn within_trust_region(start: &Extrinsic, candidate: &Extrinsic, params: &NidParams) -> bool {

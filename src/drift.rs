@@ -1,0 +1,499 @@
+//! Drift monitor: is the extrinsic in service still right?
+//!
+//! **Score.** A correct extrinsic sits at the optimum of the LiDAR–image
+//! alignment; a drifted one does not. Per synchronised pair we evaluate NID
+//! (normalised information distance between LiDAR intensities and the grey
+//! levels under their projections, [`crate::refine`]) at the extrinsic in
+//! service and at its 12 neighbours ±`rotation_probe_deg` about each axis and
+//! ±`translation_probe_m` along each axis (in the LiDAR frame), and take the
+//! **margin** `NID(T) − min NID(neighbours)`: positive when some neighbour aligns
+//! better. The margin is noisy per frame (texture, occlusions, the Livox
+//! pattern), and the rule "some neighbour is better" alone false-alarms on a
+//! large share of correct frames, so it is standardised by a baseline learnt on
+//! the rig — mean and spread of the margin at a known-good extrinsic — into
+//! `z = (margin − μ) / σ`.
+//!
+//! **Evidence over frames.** A one-sided CUSUM, `S ← max(0, S + z − k)`,
+//! accumulates only persistent evidence: one bad frame (rain, glare, a truck
+//! filling the view) raises `S` by a few units that decay again, while a real
+//! drift raises it every frame. `S ≥ suspect_at` is `Suspect`, `S ≥
+//! degraded_at` is `Degraded` (latched until a recalibration or a reset).
+//!
+//! **What is not scored.** Frames with too few points in the image or a
+//! featureless image are skipped and counted; many in a row make the monitor
+//! `Unobservable`. While the baseline is learnt, an extrinsic that is *not* at
+//! the score's optimum on most frames (seen on some real sweeps, where no score
+//! peaks at the reference) also makes the window `Unobservable` rather than a
+//! trusted baseline.
+//!
+//! **Baseline.** Until `learn_frames` frames have been scored, a prior baseline
+//! measured on synthetic rigs is used (`DriftParams::default`, see the README's
+//! drift table); frames scored while the CUSUM stays at zero then replace it
+//! with the rig's own. [`DriftMonitor::rebaseline`] starts learning again — the
+//! daemon calls it after it accepts a recalibration.
+
+use image::RgbImage;
+use serde::{Deserialize, Serialize};
+
+use crate::geometry::{CameraModel, Extrinsic};
+use crate::imgproc::gaussian_blur;
+use crate::metrics::perturb_in_lidar_frame;
+use crate::refine::{nid, nid_and_count, GreyImage, LidarSamples, NidParams};
+
+/// Parameters of the drift score and the sequential test.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DriftParams {
+    /// Rotation probe (°) about each LiDAR axis.
+    pub rotation_probe_deg: f64,
+    /// Translation probe (m) along each LiDAR axis.
+    pub translation_probe_m: f64,
+    /// The NID score's own parameters (bins, blur, point budget, minimum points).
+    pub nid: NidParams,
+    /// The image is scored at 1/downsample resolution.
+    pub downsample: u32,
+    /// Images whose grey levels under the points vary less than this (std, 0–255) carry
+    /// no alignment information (night, lens covered, fog).
+    pub min_grey_std: f64,
+    /// Baseline used until the rig's own is learnt.
+    pub prior: Baseline,
+    /// Frames scored to learn the rig's baseline.
+    pub learn_frames: usize,
+    /// Floor on the learnt spread, so a very regular scene cannot make the test hair-trigger.
+    pub min_sigma: f64,
+    /// CUSUM slack k (in σ): the per-frame evidence that is forgiven.
+    pub cusum_slack: f64,
+    pub suspect_at: f64,
+    pub degraded_at: f64,
+    /// Skipped frames in a row after which the monitor reports `Unobservable`.
+    pub unobservable_after: usize,
+    /// While learning: the share of frames with a better neighbour beyond which the
+    /// extrinsic is not at the score's optimum and the window is `Unobservable`.
+    pub max_not_optimal_share: f64,
+}
+
+impl Default for DriftParams {
+    fn default() -> Self {
+        Self {
+            rotation_probe_deg: 0.5,
+            translation_probe_m: 0.02,
+            nid: NidParams { max_points: 8_000, min_points: 1_000, blur_sigma: 1.0, ..NidParams::default() },
+            downsample: 2,
+            min_grey_std: 3.0,
+            prior: Baseline { mean: 0.0, sigma: 0.002 },
+            learn_frames: 30,
+            min_sigma: 0.001,
+            cusum_slack: 0.5,
+            suspect_at: 3.0,
+            degraded_at: 6.0,
+            unobservable_after: 20,
+            max_not_optimal_share: 0.6,
+        }
+    }
+}
+
+/// Mean and spread of the margin at a good extrinsic.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Baseline {
+    pub mean: f64,
+    pub sigma: f64,
+}
+
+/// The drift score of one pair.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct FrameScore {
+    /// NID at the extrinsic in service.
+    pub nid: f64,
+    /// The lowest NID among the neighbours.
+    pub best_neighbour_nid: f64,
+    /// `nid − best_neighbour_nid`: positive when a neighbour aligns better.
+    pub margin: f64,
+    /// Points that landed in the image.
+    pub points: usize,
+}
+
+/// Why a pair was not scored.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, thiserror::Error)]
+pub enum Skip {
+    /// Fewer than `NidParams::min_points` samples landed in the image (the count is
+    /// known only when the centre pose could be scored at all; 0 otherwise).
+    #[error("too few points in the image ({points})")]
+    TooFewPoints { points: usize },
+    #[error("featureless image (grey std {grey_std:.1})")]
+    Featureless { grey_std: f64 },
+}
+
+/// The image side of a drift score, prepared once per camera frame: grey levels at
+/// 1/`downsample` resolution (the score needs a few-pixel basin, not full detail, and
+/// blurring a full-resolution frame would cost more than scoring it), with the camera
+/// model scaled to match.
+#[derive(Debug, Clone)]
+pub struct MonitorImage {
+    camera: CameraModel,
+    grey: GreyImage,
+    grey_std: f64,
+}
+
+impl MonitorImage {
+    pub fn new(image: &RgbImage, camera: &CameraModel, params: &DriftParams) -> Self {
+        let factor = params.downsample.max(1) as usize;
+        let (width, height) = (image.width() as usize / factor, image.height() as usize / factor);
+        let raw = image.as_raw();
+        let stride = image.width() as usize * 3;
+        let mut values = vec![0f32; width * height];
+        for (i, value) in values.iter_mut().enumerate() {
+            let (x, y) = (i % width * factor, i / width * factor);
+            let mut sum = 0.0;
+            for dy in 0..factor {
+                let row = &raw[(y + dy) * stride + x * 3..][..factor * 3];
+                sum += row.chunks_exact(3).map(|p| 0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32).sum::<f32>();
+            }
+            *value = sum / (factor * factor) as f32;
+        }
+        let n = values.len().max(1) as f64;
+        let mean = values.iter().map(|&v| f64::from(v)).sum::<f64>() / n;
+        let grey_std = (values.iter().map(|&v| (f64::from(v) - mean).powi(2)).sum::<f64>() / n).sqrt();
+        let scale = 1.0 / factor as f64;
+        let camera = CameraModel {
+            width: width as u32,
+            height: height as u32,
+            fx: camera.fx * scale,
+            fy: camera.fy * scale,
+            cx: camera.cx * scale,
+            cy: camera.cy * scale,
+            distortion: camera.distortion,
+        };
+        let grey = GreyImage {
+            width,
+            height,
+            values: gaussian_blur(&values, width, height, params.nid.blur_sigma),
+            coarser: Vec::new(),
+        };
+        Self { camera, grey, grey_std }
+    }
+}
+
+/// The 12 probe poses around `extrinsic`.
+pub fn neighbours(extrinsic: &Extrinsic, params: &DriftParams) -> Vec<Extrinsic> {
+    let (r, t) = (params.rotation_probe_deg, params.translation_probe_m);
+    let mut poses = Vec::with_capacity(12);
+    for axis in 0..3 {
+        for sign in [-1.0, 1.0] {
+            let mut ypr = [0.0; 3];
+            ypr[axis] = sign * r;
+            poses.push(perturb_in_lidar_frame(extrinsic, ypr, [0.0; 3]));
+            let mut shift = [0.0; 3];
+            shift[axis] = sign * t;
+            poses.push(perturb_in_lidar_frame(extrinsic, [0.0; 3], shift));
+        }
+    }
+    poses
+}
+
+/// Scores one pair: NID at `extrinsic` against its neighbours.
+pub fn score_pair(
+    image: &MonitorImage,
+    samples: &LidarSamples,
+    extrinsic: &Extrinsic,
+    params: &DriftParams,
+) -> Result<FrameScore, Skip> {
+    if image.grey_std < params.min_grey_std {
+        return Err(Skip::Featureless { grey_std: image.grey_std });
+    }
+    let camera = &image.camera;
+    let Some((centre, points)) = nid_and_count(camera, &image.grey, 0, samples, extrinsic, &params.nid) else {
+        return Err(Skip::TooFewPoints { points: 0 });
+    };
+    let best_neighbour_nid = neighbours(extrinsic, params)
+        .iter()
+        .filter_map(|pose| nid(camera, &image.grey, samples, pose, &params.nid))
+        .fold(f64::INFINITY, f64::min);
+    if !best_neighbour_nid.is_finite() {
+        return Err(Skip::TooFewPoints { points });
+    }
+    Ok(FrameScore { nid: centre, best_neighbour_nid, margin: centre - best_neighbour_nid, points })
+}
+
+/// What the monitor concludes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DriftState {
+    Ok,
+    Suspect,
+    Degraded,
+    Recalibrating,
+    Unobservable,
+}
+
+impl DriftState {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Ok => "ok",
+            Self::Suspect => "suspect",
+            Self::Degraded => "degraded",
+            Self::Recalibrating => "recalibrating",
+            Self::Unobservable => "unobservable",
+        }
+    }
+}
+
+/// Counters a health endpoint reports.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct MonitorCounts {
+    pub scored: u64,
+    pub skipped: u64,
+}
+
+/// The sequential test over frame scores.
+#[derive(Debug, Clone)]
+pub struct DriftMonitor {
+    params: DriftParams,
+    baseline: Baseline,
+    learnt: bool,
+    learning: Vec<f64>,
+    /// Frames seen while learning, and how many of them had a better neighbour.
+    seen_while_learning: usize,
+    not_optimal_while_learning: usize,
+    cusum: f64,
+    skipped_in_a_row: usize,
+    degraded: bool,
+    recalibrating: bool,
+    not_at_optimum: bool,
+    counts: MonitorCounts,
+}
+
+impl DriftMonitor {
+    pub fn new(params: DriftParams) -> Self {
+        Self {
+            params,
+            baseline: params.prior,
+            learnt: false,
+            learning: Vec::new(),
+            seen_while_learning: 0,
+            not_optimal_while_learning: 0,
+            cusum: 0.0,
+            skipped_in_a_row: 0,
+            degraded: false,
+            recalibrating: false,
+            not_at_optimum: false,
+            counts: MonitorCounts::default(),
+        }
+    }
+
+    /// Folds in one pair's score (or why it was skipped) and returns the new state.
+    pub fn observe(&mut self, score: Result<&FrameScore, &Skip>) -> DriftState {
+        let score = match score {
+            Ok(score) => score,
+            Err(_) => {
+                self.counts.skipped += 1;
+                self.skipped_in_a_row += 1;
+                return self.state();
+            }
+        };
+        self.counts.scored += 1;
+        self.skipped_in_a_row = 0;
+        let z = (score.margin - self.baseline.mean) / self.baseline.sigma.max(self.params.min_sigma);
+        self.cusum = (self.cusum + z - self.params.cusum_slack).max(0.0);
+        if self.cusum >= self.params.degraded_at {
+            self.degraded = true;
+        }
+        if !self.learnt && !self.degraded {
+            self.learn(score.margin);
+        }
+        self.state()
+    }
+
+    fn learn(&mut self, margin: f64) {
+        self.seen_while_learning += 1;
+        if margin > 0.0 {
+            self.not_optimal_while_learning += 1;
+        }
+        if self.cusum > 0.0 {
+            // Only margins with no drift evidence teach the baseline what "good" looks like.
+            return;
+        }
+        self.learning.push(margin);
+        if self.learning.len() < self.params.learn_frames {
+            return;
+        }
+        let share = self.not_optimal_while_learning as f64 / self.seen_while_learning as f64;
+        self.not_at_optimum = share > self.params.max_not_optimal_share;
+        let n = self.learning.len() as f64;
+        let mean = self.learning.iter().sum::<f64>() / n;
+        let sigma = (self.learning.iter().map(|m| (m - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0)).sqrt();
+        self.baseline = Baseline { mean, sigma: sigma.max(self.params.min_sigma) };
+        self.learnt = true;
+    }
+
+    /// The current state.
+    pub fn state(&self) -> DriftState {
+        if self.recalibrating {
+            DriftState::Recalibrating
+        } else if self.degraded {
+            DriftState::Degraded
+        } else if self.skipped_in_a_row >= self.params.unobservable_after || self.not_at_optimum {
+            DriftState::Unobservable
+        } else if self.cusum >= self.params.suspect_at {
+            DriftState::Suspect
+        } else {
+            DriftState::Ok
+        }
+    }
+
+    /// The accumulated evidence S (in σ units).
+    pub fn evidence(&self) -> f64 {
+        self.cusum
+    }
+
+    pub fn baseline(&self) -> (Baseline, bool) {
+        (self.baseline, self.learnt)
+    }
+
+    pub fn counts(&self) -> MonitorCounts {
+        self.counts
+    }
+
+    /// Marks a recalibration in progress (or finished, when `false`).
+    pub fn set_recalibrating(&mut self, recalibrating: bool) {
+        self.recalibrating = recalibrating;
+    }
+
+    /// Clears the evidence and learns the baseline again: after a new extrinsic is accepted.
+    pub fn rebaseline(&mut self) {
+        *self = Self { counts: self.counts, ..Self::new(self.params) };
+    }
+}
+
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::{simulate, LidarModel, SimFrame, SimParams};
+    use std::sync::OnceLock;
+
+    /// Four synthetic Mid-70 rigs (1200×800 camera), 0.1 s of points each (≈ 7 k in the image).
+    fn rigs() -> &'static [SimFrame] {
+        static RIGS: OnceLock<Vec<SimFrame>> = OnceLock::new();
+        RIGS.get_or_init(|| {
+            (0..4)
+                .map(|seed| {
+                    simulate(&SimParams {
+                        seed,
+                        lidar: LidarModel::Mid70,
+                        seconds: Some(0.1),
+                        ..SimParams::default()
+                    })
+                })
+                .collect()
+        })
+    }
+
+    fn score(frame: &SimFrame, pose: &Extrinsic) -> Result<FrameScore, Skip> {
+        let params = DriftParams::default();
+        let image = MonitorImage::new(&frame.image, &frame.camera, &params);
+        score_pair(&image, &LidarSamples::from_cloud(&frame.cloud, &params.nid), pose, &params)
+    }
+
+    fn margin(m: f64) -> FrameScore {
+        FrameScore { nid: 0.9, best_neighbour_nid: 0.9 - m, margin: m, points: 5_000 }
+    }
+
+    #[test]
+    fn the_truth_sits_at_the_optimum_and_drift_does_not() {
+        for frame in rigs() {
+            let at_truth = score(frame, &frame.truth).unwrap();
+            let drifted = score(frame, &perturb_in_lidar_frame(&frame.truth, [0.5, 0.0, 0.0], [0.0; 3])).unwrap();
+            let shifted = score(frame, &perturb_in_lidar_frame(&frame.truth, [0.0; 3], [0.0, 0.05, 0.0])).unwrap();
+            assert!(at_truth.margin < 0.002, "truth margin {}", at_truth.margin);
+            assert!(drifted.margin > at_truth.margin + 0.01, "0.5° yaw: {} vs {}", drifted.margin, at_truth.margin);
+            assert!(shifted.margin > at_truth.margin + 0.002, "5 cm: {} vs {}", shifted.margin, at_truth.margin);
+            assert!(at_truth.points > 1_000);
+        }
+    }
+
+    #[test]
+    fn monitor_stays_ok_on_a_good_extrinsic_and_degrades_on_a_drifted_one() {
+        let mut good = DriftMonitor::new(DriftParams::default());
+        let mut drifted = DriftMonitor::new(DriftParams::default());
+        let mut degraded_after = None;
+        for (i, frame) in rigs().iter().cycle().take(8).enumerate() {
+            assert_eq!(good.observe(score(frame, &frame.truth).as_ref()), DriftState::Ok, "frame {i}");
+            let pose = perturb_in_lidar_frame(&frame.truth, [0.0, 1.0, 0.0], [0.0, 0.0, 0.05]);
+            if drifted.observe(score(frame, &pose).as_ref()) == DriftState::Degraded && degraded_after.is_none() {
+                degraded_after = Some(i + 1);
+            }
+        }
+        assert!(degraded_after.is_some_and(|n| n <= 2), "1° / 5 cm flagged after {degraded_after:?} frames");
+        assert_eq!(good.counts(), MonitorCounts { scored: 8, skipped: 0 });
+    }
+
+    #[test]
+    fn featureless_frames_are_skipped_and_many_make_the_window_unobservable() {
+        let frame = &rigs()[0];
+        let params = DriftParams { unobservable_after: 3, ..DriftParams::default() };
+        let blank = MonitorImage::new(&RgbImage::from_pixel(1200, 800, image::Rgb([40, 40, 40])), &frame.camera, &params);
+        let samples = LidarSamples::from_cloud(&frame.cloud, &params.nid);
+        let skip = score_pair(&blank, &samples, &frame.truth, &params).unwrap_err();
+        assert!(matches!(skip, Skip::Featureless { .. }), "{skip}");
+        let far_away = perturb_in_lidar_frame(&frame.truth, [120.0, 0.0, 0.0], [0.0; 3]);
+        let skip = score(frame, &far_away).unwrap_err();
+        assert!(matches!(skip, Skip::TooFewPoints { .. }), "{skip}");
+
+        let mut monitor = DriftMonitor::new(params);
+        for _ in 0..2 {
+            assert_eq!(monitor.observe(Err(&skip)), DriftState::Ok);
+        }
+        assert_eq!(monitor.observe(Err(&skip)), DriftState::Unobservable);
+        assert_eq!(monitor.observe(Ok(&margin(0.0))), DriftState::Ok, "a scored frame ends the outage");
+        assert_eq!(monitor.counts(), MonitorCounts { scored: 1, skipped: 3 });
+    }
+
+    #[test]
+    fn one_bad_frame_neither_triggers_nor_masks_a_drift() {
+        let params = DriftParams { prior: Baseline { mean: 0.0, sigma: 0.002 }, ..DriftParams::default() };
+        let mut monitor = DriftMonitor::new(params);
+        // One frame at 5σ (glare, a truck): suspect at most, then the evidence decays.
+        assert_eq!(monitor.observe(Ok(&margin(0.010))), DriftState::Suspect);
+        for _ in 0..5 {
+            monitor.observe(Ok(&margin(-0.001)));
+        }
+        assert_eq!(monitor.state(), DriftState::Ok);
+        assert_eq!(monitor.evidence(), 0.0);
+        // A persistent 2σ shift with one good-looking frame in the middle still accumulates.
+        let mut states = Vec::new();
+        for m in [0.004, 0.004, -0.002, 0.004, 0.004, 0.004] {
+            states.push(monitor.observe(Ok(&margin(m))));
+        }
+        assert_eq!(states.last(), Some(&DriftState::Degraded), "{states:?}");
+        // Degraded is latched until a recalibration is accepted.
+        monitor.observe(Ok(&margin(-0.01)));
+        assert_eq!(monitor.state(), DriftState::Degraded);
+        monitor.set_recalibrating(true);
+        assert_eq!(monitor.state(), DriftState::Recalibrating);
+        monitor.rebaseline();
+        assert_eq!(monitor.state(), DriftState::Ok);
+        assert_eq!(monitor.evidence(), 0.0);
+    }
+
+    #[test]
+    fn the_rigs_baseline_is_learnt_and_an_extrinsic_off_the_optimum_is_unobservable() {
+        let params = DriftParams { learn_frames: 10, prior: Baseline { mean: 0.0, sigma: 0.01 }, ..DriftParams::default() };
+        let mut monitor = DriftMonitor::new(params);
+        for i in 0..10 {
+            monitor.observe(Ok(&margin(-0.003 + 0.0004 * f64::from(i % 3))));
+        }
+        let (baseline, learnt) = monitor.baseline();
+        assert!(learnt);
+        assert!((baseline.mean - -0.0026).abs() < 2e-4, "{baseline:?}");
+        assert_eq!(baseline.sigma, params.min_sigma, "the spread is floored");
+        // Now 0.002 above the learnt mean is 4.6σ: a persistent shift degrades quickly.
+        let states: Vec<_> = (0..3).map(|_| monitor.observe(Ok(&margin(0.002)))).collect();
+        assert_eq!(states, [DriftState::Suspect, DriftState::Degraded, DriftState::Degraded]);
+
+        // Learning where most frames have a better neighbour: the score does not peak here.
+        let mut monitor = DriftMonitor::new(params);
+        for i in 0..30 {
+            monitor.observe(Ok(&margin(if i % 4 == 0 { -0.001 } else { 0.0005 })));
+        }
+        assert_eq!(monitor.state(), DriftState::Unobservable);
+    }
+}
