@@ -31,6 +31,8 @@ pub enum BenchKind {
     Speed(SpeedArgs),
     /// Livox packet decode throughput (SDK1 type 2, SDK2 type 1), points/s on one core.
     Decode(DecodeArgs),
+    /// Drift monitor: score cost, detection delay per perturbation, false alarms per hour.
+    Drift(crate::bench_drift::DriftArgs),
 }
 
 #[derive(Args)]
@@ -70,6 +72,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         BenchKind::Accuracy(a) => accuracy(a),
         BenchKind::Speed(s) => speed(s),
         BenchKind::Decode(d) => decode(d),
+        BenchKind::Drift(d) => crate::bench_drift::drift(d),
     }
 }
 

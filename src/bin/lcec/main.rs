@@ -10,6 +10,7 @@ macro_rules! say {
 }
 
 mod bench;
+mod bench_drift;
 mod calibrate;
 mod camera;
 mod demo;

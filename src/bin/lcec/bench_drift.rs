@@ -1,0 +1,151 @@
+//! `lcec bench drift`: the drift monitor's cost, detection delay and false alarms.
+//!
+//! One rig (a fixed synthetic mounting) drives through `--frames` different
+//! synthetic scenes. Every frame is scored once at the true extrinsic and at each
+//! perturbation; the sequential test then runs on those scores: the baseline is
+//! learnt on the first `learn_frames` frames at the truth, then the extrinsic
+//! jumps by the perturbation and the frames until `degraded` are counted (10 Hz).
+//! False alarms: the test runs over an hour of frames (36 000) resampled from the
+//! truth scores.
+
+use anyhow::Result;
+use clap::Args;
+use lcec::drift::{score_pair, DriftMonitor, DriftParams, DriftState, FrameScore, MonitorImage};
+use lcec::metrics::perturb_in_lidar_frame;
+use lcec::refine::LidarSamples;
+use lcec::sim::{random_mounting, simulate, LidarModel, SimParams};
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+use std::time::Instant;
+
+#[derive(Args)]
+pub struct DriftArgs {
+    /// Synthetic scenes the rig drives through.
+    #[arg(long, default_value_t = 60)]
+    pub frames: u64,
+    /// Seconds of Mid-70 points per frame (0.1 s ≈ 10 k points).
+    #[arg(long, default_value_t = 0.1)]
+    pub seconds: f64,
+    /// Seed of the rig's mounting.
+    #[arg(long, default_value_t = 7)]
+    pub rig: u64,
+    /// CUSUM slack k in σ [default: the monitor's].
+    #[arg(long)]
+    pub slack: Option<f64>,
+    /// CUSUM level for `degraded` [default: the monitor's].
+    #[arg(long)]
+    pub degraded_at: Option<f64>,
+}
+
+const PERTURBATIONS: [(&str, [f64; 3], [f64; 3]); 7] = [
+    ("0.25° yaw", [0.25, 0.0, 0.0], [0.0; 3]),
+    ("0.5° pitch", [0.0, 0.5, 0.0], [0.0; 3]),
+    ("1° roll", [0.0, 0.0, 1.0], [0.0; 3]),
+    ("2° yaw", [2.0, 0.0, 0.0], [0.0; 3]),
+    ("2 cm lateral (y)", [0.0; 3], [0.0, 0.02, 0.0]),
+    ("5 cm vertical (z)", [0.0; 3], [0.0, 0.0, 0.05]),
+    ("10 cm forward (x)", [0.0; 3], [0.10, 0.0, 0.0]),
+];
+
+/// Frames after the jump within which a detection counts (3 s at 10 Hz).
+const HORIZON: usize = 30;
+const FRAMES_PER_HOUR: usize = 36_000;
+
+pub fn drift(args: &DriftArgs) -> Result<()> {
+    let defaults = DriftParams::default();
+    let params = DriftParams {
+        cusum_slack: args.slack.unwrap_or(defaults.cusum_slack),
+        degraded_at: args.degraded_at.unwrap_or(defaults.degraded_at),
+        ..defaults
+    };
+    say!("CUSUM slack {} σ, degraded at {}", params.cusum_slack, params.degraded_at);
+    let mounting = random_mounting(args.rig);
+    let single = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
+    let mut truth_scores = Vec::new();
+    let mut perturbed_scores = vec![Vec::new(); PERTURBATIONS.len()];
+    let (mut prepare_ms, mut score_ms, mut points) = (Vec::new(), Vec::new(), Vec::new());
+    for scene in 0..args.frames {
+        let frame = simulate(&SimParams {
+            seed: 1_000 + scene,
+            lidar: LidarModel::Mid70,
+            seconds: Some(args.seconds),
+            extrinsic: Some(mounting),
+            ..SimParams::default()
+        });
+        single.install(|| {
+            let start = Instant::now();
+            let image = MonitorImage::new(&frame.image, &frame.camera, &params);
+            let samples = LidarSamples::from_cloud(&frame.cloud, &params.nid);
+            prepare_ms.push(start.elapsed().as_secs_f64() * 1e3);
+            let start = Instant::now();
+            let at_truth = score_pair(&image, &samples, &mounting, &params);
+            score_ms.push(start.elapsed().as_secs_f64() * 1e3);
+            points.push(frame.cloud.len());
+            truth_scores.push(at_truth);
+            for (scores, (_, ypr, shift)) in perturbed_scores.iter_mut().zip(PERTURBATIONS) {
+                scores.push(score_pair(&image, &samples, &perturb_in_lidar_frame(&mounting, ypr, shift), &params));
+            }
+        });
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    say!(
+        "drift score, one core, {} frames of {:.0} k points: prepare (grey image + samples) {:.1} ms, score (13 NID) {:.1} ms (medians)",
+        args.frames,
+        points.iter().sum::<usize>() as f64 / points.len().max(1) as f64 / 1e3,
+        median(&mut prepare_ms),
+        median(&mut score_ms)
+    );
+    let learn = params.learn_frames.min(truth_scores.len() / 2);
+    let learnt = |scores: &[Result<FrameScore, lcec::drift::Skip>]| {
+        let mut monitor = DriftMonitor::new(DriftParams { learn_frames: learn, ..params });
+        for score in &scores[..learn] {
+            monitor.observe(score.as_ref());
+        }
+        monitor
+    };
+    say!("");
+    say!("| drift (after {learn} frames learning the baseline) | detected in 1 frame | median delay | detected within 3 s |");
+    say!("|---|---|---|---|");
+    for ((name, ..), scores) in PERTURBATIONS.iter().zip(&perturbed_scores) {
+        // Each frame after the learning window starts one trial: the drift begins there.
+        let (mut delays, mut first_frame, mut trials) = (Vec::new(), 0, 0);
+        for start in learn..scores.len() {
+            let mut monitor = learnt(&truth_scores);
+            trials += 1;
+            let delay = (0..HORIZON)
+                .map(|k| scores[(start + k - learn) % (scores.len() - learn) + learn].as_ref())
+                .position(|score| monitor.observe(score) == DriftState::Degraded);
+            if let Some(delay) = delay {
+                first_frame += usize::from(delay == 0);
+                delays.push((delay + 1) as f64 * 100.0);
+            }
+        }
+        let detected = delays.len();
+        let median_delay = if delays.is_empty() { "—".to_string() } else { format!("{:.0} ms", median(&mut delays)) };
+        say!(
+            "| {name} | {:.0} % | {median_delay} | {:.0} % |",
+            100.0 * first_frame as f64 / trials as f64,
+            100.0 * detected as f64 / trials as f64
+        );
+    }
+    let mut rng = Pcg64Mcg::seed_from_u64(args.rig);
+    let mut monitor = learnt(&truth_scores);
+    let (mut alarms, mut skipped) = (0, 0);
+    for _ in 0..FRAMES_PER_HOUR {
+        let score = &truth_scores[rng.random_range(0..truth_scores.len())];
+        skipped += usize::from(score.is_err());
+        if monitor.observe(score.as_ref()) == DriftState::Degraded {
+            alarms += 1;
+            monitor = learnt(&truth_scores);
+        }
+    }
+    say!("");
+    say!(
+        "false alarms on the correct extrinsic: {alarms} per hour at 10 Hz ({FRAMES_PER_HOUR} frames resampled from {}; {skipped} skipped as uninformative)",
+        truth_scores.len()
+    );
+    Ok(())
+}
