@@ -17,6 +17,7 @@ pub mod lip;
 pub mod metrics;
 pub mod overlay;
 pub mod pnp;
+pub mod publish;
 pub mod refine;
 pub mod segment;
 pub mod sim;

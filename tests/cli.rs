@@ -390,3 +390,38 @@ fn camera_grab_undistorts_with_the_given_intrinsics() {
         stderr(&out)
     );
 }
+
+#[test]
+fn watch_prints_the_latest_extrinsic_as_json_to_a_late_subscriber() {
+    use lcec::drift::DriftState;
+    use lcec::publish::{ExtrinsicMessage, ExtrinsicPublisher, Origin};
+    let service = format!("lcec-test/watch/{}", std::process::id());
+    let publisher = ExtrinsicPublisher::new(&service).unwrap();
+    let extrinsic = perturb_in_lidar_frame(&lcec::geometry::canonical_extrinsic(), [1.0, 0.0, 0.0], [0.1, 0.0, 0.0]);
+    let message =
+        ExtrinsicMessage::new(4, &extrinsic, None, DriftState::Ok, 0.5, Origin::Restored, 11, 22, ("lidar", "cam"));
+    publisher.publish(&message).unwrap();
+    // The subscriber starts after the message was sent; the publisher keeps updating connections.
+    let child = Command::new(env!("CARGO_BIN_EXE_lcec"))
+        .args(["watch", "--service", &service, "--count", "1", "--timeout", "5"])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(6);
+    let mut child = child;
+    while child.try_wait().unwrap().is_none() && std::time::Instant::now() < deadline {
+        publisher.update_connections();
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let json: serde_json::Value = serde_json::from_str(stdout(&out).trim()).unwrap();
+    assert_eq!(json["sequence"], 4);
+    assert_eq!(json["origin"], "restored");
+    let matrix = extrinsic.to_homogeneous();
+    assert!((json["T_camera_lidar"][0][3].as_f64().unwrap() - matrix[(0, 3)]).abs() < 1e-12);
+
+    let out = lcec(&["watch", "--service", &format!("{service}-nobody"), "--timeout", "0.3"], Path::new("."));
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("0 messages"), "{}", stderr(&out));
+}

@@ -18,6 +18,7 @@ mod eval;
 mod export;
 mod livox;
 mod sim;
+mod watch;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -43,6 +44,8 @@ enum Command {
     Livox(livox::LivoxArgs),
     /// List cameras and grab frames from V4L2, GenICam or replay sources.
     Camera(camera::CameraArgs),
+    /// Subscribe to lcecd's extrinsic service and print one JSON line per message.
+    Watch(watch::WatchArgs),
     /// Measure accuracy and speed (tables for the README).
     Bench(bench::BenchArgs),
     /// Convert an extrinsic JSON file to KITTI, ROS or URDF form.
@@ -60,6 +63,7 @@ fn main() -> ExitCode {
         Command::Bench(args) => bench::run(&args),
         Command::Livox(args) => livox::run(&args),
         Command::Camera(args) => camera::run(&args),
+        Command::Watch(args) => watch::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
