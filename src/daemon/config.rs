@@ -1,0 +1,442 @@
+//! `lcecd.toml`: the daemon's configuration, read strictly.
+//!
+//! Every table rejects unknown keys, every value is range-checked, and every error
+//! names the file, the dotted key and the reason — a typo in a vehicle's
+//! configuration stops the daemon at start instead of silently running on a
+//! default. `config/lcecd.toml` is the commented reference.
+
+use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4};
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+/// A configuration that cannot be used.
+#[derive(Debug, thiserror::Error)]
+#[error("{file}: {key}: {reason}")]
+pub struct ConfigError {
+    pub file: String,
+    pub key: String,
+    pub reason: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub lidar: LidarConfig,
+    pub camera: CameraConfig,
+    pub extrinsic: ExtrinsicConfig,
+    #[serde(default)]
+    pub sync: SyncConfig,
+    #[serde(default)]
+    pub monitor: MonitorConfig,
+    #[serde(default)]
+    pub recalibration: RecalibrationConfig,
+    #[serde(default)]
+    pub publish: PublishConfig,
+    pub state: StateConfig,
+    #[serde(default)]
+    pub health: HealthConfig,
+    #[serde(default)]
+    pub systemd: SystemdConfig,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LidarModel {
+    /// SDK1: broadcast discovery, handshake, heartbeat.
+    Mid70,
+    /// SDK2: streams to its stored destination.
+    Mid360,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LidarConfig {
+    pub model: LidarModel,
+    /// This computer's address on the sensor network.
+    pub host_ip: Ipv4Addr,
+    /// The LiDAR's address. Mid-70: optional (the first device that broadcasts is used
+    /// unless `broadcast_code` names one); Mid-360: required.
+    #[serde(default)]
+    pub ip: Option<Ipv4Addr>,
+    /// Mid-70: the 15-character broadcast code printed on the device.
+    #[serde(default)]
+    pub broadcast_code: Option<String>,
+    /// Mid-70: the port broadcasts arrive on (55000 on a vehicle).
+    #[serde(default = "default_broadcast_port")]
+    pub broadcast_port: u16,
+    /// Host ports for commands and point data (0: any free port; Mid-70 tells the LiDAR
+    /// in the handshake; Mid-360 ports must match its stored destination).
+    #[serde(default)]
+    pub command_port: u16,
+    #[serde(default)]
+    pub data_port: u16,
+    /// Points accumulated per drift-scoring window (s).
+    #[serde(default = "default_window")]
+    pub window_s: f64,
+    /// Points accumulated per calibration window (s).
+    #[serde(default = "default_calibration_window")]
+    pub calibration_window_s: f64,
+}
+
+fn default_broadcast_port() -> u16 {
+    55000
+}
+fn default_window() -> f64 {
+    0.1
+}
+fn default_calibration_window() -> f64 {
+    1.0
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraConfig {
+    /// `v4l2:/dev/video0`, `v4l2:NAME`, `genicam:ID` or `dir:PATH` (a replay).
+    pub source: String,
+    /// `[width, height]` (required for V4L2).
+    #[serde(default)]
+    pub size: Option<[u32; 2]>,
+    #[serde(default)]
+    pub format: Option<String>,
+    #[serde(default)]
+    pub fps: Option<f64>,
+    #[serde(default)]
+    pub exposure_us: Option<f64>,
+    #[serde(default)]
+    pub gain_db: Option<f64>,
+    /// GenICam: `free`, `software` or a line (`Line1`).
+    #[serde(default)]
+    pub trigger: Option<String>,
+    /// ROS/OpenCV camera YAML of the camera's intrinsics.
+    pub intrinsics: PathBuf,
+    /// Replay sources: start again after the last image.
+    #[serde(default)]
+    pub replay_loop: bool,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExtrinsicConfig {
+    /// The extrinsic JSON used when the state directory holds none.
+    pub initial: PathBuf,
+    #[serde(default = "default_lidar_frame")]
+    pub lidar_frame: String,
+    #[serde(default = "default_camera_frame")]
+    pub camera_frame: String,
+}
+
+fn default_lidar_frame() -> String {
+    "lidar".into()
+}
+fn default_camera_frame() -> String {
+    "camera_optical".into()
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SyncConfig {
+    /// Largest |camera time − window centre| paired (ms); other frames are dropped and counted.
+    pub max_skew_ms: f64,
+}
+
+impl Default for SyncConfig {
+    fn default() -> Self {
+        Self { max_skew_ms: 60.0 }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MonitorConfig {
+    /// Pairs scored per second at most (the rest are dropped, counted).
+    pub rate_hz: f64,
+    pub rotation_probe_deg: f64,
+    pub translation_probe_m: f64,
+    /// Frames that learn the rig's baseline after start or an accepted recalibration.
+    pub learn_frames: usize,
+    pub cusum_slack: f64,
+    pub suspect_at: f64,
+    pub degraded_at: f64,
+}
+
+impl Default for MonitorConfig {
+    fn default() -> Self {
+        let d = crate::drift::DriftParams::default();
+        Self {
+            rate_hz: 10.0,
+            rotation_probe_deg: d.rotation_probe_deg,
+            translation_probe_m: d.translation_probe_m,
+            learn_frames: d.learn_frames,
+            cusum_slack: d.cusum_slack,
+            suspect_at: d.suspect_at,
+            degraded_at: d.degraded_at,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecalibrationConfig {
+    pub enabled: bool,
+    /// Calibration windows solved jointly.
+    pub frames: usize,
+    /// Further windows, not used by the solver, on which the gate compares.
+    pub validation_frames: usize,
+    /// Give up a recalibration after this long (s).
+    pub time_budget_s: f64,
+    /// The candidate's NID must beat the extrinsic in service by this much on the
+    /// validation windows.
+    pub min_gain: f64,
+    /// Upper bounds on the candidate's 1-σ uncertainty.
+    pub max_rotation_sigma_deg: f64,
+    pub max_translation_sigma_m: f64,
+    /// Wait this long after a rejected candidate before trying again (s).
+    pub retry_after_s: f64,
+}
+
+impl Default for RecalibrationConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            frames: 3,
+            validation_frames: 2,
+            time_budget_s: 60.0,
+            min_gain: 0.002,
+            max_rotation_sigma_deg: 0.5,
+            max_translation_sigma_m: 0.05,
+            retry_after_s: 30.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PublishConfig {
+    pub service: String,
+    /// Status messages (heartbeats) at this interval (s).
+    pub heartbeat_s: f64,
+}
+
+impl Default for PublishConfig {
+    fn default() -> Self {
+        Self { service: crate::publish::DEFAULT_SERVICE.into(), heartbeat_s: 1.0 }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StateConfig {
+    pub dir: PathBuf,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HealthConfig {
+    /// `/healthz` and `/metrics`; keep it on localhost.
+    pub bind: SocketAddr,
+}
+
+impl Default for HealthConfig {
+    fn default() -> Self {
+        Self { bind: SocketAddr::V4(SocketAddrV4::new(Ipv4Addr::LOCALHOST, 8090)) }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SystemdConfig {
+    /// READY=1 after the first synchronised pair, or after this long regardless (s).
+    pub ready_timeout_s: f64,
+}
+
+impl Default for SystemdConfig {
+    fn default() -> Self {
+        Self { ready_timeout_s: 30.0 }
+    }
+}
+
+impl Config {
+    /// Reads and validates a configuration file. Relative paths inside it are taken
+    /// from the file's directory.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+            file: file.clone(),
+            key: "-".into(),
+            reason: e.to_string(),
+        })?;
+        let mut config = Self::parse(&text).map_err(|(key, reason)| ConfigError { file, key, reason })?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        for p in [&mut config.camera.intrinsics, &mut config.extrinsic.initial, &mut config.state.dir] {
+            if p.is_relative() {
+                *p = base.join(&*p);
+            }
+        }
+        if let Some(dir) = config.camera.source.strip_prefix("dir:") {
+            if Path::new(dir).is_relative() {
+                config.camera.source = format!("dir:{}", base.join(dir).display());
+            }
+        }
+        Ok(config)
+    }
+
+    /// Parses and validates TOML text; errors are `(dotted key, reason)`.
+    pub fn parse(text: &str) -> Result<Self, (String, String)> {
+        let deserializer = toml::Deserializer::parse(text).map_err(|e| ("-".to_string(), e.to_string()))?;
+        let config: Config = serde_path_to_error::deserialize(deserializer).map_err(|e| {
+            let key = e.path().to_string();
+            let reason = e.into_inner().message().to_string();
+            (if key == "." { "-".into() } else { key }, reason)
+        })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    fn validate(&self) -> Result<(), (String, String)> {
+        let bad = |key: &str, reason: String| Err((key.to_string(), reason));
+        let positive = |key: &str, value: f64| {
+            if value.is_finite() && value > 0.0 {
+                Ok(())
+            } else {
+                bad(key, format!("must be a positive number, got {value}"))
+            }
+        };
+        positive("lidar.window_s", self.lidar.window_s)?;
+        positive("lidar.calibration_window_s", self.lidar.calibration_window_s)?;
+        if self.lidar.model == LidarModel::Mid360 && self.lidar.ip.is_none() {
+            return bad("lidar.ip", "a Mid-360 streams to its stored destination; name its address".into());
+        }
+        if let Some(code) = &self.lidar.broadcast_code {
+            if code.len() != 15 || !code.is_ascii() {
+                return bad("lidar.broadcast_code", format!("{code:?} is not the 15-character code on the device"));
+            }
+        }
+        if let Err(reason) = self.camera.source.parse::<lcec_camera::SourceSpec>() {
+            return bad("camera.source", reason);
+        }
+        if let Some(format) = &self.camera.format {
+            if let Err(reason) = format.parse::<lcec_camera::PixelFormat>() {
+                return bad("camera.format", reason);
+            }
+        }
+        if let Some([w, h]) = self.camera.size {
+            if w == 0 || h == 0 {
+                return bad("camera.size", format!("[{w}, {h}] is not a frame size"));
+            }
+        }
+        if let Some(fps) = self.camera.fps {
+            positive("camera.fps", fps)?;
+        }
+        positive("sync.max_skew_ms", self.sync.max_skew_ms)?;
+        let m = &self.monitor;
+        positive("monitor.rate_hz", m.rate_hz)?;
+        positive("monitor.rotation_probe_deg", m.rotation_probe_deg)?;
+        positive("monitor.translation_probe_m", m.translation_probe_m)?;
+        positive("monitor.cusum_slack", m.cusum_slack)?;
+        positive("monitor.suspect_at", m.suspect_at)?;
+        if !(m.degraded_at > m.suspect_at) {
+            return bad("monitor.degraded_at", format!("must be above suspect_at ({})", m.suspect_at));
+        }
+        if m.learn_frames < 5 {
+            return bad("monitor.learn_frames", format!("{} frames cannot estimate a spread (≥ 5)", m.learn_frames));
+        }
+        let r = &self.recalibration;
+        if r.frames == 0 || r.validation_frames == 0 {
+            return bad("recalibration.frames", "frames and validation_frames must be at least 1".into());
+        }
+        positive("recalibration.time_budget_s", r.time_budget_s)?;
+        positive("recalibration.max_rotation_sigma_deg", r.max_rotation_sigma_deg)?;
+        positive("recalibration.max_translation_sigma_m", r.max_translation_sigma_m)?;
+        positive("recalibration.retry_after_s", r.retry_after_s)?;
+        if !(r.min_gain.is_finite() && r.min_gain >= 0.0) {
+            return bad("recalibration.min_gain", format!("must be ≥ 0, got {}", r.min_gain));
+        }
+        if self.publish.service.is_empty() {
+            return bad("publish.service", "is empty".into());
+        }
+        positive("publish.heartbeat_s", self.publish.heartbeat_s)?;
+        positive("systemd.ready_timeout_s", self.systemd.ready_timeout_s)?;
+        Ok(())
+    }
+
+    /// The drift monitor's parameters from `[monitor]`.
+    pub fn drift_params(&self) -> crate::drift::DriftParams {
+        let m = &self.monitor;
+        crate::drift::DriftParams {
+            rotation_probe_deg: m.rotation_probe_deg,
+            translation_probe_m: m.translation_probe_m,
+            learn_frames: m.learn_frames,
+            cusum_slack: m.cusum_slack,
+            suspect_at: m.suspect_at,
+            degraded_at: m.degraded_at,
+            ..crate::drift::DriftParams::default()
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MINIMAL: &str = r#"
+[lidar]
+model = "mid70"
+host_ip = "127.0.0.1"
+
+[camera]
+source = "dir:frames"
+intrinsics = "camera.yaml"
+
+[extrinsic]
+initial = "extrinsic.json"
+
+[state]
+dir = "state"
+"#;
+
+    #[test]
+    fn the_shipped_example_and_a_minimal_file_parse() {
+        let example = include_str!("../../config/lcecd.toml");
+        let config = Config::parse(example).unwrap_or_else(|e| panic!("config/lcecd.toml: {e:?}"));
+        assert_eq!(config.publish.service, "lcec/extrinsic");
+        let minimal = Config::parse(MINIMAL).unwrap();
+        assert_eq!(minimal.monitor, MonitorConfig::default());
+        assert_eq!(minimal.health.bind.to_string(), "127.0.0.1:8090");
+    }
+
+    #[test]
+    fn errors_name_the_key_and_the_reason() {
+        let with = |extra: &str| Config::parse(&format!("{MINIMAL}\n{extra}")).unwrap_err();
+        let (key, reason) = with("[monitor]\nrate_hz = -1.0");
+        assert_eq!((key.as_str(), reason.as_str()), ("monitor.rate_hz", "must be a positive number, got -1"));
+        let (key, reason) = with("[monitor]\nrate_hz = 10.0\ncusum_slak = 1.0");
+        assert_eq!(key, "monitor.cusum_slak");
+        assert!(reason.contains("unknown field `cusum_slak`"), "{reason}");
+        let (key, reason) = with("[health]\nbind = \"localhost\"");
+        assert_eq!(key, "health.bind");
+        assert!(reason.contains("invalid socket address"), "{reason}");
+        let (key, _) = with("[recalibration]\nframes = \"three\"");
+        assert_eq!(key, "recalibration.frames");
+        let err = Config::parse(&MINIMAL.replace("mid70", "mid40")).unwrap_err();
+        assert_eq!(err.0, "lidar.model");
+        let err = Config::parse(&MINIMAL.replace("dir:frames", "usb:1")).unwrap_err();
+        assert_eq!(err.0, "camera.source");
+        let err = Config::parse(&MINIMAL.replace("mid70", "mid360")).unwrap_err();
+        assert_eq!(err, ("lidar.ip".into(), "a Mid-360 streams to its stored destination; name its address".into()));
+        let err = Config::parse(&MINIMAL.replace("[state]\ndir = \"state\"", "")).unwrap_err();
+        assert!(err.1.contains("missing field `state`"), "{err:?}");
+    }
+
+    #[test]
+    fn relative_paths_are_taken_from_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("lcecd.toml");
+        std::fs::write(&path, MINIMAL).unwrap();
+        let config = Config::load(&path).unwrap();
+        assert_eq!(config.state.dir, dir.path().join("state"));
+        assert_eq!(config.camera.source, format!("dir:{}", dir.path().join("frames").display()));
+        let err = Config::load(&dir.path().join("missing.toml")).unwrap_err().to_string();
+        assert!(err.contains("missing.toml: -:"), "{err}");
+    }
+}
