@@ -11,6 +11,30 @@ use std::net::{Ipv4Addr, SocketAddrV4};
 use std::time::Duration;
 use tokio::sync::watch;
 
+/// The emulated sensor's clock (no time sync: nanoseconds since power-on). Packets
+/// are stamped on it one packet span apart, as a real LiDAR's are, and sent when
+/// their time has come — so sensor time tracks real time however the send timer
+/// jitters, and packets sent in one burst never overlap in time.
+#[derive(Debug, Default)]
+struct SensorClock {
+    next_ns: u64,
+}
+
+impl SensorClock {
+    /// The stamps of the packets due by `elapsed`. After a pause of more than 100 ms
+    /// (not sampling, or the process stalled) the clock has run on without data.
+    fn due(&mut self, elapsed: Duration, span_ns: u64) -> impl Iterator<Item = u64> {
+        let now_ns = elapsed.as_nanos() as u64;
+        if now_ns.saturating_sub(self.next_ns) > 100_000_000 {
+            self.next_ns = now_ns;
+        }
+        let first = self.next_ns;
+        let count = now_ns.saturating_sub(first) / span_ns.max(1);
+        self.next_ns += count * span_ns;
+        (0..count).map(move |k| first + k * span_ns)
+    }
+}
+
 /// Emulator parameters.
 #[derive(Debug, Clone)]
 pub struct EmulatorConfig {
@@ -50,13 +74,13 @@ pub async fn run_sdk1_emulator(
     let mut broadcast_timer = tokio::time::interval(Duration::from_secs(1));
     // Send packets in bursts every 10 ms (timer resolution), keeping the average rate.
     let burst = Duration::from_millis(10);
-    let packets_per_burst = ((config.points_per_second as f64 * burst.as_secs_f64()) / 96.0).round().max(1.0) as usize;
     let mut stream_timer = tokio::time::interval(burst);
     let mut host_data: Option<SocketAddrV4> = None;
     let mut sampling = false;
     let (mut buf, mut out, mut frame_out) = (vec![0u8; 2048], Vec::new(), Vec::new());
     let mut cursor = 0usize;
-    let started = tokio::time::Instant::now();
+    let packet_span_ns = 96 * 1_000_000_000 / u64::from(config.points_per_second.max(1));
+    let (mut clock, started) = (SensorClock::default(), tokio::time::Instant::now());
     let mut seq = 0u16;
     loop {
         tokio::select! {
@@ -96,10 +120,10 @@ pub async fn run_sdk1_emulator(
             }
             _ = stream_timer.tick() => {
                 let (Some(host), true, false) = (host_data, sampling, scene.is_empty()) else { continue };
-                for _ in 0..packets_per_burst {
+                for sensor_ns in clock.due(started.elapsed(), packet_span_ns) {
                     let returns: Vec<RawReturn> = (0..96).map(|k| scene[(cursor + k) % scene.len()]).collect();
                     cursor = (cursor + 96) % scene.len();
-                    let header = sdk1::PointHeader::extended_cartesian(started.elapsed().as_nanos() as u64);
+                    let header = sdk1::PointHeader::extended_cartesian(sensor_ns);
                     sdk1::encode_points(&header, &returns, &[], &mut out);
                     let _ = socket.send_to(&out, host).await;
                 }
@@ -124,12 +148,13 @@ pub async fn run_sdk2_emulator(
     let (socket, _) = bind_udp(bind, 1 << 16)?;
     let _ = bound.send(socket.local_addr()?.port());
     let burst = Duration::from_millis(10);
-    let packets_per_burst = (200_000.0 * burst.as_secs_f64() / 96.0).round() as usize;
     let mut stream_timer = tokio::time::interval(burst);
     let mut destination = initial_destination;
     let mut work_state = 1u8; // SAMPLING
     let (mut buf, mut out, mut frame_out) = (vec![0u8; 2048], Vec::new(), Vec::new());
     let (mut cursor, mut udp_cnt) = (0usize, 0u16);
+    // 96 points per 480 µs: 200 k points/s.
+    let (packet_span_ns, mut clock) = (480_000u64, SensorClock::default());
     let started = tokio::time::Instant::now();
     loop {
         tokio::select! {
@@ -164,10 +189,10 @@ pub async fn run_sdk2_emulator(
                 if work_state != 1 || scene.is_empty() {
                     continue;
                 }
-                for _ in 0..packets_per_burst {
+                for sensor_ns in clock.due(started.elapsed(), packet_span_ns) {
                     let returns: Vec<RawReturn> = (0..96).map(|k| scene[(cursor + k) % scene.len()]).collect();
                     cursor = (cursor + 96) % scene.len();
-                    let header = sdk2::PointHeader::cartesian_high(udp_cnt, started.elapsed().as_nanos() as u64);
+                    let header = sdk2::PointHeader::cartesian_high(udp_cnt, sensor_ns);
                     sdk2::encode_points(&header, &sdk2::cartesian_high_records(&returns), false, &mut out);
                     udp_cnt = udp_cnt.wrapping_add(1);
                     let _ = socket.send_to(&out, destination).await;
