@@ -66,9 +66,13 @@ pub struct DriftParams {
     pub degraded_at: f64,
     /// Skipped frames in a row after which the monitor reports `Unobservable`.
     pub unobservable_after: usize,
-    /// While learning: the share of frames with a better neighbour beyond which the
-    /// extrinsic is not at the score's optimum and the window is `Unobservable`.
+    /// While learning: the share of frames with a clearly better neighbour (margin above
+    /// `not_optimal_margin`) beyond which the extrinsic is not at the score's optimum and
+    /// the window is `Unobservable`.
     pub max_not_optimal_share: f64,
+    /// A neighbour better by less than this is noise, not a better alignment: at a correct
+    /// extrinsic on sparse windows (3–4 k points in the image) margins of +0.0005 are common.
+    pub not_optimal_margin: f64,
 }
 
 impl Default for DriftParams {
@@ -87,6 +91,7 @@ impl Default for DriftParams {
             degraded_at: 10.0,
             unobservable_after: 20,
             max_not_optimal_share: 0.6,
+            not_optimal_margin: 0.002,
         }
     }
 }
@@ -172,6 +177,13 @@ impl MonitorImage {
             coarser: Vec::new(),
         };
         Self { camera, grey, grey_std }
+    }
+}
+
+impl MonitorImage {
+    /// NID of `samples` under `pose` on this image (`None`: too few points land in it).
+    pub fn nid(&self, samples: &LidarSamples, pose: &Extrinsic, params: &DriftParams) -> Option<f64> {
+        nid(&self.camera, &self.grey, samples, pose, &params.nid)
     }
 }
 
@@ -307,7 +319,7 @@ impl DriftMonitor {
 
     fn learn(&mut self, margin: f64) {
         self.seen_while_learning += 1;
-        if margin > 0.0 {
+        if margin > self.params.not_optimal_margin {
             self.not_optimal_while_learning += 1;
         }
         if self.cusum > 0.0 {
@@ -358,6 +370,13 @@ impl DriftMonitor {
     /// Marks a recalibration in progress (or finished, when `false`).
     pub fn set_recalibrating(&mut self, recalibrating: bool) {
         self.recalibrating = recalibrating;
+    }
+
+    /// Clears the evidence, keeping the baseline: after a candidate was rejected, the
+    /// drift must be detected afresh before the next attempt.
+    pub fn clear_evidence(&mut self) {
+        self.cusum = 0.0;
+        self.degraded = false;
     }
 
     /// Clears the evidence and learns the baseline again: after a new extrinsic is accepted.
@@ -488,11 +507,17 @@ mod tests {
         let states: Vec<_> = (0..3).map(|_| monitor.observe(Ok(&margin(0.002)))).collect();
         assert_eq!(states, [DriftState::Ok, DriftState::Suspect, DriftState::Degraded]);
 
-        // Learning where most frames have a better neighbour: the score does not peak here.
+        // Learning where most frames have a clearly better neighbour: the score does not peak here.
+        let mut monitor = DriftMonitor::new(params);
+        for i in 0..30 {
+            monitor.observe(Ok(&margin(if i % 4 == 0 { -0.001 } else { 0.004 })));
+        }
+        assert_eq!(monitor.state(), DriftState::Unobservable);
+        // Neighbours better only by noise (sparse windows at a correct extrinsic) are not that.
         let mut monitor = DriftMonitor::new(params);
         for i in 0..30 {
             monitor.observe(Ok(&margin(if i % 4 == 0 { -0.001 } else { 0.0005 })));
         }
-        assert_eq!(monitor.state(), DriftState::Unobservable);
+        assert_eq!(monitor.state(), DriftState::Ok);
     }
 }

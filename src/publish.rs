@@ -307,7 +307,7 @@ pub struct ExtrinsicPublisher {
     service: String,
     extrinsic: Pub<ExtrinsicMessage>,
     events: Pub<EventMessage>,
-    _node: Node<ipc::Service>,
+    node: Node<ipc::Service>,
 }
 
 impl ExtrinsicPublisher {
@@ -322,7 +322,7 @@ impl ExtrinsicPublisher {
             .publisher_builder()
             .create()
             .map_err(|e| failed(&events_name, "create publisher", e))?;
-        Ok(Self { service: service.to_string(), extrinsic, events, _node: node })
+        Ok(Self { service: service.to_string(), extrinsic, events, node })
     }
 
     pub fn publish(&self, message: &ExtrinsicMessage) -> Result<(), PublishError> {
@@ -335,7 +335,10 @@ impl ExtrinsicPublisher {
 
     /// Delivers the history to subscribers that connected since the last send; call
     /// it periodically (the daemon does on every heartbeat).
+    /// It also removes what subscribers that crashed left behind, so their slots and
+    /// samples return to the service.
     pub fn update_connections(&self) {
+        let _ = self.node.try_cleanup_dead_nodes();
         let _ = self.extrinsic.update_connections();
         let _ = self.events.update_connections();
     }

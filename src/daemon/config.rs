@@ -55,8 +55,7 @@ pub struct LidarConfig {
     pub model: LidarModel,
     /// This computer's address on the sensor network.
     pub host_ip: Ipv4Addr,
-    /// The LiDAR's address. Mid-70: optional (the first device that broadcasts is used
-    /// unless `broadcast_code` names one); Mid-360: required.
+    /// The LiDAR's address (Mid-70: this or `broadcast_code`; Mid-360: required).
     #[serde(default)]
     pub ip: Option<Ipv4Addr>,
     /// Mid-70: the 15-character broadcast code printed on the device.
@@ -71,6 +70,16 @@ pub struct LidarConfig {
     pub command_port: u16,
     #[serde(default)]
     pub data_port: u16,
+    /// Mid-360: host port of its IMU stream (0: any free port).
+    #[serde(default)]
+    pub imu_port: u16,
+    /// The LiDAR's command port (default: 65000 for a Mid-70, 56100 for a Mid-360).
+    #[serde(default)]
+    pub lidar_command_port: Option<u16>,
+    /// Mid-360: at start, point its stored destinations at `host_ip` and these ports
+    /// and put it into sampling (0x0100), then read its work state back (0x0101).
+    #[serde(default = "default_true")]
+    pub configure: bool,
     /// Points accumulated per drift-scoring window (s).
     #[serde(default = "default_window")]
     pub window_s: f64,
@@ -79,6 +88,9 @@ pub struct LidarConfig {
     pub calibration_window_s: f64,
 }
 
+fn default_true() -> bool {
+    true
+}
 fn default_broadcast_port() -> u16 {
     55000
 }
@@ -307,6 +319,12 @@ impl Config {
         if self.lidar.model == LidarModel::Mid360 && self.lidar.ip.is_none() {
             return bad("lidar.ip", "a Mid-360 streams to its stored destination; name its address".into());
         }
+        if self.lidar.model == LidarModel::Mid360 && self.lidar.data_port == 0 && !self.lidar.configure {
+            return bad("lidar.data_port", "an unconfigured Mid-360 streams to a fixed port; name it (56301)".into());
+        }
+        if self.lidar.model == LidarModel::Mid70 && self.lidar.ip.is_none() && self.lidar.broadcast_code.is_none() {
+            return bad("lidar.ip", "name the Mid-70 by ip or by broadcast_code".into());
+        }
         if let Some(code) = &self.lidar.broadcast_code {
             if code.len() != 15 || !code.is_ascii() {
                 return bad("lidar.broadcast_code", format!("{code:?} is not the 15-character code on the device"));
@@ -335,7 +353,7 @@ impl Config {
         positive("monitor.translation_probe_m", m.translation_probe_m)?;
         positive("monitor.cusum_slack", m.cusum_slack)?;
         positive("monitor.suspect_at", m.suspect_at)?;
-        if !(m.degraded_at > m.suspect_at) {
+        if m.degraded_at.partial_cmp(&m.suspect_at) != Some(std::cmp::Ordering::Greater) {
             return bad("monitor.degraded_at", format!("must be above suspect_at ({})", m.suspect_at));
         }
         if m.learn_frames < 5 {
@@ -358,6 +376,14 @@ impl Config {
         positive("publish.heartbeat_s", self.publish.heartbeat_s)?;
         positive("systemd.ready_timeout_s", self.systemd.ready_timeout_s)?;
         Ok(())
+    }
+
+    /// The LiDAR's command port, from the configuration or the model's default.
+    pub fn lidar_command_port(&self) -> u16 {
+        self.lidar.lidar_command_port.unwrap_or(match self.lidar.model {
+            LidarModel::Mid70 => lcec_livox::session::LIDAR_COMMAND_PORT,
+            LidarModel::Mid360 => 56100,
+        })
     }
 
     /// The drift monitor's parameters from `[monitor]`.
@@ -383,6 +409,7 @@ mod tests {
 [lidar]
 model = "mid70"
 host_ip = "127.0.0.1"
+ip = "127.0.0.1"
 
 [camera]
 source = "dir:frames"
@@ -422,7 +449,7 @@ dir = "state"
         assert_eq!(err.0, "lidar.model");
         let err = Config::parse(&MINIMAL.replace("dir:frames", "usb:1")).unwrap_err();
         assert_eq!(err.0, "camera.source");
-        let err = Config::parse(&MINIMAL.replace("mid70", "mid360")).unwrap_err();
+        let err = Config::parse(&MINIMAL.replace("mid70", "mid360").replace("\nip = \"127.0.0.1\"", "")).unwrap_err();
         assert_eq!(err, ("lidar.ip".into(), "a Mid-360 streams to its stored destination; name its address".into()));
         let err = Config::parse(&MINIMAL.replace("[state]\ndir = \"state\"", "")).unwrap_err();
         assert!(err.1.contains("missing field `state`"), "{err:?}");

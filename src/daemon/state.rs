@@ -206,6 +206,18 @@ mod tests {
     }
 
     #[test]
+    fn a_write_killed_before_its_rename_leaves_the_last_accepted_extrinsic() {
+        let dir = tempfile::tempdir().unwrap();
+        let (store, _) = StateStore::open(dir.path()).unwrap();
+        store.save(&persisted(1.0)).unwrap();
+        // What SIGKILL between write and rename leaves: a partial temporary file.
+        std::fs::write(dir.path().join(format!(".{STATE_FILE}.tmp-4242")), "{\"T_camera_lidar\": [[0.1, ").unwrap();
+        let (_, restore) = StateStore::open(dir.path()).unwrap();
+        let Restore::Restored(back) = restore else { panic!("{restore:?}") };
+        assert!((back.extrinsic.to_homogeneous() - persisted(1.0).extrinsic.to_homogeneous()).abs().max() < 1e-9);
+    }
+
+    #[test]
     fn saves_restores_and_keeps_a_history() {
         let dir = tempfile::tempdir().unwrap();
         let (store, restore) = StateStore::open(dir.path()).unwrap();

@@ -94,7 +94,17 @@ impl DeviceClockMap {
             _ => sample,
         };
         self.offset_ns = Some(offset);
-        let capture_ns = (device.as_nanos() as i128 + offset).clamp(0, u64::MAX as i128);
+        Self::apply(device, offset)
+    }
+
+    /// `device` on the wall clock through the current estimate, without folding in a
+    /// sample (`None` before the first one): for times inside data already seen.
+    pub fn to_wall(&self, device: Duration) -> Option<SystemTime> {
+        self.offset_ns.map(|offset| Self::apply(device, offset))
+    }
+
+    fn apply(device: Duration, offset_ns: i128) -> SystemTime {
+        let capture_ns = (device.as_nanos() as i128 + offset_ns).clamp(0, u64::MAX as i128);
         UNIX_EPOCH + Duration::from_nanos(capture_ns as u64)
     }
 }

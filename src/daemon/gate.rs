@@ -1,0 +1,196 @@
+//! The safety gate: a recalibration result replaces the extrinsic in service
+//! only when it is provably better.
+//!
+//! "Better" is measured on **validation frames the solver never saw**: the NID
+//! of the candidate must be lower than the NID of the extrinsic in service on
+//! every validation frame, and lower by at least `min_gain` on average (NID
+//! differences between unrelated poses on one frame are a few 0.001, so a
+//! margin of that size is what noise alone rarely clears). Its 1-σ uncertainty
+//! must also be known and below the configured bounds — a candidate the PnP
+//! cannot pin down is not published, however well it happens to score.
+
+use serde::Serialize;
+
+use crate::calibrate::Calibration;
+use crate::drift::{DriftParams, MonitorImage};
+use crate::geometry::Extrinsic;
+use crate::metrics::extrinsic_errors;
+use crate::refine::LidarSamples;
+
+/// The gate's thresholds (`[recalibration]` in the configuration).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GateParams {
+    pub min_gain: f64,
+    pub max_rotation_sigma_deg: f64,
+    pub max_translation_sigma_m: f64,
+}
+
+impl Default for GateParams {
+    fn default() -> Self {
+        Self { min_gain: 0.002, max_rotation_sigma_deg: 0.5, max_translation_sigma_m: 0.05 }
+    }
+}
+
+/// One validation frame: an image and the LiDAR samples of a window not used by the solver.
+#[derive(Debug, Clone)]
+pub struct ValidationFrame {
+    pub image: MonitorImage,
+    pub samples: LidarSamples,
+}
+
+/// What the gate measured; recorded in the history with the decision.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct GateEvidence {
+    /// NID of the extrinsic in service and of the candidate, per validation frame.
+    pub service_nid: Vec<f64>,
+    pub candidate_nid: Vec<f64>,
+    /// Mean of `service_nid − candidate_nid`.
+    pub mean_gain: f64,
+    /// Largest per-axis 1-σ of the candidate.
+    pub rotation_sigma_deg: f64,
+    pub translation_sigma_m: f64,
+    /// How far the candidate is from the extrinsic in service.
+    pub change_deg: f64,
+    pub change_m: f64,
+}
+
+/// The gate's decision.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Verdict {
+    Accept,
+    Reject(String),
+}
+
+/// `value ≤ bound`, false for NaN (an unknown uncertainty).
+fn within(value: f64, bound: f64) -> bool {
+    value.partial_cmp(&bound).is_some_and(|o| o.is_le())
+}
+
+fn largest(values: &[f64; 3]) -> f64 {
+    values.iter().copied().fold(0.0, |a, b| if b.is_nan() { f64::NAN } else { a.max(b) })
+}
+
+/// Judges `candidate` against the extrinsic in service on `validation`.
+pub fn judge(
+    candidate: &Calibration,
+    service: &Extrinsic,
+    validation: &[ValidationFrame],
+    drift: &DriftParams,
+    params: &GateParams,
+) -> (Verdict, GateEvidence) {
+    let mut evidence = GateEvidence {
+        service_nid: Vec::new(),
+        candidate_nid: Vec::new(),
+        mean_gain: f64::NAN,
+        rotation_sigma_deg: largest(&candidate.rotation_sigma_deg),
+        translation_sigma_m: largest(&candidate.translation_sigma_m),
+        change_deg: 0.0,
+        change_m: 0.0,
+    };
+    let change = extrinsic_errors(&candidate.t_camera_lidar, service);
+    (evidence.change_deg, evidence.change_m) = (change.e_r_deg, change.e_t_m);
+    for frame in validation {
+        let scored = frame.image.nid(&frame.samples, service, drift).zip(frame.image.nid(
+            &frame.samples,
+            &candidate.t_camera_lidar,
+            drift,
+        ));
+        if let Some((s, c)) = scored {
+            evidence.service_nid.push(s);
+            evidence.candidate_nid.push(c);
+        }
+    }
+    let gains: Vec<f64> = evidence.service_nid.iter().zip(&evidence.candidate_nid).map(|(s, c)| s - c).collect();
+    if gains.is_empty() {
+        return (Verdict::Reject("no validation frame could be scored".into()), evidence);
+    }
+    evidence.mean_gain = gains.iter().sum::<f64>() / gains.len() as f64;
+    let verdict = if let Some(worse) = gains.iter().position(|&g| g <= 0.0) {
+        Verdict::Reject(format!(
+            "the candidate does not score better on validation frame {worse} (gain {:.4})",
+            gains[worse]
+        ))
+    } else if evidence.mean_gain < params.min_gain {
+        Verdict::Reject(format!("mean NID gain {:.4} is below the required {:.4}", evidence.mean_gain, params.min_gain))
+    } else if !within(evidence.rotation_sigma_deg, params.max_rotation_sigma_deg) {
+        Verdict::Reject(format!(
+            "rotation uncertainty {:.3}° exceeds {:.3}°",
+            evidence.rotation_sigma_deg, params.max_rotation_sigma_deg
+        ))
+    } else if !within(evidence.translation_sigma_m, params.max_translation_sigma_m) {
+        Verdict::Reject(format!(
+            "translation uncertainty {:.3} m exceeds {:.3} m",
+            evidence.translation_sigma_m, params.max_translation_sigma_m
+        ))
+    } else {
+        Verdict::Accept
+    };
+    (verdict, evidence)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::metrics::perturb_in_lidar_frame;
+    use crate::refine::NidParams;
+    use crate::sim::{simulate, LidarModel, SimParams};
+    use nalgebra::Matrix6;
+
+    fn candidate(t: Extrinsic, sigma_deg: f64) -> Calibration {
+        Calibration {
+            t_camera_lidar: t,
+            iterations: Vec::new(),
+            best_iteration: None,
+            inliers: 40,
+            correspondences: 60,
+            mean_error_px: 1.0,
+            covariance: Matrix6::identity() * 1e-6,
+            rotation_sigma_deg: [sigma_deg; 3],
+            translation_sigma_m: [0.01; 3],
+            start_nid: None,
+            final_nid: None,
+            refined: true,
+            warnings: Vec::new(),
+            times: Default::default(),
+            debug: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn only_a_better_and_certain_candidate_passes() {
+        let drift = DriftParams::default();
+        let nid = NidParams { max_points: 30_000, ..drift.nid };
+        let validation: Vec<ValidationFrame> = (0..2)
+            .map(|seed| {
+                let frame = simulate(&SimParams {
+                    seed: 11,
+                    lidar: LidarModel::Mid70,
+                    seconds: Some(0.3 + 0.1 * f64::from(seed)),
+                    ..SimParams::default()
+                });
+                ValidationFrame {
+                    image: MonitorImage::new(&frame.image, &frame.camera, &drift),
+                    samples: LidarSamples::from_cloud(&frame.cloud, &nid),
+                }
+            })
+            .collect();
+        let truth = simulate(&SimParams { seed: 11, seconds: Some(0.05), ..SimParams::default() }).truth;
+        let drifted = perturb_in_lidar_frame(&truth, [1.0, -0.8, 0.7], [0.06, -0.06, 0.05]);
+        let params = GateParams::default();
+
+        let (verdict, evidence) = judge(&candidate(truth, 0.1), &drifted, &validation, &drift, &params);
+        assert_eq!(verdict, Verdict::Accept, "{evidence:?}");
+        assert!(evidence.mean_gain > 0.01 && evidence.change_deg > 1.4, "{evidence:?}");
+        // The same candidate with an uncertainty above the bound.
+        let (verdict, _) = judge(&candidate(truth, 0.8), &drifted, &validation, &drift, &params);
+        assert!(matches!(&verdict, Verdict::Reject(r) if r.contains("rotation uncertainty")), "{verdict:?}");
+        // A "correction" that makes things worse, and one that changes nothing.
+        let (verdict, _) = judge(&candidate(drifted, 0.1), &truth, &validation, &drift, &params);
+        assert!(matches!(&verdict, Verdict::Reject(r) if r.contains("does not score better")), "{verdict:?}");
+        let (verdict, evidence) = judge(&candidate(truth, 0.1), &truth, &validation, &drift, &params);
+        assert!(matches!(verdict, Verdict::Reject(_)), "{evidence:?}");
+        // No validation frame can be scored.
+        let (verdict, _) = judge(&candidate(truth, 0.1), &drifted, &[], &drift, &params);
+        assert_eq!(verdict, Verdict::Reject("no validation frame could be scored".into()));
+    }
+}

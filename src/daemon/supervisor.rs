@@ -1,0 +1,565 @@
+//! The daemon's decisions, without I/O: what to do with each synchronised
+//! pair, when to recalibrate, and whether to accept the result.
+//!
+//! Like a sans-IO protocol core it takes values (pairs, calibration results,
+//! the current instant) and returns [`Output`]s that the caller carries out —
+//! publish, persist, record, emit an event, run a calibration. The daemon's
+//! core thread drives it; tests drive it directly, frame by frame.
+//!
+//! **Flow.** While monitoring, at most `rate_hz` pairs per second are scored by
+//! the [`DriftMonitor`]. When it reports `degraded` (and recalibration is
+//! enabled), the supervisor collects `calibration_frames + validation_frames`
+//! calibration windows, each merged from `pairs_per_window` consecutive pairs
+//! (a Livox cloud needs about a second to fill the image), asks for a
+//! calibration of the first ones from the extrinsic in service, and hands the
+//! result to the [gate](crate::daemon::gate) with the rest. Accepted: the new
+//! extrinsic is persisted, recorded, published, and the monitor learns its
+//! baseline again. Rejected, failed or over the time budget: the extrinsic in
+//! service stays, the decision is recorded, the drift evidence is cleared (a
+//! drift must be detected afresh) and no new attempt starts before
+//! `retry_after`.
+
+use std::time::{Duration, Instant};
+
+use image::RgbImage;
+use serde_json::json;
+
+use crate::calibrate::Calibration;
+use crate::cloud::PointCloud;
+use crate::daemon::gate::{judge, GateParams, ValidationFrame, Verdict};
+use crate::daemon::state::{now_unix_s, Decision, Persisted};
+use crate::drift::{
+    score_pair, Baseline, DriftMonitor, DriftParams, DriftState, FrameScore, MonitorCounts, MonitorImage,
+};
+use crate::geometry::{CameraModel, Extrinsic};
+use crate::publish::{EventKind, Origin};
+use crate::refine::{LidarSamples, NidParams};
+
+/// Parameters of the supervisor (from `[monitor]` and `[recalibration]`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SupervisorParams {
+    pub drift: DriftParams,
+    /// Pairs scored per second at most.
+    pub rate_hz: f64,
+    pub recalibration_enabled: bool,
+    pub calibration_frames: usize,
+    pub validation_frames: usize,
+    /// Monitoring pairs merged into one calibration window.
+    pub pairs_per_window: usize,
+    /// Collection plus calibration must finish within this.
+    pub time_budget: Duration,
+    pub retry_after: Duration,
+    pub gate: GateParams,
+    /// LiDAR samples per validation window for the gate's NID.
+    pub validation_points: usize,
+}
+
+impl Default for SupervisorParams {
+    fn default() -> Self {
+        Self {
+            drift: DriftParams::default(),
+            rate_hz: 10.0,
+            recalibration_enabled: true,
+            calibration_frames: 3,
+            validation_frames: 2,
+            pairs_per_window: 10,
+            time_budget: Duration::from_secs(60),
+            retry_after: Duration::from_secs(30),
+            gate: GateParams::default(),
+            validation_points: 30_000,
+        }
+    }
+}
+
+/// A synchronised LiDAR window and camera frame.
+#[derive(Debug, Clone)]
+pub struct Pair {
+    pub cloud: PointCloud,
+    pub image: RgbImage,
+    /// Sensor time of the window's centre (ns, the LiDAR's clock).
+    pub sensor_time_ns: u64,
+    /// Camera time − window centre (s).
+    pub skew_s: f64,
+}
+
+/// Calibration windows to solve from the extrinsic in service.
+#[derive(Debug, Clone)]
+pub struct CalibrationJob {
+    pub frames: Vec<(PointCloud, RgbImage)>,
+    pub initial: Extrinsic,
+    pub camera: CameraModel,
+}
+
+/// What the caller must do.
+#[derive(Debug, Clone)]
+pub enum Output {
+    /// The extrinsic in service or the monitor's state changed: publish a message now.
+    Publish,
+    Event {
+        kind: EventKind,
+        value: f64,
+        detail: String,
+    },
+    /// Make this the persisted extrinsic in service.
+    Persist(Persisted),
+    /// Append to the history.
+    Record(Box<Decision>),
+    /// Run this calibration off the caller's thread and report with [`Supervisor::on_calibration`].
+    Calibrate(Box<CalibrationJob>),
+}
+
+/// Outcomes of recalibrations so far.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct RecalibrationCounts {
+    pub started: u64,
+    pub accepted: u64,
+    pub rejected: u64,
+}
+
+/// The supervisor's state as health, metrics and heartbeats report it.
+#[derive(Debug, Clone)]
+pub struct Snapshot {
+    pub service: Persisted,
+    /// Covariance of the extrinsic in service, where a calibration computed it.
+    pub covariance: Option<nalgebra::Matrix6<f64>>,
+    pub state: DriftState,
+    pub evidence: f64,
+    pub last_score: Option<FrameScore>,
+    pub baseline: Baseline,
+    pub baseline_learnt: bool,
+    pub counts: MonitorCounts,
+    pub rate_limited: u64,
+    pub recalibrations: RecalibrationCounts,
+    /// Why the last candidate was accepted or rejected.
+    pub last_verdict: Option<String>,
+    pub sensor_time_ns: u64,
+}
+
+enum Phase {
+    Monitoring,
+    Collecting {
+        started: Instant,
+        windows: Vec<(PointCloud, RgbImage)>,
+        current: Option<(PointCloud, RgbImage)>,
+        merged: usize,
+    },
+    Calibrating {
+        started: Instant,
+        validation: Vec<ValidationFrame>,
+    },
+}
+
+/// The decision core.
+pub struct Supervisor {
+    params: SupervisorParams,
+    camera: CameraModel,
+    service: Persisted,
+    covariance: Option<nalgebra::Matrix6<f64>>,
+    monitor: DriftMonitor,
+    phase: Phase,
+    last_scored: Option<Instant>,
+    retry_at: Option<Instant>,
+    last_score: Option<FrameScore>,
+    rate_limited: u64,
+    recalibrations: RecalibrationCounts,
+    last_verdict: Option<String>,
+    sensor_time_ns: u64,
+}
+
+fn append(into: &mut PointCloud, from: &PointCloud) {
+    into.points.extend_from_slice(&from.points);
+    match (&mut into.intensity, &from.intensity) {
+        (Some(a), Some(b)) => a.extend_from_slice(b),
+        (a, _) => *a = None,
+    }
+    into.ring = None;
+    into.time = None;
+}
+
+impl Supervisor {
+    /// Starts monitoring `service` (restored from the state directory or from the configuration).
+    pub fn new(params: SupervisorParams, camera: CameraModel, service: Persisted) -> Self {
+        Self {
+            monitor: DriftMonitor::new(params.drift),
+            params,
+            camera,
+            service,
+            covariance: None,
+            phase: Phase::Monitoring,
+            last_scored: None,
+            retry_at: None,
+            last_score: None,
+            rate_limited: 0,
+            recalibrations: RecalibrationCounts::default(),
+            last_verdict: None,
+            sensor_time_ns: 0,
+        }
+    }
+
+    pub fn snapshot(&self) -> Snapshot {
+        let (baseline, baseline_learnt) = self.monitor.baseline();
+        Snapshot {
+            service: self.service.clone(),
+            covariance: self.covariance,
+            state: self.monitor.state(),
+            evidence: self.monitor.evidence(),
+            last_score: self.last_score,
+            baseline,
+            baseline_learnt,
+            counts: self.monitor.counts(),
+            rate_limited: self.rate_limited,
+            recalibrations: self.recalibrations,
+            last_verdict: self.last_verdict.clone(),
+            sensor_time_ns: self.sensor_time_ns,
+        }
+    }
+
+    /// Folds in one synchronised pair.
+    pub fn on_pair(&mut self, now: Instant, pair: Pair) -> Vec<Output> {
+        self.sensor_time_ns = pair.sensor_time_ns;
+        match &mut self.phase {
+            Phase::Monitoring => self.monitor_pair(now, &pair),
+            Phase::Collecting { windows, current, merged, .. } => {
+                match current {
+                    Some((cloud, _)) => append(cloud, &pair.cloud),
+                    None => *current = Some((pair.cloud, pair.image)),
+                }
+                *merged += 1;
+                if *merged >= self.params.pairs_per_window {
+                    windows.extend(current.take());
+                    *merged = 0;
+                }
+                if windows.len() >= self.params.calibration_frames + self.params.validation_frames {
+                    return self.start_calibration();
+                }
+                Vec::new()
+            }
+            Phase::Calibrating { .. } => Vec::new(),
+        }
+    }
+
+    fn monitor_pair(&mut self, now: Instant, pair: &Pair) -> Vec<Output> {
+        let interval = Duration::from_secs_f64(1.0 / self.params.rate_hz.max(1e-3));
+        if self.last_scored.is_some_and(|last| now.duration_since(last) < interval) {
+            self.rate_limited += 1;
+            return Vec::new();
+        }
+        self.last_scored = Some(now);
+        let drift = &self.params.drift;
+        let image = MonitorImage::new(&pair.image, &self.camera, drift);
+        let samples = LidarSamples::from_cloud(&pair.cloud, &drift.nid);
+        let score = score_pair(&image, &samples, &self.service.extrinsic, drift);
+        if let Ok(score) = &score {
+            self.last_score = Some(*score);
+        }
+        let before = self.monitor.state();
+        let after = self.monitor.observe(score.as_ref());
+        let mut outputs = Vec::new();
+        if after != before {
+            outputs.push(Output::Publish);
+            if after == DriftState::Degraded {
+                outputs.push(Output::Event {
+                    kind: EventKind::DriftDetected,
+                    value: self.monitor.evidence(),
+                    detail: format!("drift evidence {:.1} reached {:.1}", self.monitor.evidence(), drift.degraded_at),
+                });
+            }
+        }
+        let may_retry = self.retry_at.is_none_or(|at| now >= at);
+        if after == DriftState::Degraded && self.params.recalibration_enabled && may_retry {
+            self.monitor.set_recalibrating(true);
+            self.recalibrations.started += 1;
+            self.phase = Phase::Collecting { started: now, windows: Vec::new(), current: None, merged: 0 };
+            outputs.push(Output::Publish);
+            outputs.push(Output::Event {
+                kind: EventKind::RecalibrationStarted,
+                value: self.monitor.evidence(),
+                detail: format!(
+                    "collecting {} + {} windows",
+                    self.params.calibration_frames, self.params.validation_frames
+                ),
+            });
+        }
+        outputs
+    }
+
+    fn start_calibration(&mut self) -> Vec<Output> {
+        let Phase::Collecting { started, windows, .. } = std::mem::replace(&mut self.phase, Phase::Monitoring) else {
+            return Vec::new();
+        };
+        let mut windows = windows;
+        let validation_windows = windows.split_off(self.params.calibration_frames);
+        let nid = NidParams { max_points: self.params.validation_points, ..self.params.drift.nid };
+        let validation = validation_windows
+            .iter()
+            .map(|(cloud, image)| ValidationFrame {
+                image: MonitorImage::new(image, &self.camera, &self.params.drift),
+                samples: LidarSamples::from_cloud(cloud, &nid),
+            })
+            .collect();
+        self.phase = Phase::Calibrating { started, validation };
+        vec![Output::Calibrate(Box::new(CalibrationJob {
+            frames: windows,
+            initial: self.service.extrinsic,
+            camera: self.camera,
+        }))]
+    }
+
+    /// Ends a recalibration that outlived its time budget; call it regularly.
+    pub fn on_tick(&mut self, now: Instant) -> Vec<Output> {
+        let started = match &self.phase {
+            Phase::Collecting { started, .. } | Phase::Calibrating { started, .. } => *started,
+            Phase::Monitoring => return Vec::new(),
+        };
+        if now.duration_since(started) <= self.params.time_budget {
+            return Vec::new();
+        }
+        let what = if matches!(self.phase, Phase::Collecting { .. }) { "collecting windows" } else { "calibrating" };
+        let reason = format!("time budget of {:.0} s exceeded while {what}", self.params.time_budget.as_secs_f64());
+        self.phase = Phase::Monitoring;
+        self.reject(now, reason, None, json!({}))
+    }
+
+    /// The result of the last [`Output::Calibrate`] (an error says why none came).
+    pub fn on_calibration(&mut self, now: Instant, result: Result<Calibration, String>) -> Vec<Output> {
+        let Phase::Calibrating { validation, .. } = std::mem::replace(&mut self.phase, Phase::Monitoring) else {
+            // Abandoned at its time budget: a late result is not trusted.
+            return Vec::new();
+        };
+        let candidate = match result {
+            Ok(candidate) => candidate,
+            Err(reason) => return self.reject(now, format!("calibration failed: {reason}"), None, json!({})),
+        };
+        let (verdict, evidence) =
+            judge(&candidate, &self.service.extrinsic, &validation, &self.params.drift, &self.params.gate);
+        let evidence_json = json!({
+            "gate": evidence,
+            "calibration": {
+                "inliers": candidate.inliers,
+                "correspondences": candidate.correspondences,
+                "mean_error_px": candidate.mean_error_px,
+                "rotation_sigma_deg": candidate.rotation_sigma_deg,
+                "translation_sigma_m": candidate.translation_sigma_m,
+                "start_nid": candidate.start_nid,
+                "final_nid": candidate.final_nid,
+            },
+            "drift_evidence": self.monitor.evidence(),
+        });
+        match verdict {
+            Verdict::Reject(reason) => self.reject(now, reason, Some(&candidate.t_camera_lidar), evidence_json),
+            Verdict::Accept => {
+                let old = self.service.extrinsic;
+                self.service = Persisted {
+                    extrinsic: candidate.t_camera_lidar,
+                    origin: Origin::Auto,
+                    accepted_unix_s: now_unix_s(),
+                    rotation_sigma_deg: Some(evidence.rotation_sigma_deg),
+                    translation_sigma_m: Some(evidence.translation_sigma_m),
+                };
+                self.covariance = Some(candidate.covariance);
+                self.recalibrations.accepted += 1;
+                let why = format!(
+                    "drift detected; NID gain {:.4} on {} validation windows, change {:.2}° / {:.3} m",
+                    evidence.mean_gain,
+                    evidence.service_nid.len(),
+                    evidence.change_deg,
+                    evidence.change_m
+                );
+                self.last_verdict = Some(format!("accepted: {why}"));
+                self.monitor.rebaseline();
+                self.retry_at = None;
+                vec![
+                    Output::Persist(self.service.clone()),
+                    Output::Record(Box::new(Decision::new(
+                        true,
+                        Origin::Auto,
+                        why.clone(),
+                        &old,
+                        &self.service.extrinsic,
+                        evidence_json,
+                    ))),
+                    Output::Publish,
+                    Output::Event { kind: EventKind::RecalibrationAccepted, value: evidence.mean_gain, detail: why },
+                ]
+            }
+        }
+    }
+
+    fn reject(
+        &mut self,
+        now: Instant,
+        reason: String,
+        candidate: Option<&Extrinsic>,
+        evidence: serde_json::Value,
+    ) -> Vec<Output> {
+        self.recalibrations.rejected += 1;
+        self.last_verdict = Some(format!("rejected: {reason}"));
+        self.monitor.set_recalibrating(false);
+        self.monitor.clear_evidence();
+        self.retry_at = Some(now + self.params.retry_after);
+        let service = self.service.extrinsic;
+        vec![
+            Output::Record(Box::new(Decision::new(
+                false,
+                Origin::Auto,
+                reason.clone(),
+                &service,
+                candidate.unwrap_or(&service),
+                evidence,
+            ))),
+            Output::Publish,
+            Output::Event { kind: EventKind::RecalibrationRejected, value: 0.0, detail: reason },
+        ]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::metrics::perturb_in_lidar_frame;
+    use crate::sim::{lidar, simulate, LidarModel, SimParams};
+    use std::sync::OnceLock;
+
+    /// One rig at 600×400, and ten 0.1 s windows of one 1 s Mid-70 scan (as the emulator loops it).
+    fn rig() -> &'static (SimFrame, Vec<PointCloud>) {
+        static RIG: OnceLock<(SimFrame, Vec<PointCloud>)> = OnceLock::new();
+        RIG.get_or_init(|| {
+            let camera = CameraModel::pinhole(600, 400, 450.0, 450.0, 300.0, 200.0);
+            let frame = simulate(&SimParams { seed: 3, seconds: Some(0.01), camera, ..SimParams::default() });
+            let scan = lidar::scan(&frame.scene, LidarModel::Mid70, 1.0, &lidar::LidarNoise::default(), 3);
+            let times = scan.time.clone().unwrap();
+            let windows = (0..10)
+                .map(|w| {
+                    let mut cloud = PointCloud { intensity: Some(Vec::new()), ..PointCloud::default() };
+                    for (i, t) in times.iter().enumerate() {
+                        if (t * 10.0).floor() as usize == w {
+                            cloud.points.push(scan.points[i]);
+                            cloud.intensity.as_mut().unwrap().push(scan.intensity_at(i));
+                        }
+                    }
+                    cloud
+                })
+                .collect();
+            (frame, windows)
+        })
+    }
+
+    use crate::sim::SimFrame;
+
+    fn pairs() -> impl Iterator<Item = Pair> {
+        let (frame, windows) = rig();
+        windows.iter().cycle().enumerate().map(|(i, cloud)| Pair {
+            cloud: cloud.clone(),
+            image: frame.image.clone(),
+            sensor_time_ns: i as u64 * 100_000_000,
+            skew_s: 0.0,
+        })
+    }
+
+    fn service(extrinsic: Extrinsic) -> Persisted {
+        Persisted {
+            extrinsic,
+            origin: Origin::Config,
+            accepted_unix_s: 0.0,
+            rotation_sigma_deg: None,
+            translation_sigma_m: None,
+        }
+    }
+
+    fn params() -> SupervisorParams {
+        SupervisorParams {
+            pairs_per_window: 2,
+            calibration_frames: 2,
+            validation_frames: 1,
+            ..SupervisorParams::default()
+        }
+    }
+
+    #[test]
+    fn five_minutes_of_a_correct_extrinsic_trigger_nothing() {
+        let (frame, _) = rig();
+        let mut supervisor = Supervisor::new(params(), frame.camera, service(frame.truth));
+        let start = Instant::now();
+        // 3000 pairs = 5 minutes at 10 Hz, on a clock that advances 100 ms per pair.
+        for (i, pair) in pairs().take(3000).enumerate() {
+            let outputs = supervisor.on_pair(start + Duration::from_millis(100 * i as u64 + 100), pair);
+            assert!(outputs.iter().all(|o| matches!(o, Output::Publish)), "pair {i}: {outputs:?}");
+        }
+        let s = supervisor.snapshot();
+        assert_eq!(s.state, DriftState::Ok);
+        assert!(s.baseline_learnt);
+        assert_eq!((s.counts.scored, s.recalibrations.started), (3000, 0));
+    }
+
+    #[test]
+    fn drift_starts_a_recalibration_and_a_failed_one_keeps_the_extrinsic() {
+        let (frame, _) = rig();
+        let drifted = perturb_in_lidar_frame(&frame.truth, [1.0, -0.8, 0.7], [0.06, -0.06, 0.05]);
+        let mut supervisor = Supervisor::new(params(), frame.camera, service(drifted));
+        let start = Instant::now();
+        let mut job = None;
+        let mut events = Vec::new();
+        for (i, pair) in pairs().take(40).enumerate() {
+            for output in supervisor.on_pair(start + Duration::from_millis(100 * i as u64), pair) {
+                match output {
+                    Output::Event { kind, .. } => events.push(kind),
+                    Output::Calibrate(j) => job = Some((i, j)),
+                    _ => {}
+                }
+            }
+            if job.is_some() {
+                break;
+            }
+        }
+        assert_eq!(events, [EventKind::DriftDetected, EventKind::RecalibrationStarted]);
+        let (at, job) = job.expect("no calibration requested");
+        assert!(at < 20, "calibration requested only after {at} pairs");
+        assert_eq!(job.frames.len(), 2);
+        let w = &rig().1;
+        let merged = job.frames[0].0.len();
+        assert!(
+            (0..10).any(|k| merged == w[k].len() + w[(k + 1) % 10].len()),
+            "two consecutive windows merged: {merged}"
+        );
+        assert_eq!(job.initial, drifted);
+        assert_eq!(supervisor.snapshot().state, DriftState::Recalibrating);
+
+        let now = start + Duration::from_secs(5);
+        let outputs = supervisor.on_calibration(now, Err("too few correspondences".into()));
+        let recorded = outputs.iter().find_map(|o| if let Output::Record(d) = o { Some(d) } else { None }).unwrap();
+        assert_eq!(recorded.decision, "rejected");
+        assert!(recorded.why.contains("too few correspondences"));
+        assert!(!outputs.iter().any(|o| matches!(o, Output::Persist(_))));
+        let s = supervisor.snapshot();
+        assert_eq!((s.state, s.service.extrinsic, s.recalibrations.rejected), (DriftState::Ok, drifted, 1));
+        // The evidence builds again, but no new attempt before retry_after.
+        for (i, pair) in pairs().take(20).enumerate() {
+            let outputs = supervisor.on_pair(now + Duration::from_millis(100 * i as u64 + 100), pair);
+            assert!(!outputs.iter().any(|o| matches!(o, Output::Event { kind: EventKind::RecalibrationStarted, .. })));
+        }
+        assert_eq!(supervisor.snapshot().state, DriftState::Degraded);
+    }
+
+    #[test]
+    fn a_recalibration_over_its_time_budget_is_abandoned() {
+        let (frame, _) = rig();
+        let drifted = perturb_in_lidar_frame(&frame.truth, [2.0, 0.0, 0.0], [0.0; 3]);
+        let params = SupervisorParams { time_budget: Duration::from_secs(10), ..params() };
+        let mut supervisor = Supervisor::new(params, frame.camera, service(drifted));
+        let start = Instant::now();
+        let mut collecting = false;
+        for (i, pair) in pairs().take(30).enumerate() {
+            let outputs = supervisor.on_pair(start + Duration::from_millis(100 * i as u64), pair);
+            if outputs.iter().any(|o| matches!(o, Output::Event { kind: EventKind::RecalibrationStarted, .. })) {
+                collecting = true;
+                break;
+            }
+        }
+        assert!(collecting);
+        assert!(supervisor.on_tick(start + Duration::from_secs(5)).is_empty());
+        let outputs = supervisor.on_tick(start + Duration::from_secs(20));
+        assert!(outputs.iter().any(|o| matches!(o, Output::Event { kind: EventKind::RecalibrationRejected, detail, .. } if detail.contains("time budget"))), "{outputs:?}");
+        // A result arriving after the budget is not used.
+        assert!(supervisor.on_calibration(start + Duration::from_secs(21), Err("late".into())).is_empty());
+    }
+}
