@@ -1,0 +1,372 @@
+//! The core thread: drives the [`Supervisor`] with the pairs the sensors
+//! deliver, runs calibrations on a worker thread (the supervisor enforces the
+//! time budget), and carries out its outputs — publish over iceoryx2, persist,
+//! record, emit events. Every heartbeat it publishes the status, retries
+//! writes that failed (disk full), and raises or clears faults from the
+//! sensors' ages. It never blocks on I/O for longer than one queue wait, so the
+//! extrinsic in service is published whatever the sensors do.
+
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{mpsc, Arc};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use anyhow::{Context, Result};
+use lcec::calibrate::{Calibration, Calibrator, FrameInput};
+use lcec::daemon::config::Config;
+use lcec::daemon::gate::GateParams;
+use lcec::daemon::health::{FaultChange, Telemetry};
+use lcec::daemon::queue::DropOldest;
+use lcec::daemon::state::{Decision, Persisted, StateStore};
+use lcec::daemon::supervisor::{CalibrationJob, Output, Pair, Supervisor, SupervisorParams};
+use lcec::geometry::CameraModel;
+use lcec::publish::{EventKind, EventMessage, ExtrinsicMessage, ExtrinsicPublisher};
+use tokio::sync::watch;
+use tracing::{debug, error, info, warn};
+
+/// A sensor with no data for this long is a fault.
+const SILENT_AFTER: Duration = Duration::from_secs(2);
+/// Decisions kept for a state directory that cannot be written, until it can.
+const MAX_PENDING_RECORDS: usize = 256;
+
+/// When the core loop last turned, for the watchdog.
+#[derive(Debug, Clone)]
+pub struct Progress {
+    base: Instant,
+    last_ms: Arc<AtomicU64>,
+}
+
+impl Progress {
+    fn new() -> Self {
+        Self { base: Instant::now(), last_ms: Arc::new(AtomicU64::new(0)) }
+    }
+
+    fn mark(&self) {
+        self.last_ms.store(self.base.elapsed().as_millis() as u64, Ordering::Relaxed);
+    }
+
+    pub fn since_last(&self) -> Duration {
+        self.base.elapsed().saturating_sub(Duration::from_millis(self.last_ms.load(Ordering::Relaxed)))
+    }
+}
+
+pub struct CoreSetup {
+    pub config: Config,
+    pub camera: CameraModel,
+    pub service: Persisted,
+    pub store: Option<StateStore>,
+    pub pairs: Arc<DropOldest<Pair>>,
+    pub telemetry: Arc<Telemetry>,
+    pub shutdown: watch::Receiver<bool>,
+}
+
+pub struct CoreHandle {
+    thread: JoinHandle<()>,
+    progress: Progress,
+}
+
+impl CoreHandle {
+    pub fn progress(&self) -> Progress {
+        self.progress.clone()
+    }
+
+    pub fn join(self) {
+        if self.thread.join().is_err() {
+            error!("the core thread panicked");
+        }
+    }
+}
+
+fn supervisor_params(config: &Config) -> SupervisorParams {
+    let r = &config.recalibration;
+    SupervisorParams {
+        drift: config.drift_params(),
+        rate_hz: config.monitor.rate_hz,
+        recalibration_enabled: r.enabled,
+        calibration_frames: r.frames,
+        validation_frames: r.validation_frames,
+        pairs_per_window: (config.lidar.calibration_window_s / config.lidar.window_s).round().max(1.0) as usize,
+        time_budget: Duration::from_secs_f64(r.time_budget_s),
+        retry_after: Duration::from_secs_f64(r.retry_after_s),
+        gate: GateParams {
+            min_gain: r.min_gain,
+            max_rotation_sigma_deg: r.max_rotation_sigma_deg,
+            max_translation_sigma_m: r.max_translation_sigma_m,
+        },
+        ..SupervisorParams::default()
+    }
+}
+
+pub fn spawn(setup: CoreSetup) -> Result<CoreHandle> {
+    let progress = Progress::new();
+    let core_progress = progress.clone();
+    let thread = std::thread::Builder::new()
+        .name("lcecd core".into())
+        .spawn(move || Core::new(setup, core_progress).run())
+        .context("starting the core thread")?;
+    Ok(CoreHandle { thread, progress })
+}
+
+type CalibrationResult = (Result<Calibration, String>, Duration);
+
+struct Core {
+    supervisor: Supervisor,
+    config: Config,
+    telemetry: Arc<Telemetry>,
+    pairs: Arc<DropOldest<Pair>>,
+    shutdown: watch::Receiver<bool>,
+    progress: Progress,
+    publisher: Option<ExtrinsicPublisher>,
+    store: Option<StateStore>,
+    unsaved: Option<Persisted>,
+    unrecorded: VecDeque<Decision>,
+    calibration: Option<mpsc::Receiver<CalibrationResult>>,
+    sequence: u64,
+    event_sequence: u64,
+    last_heartbeat: Instant,
+}
+
+fn wall_ns() -> u64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).unwrap_or_default().as_nanos() as u64
+}
+
+impl Core {
+    fn new(setup: CoreSetup, progress: Progress) -> Self {
+        let supervisor = Supervisor::new(supervisor_params(&setup.config), setup.camera, setup.service);
+        Self {
+            supervisor,
+            config: setup.config,
+            telemetry: setup.telemetry,
+            pairs: setup.pairs,
+            shutdown: setup.shutdown,
+            progress,
+            publisher: None,
+            store: setup.store,
+            unsaved: None,
+            unrecorded: VecDeque::new(),
+            calibration: None,
+            sequence: 0,
+            event_sequence: 0,
+            last_heartbeat: Instant::now(),
+        }
+    }
+
+    fn run(mut self) {
+        self.connect_publisher();
+        self.publish();
+        self.telemetry.set_core(self.supervisor.snapshot());
+        let heartbeat = Duration::from_secs_f64(self.config.publish.heartbeat_s);
+        while !*self.shutdown.borrow() {
+            self.progress.mark();
+            if let Some(pair) = self.pairs.pop_timeout(Duration::from_millis(100)) {
+                let scored_before = self.scored();
+                let started = Instant::now();
+                let outputs = self.supervisor.on_pair(Instant::now(), pair);
+                if self.scored() != scored_before {
+                    self.telemetry.stages().prepare_and_score.add(started.elapsed().as_secs_f64());
+                    let s = self.supervisor.snapshot();
+                    if let Some(score) = s.last_score {
+                        debug!(
+                            margin = score.margin,
+                            nid = score.nid,
+                            points = score.points,
+                            evidence = s.evidence,
+                            state = s.state.as_str(),
+                            "scored"
+                        );
+                    }
+                }
+                self.carry_out(outputs);
+            }
+            self.telemetry.pairs_dropped.store(self.pairs.dropped(), Ordering::Relaxed);
+            self.poll_calibration();
+            let outputs = self.supervisor.on_tick(Instant::now());
+            if !outputs.is_empty() {
+                // Over its time budget: a late result will not be used.
+                self.calibration = None;
+                self.carry_out(outputs);
+            }
+            if self.last_heartbeat.elapsed() >= heartbeat {
+                self.heartbeat();
+            }
+            self.telemetry.set_core(self.supervisor.snapshot());
+        }
+        info!("core stopped");
+    }
+
+    fn scored(&self) -> u64 {
+        let counts = self.supervisor.snapshot().counts;
+        counts.scored + counts.skipped
+    }
+
+    fn poll_calibration(&mut self) {
+        let Some(results) = &self.calibration else { return };
+        let (result, took) = match results.try_recv() {
+            Ok(done) => done,
+            Err(mpsc::TryRecvError::Empty) => return,
+            Err(mpsc::TryRecvError::Disconnected) => (Err("the calibration thread died".into()), Duration::ZERO),
+        };
+        self.calibration = None;
+        self.telemetry.stages().calibrate.add(took.as_secs_f64());
+        match &result {
+            Ok(c) => info!(took_s = took.as_secs_f64(), inliers = c.inliers, "calibration finished"),
+            Err(reason) => warn!(took_s = took.as_secs_f64(), "calibration failed: {reason}"),
+        }
+        let outputs = self.supervisor.on_calibration(Instant::now(), result);
+        self.carry_out(outputs);
+    }
+
+    fn carry_out(&mut self, outputs: Vec<Output>) {
+        for output in outputs {
+            match output {
+                Output::Publish => self.publish(),
+                Output::Event { kind, value, detail } => self.event(kind, value, &detail),
+                Output::Persist(persisted) => {
+                    self.unsaved = Some(persisted);
+                    self.save();
+                }
+                Output::Record(decision) => {
+                    info!(decision = decision.decision, why = %decision.why, "recalibration");
+                    if self.unrecorded.len() == MAX_PENDING_RECORDS {
+                        self.unrecorded.pop_front();
+                    }
+                    self.unrecorded.push_back(*decision);
+                    self.save();
+                }
+                Output::Calibrate(job) => self.calibration = Some(start_calibration(*job)),
+            }
+        }
+    }
+
+    fn connect_publisher(&mut self) {
+        if self.publisher.is_some() {
+            return;
+        }
+        match ExtrinsicPublisher::new(&self.config.publish.service) {
+            Ok(publisher) => {
+                self.publisher = Some(publisher);
+                self.fault("publish", None);
+            }
+            Err(err) => self.fault("publish", Some(err.to_string())),
+        }
+    }
+
+    fn publish(&mut self) {
+        let Some(publisher) = &self.publisher else { return };
+        let s = self.supervisor.snapshot();
+        self.sequence += 1;
+        let message = ExtrinsicMessage::new(
+            self.sequence,
+            &s.service.extrinsic,
+            s.covariance.as_ref(),
+            s.state,
+            s.evidence,
+            s.service.origin,
+            s.sensor_time_ns,
+            wall_ns(),
+            (&self.config.extrinsic.lidar_frame, &self.config.extrinsic.camera_frame),
+        );
+        match publisher.publish(&message) {
+            Ok(()) => {
+                self.telemetry.published.fetch_add(1, Ordering::Relaxed);
+            }
+            Err(err) => {
+                self.telemetry.publish_errors.fetch_add(1, Ordering::Relaxed);
+                warn!("{err}");
+            }
+        }
+    }
+
+    fn event(&mut self, kind: EventKind, value: f64, detail: &str) {
+        info!(event = kind.as_str(), value, "{detail}");
+        let Some(publisher) = &self.publisher else { return };
+        self.event_sequence += 1;
+        let message = EventMessage::new(self.event_sequence, kind, value, detail, wall_ns());
+        if let Err(err) = publisher.publish_event(&message) {
+            self.telemetry.publish_errors.fetch_add(1, Ordering::Relaxed);
+            warn!("{err}");
+        }
+    }
+
+    /// Raises or clears a fault, emitting an event on each transition.
+    fn fault(&mut self, source: &'static str, reason: Option<String>) {
+        match self.telemetry.faults.set(source, reason) {
+            Some(FaultChange::Raised(reason)) => {
+                warn!(source, "fault: {reason}");
+                self.event(EventKind::Fault, 0.0, &format!("{source}: {reason}"));
+            }
+            Some(FaultChange::Cleared) => {
+                info!(source, "recovered");
+                self.event(EventKind::Recovered, 0.0, source);
+            }
+            None => {}
+        }
+    }
+
+    /// Writes what is pending; on failure keeps it for the next heartbeat.
+    fn save(&mut self) {
+        let Some(store) = &self.store else { return };
+        let mut failure = None;
+        if let Some(persisted) = &self.unsaved {
+            match store.save(persisted) {
+                Ok(()) => self.unsaved = None,
+                Err(err) => failure = Some(err.to_string()),
+            }
+        }
+        while failure.is_none() {
+            let Some(decision) = self.unrecorded.front() else { break };
+            match store.record(decision) {
+                Ok(()) => {
+                    self.unrecorded.pop_front();
+                }
+                Err(err) => failure = Some(err.to_string()),
+            }
+        }
+        if failure.is_some() {
+            self.telemetry.state_write_errors.fetch_add(1, Ordering::Relaxed);
+        }
+        self.fault("state", failure);
+    }
+
+    fn heartbeat(&mut self) {
+        self.last_heartbeat = Instant::now();
+        self.connect_publisher();
+        self.publish();
+        if let Some(publisher) = &self.publisher {
+            publisher.update_connections();
+        }
+        if self.unsaved.is_some() || !self.unrecorded.is_empty() {
+            self.save();
+        }
+        let io = self.telemetry.io().clone();
+        let uptime = self.telemetry.started.elapsed();
+        let silence = |error: Option<String>, last: Option<Instant>, what: &str| {
+            error.or_else(|| match last {
+                Some(t) if t.elapsed() > SILENT_AFTER => {
+                    Some(format!("no {what} for {:.1} s", t.elapsed().as_secs_f64()))
+                }
+                None if uptime > SILENT_AFTER => Some(format!("no {what} since start")),
+                _ => None,
+            })
+        };
+        self.fault("lidar", silence(io.last_lidar_error, io.last_lidar_data, "LiDAR data"));
+        self.fault("camera", silence(io.last_camera_error, io.last_camera_frame, "camera frames"));
+    }
+}
+
+/// Runs a calibration on its own thread; the result comes back on the channel.
+fn start_calibration(job: CalibrationJob) -> mpsc::Receiver<CalibrationResult> {
+    let (done, results) = mpsc::sync_channel(1);
+    let spawned = std::thread::Builder::new().name("lcecd calibration".into()).spawn(move || {
+        let started = Instant::now();
+        let inputs: Vec<FrameInput<'_>> =
+            job.frames.iter().map(|(cloud, image)| FrameInput { cloud, image, camera: &job.camera }).collect();
+        let result = Calibrator::default().calibrate(&inputs, &job.initial).map_err(|e| e.to_string());
+        let _ = done.send((result, started.elapsed()));
+    });
+    if let Err(err) = spawned {
+        warn!("starting a calibration thread: {err}");
+    }
+    results
+}

@@ -1,0 +1,341 @@
+//! The I/O side of the pipeline, on tokio: the Livox driver, the camera, and
+//! the pairing of LiDAR windows with camera frames (policy in
+//! [`lcec::daemon::sync`]). Every hand-over is bounded: driver → pairing
+//! (`mpsc`, the driver drops and counts when full), camera → pairing (drops
+//! and counts), pairing → core ([`DropOldest`]). A sensor that fails to open
+//! is retried every [`RETRY`] with its reason on health; one that goes silent is
+//! noticed by the core from the ages below.
+
+use std::net::SocketAddrV4;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::{Duration, Instant, SystemTime};
+
+use anyhow::{Context, Result};
+use lcec::cloud::PointCloud;
+use lcec::daemon::config::{CameraConfig, Config, LidarModel};
+use lcec::daemon::health::Telemetry;
+use lcec::daemon::queue::DropOldest;
+use lcec::daemon::supervisor::Pair;
+use lcec::daemon::sync::Synchroniser;
+use lcec_camera::frame::DeviceClockMap;
+use lcec_camera::replay::{Pace, ReplayOptions, Stamp};
+use lcec_camera::{Frame, FrameStream, SourceSettings, SourceSpec};
+use lcec_livox::accumulate::{Accumulator, Window, WindowEnd};
+use lcec_livox::net::{self, DriverMessage, Sdk1Sockets, Sdk2Destinations};
+use lcec_livox::session::{LidarSelector, SessionConfig};
+use lcec_livox::PointBatch;
+use nalgebra::Point3;
+use tokio::sync::{mpsc, watch, Notify};
+use tracing::{info, warn};
+
+/// Wait between attempts to open a sensor that failed.
+const RETRY: Duration = Duration::from_secs(2);
+/// Camera frames waiting for a LiDAR window.
+const WAITING_FRAMES: usize = 8;
+
+async fn stopped(shutdown: &mut watch::Receiver<bool>) {
+    let _ = shutdown.wait_for(|stop| *stop).await;
+}
+
+/// Runs the sensors and the pairing until shutdown.
+pub async fn run(
+    config: Config,
+    pairs: Arc<DropOldest<Pair>>,
+    telemetry: Arc<Telemetry>,
+    first_pair: Arc<Notify>,
+    shutdown: watch::Receiver<bool>,
+) {
+    let (lidar_tx, lidar_rx) = mpsc::channel(1024);
+    let (camera_tx, camera_rx) = mpsc::channel(4);
+    let lidar = tokio::spawn(lidar_loop(config.clone(), lidar_tx, Arc::clone(&telemetry), shutdown.clone()));
+    let camera = tokio::spawn(camera_loop(config.camera.clone(), camera_tx, Arc::clone(&telemetry), shutdown.clone()));
+    pairing(&config, lidar_rx, camera_rx, pairs, telemetry, first_pair, shutdown).await;
+    let _ = tokio::join!(lidar, camera);
+}
+
+async fn lidar_loop(
+    config: Config,
+    out: mpsc::Sender<DriverMessage>,
+    telemetry: Arc<Telemetry>,
+    mut shutdown: watch::Receiver<bool>,
+) {
+    loop {
+        match run_lidar(&config, out.clone(), &telemetry, shutdown.clone()).await {
+            Ok(()) => return,
+            Err(err) => {
+                warn!("lidar: {err:#}; retrying in {RETRY:?}");
+                telemetry.io().last_lidar_error = Some(format!("{err:#}"));
+            }
+        }
+        tokio::select! {
+            _ = tokio::time::sleep(RETRY) => {}
+            _ = stopped(&mut shutdown) => return,
+        }
+    }
+}
+
+/// Binds the configured sockets and runs the model's driver until shutdown.
+async fn run_lidar(
+    config: &Config,
+    out: mpsc::Sender<DriverMessage>,
+    telemetry: &Telemetry,
+    shutdown: watch::Receiver<bool>,
+) -> Result<()> {
+    let lidar = &config.lidar;
+    let counters = Arc::clone(&telemetry.lidar);
+    match lidar.model {
+        LidarModel::Mid70 => {
+            let sockets = Sdk1Sockets::bind(lidar.host_ip, lidar.broadcast_port, lidar.command_port, lidar.data_port)
+                .with_context(|| format!("binding lidar sockets on {}", lidar.host_ip))?;
+            telemetry.io().granted_receive_buffer = sockets.granted_receive_buffer;
+            let selector = match (&lidar.broadcast_code, lidar.ip) {
+                (Some(code), _) => {
+                    let mut bytes = [0u8; 16];
+                    bytes[..code.len()].copy_from_slice(code.as_bytes());
+                    LidarSelector::BroadcastCode(bytes)
+                }
+                (None, Some(ip)) => LidarSelector::Ip(ip.octets()),
+                (None, None) => anyhow::bail!("lidar: name the Mid-70 by ip or broadcast_code"),
+            };
+            let session = SessionConfig {
+                lidar_cmd_port: config.lidar_command_port(),
+                ..SessionConfig::new(selector, lidar.host_ip.octets())
+            };
+            let session = sockets.configure(session)?;
+            telemetry.io().last_lidar_error = None;
+            info!(
+                data_port = session.data_port,
+                receive_buffer = sockets.granted_receive_buffer,
+                "lidar: Mid-70 session started"
+            );
+            net::run_sdk1(sockets, session, out, counters, shutdown).await?;
+        }
+        LidarModel::Mid360 => {
+            let ip = lidar.ip.context("lidar.ip")?;
+            let (points, granted) =
+                net::bind_udp(SocketAddrV4::new(lidar.host_ip, lidar.data_port), net::RECEIVE_BUFFER)
+                    .with_context(|| format!("binding {}:{}", lidar.host_ip, lidar.data_port))?;
+            let (imu, _) = net::bind_udp(SocketAddrV4::new(lidar.host_ip, lidar.imu_port), 1 << 20)
+                .with_context(|| format!("binding {}:{}", lidar.host_ip, lidar.imu_port))?;
+            telemetry.io().granted_receive_buffer = granted;
+            if lidar.configure {
+                let (command, _) = net::bind_udp(SocketAddrV4::new(lidar.host_ip, lidar.command_port), 1 << 16)?;
+                let destinations = Sdk2Destinations {
+                    host_ip: lidar.host_ip,
+                    push_port: command.local_addr()?.port(),
+                    point_port: points.local_addr()?.port(),
+                    imu_port: imu.local_addr()?.port(),
+                };
+                let target = SocketAddrV4::new(ip, config.lidar_command_port());
+                tokio::spawn(async move {
+                    match net::configure_sdk2(&command, target, destinations).await {
+                        Ok(state) => info!(work_state = state, "lidar: Mid-360 {target} configured"),
+                        // It may still stream to its stored destination; the data ages tell.
+                        Err(err) => warn!("lidar: configuring the Mid-360 at {target}: {err}"),
+                    }
+                });
+            }
+            telemetry.io().last_lidar_error = None;
+            info!(data_port = points.local_addr()?.port(), receive_buffer = granted, "lidar: receiving Mid-360 data");
+            net::run_sdk2(points, imu, vec![ip], out, counters, shutdown).await?;
+        }
+    }
+    Ok(())
+}
+
+fn camera_settings(camera: &CameraConfig) -> SourceSettings {
+    SourceSettings {
+        size: camera.size.map(|[w, h]| (w, h)),
+        format: camera.format.as_deref().and_then(|f| f.parse().ok()),
+        fps: camera.fps,
+        exposure_us: camera.exposure_us,
+        gain_db: camera.gain_db,
+        #[cfg(feature = "genicam")]
+        trigger: camera
+            .trigger
+            .as_deref()
+            .and_then(|t| t.parse().ok())
+            .unwrap_or(lcec_camera::genicam::Trigger::FreeRun),
+        timeout: Duration::from_secs(2),
+        // A replay stands in for a live camera next to live LiDAR data: stamped on delivery.
+        replay: ReplayOptions {
+            pace: Pace::Recorded { speed: 1.0 },
+            looping: camera.replay_loop,
+            stamp: Stamp::Arrival,
+            fps: camera.fps.unwrap_or(10.0),
+        },
+    }
+}
+
+async fn camera_loop(
+    camera: CameraConfig,
+    out: mpsc::Sender<Frame>,
+    telemetry: Arc<Telemetry>,
+    mut shutdown: watch::Receiver<bool>,
+) {
+    let spec: SourceSpec = match camera.source.parse() {
+        Ok(spec) => spec,
+        Err(reason) => {
+            telemetry.io().last_camera_error = Some(reason);
+            return;
+        }
+    };
+    let settings = camera_settings(&camera);
+    loop {
+        let (spec, settings) = (spec.clone(), settings.clone());
+        let opened = tokio::task::spawn_blocking(move || lcec_camera::spec::open(&spec, &settings)).await;
+        match opened {
+            Ok(Ok(source)) => {
+                info!(camera = %camera.source, "camera opened");
+                stream_camera(FrameStream::spawn(source, 4), &out, &telemetry, &mut shutdown).await;
+                if *shutdown.borrow() {
+                    return;
+                }
+            }
+            Ok(Err(err)) => {
+                telemetry.camera_errors.fetch_add(1, Ordering::Relaxed);
+                warn!("{err}; retrying in {RETRY:?}");
+                telemetry.io().last_camera_error = Some(err.to_string());
+            }
+            Err(join) => warn!("camera open task: {join}"),
+        }
+        tokio::select! {
+            _ = tokio::time::sleep(RETRY) => {}
+            _ = stopped(&mut shutdown) => return,
+        }
+    }
+}
+
+/// Forwards frames until the source ends or shutdown.
+async fn stream_camera(
+    mut stream: FrameStream,
+    out: &mpsc::Sender<Frame>,
+    telemetry: &Telemetry,
+    shutdown: &mut watch::Receiver<bool>,
+) {
+    let mut overflowed = 0;
+    loop {
+        let item = tokio::select! {
+            item = stream.next() => item,
+            _ = stopped(shutdown) => return,
+        };
+        match item {
+            Some(Ok(frame)) => {
+                telemetry.camera_frames.fetch_add(1, Ordering::Relaxed);
+                telemetry.camera_device_dropped.fetch_max(frame.dropped, Ordering::Relaxed);
+                let now_overflowed = stream.overflowed();
+                telemetry.camera_overflow.fetch_add(now_overflowed - overflowed, Ordering::Relaxed);
+                overflowed = now_overflowed;
+                {
+                    let mut io = telemetry.io();
+                    io.last_camera_frame = Some(Instant::now());
+                    io.last_camera_error = None;
+                }
+                if out.try_send(frame).is_err() {
+                    telemetry.camera_overflow.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+            Some(Err(err)) => {
+                telemetry.camera_errors.fetch_add(1, Ordering::Relaxed);
+                warn!("{err}");
+                telemetry.io().last_camera_error = Some(err.to_string());
+            }
+            None => {
+                warn!(camera = stream.name(), "camera source ended; reopening");
+                telemetry.io().last_camera_error = Some(format!("{}: source ended", stream.name()));
+                return;
+            }
+        }
+    }
+}
+
+fn window_cloud(points: &PointBatch) -> PointCloud {
+    PointCloud {
+        points: (0..points.len()).map(|i| Point3::new(points.x[i], points.y[i], points.z[i])).collect(),
+        intensity: Some(points.reflectivity.iter().map(|&r| f32::from(r)).collect()),
+        ring: None,
+        time: None,
+    }
+}
+
+/// Accumulates LiDAR windows, maps their sensor time onto the host clock and pairs
+/// them with camera frames; pairs go to the core.
+async fn pairing(
+    config: &Config,
+    mut lidar: mpsc::Receiver<DriverMessage>,
+    mut camera: mpsc::Receiver<Frame>,
+    pairs: Arc<DropOldest<Pair>>,
+    telemetry: Arc<Telemetry>,
+    first_pair: Arc<Notify>,
+    mut shutdown: watch::Receiver<bool>,
+) {
+    let mut accumulator = Accumulator::new((config.lidar.window_s * 1e9) as u64);
+    // Sensor time of any base (free-running, PTP, GPS) onto the host clock; a jump of
+    // more than a second (LiDAR restarted, time source changed) starts a new estimate.
+    let mut clock = DeviceClockMap::new(Duration::from_secs(1));
+    let mut sync = Synchroniser::new(Duration::from_secs_f64(config.sync.max_skew_ms / 1e3), WAITING_FRAMES);
+    let mut announced = false;
+    loop {
+        tokio::select! {
+            message = lidar.recv() => match message {
+                Some(DriverMessage::Points(batch)) => {
+                    telemetry.io().last_lidar_data = Some(Instant::now());
+                    // Windows this batch closes hold earlier data: map them before the
+                    // batch updates the clock (it may be the first after a time jump).
+                    for (window, end) in accumulator.push(&batch) {
+                        if let Some(pair) = pair_window(window, end, &clock, &mut sync, &telemetry) {
+                            if !pairs.push(pair) {
+                                telemetry.pairs_dropped.fetch_add(1, Ordering::Relaxed);
+                            }
+                            if !announced {
+                                announced = true;
+                                first_pair.notify_one();
+                            }
+                        }
+                    }
+                    if let Some(&last) = batch.time_ns.last() {
+                        clock.capture_time(Duration::from_nanos(last), SystemTime::now());
+                    }
+                }
+                Some(DriverMessage::Imu(_)) => {}
+                Some(DriverMessage::Event(event)) => info!(?event, "lidar"),
+                Some(DriverMessage::State(state)) => info!(?state, "lidar session"),
+                None => return,
+            },
+            frame = camera.recv() => match frame {
+                Some(frame) => sync.push_frame(frame.time.capture, frame),
+                None => return,
+            },
+            _ = stopped(&mut shutdown) => return,
+        }
+    }
+}
+
+fn pair_window(
+    window: Window,
+    end: WindowEnd,
+    clock: &DeviceClockMap,
+    sync: &mut Synchroniser<Frame>,
+    telemetry: &Telemetry,
+) -> Option<Pair> {
+    telemetry.lidar_windows.fetch_add(1, Ordering::Relaxed);
+    if end != WindowEnd::Full {
+        telemetry.lidar_time_jumps.fetch_add(1, Ordering::Relaxed);
+        warn!(?end, "lidar sensor time jumped; window closed early");
+    }
+    let centre_ns = window.start_ns / 2 + window.end_ns / 2;
+    let centre = clock.to_wall(Duration::from_nanos(centre_ns))?;
+    let paired = sync.pair(centre);
+    let mut io = telemetry.io();
+    io.sync = sync.counts();
+    let paired = paired?;
+    io.last_skew_s = paired.skew_s;
+    drop(io);
+    Some(Pair {
+        cloud: window_cloud(&window.points),
+        image: paired.frame.image,
+        sensor_time_ns: centre_ns,
+        skew_s: paired.skew_s,
+    })
+}

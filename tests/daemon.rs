@@ -1,0 +1,380 @@
+//! End-to-end tests of `lcecd` on loopback: the Livox emulator (`lcec livox
+//! emulate`, real SDK1/SDK2 bytes over UDP) and a replay camera of the same
+//! synthetic scene feed the real daemon; the test subscribes over real
+//! iceoryx2 shared memory, reads `/healthz` over TCP and systemd's notify
+//! protocol on a Unix datagram socket of its own.
+//!
+//! The scenarios share two cores, so they run one at a time.
+
+use std::io::{Read, Write};
+use std::net::{TcpStream, UdpSocket};
+use std::os::unix::net::UnixDatagram;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use lcec::geometry::Extrinsic;
+use lcec::io::extrinsic::{read_extrinsic_json, write_extrinsic_json};
+use lcec::metrics::{extrinsic_errors, perturb_in_lidar_frame};
+use lcec::publish::{EventKind, ExtrinsicMessage, ExtrinsicSubscriber, Origin};
+
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+const SEED: u64 = 3;
+
+/// A child process killed when dropped.
+struct Process(Child);
+
+impl Drop for Process {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn free_udp_port() -> u16 {
+    UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+fn free_tcp_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// A rig: a simulated frame (camera image, intrinsics, truth), ports and a configuration.
+struct Rig {
+    dir: tempfile::TempDir,
+    truth: Extrinsic,
+    model: &'static str,
+    broadcast_port: u16,
+    lidar_port: u16,
+    data_port: u16,
+    health_port: u16,
+    service: String,
+}
+
+impl Rig {
+    fn new(model: &'static str, initial: impl Fn(&Extrinsic) -> Extrinsic) -> Self {
+        let dir = tempfile::tempdir().unwrap();
+        let frame = dir.path().join("frame");
+        let status = Command::new(env!("CARGO_BIN_EXE_lcec"))
+            .args(["sim", "--seed", &SEED.to_string(), "--seconds", "0.2"])
+            .arg(&frame)
+            .stdout(Stdio::null())
+            .status()
+            .unwrap();
+        assert!(status.success());
+        std::fs::remove_file(frame.join("cloud.pcd")).unwrap();
+        let truth = read_extrinsic_json(&frame.join("extrinsic_gt.json")).unwrap();
+        write_extrinsic_json(&dir.path().join("initial.json"), &initial(&truth), None).unwrap();
+        let service = format!("lcec/test-{}-{}", std::process::id(), free_udp_port());
+        let rig = Self {
+            dir,
+            truth,
+            model,
+            broadcast_port: free_udp_port(),
+            lidar_port: free_udp_port(),
+            data_port: free_udp_port(),
+            health_port: free_tcp_port(),
+            service,
+        };
+        rig.write_config("");
+        rig
+    }
+
+    fn path(&self, name: &str) -> PathBuf {
+        self.dir.path().join(name)
+    }
+
+    fn write_config(&self, extra: &str) {
+        let lidar = match self.model {
+            "mid70" => format!("broadcast_port = {}\nlidar_command_port = {}", self.broadcast_port, self.lidar_port),
+            _ => format!("data_port = {}\nlidar_command_port = {}", self.data_port, self.lidar_port),
+        };
+        let config = format!(
+            r#"
+[lidar]
+model = "{model}"
+host_ip = "127.0.0.1"
+ip = "127.0.0.1"
+{lidar}
+
+[camera]
+source = "dir:frame"
+intrinsics = "frame/camera.yaml"
+fps = 10.0
+replay_loop = true
+
+[extrinsic]
+initial = "initial.json"
+
+[recalibration]
+retry_after_s = 5.0
+
+[publish]
+service = "{service}"
+heartbeat_s = 0.5
+
+[state]
+dir = "state"
+
+[health]
+bind = "127.0.0.1:{health}"
+
+[systemd]
+ready_timeout_s = 20.0
+{extra}
+"#,
+            model = self.model,
+            service = self.service,
+            health = self.health_port,
+        );
+        std::fs::write(self.path("lcecd.toml"), config).unwrap();
+    }
+
+    fn emulator(&self) -> Process {
+        // A Mid-360's "broadcast" is its stored destination, which the daemon re-points.
+        let destination = if self.model == "mid70" { self.broadcast_port } else { free_udp_port() };
+        let child = Command::new(env!("CARGO_BIN_EXE_lcec"))
+            .args(["livox", "emulate", "--model", self.model, "--scene", &SEED.to_string()])
+            .args(["--bind", &format!("127.0.0.1:{}", self.lidar_port)])
+            .args(["--broadcast", &format!("127.0.0.1:{destination}")])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        Process(child)
+    }
+
+    /// Starts the daemon with a notify socket of its own; returns it and the socket.
+    fn daemon(&self) -> (Process, UnixDatagram) {
+        let socket_path = self.path(&format!("notify-{}", free_udp_port()));
+        let notify = UnixDatagram::bind(&socket_path).unwrap();
+        notify.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
+        let log = std::fs::OpenOptions::new().create(true).append(true).open(self.path("lcecd.log")).unwrap();
+        let child = Command::new(env!("CARGO_BIN_EXE_lcecd"))
+            .arg("--config")
+            .arg(self.path("lcecd.toml"))
+            .env("NOTIFY_SOCKET", &socket_path)
+            .env("WATCHDOG_USEC", "2000000")
+            .stdout(log.try_clone().unwrap())
+            .stderr(log)
+            .spawn()
+            .unwrap();
+        (Process(child), notify)
+    }
+
+    fn log(&self) -> String {
+        std::fs::read_to_string(self.path("lcecd.log")).unwrap_or_default()
+    }
+
+    fn health(&self) -> (u16, serde_json::Value) {
+        http_get(self.health_port, "/healthz").map(|(code, body)| (code, serde_json::from_str(&body).unwrap())).unwrap()
+    }
+}
+
+fn http_get(port: u16, path: &str) -> std::io::Result<(u16, String)> {
+    let mut stream = TcpStream::connect(("127.0.0.1", port))?;
+    stream.set_read_timeout(Some(Duration::from_secs(5)))?;
+    write!(stream, "GET {path} HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n")?;
+    let mut response = String::new();
+    stream.read_to_string(&mut response)?;
+    let code = response.split(' ').nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
+    let body = response.split_once("\r\n\r\n").map(|(_, b)| b.to_string()).unwrap_or_default();
+    Ok((code, body))
+}
+
+/// Waits for `READY=1` on the notify socket; returns the other notifications seen.
+fn wait_ready(notify: &UnixDatagram, rig: &Rig, within: Duration) -> Vec<String> {
+    let deadline = Instant::now() + within;
+    let mut seen = Vec::new();
+    let mut buf = [0u8; 4096];
+    while Instant::now() < deadline {
+        if let Ok(n) = notify.recv(&mut buf) {
+            let text = String::from_utf8_lossy(&buf[..n]).into_owned();
+            let ready = text.lines().any(|l| l == "READY=1");
+            seen.push(text);
+            if ready {
+                return seen;
+            }
+        }
+    }
+    panic!("no READY=1 within {within:?}; saw {seen:?}\n{}", rig.log());
+}
+
+/// Messages and events received until `until` says stop or `within` passes.
+struct Watch {
+    subscriber: ExtrinsicSubscriber,
+    messages: Vec<ExtrinsicMessage>,
+    events: Vec<(EventKind, String)>,
+}
+
+impl Watch {
+    fn new(service: &str) -> Self {
+        Self { subscriber: ExtrinsicSubscriber::new(service).unwrap(), messages: Vec::new(), events: Vec::new() }
+    }
+
+    fn poll(&mut self) {
+        while let Some(m) = self.subscriber.receive().unwrap() {
+            self.messages.push(m);
+        }
+        while let Some(e) = self.subscriber.receive_event().unwrap() {
+            let detail = e.to_json()["detail"].as_str().unwrap_or_default().to_string();
+            self.events.push((e.kind().unwrap(), detail));
+        }
+    }
+
+    fn until(&mut self, within: Duration, mut done: impl FnMut(&Self) -> bool) -> Option<Duration> {
+        let started = Instant::now();
+        while started.elapsed() < within {
+            self.poll();
+            if done(self) {
+                return Some(started.elapsed());
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        None
+    }
+
+    fn has_event(&self, kind: EventKind) -> bool {
+        self.events.iter().any(|(k, _)| *k == kind)
+    }
+}
+
+fn close_to(a: &Extrinsic, b: &Extrinsic) -> bool {
+    let e = extrinsic_errors(a, b);
+    e.e_r_deg < 1e-6 && e.e_t_m < 1e-6
+}
+
+#[test]
+fn a_drifted_extrinsic_is_detected_recalibrated_published_and_restored_after_sigkill() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    // 1.5° and 10 cm off, about all axes.
+    let drift = |t: &Extrinsic| perturb_in_lidar_frame(t, [1.0, -0.8, 0.75], [0.06, -0.06, 0.05]);
+    let rig = Rig::new("mid70", drift);
+    let initial = drift(&rig.truth);
+    let off = extrinsic_errors(&initial, &rig.truth);
+    assert!((off.e_r_deg - 1.5).abs() < 0.1 && (off.e_t_m - 0.1).abs() < 0.01, "{off:?}");
+    let _emulator = rig.emulator();
+    let (daemon, notify) = rig.daemon();
+    wait_ready(&notify, &rig, Duration::from_secs(30));
+
+    let mut watch = Watch::new(&rig.service);
+    let first = watch.until(Duration::from_secs(2), |w| !w.messages.is_empty());
+    assert!(first.is_some(), "no extrinsic within 2 s of READY\n{}", rig.log());
+    let message = watch.messages[0];
+    assert_eq!(message.origin(), Some(Origin::Config));
+    assert!(close_to(&message.extrinsic(), &initial));
+
+    let corrected =
+        watch.until(Duration::from_secs(60), |w| w.messages.iter().any(|m| m.origin() == Some(Origin::Auto)));
+    assert!(corrected.is_some(), "no corrected extrinsic within 60 s; events {:?}\n{}", watch.events, rig.log());
+    let accepted = *watch.messages.iter().find(|m| m.origin() == Some(Origin::Auto)).unwrap();
+    let error = extrinsic_errors(&accepted.extrinsic(), &rig.truth);
+    assert!(error.e_r_deg <= 0.3 && error.e_t_m <= 0.05, "corrected extrinsic is off by {error:?}");
+    for kind in [EventKind::DriftDetected, EventKind::RecalibrationStarted, EventKind::RecalibrationAccepted] {
+        assert!(watch.has_event(kind), "no {kind:?} in {:?}", watch.events);
+    }
+    let history = std::fs::read_to_string(rig.path("state/history.jsonl")).unwrap();
+    assert!(history.lines().any(|l| l.contains("\"decision\":\"accepted\"")), "{history}");
+    let (_, health) = rig.health();
+    assert_eq!(health["origin"], "auto");
+
+    // SIGKILL (no chance to clean up), then restart: the accepted extrinsic is restored.
+    drop(daemon);
+    let (_daemon, notify) = rig.daemon();
+    wait_ready(&notify, &rig, Duration::from_secs(30));
+    let mut watch = Watch::new(&rig.service);
+    watch.until(Duration::from_secs(2), |w| !w.messages.is_empty());
+    let restored = watch.messages.first().expect("no message after the restart");
+    assert_eq!(restored.origin(), Some(Origin::Restored));
+    assert!(close_to(&restored.extrinsic(), &accepted.extrinsic()));
+}
+
+#[test]
+fn a_correct_extrinsic_is_left_alone_and_an_outage_is_reported_and_recovered() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let rig = Rig::new("mid70", |t| *t);
+    let emulator = rig.emulator();
+    let (_daemon, notify) = rig.daemon();
+    let notifications = wait_ready(&notify, &rig, Duration::from_secs(30));
+    assert!(notifications.iter().all(|n| !n.contains("WATCHDOG=1")), "watchdog before READY: {notifications:?}");
+    let mut watch = Watch::new(&rig.service);
+
+    // Unperturbed data: heartbeats only, never a recalibration.
+    watch.until(Duration::from_secs(30), |_| false);
+    assert!(watch.messages.len() >= 30, "{} heartbeats in 30 s", watch.messages.len());
+    assert!(watch.messages.iter().all(|m| m.origin() == Some(Origin::Config) && close_to(&m.extrinsic(), &rig.truth)));
+    assert!(watch.events.is_empty(), "events on a correct extrinsic: {:?}", watch.events);
+    let (code, health) = rig.health();
+    assert_eq!((code, health["status"].as_str()), (200, Some("ok")), "{health}");
+    assert_eq!(health["state"], "ok", "{health}");
+    let mut pings = 0;
+    let mut buf = [0u8; 4096];
+    while let Ok(n) = notify.recv(&mut buf) {
+        pings += usize::from(String::from_utf8_lossy(&buf[..n]).contains("WATCHDOG=1"));
+    }
+    assert!(pings >= 10, "{pings} watchdog pings in 30 s at WatchdogSec=2");
+
+    // The LiDAR goes away for 5 s: a fault on health and events; then it returns.
+    drop(emulator);
+    let faulted = watch.until(Duration::from_secs(5), |w| w.has_event(EventKind::Fault));
+    assert!(faulted.is_some(), "no fault event; {:?}\n{}", watch.events, rig.log());
+    let (code, health) = rig.health();
+    assert_eq!(code, 503, "{health}");
+    assert!(health["faults"]["lidar"].as_str().unwrap().contains("no LiDAR data"), "{health}");
+    std::thread::sleep(Duration::from_secs(5).saturating_sub(faulted.unwrap()));
+    let _emulator = rig.emulator();
+    let recovered = watch.until(Duration::from_secs(15), |w| w.has_event(EventKind::Recovered));
+    assert!(recovered.is_some(), "no recovery; {:?}\n{}", watch.events, rig.log());
+    let pairs_before = rig.health().1["sync"]["pairs"].as_u64().unwrap();
+    std::thread::sleep(Duration::from_secs(2));
+    let (code, health) = rig.health();
+    assert_eq!(code, 200, "{health}");
+    assert!(health["sync"]["pairs"].as_u64().unwrap() > pairs_before, "pairs stopped after the restart: {health}");
+    // Heartbeats kept coming through the outage, with the same extrinsic.
+    assert!(watch.messages.iter().all(|m| close_to(&m.extrinsic(), &rig.truth)));
+}
+
+#[test]
+fn a_mid360_is_configured_and_monitored() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let rig = Rig::new("mid360", |t| *t);
+    let _emulator = rig.emulator();
+    let (_daemon, notify) = rig.daemon();
+    let notifications = wait_ready(&notify, &rig, Duration::from_secs(30));
+    assert!(notifications.iter().any(|n| n.contains("first synchronised pair")), "{notifications:?}\n{}", rig.log());
+    let mut watch = Watch::new(&rig.service);
+    watch.until(Duration::from_secs(8), |_| false);
+    assert!(!watch.messages.is_empty());
+    let (_, metrics) = http_get(rig.health_port, "/metrics").unwrap();
+    let value = |name: &str| {
+        metrics
+            .lines()
+            .find_map(|l| l.strip_prefix(name).and_then(|v| v.trim().parse::<f64>().ok()))
+            .unwrap_or_else(|| panic!("{name} missing in\n{metrics}"))
+    };
+    assert!(value("lcecd_lidar_points_total") > 100_000.0, "{metrics}");
+    assert!(value("lcecd_sync_pairs_total") > 10.0, "{metrics}");
+    assert!(value("lcecd_monitor_frames_total{result=\"scored\"}") > 5.0, "{metrics}");
+    assert_eq!(value("lcecd_lidar_drops_total{kind=\"udp_cnt_gap\"}"), 0.0, "{metrics}");
+    assert!(rig.log().contains("configured"), "{}", rig.log());
+}
+
+#[test]
+fn check_config_names_the_bad_key() {
+    let rig = Rig::new("mid70", |t| *t);
+    let run = |path: &Path| Command::new(env!("CARGO_BIN_EXE_lcecd")).arg("--check-config").arg(path).output().unwrap();
+    let ok = run(&rig.path("lcecd.toml"));
+    assert!(ok.status.success(), "{}", String::from_utf8_lossy(&ok.stderr));
+    rig.write_config("[monitor]\ncusum_slack = -1.0\n");
+    let bad = run(&rig.path("lcecd.toml"));
+    assert_eq!(bad.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&bad.stderr);
+    assert!(stderr.contains("lcecd.toml: monitor.cusum_slack: must be a positive number, got -1"), "{stderr}");
+    std::fs::write(rig.path("initial.json"), "{\"T_camera_lidar\": [[1, 0]]}").unwrap();
+    rig.write_config("");
+    let bad = run(&rig.path("lcecd.toml"));
+    let stderr = String::from_utf8_lossy(&bad.stderr);
+    assert!(stderr.contains("extrinsic.initial") && stderr.contains("initial.json"), "{stderr}");
+}
