@@ -157,7 +157,7 @@ pub struct Supervisor {
     covariance: Option<nalgebra::Matrix6<f64>>,
     monitor: DriftMonitor,
     phase: Phase,
-    last_scored: Option<Instant>,
+    next_score_at: Option<Instant>,
     retry_at: Option<Instant>,
     last_score: Option<FrameScore>,
     rate_limited: u64,
@@ -186,7 +186,7 @@ impl Supervisor {
             service,
             covariance: None,
             phase: Phase::Monitoring,
-            last_scored: None,
+            next_score_at: None,
             retry_at: None,
             last_score: None,
             rate_limited: 0,
@@ -239,12 +239,17 @@ impl Supervisor {
     }
 
     fn monitor_pair(&mut self, now: Instant, pair: &Pair) -> Vec<Output> {
+        // At most rate_hz on average: the next slot is one interval after the previous
+        // *slot*, not after the previous pair, so pairs arriving at the rate with jitter
+        // are all scored, while a faster stream is thinned.
         let interval = Duration::from_secs_f64(1.0 / self.params.rate_hz.max(1e-3));
-        if self.last_scored.is_some_and(|last| now.duration_since(last) < interval) {
+        if self.next_score_at.is_some_and(|at| now < at) {
             self.rate_limited += 1;
             return Vec::new();
         }
-        self.last_scored = Some(now);
+        let previous_slot = now.checked_sub(interval).unwrap_or(now);
+        let slot = self.next_score_at.map_or(previous_slot, |at| at.max(previous_slot));
+        self.next_score_at = Some(slot + interval);
         let drift = &self.params.drift;
         let image = MonitorImage::new(&pair.image, &self.camera, drift);
         let samples = LidarSamples::from_cloud(&pair.cloud, &drift.nid);
