@@ -265,6 +265,11 @@ fn a_drifted_extrinsic_is_detected_recalibrated_published_and_restored_after_sig
     let message = watch.messages[0];
     assert_eq!(message.origin(), Some(Origin::Config));
     assert!(close_to(&message.extrinsic(), &initial));
+    // The state directory cannot be written (as when the disk is full): a file stands
+    // where it was, so every write fails.
+    let state = rig.path("state");
+    std::fs::remove_dir_all(&state).unwrap();
+    std::fs::write(&state, "not a directory").unwrap();
 
     let corrected =
         watch.until(Duration::from_secs(60), |w| w.messages.iter().any(|m| m.origin() == Some(Origin::Auto)));
@@ -275,10 +280,23 @@ fn a_drifted_extrinsic_is_detected_recalibrated_published_and_restored_after_sig
     for kind in [EventKind::DriftDetected, EventKind::RecalibrationStarted, EventKind::RecalibrationAccepted] {
         assert!(watch.has_event(kind), "no {kind:?} in {:?}", watch.events);
     }
+    // The accepted extrinsic is served although it could not be saved; the fault says so.
+    let (code, health) = rig.health();
+    assert_eq!((code, &health["origin"]), (503, &serde_json::json!("auto")), "{health}");
+    assert!(health["faults"]["state"].as_str().unwrap().contains("state"), "{health}");
+    assert!(watch.events.iter().any(|(k, d)| *k == EventKind::Fault && d.starts_with("state:")), "{:?}", watch.events);
+    // Space again: the next heartbeat's retry writes the extrinsic and the history.
+    std::fs::remove_file(&state).unwrap();
+    std::fs::create_dir(&state).unwrap();
+    let recovered = watch
+        .until(Duration::from_secs(5), |w| w.events.iter().any(|(k, d)| *k == EventKind::Recovered && d == "state"));
+    assert!(recovered.is_some(), "{:?}\n{}", watch.events, rig.log());
+    let saved = read_extrinsic_json(&rig.path("state/extrinsic.json")).unwrap();
+    assert!(close_to(&saved, &accepted.extrinsic()));
     let history = std::fs::read_to_string(rig.path("state/history.jsonl")).unwrap();
     assert!(history.lines().any(|l| l.contains("\"decision\":\"accepted\"")), "{history}");
-    let (_, health) = rig.health();
-    assert_eq!(health["origin"], "auto");
+    let (code, health) = rig.health();
+    assert_eq!((code, &health["origin"]), (200, &serde_json::json!("auto")), "{health}");
 
     // SIGKILL (no chance to clean up), then restart: the accepted extrinsic is restored.
     drop(daemon);
@@ -334,6 +352,52 @@ fn a_correct_extrinsic_is_left_alone_and_an_outage_is_reported_and_recovered() {
     assert!(health["sync"]["pairs"].as_u64().unwrap() > pairs_before, "pairs stopped after the restart: {health}");
     // Heartbeats kept coming through the outage, with the same extrinsic.
     assert!(watch.messages.iter().all(|m| close_to(&m.extrinsic(), &rig.truth)));
+
+    // The camera goes away (its images vanish, as a device node does when unplugged).
+    let (image, hidden) = (rig.path("frame/image.png"), rig.path("image.png.away"));
+    std::fs::rename(&image, &hidden).unwrap();
+    let faulted = watch.until(Duration::from_secs(6), |w| {
+        w.events.iter().any(|(k, d)| *k == EventKind::Fault && d.starts_with("camera:"))
+    });
+    assert!(faulted.is_some(), "no camera fault; {:?}\n{}", watch.events, rig.log());
+    assert_eq!(rig.health().0, 503);
+    std::fs::rename(&hidden, &image).unwrap();
+    let recovered = watch
+        .until(Duration::from_secs(10), |w| w.events.iter().any(|(k, d)| *k == EventKind::Recovered && d == "camera"));
+    assert!(recovered.is_some(), "no camera recovery; {:?}\n{}", watch.events, rig.log());
+
+    // A subscriber process that dies without cleaning up: the daemon goes on publishing
+    // and removes what the dead process left in the service.
+    let mut subscriber = Command::new(env!("CARGO_BIN_EXE_lcec"))
+        .args(["watch", "--service", &rig.service])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut line = [0u8; 64];
+    subscriber.stdout.as_mut().unwrap().read_exact(&mut line).unwrap();
+    subscriber.kill().unwrap();
+    subscriber.wait().unwrap();
+    let received = watch.messages.len();
+    watch.until(Duration::from_secs(3), |_| false);
+    assert!(watch.messages.len() > received, "publishing stopped after a subscriber crashed");
+    let dead = dead_iceoryx2_nodes();
+    assert_eq!(dead, 0, "{dead} dead iceoryx2 nodes left after 3 s of heartbeats");
+    let late = Watch::new(&rig.service).until(Duration::from_secs(2), |w| !w.messages.is_empty());
+    assert!(late.is_some(), "a new subscriber gets nothing after the crash");
+}
+
+fn dead_iceoryx2_nodes() -> usize {
+    use iceoryx2::prelude::*;
+    let mut dead = 0;
+    Node::<ipc::Service>::list(Config::global_config(), |state| {
+        if matches!(state, NodeState::Dead(_)) {
+            dead += 1;
+        }
+        CallbackProgression::Continue
+    })
+    .unwrap();
+    dead
 }
 
 #[test]
