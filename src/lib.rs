@@ -22,4 +22,5 @@ pub mod publish;
 pub mod refine;
 pub mod segment;
 pub mod sim;
+pub mod ui;
 pub mod undistort;

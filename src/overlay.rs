@@ -177,3 +177,44 @@ mod tests {
         assert_eq!(*out.get_pixel(27, 21), rainbow(1.0), "the far point is blue");
     }
 }
+
+/// The pictures of one calibration iteration (kept with `CalibrateParams::keep_debug`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DebugPicture {
+    /// The LIP of the iteration's virtual camera.
+    Lip,
+    LipMasks,
+    /// The RGB image's masks (the same in every iteration).
+    RgbMasks,
+    /// LIP and RGB side by side, lines between matched corners.
+    Matches,
+}
+
+impl DebugPicture {
+    pub const ALL: [Self; 4] = [Self::Lip, Self::LipMasks, Self::RgbMasks, Self::Matches];
+
+    /// File stem: `lip`, `lip_masks`, `rgb_masks`, `matches`.
+    pub fn stem(self) -> &'static str {
+        match self {
+            Self::Lip => "lip",
+            Self::LipMasks => "lip_masks",
+            Self::RgbMasks => "rgb_masks",
+            Self::Matches => "matches",
+        }
+    }
+}
+
+/// Draws `picture` of iteration `it` on the calibrated frame's `rgb` image.
+pub fn draw_iteration(rgb: &RgbImage, it: &crate::calibrate::IterationDebug, picture: DebugPicture) -> RgbImage {
+    let lip = || image::DynamicImage::ImageLuma8(it.lip.to_gray_image()).into_rgb8();
+    match picture {
+        DebugPicture::Lip => lip(),
+        DebugPicture::LipMasks => draw_masks(&lip(), &it.lip_masks),
+        DebugPicture::RgbMasks => draw_masks(rgb, &it.rgb_masks),
+        DebugPicture::Matches => {
+            let pairs: Vec<([f64; 2], [f64; 2])> =
+                it.correspondences.iter().map(|c| ([c.lip_pixel.x, c.lip_pixel.y], [c.pixel.x, c.pixel.y])).collect();
+            draw_matches(&lip(), rgb, &pairs)
+        }
+    }
+}

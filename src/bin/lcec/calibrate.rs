@@ -7,7 +7,7 @@ use lcec::geometry::{canonical_extrinsic, Extrinsic};
 use lcec::io::extrinsic::{matrix_rows, read_extrinsic_json, write_extrinsic_json};
 use lcec::io::image::write_rgb_image;
 use lcec::io::Frame;
-use lcec::overlay::{draw_masks, draw_matches, draw_overlay, OverlayParams};
+use lcec::overlay::{draw_overlay, OverlayParams};
 use lcec::segment::GraphSegmenter;
 use std::path::{Path, PathBuf};
 
@@ -115,17 +115,18 @@ fn initial_extrinsic(args: &CalibrateArgs, first: &Frame) -> Result<(Extrinsic, 
 }
 
 fn write_debug_images(dir: &Path, frame: &Frame, calibration: &lcec::calibrate::Calibration) -> Result<()> {
+    use lcec::overlay::{draw_iteration, DebugPicture};
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     if let Some(first) = calibration.debug.first() {
-        write_rgb_image(&dir.join("rgb_masks.png"), &draw_masks(&frame.image, &first.rgb_masks))?;
+        write_rgb_image(&dir.join("rgb_masks.png"), &draw_iteration(&frame.image, first, DebugPicture::RgbMasks))?;
     }
     for (k, it) in calibration.debug.iter().enumerate() {
-        let lip = image::DynamicImage::ImageLuma8(it.lip.to_gray_image()).into_rgb8();
-        write_rgb_image(&dir.join(format!("lip_{k}.png")), &lip)?;
-        write_rgb_image(&dir.join(format!("lip_masks_{k}.png")), &draw_masks(&lip, &it.lip_masks))?;
-        let pairs: Vec<([f64; 2], [f64; 2])> =
-            it.correspondences.iter().map(|c| ([c.lip_pixel.x, c.lip_pixel.y], [c.pixel.x, c.pixel.y])).collect();
-        write_rgb_image(&dir.join(format!("matches_{k}.png")), &draw_matches(&lip, &frame.image, &pairs))?;
+        for picture in [DebugPicture::Lip, DebugPicture::LipMasks, DebugPicture::Matches] {
+            write_rgb_image(
+                &dir.join(format!("{}_{k}.png", picture.stem())),
+                &draw_iteration(&frame.image, it, picture),
+            )?;
+        }
     }
     Ok(())
 }

@@ -18,6 +18,7 @@ mod eval;
 mod export;
 mod livox;
 mod sim;
+mod ui;
 mod watch;
 
 use clap::{Parser, Subcommand};
@@ -46,6 +47,8 @@ enum Command {
     Camera(camera::CameraArgs),
     /// Subscribe to lcecd's extrinsic service and print one JSON line per message.
     Watch(watch::WatchArgs),
+    /// Serve the web toolbox (visual checks, manual and automatic calibration) on frame directories.
+    Ui(ui::UiArgs),
     /// Measure accuracy and speed (tables for the README).
     Bench(bench::BenchArgs),
     /// Convert an extrinsic JSON file to KITTI, ROS or URDF form.
@@ -64,6 +67,7 @@ fn main() -> ExitCode {
         Command::Livox(args) => livox::run(&args),
         Command::Camera(args) => camera::run(&args),
         Command::Watch(args) => watch::run(&args),
+        Command::Ui(args) => ui::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
