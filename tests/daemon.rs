@@ -22,6 +22,7 @@ use lcec::publish::{EventKind, ExtrinsicMessage, ExtrinsicSubscriber, Origin};
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 const SEED: u64 = 3;
+const LIVE_TOKEN: &str = "live-token-123";
 
 /// A child process killed when dropped.
 struct Process(Child);
@@ -51,6 +52,7 @@ struct Rig {
     data_port: u16,
     health_port: u16,
     service: String,
+    recalibrate: std::cell::Cell<bool>,
 }
 
 impl Rig {
@@ -77,6 +79,7 @@ impl Rig {
             data_port: free_udp_port(),
             health_port: free_tcp_port(),
             service,
+            recalibrate: std::cell::Cell::new(true),
         };
         rig.write_config("");
         rig
@@ -110,6 +113,7 @@ initial = "initial.json"
 
 [recalibration]
 retry_after_s = 5.0
+enabled = {recalibrate}
 
 [publish]
 service = "{service}"
@@ -120,6 +124,7 @@ dir = "state"
 
 [health]
 bind = "127.0.0.1:{health}"
+token = "{LIVE_TOKEN}"
 
 [systemd]
 ready_timeout_s = 20.0
@@ -128,6 +133,7 @@ ready_timeout_s = 20.0
             model = self.model,
             service = self.service,
             health = self.health_port,
+            recalibrate = self.recalibrate.get(),
         );
         std::fs::write(self.path("lcecd.toml"), config).unwrap();
     }
@@ -174,14 +180,29 @@ ready_timeout_s = 20.0
 }
 
 fn http_get(port: u16, path: &str) -> std::io::Result<(u16, String)> {
+    http_request(port, "GET", path, "", None).map(|(code, body)| (code, String::from_utf8_lossy(&body).into_owned()))
+}
+
+fn http_request(
+    port: u16,
+    method: &str,
+    path: &str,
+    body: &str,
+    token: Option<&str>,
+) -> std::io::Result<(u16, Vec<u8>)> {
     let mut stream = TcpStream::connect(("127.0.0.1", port))?;
     stream.set_read_timeout(Some(Duration::from_secs(5)))?;
-    write!(stream, "GET {path} HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n")?;
-    let mut response = String::new();
-    stream.read_to_string(&mut response)?;
-    let code = response.split(' ').nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
-    let body = response.split_once("\r\n\r\n").map(|(_, b)| b.to_string()).unwrap_or_default();
-    Ok((code, body))
+    let token = token.map(|t| format!("x-lcec-token: {t}\r\n")).unwrap_or_default();
+    write!(
+        stream,
+        "{method} {path} HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\nContent-Type: application/json\r\n{token}Content-Length: {}\r\n\r\n{body}",
+        body.len()
+    )?;
+    let mut response = Vec::new();
+    stream.read_to_end(&mut response)?;
+    let split = response.windows(4).position(|w| w == b"\r\n\r\n").unwrap_or(response.len());
+    let code = String::from_utf8_lossy(&response[..split]).split(' ').nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
+    Ok((code, response.get(split + 4..).unwrap_or_default().to_vec()))
 }
 
 /// Waits for `READY=1` on the notify socket; returns the other notifications seen.
@@ -403,7 +424,10 @@ fn dead_iceoryx2_nodes() -> usize {
 #[test]
 fn a_mid360_is_configured_and_monitored() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    let rig = Rig::new("mid360", |t| *t);
+    let drift = |t: &Extrinsic| perturb_in_lidar_frame(t, [1.0, -0.8, 0.75], [0.06, -0.06, 0.05]);
+    let rig = Rig::new("mid360", drift);
+    rig.recalibrate.set(false);
+    rig.write_config("");
     let _emulator = rig.emulator();
     let (_daemon, notify) = rig.daemon();
     let notifications = wait_ready(&notify, &rig, Duration::from_secs(30));
@@ -423,6 +447,33 @@ fn a_mid360_is_configured_and_monitored() {
     assert!(value("lcecd_monitor_frames_total{result=\"scored\"}") > 5.0, "{metrics}");
     assert_eq!(value("lcecd_lidar_drops_total{kind=\"udp_cnt_gap\"}"), 0.0, "{metrics}");
     assert!(rig.log().contains("configured"), "{}", rig.log());
+
+    // The live page: its HTML, the drift plot's data, the overlay.
+    let (code, page) = http_get(rig.health_port, "/").unwrap();
+    assert!(code == 200 && page.contains("lcecd"), "{code} {page}");
+    let (_, live) = http_get(rig.health_port, "/api/live").unwrap();
+    let live: serde_json::Value = serde_json::from_str(&live).unwrap();
+    assert!(!live["drift_history"].as_array().unwrap().is_empty(), "{live}");
+    assert_eq!(live["state"], "degraded", "recalibration is off: the drift stays reported");
+    let (code, png) = http_request(rig.health_port, "GET", "/api/live/overlay.png", "", None).unwrap();
+    assert_eq!((code, &png[1..4]), (200, &b"PNG"[..]));
+
+    // A manual extrinsic from the live page goes through the gate: the token is required,
+    // a correct one is accepted and published with origin manual.
+    let body = serde_json::json!({ "T_camera_lidar": lcec::io::extrinsic::matrix_rows(&rig.truth) }).to_string();
+    let (code, _) = http_request(rig.health_port, "POST", "/api/publish", &body, None).unwrap();
+    assert_eq!(code, 401);
+    let (code, answer) = http_request(rig.health_port, "POST", "/api/publish", &body, Some(LIVE_TOKEN)).unwrap();
+    assert_eq!(code, 202, "{}", String::from_utf8_lossy(&answer));
+    let published =
+        watch.until(Duration::from_secs(20), |w| w.messages.iter().any(|m| m.origin() == Some(Origin::Manual)));
+    assert!(published.is_some(), "{:?}\n{}", watch.events, rig.log());
+    let manual = *watch.messages.iter().find(|m| m.origin() == Some(Origin::Manual)).unwrap();
+    assert!(close_to(&manual.extrinsic(), &rig.truth));
+    let (_, live) = http_get(rig.health_port, "/api/live").unwrap();
+    assert!(live.contains("\"decision\":\"accepted\"") && live.contains("\"origin\":\"manual\""), "{live}");
+    let history = std::fs::read_to_string(rig.path("state/history.jsonl")).unwrap();
+    assert!(history.contains("\"origin\":\"manual\""), "{history}");
 }
 
 #[test]

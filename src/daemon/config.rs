@@ -245,13 +245,16 @@ pub struct StateConfig {
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct HealthConfig {
-    /// `/healthz` and `/metrics`; keep it on localhost.
+    /// `/healthz`, `/metrics` and the live page; keep it on localhost.
     pub bind: SocketAddr,
+    /// Token that publishing a manual extrinsic from the live page requires
+    /// (default: a random one, logged at start).
+    pub token: Option<String>,
 }
 
 impl Default for HealthConfig {
     fn default() -> Self {
-        Self { bind: SocketAddr::V4(SocketAddrV4::new(Ipv4Addr::LOCALHOST, 8090)) }
+        Self { bind: SocketAddr::V4(SocketAddrV4::new(Ipv4Addr::LOCALHOST, 8090)), token: None }
     }
 }
 
@@ -375,6 +378,9 @@ impl Config {
         }
         positive("publish.heartbeat_s", self.publish.heartbeat_s)?;
         positive("systemd.ready_timeout_s", self.systemd.ready_timeout_s)?;
+        if self.health.token.as_ref().is_some_and(|t| t.len() < 8) {
+            return bad("health.token", "is shorter than 8 characters".into());
+        }
         Ok(())
     }
 

@@ -46,9 +46,9 @@ pub struct GateEvidence {
     pub candidate_nid: Vec<f64>,
     /// Mean of `service_nid − candidate_nid`.
     pub mean_gain: f64,
-    /// Largest per-axis 1-σ of the candidate.
-    pub rotation_sigma_deg: f64,
-    pub translation_sigma_m: f64,
+    /// Largest per-axis 1-σ of the candidate (`None` for a manual one).
+    pub rotation_sigma_deg: Option<f64>,
+    pub translation_sigma_m: Option<f64>,
     /// How far the candidate is from the extrinsic in service.
     pub change_deg: f64,
     pub change_m: f64,
@@ -70,9 +70,31 @@ fn largest(values: &[f64; 3]) -> f64 {
     values.iter().copied().fold(0.0, |a, b| if b.is_nan() { f64::NAN } else { a.max(b) })
 }
 
+/// What the gate judges: an extrinsic and, for a computed one, its per-axis 1-σ.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Candidate {
+    pub extrinsic: Extrinsic,
+    /// `None` for a manual extrinsic: a person's choice has no covariance, so only the
+    /// NID test applies to it.
+    pub sigma: Option<([f64; 3], [f64; 3])>,
+}
+
+impl Candidate {
+    pub fn computed(calibration: &Calibration) -> Self {
+        Self {
+            extrinsic: calibration.t_camera_lidar,
+            sigma: Some((calibration.rotation_sigma_deg, calibration.translation_sigma_m)),
+        }
+    }
+
+    pub fn manual(extrinsic: Extrinsic) -> Self {
+        Self { extrinsic, sigma: None }
+    }
+}
+
 /// Judges `candidate` against the extrinsic in service on `validation`.
 pub fn judge(
-    candidate: &Calibration,
+    candidate: &Candidate,
     service: &Extrinsic,
     validation: &[ValidationFrame],
     drift: &DriftParams,
@@ -82,17 +104,17 @@ pub fn judge(
         service_nid: Vec::new(),
         candidate_nid: Vec::new(),
         mean_gain: f64::NAN,
-        rotation_sigma_deg: largest(&candidate.rotation_sigma_deg),
-        translation_sigma_m: largest(&candidate.translation_sigma_m),
+        rotation_sigma_deg: candidate.sigma.map(|(r, _)| largest(&r)),
+        translation_sigma_m: candidate.sigma.map(|(_, t)| largest(&t)),
         change_deg: 0.0,
         change_m: 0.0,
     };
-    let change = extrinsic_errors(&candidate.t_camera_lidar, service);
+    let change = extrinsic_errors(&candidate.extrinsic, service);
     (evidence.change_deg, evidence.change_m) = (change.e_r_deg, change.e_t_m);
     for frame in validation {
         let scored = frame.image.nid(&frame.samples, service, drift).zip(frame.image.nid(
             &frame.samples,
-            &candidate.t_camera_lidar,
+            &candidate.extrinsic,
             drift,
         ));
         if let Some((s, c)) = scored {
@@ -112,16 +134,10 @@ pub fn judge(
         ))
     } else if evidence.mean_gain < params.min_gain {
         Verdict::Reject(format!("mean NID gain {:.4} is below the required {:.4}", evidence.mean_gain, params.min_gain))
-    } else if !within(evidence.rotation_sigma_deg, params.max_rotation_sigma_deg) {
-        Verdict::Reject(format!(
-            "rotation uncertainty {:.3}° exceeds {:.3}°",
-            evidence.rotation_sigma_deg, params.max_rotation_sigma_deg
-        ))
-    } else if !within(evidence.translation_sigma_m, params.max_translation_sigma_m) {
-        Verdict::Reject(format!(
-            "translation uncertainty {:.3} m exceeds {:.3} m",
-            evidence.translation_sigma_m, params.max_translation_sigma_m
-        ))
+    } else if let Some(r) = evidence.rotation_sigma_deg.filter(|&r| !within(r, params.max_rotation_sigma_deg)) {
+        Verdict::Reject(format!("rotation uncertainty {r:.3}° exceeds {:.3}°", params.max_rotation_sigma_deg))
+    } else if let Some(t) = evidence.translation_sigma_m.filter(|&t| !within(t, params.max_translation_sigma_m)) {
+        Verdict::Reject(format!("translation uncertainty {t:.3} m exceeds {:.3} m", params.max_translation_sigma_m))
     } else {
         Verdict::Accept
     };
@@ -136,8 +152,8 @@ mod tests {
     use crate::sim::{simulate, LidarModel, SimParams};
     use nalgebra::Matrix6;
 
-    fn candidate(t: Extrinsic, sigma_deg: f64) -> Calibration {
-        Calibration {
+    fn candidate(t: Extrinsic, sigma_deg: f64) -> Candidate {
+        Candidate::computed(&Calibration {
             t_camera_lidar: t,
             iterations: Vec::new(),
             best_iteration: None,
@@ -153,7 +169,7 @@ mod tests {
             warnings: Vec::new(),
             times: Default::default(),
             debug: Vec::new(),
-        }
+        })
     }
 
     #[test]
@@ -189,6 +205,9 @@ mod tests {
         assert!(matches!(&verdict, Verdict::Reject(r) if r.contains("does not score better")), "{verdict:?}");
         let (verdict, evidence) = judge(&candidate(truth, 0.1), &truth, &validation, &drift, &params);
         assert!(matches!(verdict, Verdict::Reject(_)), "{evidence:?}");
+        // A manual candidate has no uncertainty to bound: only the NID test applies.
+        let (verdict, _) = judge(&Candidate::manual(truth), &drifted, &validation, &drift, &params);
+        assert_eq!(verdict, Verdict::Accept);
         // No validation frame can be scored.
         let (verdict, _) = judge(&candidate(truth, 0.1), &drifted, &[], &drift, &params);
         assert_eq!(verdict, Verdict::Reject("no validation frame could be scored".into()));

@@ -7,7 +7,7 @@
 //! reason; [`Faults::set`] reports when one is raised or cleared so the daemon
 //! can emit an event exactly once per transition.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 use std::fmt::Write as _;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -92,6 +92,35 @@ pub struct Stages {
     pub calibrate: StageTime,
 }
 
+/// Drift scores kept for the live page's plot (one minute at 10 Hz).
+pub const DRIFT_HISTORY: usize = 600;
+/// Decisions kept for the live page.
+pub const RECENT_DECISIONS: usize = 50;
+
+/// One scored pair, for the live page's plot.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct DriftSample {
+    pub unix_s: f64,
+    pub evidence: f64,
+    pub margin: Option<f64>,
+    pub state: &'static str,
+}
+
+/// The newest camera image and LiDAR window, for the live overlay.
+#[derive(Debug)]
+pub struct LiveFrame {
+    pub image: image::RgbImage,
+    pub cloud: crate::cloud::PointCloud,
+}
+
+fn push_bounded<T>(queue: &Mutex<VecDeque<T>>, item: T, capacity: usize) {
+    let mut queue = queue.lock().unwrap_or_else(|p| p.into_inner());
+    if queue.len() == capacity {
+        queue.pop_front();
+    }
+    queue.push_back(item);
+}
+
 /// Prometheus text being written.
 #[derive(Default)]
 struct Exposition(String);
@@ -128,6 +157,9 @@ pub struct Telemetry {
     pub stages: Mutex<Stages>,
     pub core: Mutex<Option<Snapshot>>,
     pub faults: Faults,
+    drift_history: Mutex<VecDeque<DriftSample>>,
+    decisions: Mutex<VecDeque<serde_json::Value>>,
+    live_frame: Mutex<Option<Arc<LiveFrame>>>,
 }
 
 impl Telemetry {
@@ -149,7 +181,47 @@ impl Telemetry {
             stages: Mutex::default(),
             core: Mutex::default(),
             faults: Faults::default(),
+            drift_history: Mutex::default(),
+            decisions: Mutex::default(),
+            live_frame: Mutex::default(),
         }
+    }
+
+    pub fn push_drift(&self, sample: DriftSample) {
+        push_bounded(&self.drift_history, sample, DRIFT_HISTORY);
+    }
+
+    pub fn push_decision(&self, decision: serde_json::Value) {
+        push_bounded(&self.decisions, decision, RECENT_DECISIONS);
+    }
+
+    pub fn set_live_frame(&self, frame: LiveFrame) {
+        *self.live_frame.lock().unwrap_or_else(|p| p.into_inner()) = Some(Arc::new(frame));
+    }
+
+    pub fn live_frame(&self) -> Option<Arc<LiveFrame>> {
+        self.live_frame.lock().unwrap_or_else(|p| p.into_inner()).clone()
+    }
+
+    /// What the live page shows: health, counters for rates, the drift plot, decisions.
+    pub fn live_json(&self) -> serde_json::Value {
+        let (healthy, mut body) = self.health_json();
+        let n = |c: &AtomicU64| c.load(Ordering::Relaxed);
+        body["healthy"] = serde_json::json!(healthy);
+        body["counters"] = serde_json::json!({
+            "lidar_packets": n(&self.lidar.packets),
+            "lidar_points": n(&self.lidar.points),
+            "camera_frames": n(&self.camera_frames),
+            "pairs_dropped": n(&self.pairs_dropped),
+            "published": n(&self.published),
+        });
+        body["sync_skew_s"] = serde_json::json!(self.io().last_skew_s);
+        body["drift_history"] = serde_json::json!(*self.drift_history.lock().unwrap_or_else(|p| p.into_inner()));
+        body["decisions"] = serde_json::json!(*self.decisions.lock().unwrap_or_else(|p| p.into_inner()));
+        if let Some(core) = self.core() {
+            body["recalibrations"] = serde_json::json!(core.recalibrations);
+        }
+        body
     }
 
     pub fn io(&self) -> std::sync::MutexGuard<'_, IoGauges> {

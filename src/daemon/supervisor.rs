@@ -26,7 +26,7 @@ use serde_json::json;
 
 use crate::calibrate::Calibration;
 use crate::cloud::PointCloud;
-use crate::daemon::gate::{judge, GateParams, ValidationFrame, Verdict};
+use crate::daemon::gate::{judge, Candidate, GateParams, ValidationFrame, Verdict};
 use crate::daemon::state::{now_unix_s, Decision, Persisted};
 use crate::drift::{
     score_pair, Baseline, DriftMonitor, DriftParams, DriftState, FrameScore, MonitorCounts, MonitorImage,
@@ -135,12 +135,23 @@ pub struct Snapshot {
     pub sensor_time_ns: u64,
 }
 
+/// Why windows are being collected.
+#[derive(Debug, Clone, Copy)]
+enum Purpose {
+    /// Drift was detected: calibrate, then gate.
+    Recalibration,
+    /// A person proposed this extrinsic: gate it.
+    Manual(Extrinsic),
+}
+
 enum Phase {
     Monitoring,
     Collecting {
         started: Instant,
+        purpose: Purpose,
         windows: Vec<(PointCloud, RgbImage)>,
-        current: Option<(PointCloud, RgbImage)>,
+        /// The window being merged (boxed: it is the bulk of the variant).
+        current: Option<Box<(PointCloud, RgbImage)>>,
         merged: usize,
     },
     Calibrating {
@@ -219,18 +230,22 @@ impl Supervisor {
         self.sensor_time_ns = pair.sensor_time_ns;
         match &mut self.phase {
             Phase::Monitoring => self.monitor_pair(now, &pair),
-            Phase::Collecting { windows, current, merged, .. } => {
+            Phase::Collecting { windows, current, merged, purpose, .. } => {
                 match current {
-                    Some((cloud, _)) => append(cloud, &pair.cloud),
-                    None => *current = Some((pair.cloud, pair.image)),
+                    Some(window) => append(&mut window.0, &pair.cloud),
+                    None => *current = Some(Box::new((pair.cloud, pair.image))),
                 }
                 *merged += 1;
                 if *merged >= self.params.pairs_per_window {
-                    windows.extend(current.take());
+                    windows.extend(current.take().map(|window| *window));
                     *merged = 0;
                 }
-                if windows.len() >= self.params.calibration_frames + self.params.validation_frames {
-                    return self.start_calibration();
+                let needed = match purpose {
+                    Purpose::Recalibration => self.params.calibration_frames + self.params.validation_frames,
+                    Purpose::Manual(_) => self.params.validation_frames,
+                };
+                if windows.len() >= needed {
+                    return self.windows_collected(now);
                 }
                 Vec::new()
             }
@@ -274,7 +289,13 @@ impl Supervisor {
         if after == DriftState::Degraded && self.params.recalibration_enabled && may_retry {
             self.monitor.set_recalibrating(true);
             self.recalibrations.started += 1;
-            self.phase = Phase::Collecting { started: now, windows: Vec::new(), current: None, merged: 0 };
+            self.phase = Phase::Collecting {
+                started: now,
+                purpose: Purpose::Recalibration,
+                windows: Vec::new(),
+                current: None,
+                merged: 0,
+            };
             outputs.push(Output::Publish);
             outputs.push(Output::Event {
                 kind: EventKind::RecalibrationStarted,
@@ -288,26 +309,63 @@ impl Supervisor {
         outputs
     }
 
-    fn start_calibration(&mut self) -> Vec<Output> {
-        let Phase::Collecting { started, windows, .. } = std::mem::replace(&mut self.phase, Phase::Monitoring) else {
-            return Vec::new();
+    /// A person proposes `extrinsic`: it is gated like a computed candidate (on fresh
+    /// validation windows; no uncertainty bound, it has none) and, if accepted, published
+    /// with origin `manual`. Refused while a recalibration or another check runs.
+    pub fn on_manual(&mut self, now: Instant, extrinsic: Extrinsic) -> Result<Vec<Output>, String> {
+        if !matches!(self.phase, Phase::Monitoring) {
+            return Err("a recalibration or another manual check is in progress".into());
+        }
+        self.monitor.set_recalibrating(true);
+        self.phase = Phase::Collecting {
+            started: now,
+            purpose: Purpose::Manual(extrinsic),
+            windows: Vec::new(),
+            current: None,
+            merged: 0,
         };
-        let mut windows = windows;
-        let validation_windows = windows.split_off(self.params.calibration_frames);
+        Ok(vec![
+            Output::Publish,
+            Output::Event {
+                kind: EventKind::RecalibrationStarted,
+                value: 0.0,
+                detail: format!("manual extrinsic: collecting {} validation windows", self.params.validation_frames),
+            },
+        ])
+    }
+
+    fn validation_frames(&self, windows: &[(PointCloud, RgbImage)]) -> Vec<ValidationFrame> {
         let nid = NidParams { max_points: self.params.validation_points, ..self.params.drift.nid };
-        let validation = validation_windows
+        windows
             .iter()
             .map(|(cloud, image)| ValidationFrame {
                 image: MonitorImage::new(image, &self.camera, &self.params.drift),
                 samples: LidarSamples::from_cloud(cloud, &nid),
             })
-            .collect();
-        self.phase = Phase::Calibrating { started, validation };
-        vec![Output::Calibrate(Box::new(CalibrationJob {
-            frames: windows,
-            initial: self.service.extrinsic,
-            camera: self.camera,
-        }))]
+            .collect()
+    }
+
+    fn windows_collected(&mut self, now: Instant) -> Vec<Output> {
+        let Phase::Collecting { started, windows, purpose, .. } = std::mem::replace(&mut self.phase, Phase::Monitoring)
+        else {
+            return Vec::new();
+        };
+        match purpose {
+            Purpose::Manual(extrinsic) => {
+                let validation = self.validation_frames(&windows);
+                self.decide(now, Origin::Manual, Candidate::manual(extrinsic), None, &validation, json!({}))
+            }
+            Purpose::Recalibration => {
+                let mut windows = windows;
+                let validation = self.validation_frames(&windows.split_off(self.params.calibration_frames));
+                self.phase = Phase::Calibrating { started, validation };
+                vec![Output::Calibrate(Box::new(CalibrationJob {
+                    frames: windows,
+                    initial: self.service.extrinsic,
+                    camera: self.camera,
+                }))]
+            }
+        }
     }
 
     /// Ends a recalibration that outlived its time budget; call it regularly.
@@ -319,10 +377,14 @@ impl Supervisor {
         if now.duration_since(started) <= self.params.time_budget {
             return Vec::new();
         }
-        let what = if matches!(self.phase, Phase::Collecting { .. }) { "collecting windows" } else { "calibrating" };
+        let (what, origin) = match self.phase {
+            Phase::Collecting { purpose: Purpose::Manual(_), .. } => ("collecting windows", Origin::Manual),
+            Phase::Collecting { .. } => ("collecting windows", Origin::Auto),
+            _ => ("calibrating", Origin::Auto),
+        };
         let reason = format!("time budget of {:.0} s exceeded while {what}", self.params.time_budget.as_secs_f64());
         self.phase = Phase::Monitoring;
-        self.reject(now, reason, None, json!({}))
+        self.reject(now, origin, reason, None, json!({}))
     }
 
     /// The result of the last [`Output::Calibrate`] (an error says why none came).
@@ -331,68 +393,82 @@ impl Supervisor {
             // Abandoned at its time budget: a late result is not trusted.
             return Vec::new();
         };
-        let candidate = match result {
-            Ok(candidate) => candidate,
-            Err(reason) => return self.reject(now, format!("calibration failed: {reason}"), None, json!({})),
-        };
-        let (verdict, evidence) =
-            judge(&candidate, &self.service.extrinsic, &validation, &self.params.drift, &self.params.gate);
-        let evidence_json = json!({
-            "gate": evidence,
-            "calibration": {
-                "inliers": candidate.inliers,
-                "correspondences": candidate.correspondences,
-                "mean_error_px": candidate.mean_error_px,
-                "rotation_sigma_deg": candidate.rotation_sigma_deg,
-                "translation_sigma_m": candidate.translation_sigma_m,
-                "start_nid": candidate.start_nid,
-                "final_nid": candidate.final_nid,
-            },
-            "drift_evidence": self.monitor.evidence(),
-        });
-        match verdict {
-            Verdict::Reject(reason) => self.reject(now, reason, Some(&candidate.t_camera_lidar), evidence_json),
-            Verdict::Accept => {
-                let old = self.service.extrinsic;
-                self.service = Persisted {
-                    extrinsic: candidate.t_camera_lidar,
-                    origin: Origin::Auto,
-                    accepted_unix_s: now_unix_s(),
-                    rotation_sigma_deg: Some(evidence.rotation_sigma_deg),
-                    translation_sigma_m: Some(evidence.translation_sigma_m),
-                };
-                self.covariance = Some(candidate.covariance);
-                self.recalibrations.accepted += 1;
-                let why = format!(
-                    "drift detected; NID gain {:.4} on {} validation windows, change {:.2}° / {:.3} m",
-                    evidence.mean_gain,
-                    evidence.service_nid.len(),
-                    evidence.change_deg,
-                    evidence.change_m
-                );
-                self.last_verdict = Some(format!("accepted: {why}"));
-                self.monitor.rebaseline();
-                self.retry_at = None;
-                vec![
-                    Output::Persist(self.service.clone()),
-                    Output::Record(Box::new(Decision::new(
-                        true,
-                        Origin::Auto,
-                        why.clone(),
-                        &old,
-                        &self.service.extrinsic,
-                        evidence_json,
-                    ))),
-                    Output::Publish,
-                    Output::Event { kind: EventKind::RecalibrationAccepted, value: evidence.mean_gain, detail: why },
-                ]
+        let calibration = match result {
+            Ok(calibration) => calibration,
+            Err(reason) => {
+                return self.reject(now, Origin::Auto, format!("calibration failed: {reason}"), None, json!({}))
             }
+        };
+        let details = json!({
+            "inliers": calibration.inliers,
+            "correspondences": calibration.correspondences,
+            "mean_error_px": calibration.mean_error_px,
+            "rotation_sigma_deg": calibration.rotation_sigma_deg,
+            "translation_sigma_m": calibration.translation_sigma_m,
+            "start_nid": calibration.start_nid,
+            "final_nid": calibration.final_nid,
+        });
+        let candidate = Candidate::computed(&calibration);
+        self.decide(now, Origin::Auto, candidate, Some(calibration.covariance), &validation, details)
+    }
+
+    /// Gates `candidate` and carries out the verdict.
+    fn decide(
+        &mut self,
+        now: Instant,
+        origin: Origin,
+        candidate: Candidate,
+        covariance: Option<nalgebra::Matrix6<f64>>,
+        validation: &[ValidationFrame],
+        details: serde_json::Value,
+    ) -> Vec<Output> {
+        let (verdict, evidence) =
+            judge(&candidate, &self.service.extrinsic, validation, &self.params.drift, &self.params.gate);
+        let evidence_json =
+            json!({ "gate": evidence, "calibration": details, "drift_evidence": self.monitor.evidence() });
+        if let Verdict::Reject(reason) = verdict {
+            return self.reject(now, origin, reason, Some(&candidate.extrinsic), evidence_json);
         }
+        let old = self.service.extrinsic;
+        self.service = Persisted {
+            extrinsic: candidate.extrinsic,
+            origin,
+            accepted_unix_s: now_unix_s(),
+            rotation_sigma_deg: evidence.rotation_sigma_deg,
+            translation_sigma_m: evidence.translation_sigma_m,
+        };
+        self.covariance = covariance;
+        self.recalibrations.accepted += 1;
+        let why = format!(
+            "{}; NID gain {:.4} on {} validation windows, change {:.2}° / {:.3} m",
+            if origin == Origin::Manual { "manual extrinsic" } else { "drift detected" },
+            evidence.mean_gain,
+            evidence.service_nid.len(),
+            evidence.change_deg,
+            evidence.change_m
+        );
+        self.last_verdict = Some(format!("accepted: {why}"));
+        self.monitor.rebaseline();
+        self.retry_at = None;
+        vec![
+            Output::Persist(self.service.clone()),
+            Output::Record(Box::new(Decision::new(
+                true,
+                origin,
+                why.clone(),
+                &old,
+                &self.service.extrinsic,
+                evidence_json,
+            ))),
+            Output::Publish,
+            Output::Event { kind: EventKind::RecalibrationAccepted, value: evidence.mean_gain, detail: why },
+        ]
     }
 
     fn reject(
         &mut self,
         now: Instant,
+        origin: Origin,
         reason: String,
         candidate: Option<&Extrinsic>,
         evidence: serde_json::Value,
@@ -406,7 +482,7 @@ impl Supervisor {
         vec![
             Output::Record(Box::new(Decision::new(
                 false,
-                Origin::Auto,
+                origin,
                 reason.clone(),
                 &service,
                 candidate.unwrap_or(&service),
@@ -543,6 +619,42 @@ mod tests {
             assert!(!outputs.iter().any(|o| matches!(o, Output::Event { kind: EventKind::RecalibrationStarted, .. })));
         }
         assert_eq!(supervisor.snapshot().state, DriftState::Degraded);
+    }
+
+    #[test]
+    fn a_manual_extrinsic_goes_through_the_gate() {
+        let (frame, _) = rig();
+        let drifted = perturb_in_lidar_frame(&frame.truth, [1.0, -0.8, 0.7], [0.06, -0.06, 0.05]);
+        let params = SupervisorParams { recalibration_enabled: false, ..params() };
+        let mut supervisor = Supervisor::new(params, frame.camera, service(frame.truth));
+        let start = Instant::now();
+        let feed = |supervisor: &mut Supervisor, from: u64| -> Vec<Output> {
+            pairs()
+                .take(4)
+                .enumerate()
+                .flat_map(|(i, pair)| supervisor.on_pair(start + Duration::from_millis(100 * (from + i as u64)), pair))
+                .collect()
+        };
+        // A worse extrinsic than the one in service is refused and recorded as manual.
+        supervisor.on_manual(start, drifted).unwrap();
+        assert!(supervisor.on_manual(start, drifted).is_err(), "one check at a time");
+        let outputs = feed(&mut supervisor, 0);
+        let decision = outputs.iter().find_map(|o| if let Output::Record(d) = o { Some(d) } else { None }).unwrap();
+        assert_eq!((decision.decision, decision.origin), ("rejected", Origin::Manual));
+        assert_eq!(supervisor.snapshot().service.extrinsic, frame.truth);
+
+        // From a drifted extrinsic in service, the truth proposed by hand is accepted.
+        let mut supervisor = Supervisor::new(params, frame.camera, service(drifted));
+        supervisor.on_manual(start, frame.truth).unwrap();
+        let outputs = feed(&mut supervisor, 0);
+        assert!(
+            outputs.iter().any(
+                |o| matches!(o, Output::Persist(p) if p.origin == Origin::Manual && p.rotation_sigma_deg.is_none())
+            ),
+            "{outputs:?}"
+        );
+        let s = supervisor.snapshot();
+        assert_eq!((s.service.extrinsic, s.service.origin), (frame.truth, Origin::Manual));
     }
 
     #[test]

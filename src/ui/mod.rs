@@ -34,7 +34,11 @@ pub const TOKEN_HEADER: &str = "x-lcec-token";
 
 const INDEX_HTML: &str = include_str!("assets/index.html");
 const APP_JS: &str = include_str!("assets/app.js");
-const STYLE_CSS: &str = include_str!("assets/style.css");
+/// The stylesheet both pages (toolbox and the daemon's live page) share.
+pub const STYLE_CSS: &str = include_str!("assets/style.css");
+/// The daemon's live page (served by `lcecd` beside `/healthz`).
+pub const LIVE_HTML: &str = include_str!("assets/live.html");
+pub const LIVE_JS: &str = include_str!("assets/live.js");
 
 /// What the server shares between requests.
 #[derive(Clone)]

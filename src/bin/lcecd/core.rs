@@ -16,17 +16,20 @@ use anyhow::{Context, Result};
 use lcec::calibrate::{Calibration, Calibrator, FrameInput};
 use lcec::daemon::config::Config;
 use lcec::daemon::gate::GateParams;
+use lcec::daemon::health::{DriftSample, LiveFrame};
 use lcec::daemon::health::{FaultChange, Telemetry};
 use lcec::daemon::queue::DropOldest;
 use lcec::daemon::state::{Decision, Persisted, StateStore};
 use lcec::daemon::supervisor::{CalibrationJob, Output, Pair, Supervisor, SupervisorParams};
-use lcec::geometry::CameraModel;
+use lcec::geometry::{CameraModel, Extrinsic};
 use lcec::publish::{EventKind, EventMessage, ExtrinsicMessage, ExtrinsicPublisher};
 use tokio::sync::watch;
 use tracing::{debug, error, info, warn};
 
 /// A sensor with no data for this long is a fault.
 const SILENT_AFTER: Duration = Duration::from_secs(2);
+/// The live page's overlay is refreshed from a pair at most this often.
+const LIVE_FRAME_EVERY: Duration = Duration::from_secs(1);
 /// Decisions kept for a state directory that cannot be written, until it can.
 const MAX_PENDING_RECORDS: usize = 256;
 
@@ -51,7 +54,14 @@ impl Progress {
     }
 }
 
+/// A manual extrinsic from the live page, answered once it is queued for the gate.
+pub struct ManualRequest {
+    pub extrinsic: Extrinsic,
+    pub reply: tokio::sync::oneshot::Sender<Result<(), String>>,
+}
+
 pub struct CoreSetup {
+    pub manual: mpsc::Receiver<ManualRequest>,
     pub config: Config,
     pub camera: CameraModel,
     pub service: Persisted,
@@ -122,6 +132,8 @@ struct Core {
     unsaved: Option<Persisted>,
     unrecorded: VecDeque<Decision>,
     calibration: Option<mpsc::Receiver<CalibrationResult>>,
+    manual: mpsc::Receiver<ManualRequest>,
+    last_live_frame: Option<Instant>,
     sequence: u64,
     event_sequence: u64,
     last_heartbeat: Instant,
@@ -146,6 +158,8 @@ impl Core {
             unsaved: None,
             unrecorded: VecDeque::new(),
             calibration: None,
+            manual: setup.manual,
+            last_live_frame: None,
             sequence: 0,
             event_sequence: 0,
             last_heartbeat: Instant::now(),
@@ -160,6 +174,10 @@ impl Core {
         while !*self.shutdown.borrow() {
             self.progress.mark();
             if let Some(pair) = self.pairs.pop_timeout(Duration::from_millis(100)) {
+                if self.last_live_frame.is_none_or(|t| t.elapsed() >= LIVE_FRAME_EVERY) {
+                    self.last_live_frame = Some(Instant::now());
+                    self.telemetry.set_live_frame(LiveFrame { image: pair.image.clone(), cloud: pair.cloud.clone() });
+                }
                 let scored_before = self.scored();
                 let started = Instant::now();
                 let outputs = self.supervisor.on_pair(Instant::now(), pair);
@@ -176,11 +194,22 @@ impl Core {
                             "scored"
                         );
                     }
+                    self.telemetry.push_drift(DriftSample {
+                        unix_s: lcec::daemon::state::now_unix_s(),
+                        evidence: s.evidence,
+                        margin: s.last_score.map(|score| score.margin),
+                        state: s.state.as_str(),
+                    });
                 }
                 self.carry_out(outputs);
             }
             self.telemetry.pairs_dropped.store(self.pairs.dropped(), Ordering::Relaxed);
             self.poll_calibration();
+            while let Ok(request) = self.manual.try_recv() {
+                let answer =
+                    self.supervisor.on_manual(Instant::now(), request.extrinsic).map(|outputs| self.carry_out(outputs));
+                let _ = request.reply.send(answer);
+            }
             let outputs = self.supervisor.on_tick(Instant::now());
             if !outputs.is_empty() {
                 // Over its time budget: a late result will not be used.
@@ -227,7 +256,8 @@ impl Core {
                     self.save();
                 }
                 Output::Record(decision) => {
-                    info!(decision = decision.decision, why = %decision.why, "recalibration");
+                    info!(decision = decision.decision, origin = decision.origin.as_str(), why = %decision.why, "recalibration");
+                    self.telemetry.push_decision(serde_json::to_value(&*decision).unwrap_or_default());
                     if self.unrecorded.len() == MAX_PENDING_RECORDS {
                         self.unrecorded.pop_front();
                     }

@@ -143,7 +143,9 @@ fn run(config_path: &Path) -> Result<()> {
 
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
     let first_pair = Arc::new(tokio::sync::Notify::new());
+    let (manual_tx, manual) = std::sync::mpsc::channel();
     let core = core::spawn(core::CoreSetup {
+        manual,
         config: config.clone(),
         camera: inputs.camera,
         service,
@@ -154,7 +156,18 @@ fn run(config_path: &Path) -> Result<()> {
     })?;
     let progress = core.progress();
     let result = runtime.block_on(async {
-        let http = http::serve(config.health.bind, Arc::clone(&telemetry), shutdown.clone()).await?;
+        let token = config.health.token.clone().unwrap_or_else(|| {
+            let token = format!("{:032x}", rand::Rng::random::<u128>(&mut rand::rng()));
+            info!(%token, "live page: publishing a manual extrinsic needs this token (set [health] token to fix one)");
+            token
+        });
+        let live = http::Live {
+            telemetry: Arc::clone(&telemetry),
+            camera: inputs.camera,
+            token: token.into(),
+            manual: manual_tx,
+        };
+        let http = http::serve(config.health.bind, live, shutdown.clone()).await?;
         let sensors = tokio::spawn(sensors::run(
             config.clone(),
             Arc::clone(&pairs),
