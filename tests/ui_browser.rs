@@ -300,12 +300,22 @@ fn the_toolbox_draws_nudges_calibrates_and_saves_in_a_real_browser() {
         Duration::from_secs(10),
         "return document.getElementById('diag').textContent.includes('undo 2');",
     );
-    browser.click("#undo");
-    browser.click("#undo");
+    // The pitch slider: three steps of 1° while dragged.
+    browser.script("const s = document.getElementById('pitch-slider'); for (const v of [1, 2, 3]) { s.value = v; s.dispatchEvent(new Event('input')); } s.dispatchEvent(new Event('change'));");
     browser.wait_for(
-        "two undos",
+        "the slider nudges",
         Duration::from_secs(10),
-        "return document.getElementById('diag').textContent.includes('undo 0, redo 2');",
+        "return document.getElementById('diag').textContent.includes('undo 5');",
+    );
+    let slid = extrinsic_errors(&extrinsic_of(&state()), &before);
+    assert!((slid.euler_delta_deg[1] - 3.0).abs() < 1e-9, "{slid:?}");
+    for _ in 0..5 {
+        browser.click("#undo");
+    }
+    browser.wait_for(
+        "five undos",
+        Duration::from_secs(10),
+        "return document.getElementById('diag').textContent.includes('undo 0, redo 5');",
     );
     assert!(extrinsic_errors(&extrinsic_of(&state()), &before).e_r_deg < 1e-9);
 

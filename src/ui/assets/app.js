@@ -259,6 +259,13 @@ function wire() {
       button.onclick = () => nudge(axis, sign);
       row.insertCell().append(button);
     }
+    // A slider moves by whole steps while dragged and springs back to 0 on release.
+    const slider = document.createElement("input");
+    Object.assign(slider, { type: "range", min: -10, max: 10, step: 1, value: 0, id: `${axis}-slider`, title: "drag: ±10 steps" });
+    let at = 0;
+    slider.oninput = () => { const delta = Number(slider.value) - at; at = Number(slider.value); if (delta) nudge(axis, delta); };
+    slider.onchange = () => { slider.value = 0; at = 0; };
+    row.insertCell().append(slider);
   }
   document.addEventListener("keydown", (event) => {
     if (event.target.tagName === "INPUT" || event.ctrlKey || event.metaKey) return;
