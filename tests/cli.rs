@@ -247,7 +247,8 @@ mod livox {
 /// a fresh loopback socket, and returns the first datagram it sends there.
 fn first_datagram_from_emulator(args: &[&str]) -> (Vec<u8>, std::process::Child) {
     let listener = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
-    listener.set_read_timeout(Some(std::time::Duration::from_secs(5))).unwrap();
+    // Generous: the emulator scans its scene before it binds, slow on a loaded machine.
+    listener.set_read_timeout(Some(std::time::Duration::from_secs(30))).unwrap();
     let destination = format!("127.0.0.1:{}", listener.local_addr().unwrap().port());
     let child = Command::new(env!("CARGO_BIN_EXE_lcec"))
         .args(["livox", "emulate", "--bind", "127.0.0.1:0", "--broadcast", &destination])
@@ -256,7 +257,7 @@ fn first_datagram_from_emulator(args: &[&str]) -> (Vec<u8>, std::process::Child)
         .spawn()
         .unwrap();
     let mut buf = [0u8; 2048];
-    let (n, _) = listener.recv_from(&mut buf).expect("a datagram within 5 s");
+    let (n, _) = listener.recv_from(&mut buf).expect("a datagram within 30 s");
     (buf[..n].to_vec(), child)
 }
 
@@ -424,4 +425,40 @@ fn watch_prints_the_latest_extrinsic_as_json_to_a_late_subscriber() {
     let out = lcec(&["watch", "--service", &format!("{service}-nobody"), "--timeout", "0.3"], Path::new("."));
     assert!(!out.status.success());
     assert!(stderr(&out).contains("0 messages"), "{}", stderr(&out));
+}
+
+#[test]
+fn livox_record_captures_a_live_mid70_session_that_info_and_decode_read() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = || std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port().to_string();
+    let (broadcast, lidar) = (port(), port());
+    let mut emulator = Command::new(env!("CARGO_BIN_EXE_lcec"))
+        .args(["livox", "emulate", "--scene", "1", "--duration", "60"])
+        .args(["--bind", &format!("127.0.0.1:{lidar}"), "--broadcast", &format!("127.0.0.1:{broadcast}")])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // It prints once it is bound and broadcasting (after scanning its scene).
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut std::io::BufReader::new(emulator.stdout.take().unwrap()), &mut line).unwrap();
+    assert!(line.starts_with("emulating"), "{line}");
+    let record = Command::new(env!("CARGO_BIN_EXE_lcec"))
+        .args(["livox", "record", "--host-ip", "127.0.0.1", "--lidar-ip", "127.0.0.1"])
+        .args(["--broadcast-port", &broadcast, "--lidar-command-port", &lidar, "--out", "live.pcap", "--seconds", "4"])
+        .current_dir(dir.path())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let recorded = record.wait_with_output().unwrap();
+    let _ = emulator.kill();
+    let _ = emulator.wait();
+    assert!(recorded.status.success(), "{}", stderr(&recorded));
+    let info = lcec(&["livox", "info", "live.pcap"], dir.path());
+    let text = stdout(&info);
+    assert!(info.status.success() && text.contains("Sdk1Points(ExtendedCartesian)"), "{text}");
+    assert!(text.contains("Sdk1Control"), "the session's control frames are recorded too: {text}");
+    let decoded = lcec(&["livox", "decode", "live.pcap", "--output", "live.pcd"], dir.path());
+    assert!(decoded.status.success(), "{}", stderr(&decoded));
+    let cloud = lcec::io::pcd::read_pcd(&dir.path().join("live.pcd")).unwrap().cloud;
+    assert!(cloud.len() > 10_000, "{} points decoded from the recording", cloud.len());
 }

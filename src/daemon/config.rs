@@ -80,6 +80,10 @@ pub struct LidarConfig {
     /// and put it into sampling (0x0100), then read its work state back (0x0101).
     #[serde(default = "default_true")]
     pub configure: bool,
+    /// Record every datagram received from the LiDAR to this pcap file (debugging in
+    /// the field; it grows by ~1.5 MB/s for a Mid-70). Replaced at each start.
+    #[serde(default)]
+    pub record: Option<PathBuf>,
     /// Points accumulated per drift-scoring window (s).
     #[serde(default = "default_window")]
     pub window_s: f64,
@@ -283,7 +287,11 @@ impl Config {
         })?;
         let mut config = Self::parse(&text).map_err(|(key, reason)| ConfigError { file, key, reason })?;
         let base = path.parent().unwrap_or(Path::new("."));
-        for p in [&mut config.camera.intrinsics, &mut config.extrinsic.initial, &mut config.state.dir] {
+        let record = config.lidar.record.iter_mut();
+        for p in [&mut config.camera.intrinsics, &mut config.extrinsic.initial, &mut config.state.dir]
+            .into_iter()
+            .chain(record)
+        {
             if p.is_relative() {
                 *p = base.join(&*p);
             }

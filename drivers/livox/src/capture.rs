@@ -200,33 +200,44 @@ fn udp_in_ipv4(ip: &[u8]) -> Option<(Endpoint, Endpoint, &[u8])> {
 /// Writes datagrams as a classic nanosecond pcap of raw IPv4 (link type 228),
 /// as the recorder stores live traffic.
 pub fn write_pcap(datagrams: &[Datagram]) -> Vec<u8> {
+    let mut out = pcap_header();
+    for d in datagrams {
+        append_pcap_record(d, &mut out);
+    }
+    out
+}
+
+/// The global header of [`write_pcap`]'s format: a recorder writes it once, then records.
+pub fn pcap_header() -> Vec<u8> {
     let mut out = 0xA1B2_3C4Du32.to_le_bytes().to_vec();
     out.extend_from_slice(&2u16.to_le_bytes());
     out.extend_from_slice(&4u16.to_le_bytes());
     out.extend_from_slice(&[0; 8]);
     out.extend_from_slice(&65_535u32.to_le_bytes());
     out.extend_from_slice(&LINK_RAW_IPV4.to_le_bytes());
-    for d in datagrams {
-        let udp_len = 8 + d.payload.len();
-        let total = 20 + udp_len;
-        let mut ip = vec![0x45, 0, 0, 0, 0, 0, 0x40, 0, 64, 17, 0, 0];
-        ip[2..4].copy_from_slice(&(total as u16).to_be_bytes());
-        ip.extend_from_slice(&d.source.0);
-        ip.extend_from_slice(&d.destination.0);
-        let checksum = ipv4_checksum(&ip);
-        ip[10..12].copy_from_slice(&checksum.to_be_bytes());
-        ip.extend_from_slice(&d.source.1.to_be_bytes());
-        ip.extend_from_slice(&d.destination.1.to_be_bytes());
-        ip.extend_from_slice(&(udp_len as u16).to_be_bytes());
-        ip.extend_from_slice(&[0, 0]); // UDP checksum optional in IPv4
-        ip.extend_from_slice(&d.payload);
-        out.extend_from_slice(&((d.capture_ns / 1_000_000_000) as u32).to_le_bytes());
-        out.extend_from_slice(&((d.capture_ns % 1_000_000_000) as u32).to_le_bytes());
-        out.extend_from_slice(&(ip.len() as u32).to_le_bytes());
-        out.extend_from_slice(&(ip.len() as u32).to_le_bytes());
-        out.extend_from_slice(&ip);
-    }
     out
+}
+
+/// Appends one datagram as a pcap record (an IPv4 + UDP packet).
+pub fn append_pcap_record(d: &Datagram, out: &mut Vec<u8>) {
+    let udp_len = 8 + d.payload.len();
+    let total = 20 + udp_len;
+    let mut ip = vec![0x45, 0, 0, 0, 0, 0, 0x40, 0, 64, 17, 0, 0];
+    ip[2..4].copy_from_slice(&(total as u16).to_be_bytes());
+    ip.extend_from_slice(&d.source.0);
+    ip.extend_from_slice(&d.destination.0);
+    let checksum = ipv4_checksum(&ip);
+    ip[10..12].copy_from_slice(&checksum.to_be_bytes());
+    ip.extend_from_slice(&d.source.1.to_be_bytes());
+    ip.extend_from_slice(&d.destination.1.to_be_bytes());
+    ip.extend_from_slice(&(udp_len as u16).to_be_bytes());
+    ip.extend_from_slice(&[0, 0]); // UDP checksum optional in IPv4
+    ip.extend_from_slice(&d.payload);
+    out.extend_from_slice(&((d.capture_ns / 1_000_000_000) as u32).to_le_bytes());
+    out.extend_from_slice(&((d.capture_ns % 1_000_000_000) as u32).to_le_bytes());
+    out.extend_from_slice(&(ip.len() as u32).to_le_bytes());
+    out.extend_from_slice(&(ip.len() as u32).to_le_bytes());
+    out.extend_from_slice(&ip);
 }
 
 fn ipv4_checksum(header: &[u8]) -> u16 {

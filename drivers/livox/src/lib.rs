@@ -24,6 +24,7 @@ mod error;
 pub mod lvx;
 pub mod net;
 mod points;
+pub mod record;
 pub mod replay;
 pub mod sdk1;
 pub mod sdk2;

@@ -4,6 +4,7 @@
 //! use 127.0.0.1 only.
 
 use crate::points::{ImuSample, PointBatch};
+use crate::record::Tap;
 use crate::sdk1;
 use crate::session::{Session, SessionConfig, SessionEvent, SessionState};
 use std::io;
@@ -101,9 +102,16 @@ pub async fn run_sdk1(
     config: SessionConfig,
     out: mpsc::Sender<DriverMessage>,
     counters: Arc<Counters>,
+    tap: Option<Tap>,
     mut shutdown: watch::Receiver<bool>,
 ) -> io::Result<()> {
     let mut session = Session::new(config);
+    let local = |socket: &UdpSocket| match socket.local_addr() {
+        Ok(std::net::SocketAddr::V4(a)) => a,
+        _ => SocketAddrV4::new(Ipv4Addr::UNSPECIFIED, 0),
+    };
+    let (broadcast_at, command_at, data_at) =
+        (local(&sockets.broadcast), local(&sockets.command), local(&sockets.data));
     let (mut b1, mut b2, mut b3) = (vec![0u8; 2048], vec![0u8; 2048], vec![0u8; 2048]);
     let mut state = session.state();
     loop {
@@ -114,11 +122,13 @@ pub async fn run_sdk1(
         tokio::select! {
             r = sockets.broadcast.recv_from(&mut b1) => {
                 if let Ok((n, std::net::SocketAddr::V4(from))) = r {
+                    if let Some(tap) = &tap { tap.offer(from, broadcast_at, &b1[..n]) }
                     session.handle_datagram(std::time::Instant::now(), (from.ip().octets(), from.port()), &b1[..n]);
                 }
             }
             r = sockets.command.recv_from(&mut b2) => {
                 if let Ok((n, std::net::SocketAddr::V4(from))) = r {
+                    if let Some(tap) = &tap { tap.offer(from, command_at, &b2[..n]) }
                     session.handle_datagram(std::time::Instant::now(), (from.ip().octets(), from.port()), &b2[..n]);
                 }
             }
@@ -128,6 +138,7 @@ pub async fn run_sdk1(
                         Counters::add(&counters.foreign, 1);
                     } else {
                         Counters::add(&counters.packets, 1);
+                        if let Some(tap) = &tap { tap.offer(from, data_at, &b3[..n]) }
                         let (mut batch, mut imu) = (PointBatch::default(), Vec::new());
                         match sdk1::decode_points(&b3[..n], sdk1::MID70_POINT_INTERVAL_NS, &mut batch, &mut imu) {
                             Ok(summary) => {
@@ -191,8 +202,14 @@ pub async fn run_sdk2(
     lidars: Vec<Ipv4Addr>,
     out: mpsc::Sender<DriverMessage>,
     counters: Arc<Counters>,
+    tap: Option<Tap>,
     mut shutdown: watch::Receiver<bool>,
 ) -> io::Result<()> {
+    let local = |socket: &UdpSocket| match socket.local_addr() {
+        Ok(std::net::SocketAddr::V4(a)) => a,
+        _ => SocketAddrV4::new(Ipv4Addr::UNSPECIFIED, 0),
+    };
+    let (points_at, imu_at) = (local(&points_socket), local(&imu_socket));
     let mut udp_counters: std::collections::HashMap<Ipv4Addr, crate::sdk2::UdpCounter> =
         std::collections::HashMap::new();
     let (mut b1, mut b2) = (vec![0u8; 2048], vec![0u8; 2048]);
@@ -208,6 +225,9 @@ pub async fn run_sdk2(
         }
         Counters::add(&counters.packets, 1);
         let payload = if from_points { &b1[..n] } else { &b2[..n] };
+        if let Some(tap) = &tap {
+            tap.offer(from, if from_points { points_at } else { imu_at }, payload);
+        }
         let (mut batch, mut imu) = (PointBatch::default(), Vec::new());
         match crate::sdk2::decode_points(payload, &mut batch, &mut imu) {
             Ok(summary) => {

@@ -63,8 +63,15 @@ fn twice_mid360_line_rate_for_10_s_loses_nothing_the_kernel_does_not_report() {
     let (received_points, rss_early, rss_late) = runtime.block_on(async {
         let (tx, mut rx) = tokio::sync::mpsc::channel(256);
         let (stop, stopped) = tokio::sync::watch::channel(false);
-        let driver =
-            tokio::spawn(run_sdk2(points_socket, imu_socket, vec![Ipv4Addr::LOCALHOST], tx, counters.clone(), stopped));
+        let driver = tokio::spawn(run_sdk2(
+            points_socket,
+            imu_socket,
+            vec![Ipv4Addr::LOCALHOST],
+            tx,
+            counters.clone(),
+            None,
+            stopped,
+        ));
         let started = Instant::now();
         let (mut points, mut rss_early) = (0usize, 0u64);
         while started.elapsed() < Duration::from_secs(SECONDS + 1) {

@@ -55,7 +55,7 @@ async fn connects_streams_notices_loss_and_reconnects() {
     let (tx, mut rx) = mpsc::channel(1024);
     let counters = Arc::new(Counters::default());
     let (driver_stop, driver_stopped) = watch::channel(false);
-    let driver = tokio::spawn(run_sdk1(sockets, config, tx, counters.clone(), driver_stopped));
+    let driver = tokio::spawn(run_sdk1(sockets, config, tx, counters.clone(), None, driver_stopped));
 
     assert!(
         wait_for(&mut rx, Duration::from_secs(3), |m| matches!(m, DriverMessage::Event(SessionEvent::Connected))).await,
@@ -128,7 +128,15 @@ async fn mid360_streams_passively_and_can_be_redirected_with_0x0100() {
     let (tx, mut rx) = mpsc::channel(4096);
     let counters = Arc::new(Counters::default());
     let (driver_stop, driver_stopped) = watch::channel(false);
-    tokio::spawn(run_sdk2(points_socket, imu_socket, vec![Ipv4Addr::LOCALHOST], tx, counters.clone(), driver_stopped));
+    tokio::spawn(run_sdk2(
+        points_socket,
+        imu_socket,
+        vec![Ipv4Addr::LOCALHOST],
+        tx,
+        counters.clone(),
+        None,
+        driver_stopped,
+    ));
     let destinations = Sdk2Destinations { host_ip: Ipv4Addr::LOCALHOST, push_port: 1, point_port, imu_port: 1 };
     let state = configure_sdk2(&command, lidar, destinations).await.unwrap();
     assert_eq!(state, 1, "SAMPLING");

@@ -52,6 +52,36 @@ pub enum LivoxCommand {
         #[arg(long)]
         seconds: Option<f64>,
     },
+    /// Record a live LiDAR's traffic to pcap (what `info` and `decode` read): a Mid-70
+    /// is found by its broadcast and started; a Mid-360 is received passively.
+    Record(RecordArgs),
+}
+
+#[derive(Args)]
+pub struct RecordArgs {
+    /// `mid70` (SDK1 session) or `mid360` (SDK2, passive).
+    #[arg(long, default_value = "mid70")]
+    model: String,
+    /// This computer's address on the sensor network.
+    #[arg(long)]
+    host_ip: std::net::Ipv4Addr,
+    /// The LiDAR's address.
+    #[arg(long)]
+    lidar_ip: std::net::Ipv4Addr,
+    /// Mid-70: the port its broadcasts arrive on.
+    #[arg(long, default_value_t = 55000)]
+    broadcast_port: u16,
+    /// The LiDAR's command port (Mid-70: 65000).
+    #[arg(long, default_value_t = lcec_livox::session::LIDAR_COMMAND_PORT)]
+    lidar_command_port: u16,
+    /// Host data port (Mid-360: its stored destination, 56301; Mid-70: 0 = any).
+    #[arg(long, default_value_t = 0)]
+    data_port: u16,
+    #[arg(long)]
+    out: PathBuf,
+    /// Stop after this many seconds.
+    #[arg(long)]
+    seconds: f64,
 }
 
 /// A packet to decode, with where it came from.
@@ -125,6 +155,7 @@ pub fn run(args: &LivoxArgs) -> Result<()> {
         LivoxCommand::Emulate { model, scene, bind, broadcast, duration } => {
             emulate(model, *scene, *bind, *broadcast, *duration)
         }
+        LivoxCommand::Record(args) => record(args),
     }
 }
 
@@ -183,6 +214,60 @@ fn emulate(
         emulator.await.context("emulator task")?.with_context(|| format!("emulator on {bind}"))?;
         Ok(())
     })
+}
+
+fn record(args: &RecordArgs) -> Result<()> {
+    use lcec_livox::net::{self, Counters, Sdk1Sockets};
+    use lcec_livox::session::{LidarSelector, SessionConfig};
+    use std::net::SocketAddrV4;
+    use std::sync::atomic::Ordering;
+    anyhow::ensure!(args.seconds.is_finite() && args.seconds > 0.0, "--seconds must be positive, got {}", args.seconds);
+    let (tap, writer) =
+        lcec_livox::record::record_pcap(&args.out).with_context(|| format!("--out {}", args.out.display()))?;
+    let counters = std::sync::Arc::new(Counters::default());
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    runtime.block_on(async {
+        let (stop, stopped) = tokio::sync::watch::channel(false);
+        let (tx, mut rx) = tokio::sync::mpsc::channel(1024);
+        let driver = match args.model.as_str() {
+            "mid70" => {
+                let sockets = Sdk1Sockets::bind(args.host_ip, args.broadcast_port, 0, args.data_port)
+                    .with_context(|| format!("binding on {}", args.host_ip))?;
+                let session = SessionConfig {
+                    lidar_cmd_port: args.lidar_command_port,
+                    ..SessionConfig::new(LidarSelector::Ip(args.lidar_ip.octets()), args.host_ip.octets())
+                };
+                let session = sockets.configure(session)?;
+                tokio::spawn(net::run_sdk1(sockets, session, tx, counters.clone(), Some(tap), stopped))
+            }
+            "mid360" => {
+                let (points, _) = net::bind_udp(SocketAddrV4::new(args.host_ip, args.data_port), net::RECEIVE_BUFFER)
+                    .with_context(|| format!("binding {}:{}", args.host_ip, args.data_port))?;
+                let (imu, _) = net::bind_udp(SocketAddrV4::new(args.host_ip, 0), 1 << 20)?;
+                tokio::spawn(net::run_sdk2(points, imu, vec![args.lidar_ip], tx, counters.clone(), Some(tap), stopped))
+            }
+            other => anyhow::bail!("--model {other}: use mid70 or mid360"),
+        };
+        let deadline = tokio::time::sleep(std::time::Duration::from_secs_f64(args.seconds));
+        tokio::pin!(deadline);
+        loop {
+            tokio::select! {
+                _ = &mut deadline => break,
+                message = rx.recv() => if message.is_none() { break },
+            }
+        }
+        let _ = stop.send(true);
+        driver.await.context("driver task")?.context("driver")?;
+        Ok::<(), anyhow::Error>(())
+    })?;
+    let written = writer.join().map_err(|_| anyhow::anyhow!("the pcap writer panicked"))??;
+    say!(
+        "{}: {written} datagrams ({} point packets, {} points)",
+        args.out.display(),
+        counters.packets.load(Ordering::Relaxed),
+        counters.points.load(Ordering::Relaxed)
+    );
+    Ok(())
 }
 
 fn info(input: &Path) -> Result<()> {

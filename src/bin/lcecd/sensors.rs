@@ -60,9 +60,22 @@ async fn lidar_loop(
     telemetry: Arc<Telemetry>,
     mut shutdown: watch::Receiver<bool>,
 ) {
+    let (tap, writer) = match &config.lidar.record {
+        None => (None, None),
+        Some(path) => match lcec_livox::record::record_pcap(path) {
+            Ok((tap, writer)) => {
+                info!(path = %path.display(), "recording LiDAR traffic");
+                (Some(tap), Some(writer))
+            }
+            Err(err) => {
+                warn!("lidar.record = {}: {err}; not recording", path.display());
+                (None, None)
+            }
+        },
+    };
     loop {
-        match run_lidar(&config, out.clone(), &telemetry, shutdown.clone()).await {
-            Ok(()) => return,
+        match run_lidar(&config, out.clone(), &telemetry, tap.clone(), shutdown.clone()).await {
+            Ok(()) => break,
             Err(err) => {
                 warn!("lidar: {err:#}; retrying in {RETRY:?}");
                 telemetry.io().last_lidar_error = Some(format!("{err:#}"));
@@ -70,7 +83,15 @@ async fn lidar_loop(
         }
         tokio::select! {
             _ = tokio::time::sleep(RETRY) => {}
-            _ = stopped(&mut shutdown) => return,
+            _ = stopped(&mut shutdown) => break,
+        }
+    }
+    if let (Some(tap), Some(writer)) = (tap, writer) {
+        let dropped = tap.dropped();
+        drop(tap);
+        match tokio::task::spawn_blocking(move || writer.join()).await {
+            Ok(Ok(Ok(written))) => info!(written, dropped, "LiDAR recording closed"),
+            _ => warn!("the LiDAR recording did not close cleanly"),
         }
     }
 }
@@ -80,6 +101,7 @@ async fn run_lidar(
     config: &Config,
     out: mpsc::Sender<DriverMessage>,
     telemetry: &Telemetry,
+    tap: Option<lcec_livox::record::Tap>,
     shutdown: watch::Receiver<bool>,
 ) -> Result<()> {
     let lidar = &config.lidar;
@@ -109,7 +131,7 @@ async fn run_lidar(
                 receive_buffer = sockets.granted_receive_buffer,
                 "lidar: Mid-70 session started"
             );
-            net::run_sdk1(sockets, session, out, counters, shutdown).await?;
+            net::run_sdk1(sockets, session, out, counters, tap, shutdown).await?;
         }
         LidarModel::Mid360 => {
             let ip = lidar.ip.context("lidar.ip")?;
@@ -138,7 +160,7 @@ async fn run_lidar(
             }
             telemetry.io().last_lidar_error = None;
             info!(data_port = points.local_addr()?.port(), receive_buffer = granted, "lidar: receiving Mid-360 data");
-            net::run_sdk2(points, imu, vec![ip], out, counters, shutdown).await?;
+            net::run_sdk2(points, imu, vec![ip], out, counters, tap, shutdown).await?;
         }
     }
     Ok(())
