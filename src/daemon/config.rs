@@ -80,6 +80,10 @@ pub struct LidarConfig {
     /// and put it into sampling (0x0100), then read its work state back (0x0101).
     #[serde(default = "default_true")]
     pub configure: bool,
+    /// Mid-360: receive its streams on this multicast group (joined on the interface
+    /// of `host_ip`); with `configure`, the LiDAR is pointed at the group.
+    #[serde(default)]
+    pub multicast: Option<Ipv4Addr>,
     /// Record every datagram received from the LiDAR to this pcap file (debugging in
     /// the field; it grows by ~1.5 MB/s for a Mid-70). Replaced at each start.
     #[serde(default)]
@@ -336,6 +340,14 @@ impl Config {
         if self.lidar.model == LidarModel::Mid70 && self.lidar.ip.is_none() && self.lidar.broadcast_code.is_none() {
             return bad("lidar.ip", "name the Mid-70 by ip or by broadcast_code".into());
         }
+        if let Some(group) = self.lidar.multicast {
+            if !group.is_multicast() {
+                return bad("lidar.multicast", format!("{group} is not a multicast group (224.0.0.0/4)"));
+            }
+            if self.lidar.model != LidarModel::Mid360 {
+                return bad("lidar.multicast", "only a Mid-360 (SDK2) streams to a group".into());
+            }
+        }
         if let Some(code) = &self.lidar.broadcast_code {
             if code.len() != 15 || !code.is_ascii() {
                 return bad("lidar.broadcast_code", format!("{code:?} is not the 15-character code on the device"));
@@ -461,6 +473,12 @@ dir = "state"
         assert_eq!(key, "recalibration.frames");
         let err = Config::parse(&MINIMAL.replace("mid70", "mid40")).unwrap_err();
         assert_eq!(err.0, "lidar.model");
+        let err = Config::parse(
+            &MINIMAL
+                .replace("ip = \"127.0.0.1\"\n\n[camera]", "ip = \"127.0.0.1\"\nmulticast = \"10.0.0.1\"\n\n[camera]"),
+        )
+        .unwrap_err();
+        assert_eq!(err.0, "lidar.multicast", "{err:?}");
         let err = Config::parse(&MINIMAL.replace("dir:frames", "usb:1")).unwrap_err();
         assert_eq!(err.0, "camera.source");
         let err = Config::parse(&MINIMAL.replace("mid70", "mid360").replace("\nip = \"127.0.0.1\"", "")).unwrap_err();

@@ -21,14 +21,39 @@ pub const RECEIVE_BUFFER: usize = 8 << 20;
 /// A bound UDP socket and the receive buffer the kernel actually granted
 /// (Linux caps it at `net.core.rmem_max` and reports twice the request).
 pub fn bind_udp(addr: SocketAddrV4, receive_buffer: usize) -> io::Result<(UdpSocket, usize)> {
+    let (socket, granted) = udp_socket(receive_buffer)?;
+    socket.bind(&addr.into())?;
+    Ok((UdpSocket::from_std(socket.into())?, granted))
+}
+
+/// A socket receiving a multicast `group` on `port`, joined on the interface that
+/// has the address `interface` (a Mid-360 whose destination is a group, so several
+/// hosts receive one stream). Bound to the group address, so unicast traffic to
+/// the same port on this host is not mixed in.
+pub fn bind_multicast(
+    group: Ipv4Addr,
+    port: u16,
+    interface: Ipv4Addr,
+    receive_buffer: usize,
+) -> io::Result<(UdpSocket, usize)> {
+    if !group.is_multicast() {
+        return Err(io::Error::new(io::ErrorKind::InvalidInput, format!("{group} is not a multicast group")));
+    }
+    let (socket, granted) = udp_socket(receive_buffer)?;
+    socket.bind(&SocketAddrV4::new(group, port).into())?;
+    socket.join_multicast_v4(&group, &interface)?;
+    Ok((UdpSocket::from_std(socket.into())?, granted))
+}
+
+/// A non-blocking, address-reusing UDP socket with the receive buffer the kernel granted.
+fn udp_socket(receive_buffer: usize) -> io::Result<(socket2::Socket, usize)> {
     use socket2::{Domain, Protocol, Socket, Type};
     let socket = Socket::new(Domain::IPV4, Type::DGRAM, Some(Protocol::UDP))?;
     socket.set_reuse_address(true)?;
     socket.set_recv_buffer_size(receive_buffer)?;
     let granted = socket.recv_buffer_size()?;
     socket.set_nonblocking(true)?;
-    socket.bind(&addr.into())?;
-    Ok((UdpSocket::from_std(socket.into())?, granted))
+    Ok((socket, granted))
 }
 
 /// Counters of one driver, shared with whoever reports health.

@@ -135,16 +135,19 @@ async fn run_lidar(
         }
         LidarModel::Mid360 => {
             let ip = lidar.ip.context("lidar.ip")?;
-            let (points, granted) =
-                net::bind_udp(SocketAddrV4::new(lidar.host_ip, lidar.data_port), net::RECEIVE_BUFFER)
-                    .with_context(|| format!("binding {}:{}", lidar.host_ip, lidar.data_port))?;
-            let (imu, _) = net::bind_udp(SocketAddrV4::new(lidar.host_ip, lidar.imu_port), 1 << 20)
-                .with_context(|| format!("binding {}:{}", lidar.host_ip, lidar.imu_port))?;
+            let bind = |port: u16, buffer: usize| match lidar.multicast {
+                Some(group) => net::bind_multicast(group, port, lidar.host_ip, buffer)
+                    .with_context(|| format!("joining {group}:{port} on {}", lidar.host_ip)),
+                None => net::bind_udp(SocketAddrV4::new(lidar.host_ip, port), buffer)
+                    .with_context(|| format!("binding {}:{port}", lidar.host_ip)),
+            };
+            let (points, granted) = bind(lidar.data_port, net::RECEIVE_BUFFER)?;
+            let (imu, _) = bind(lidar.imu_port, 1 << 20)?;
             telemetry.io().granted_receive_buffer = granted;
             if lidar.configure {
                 let (command, _) = net::bind_udp(SocketAddrV4::new(lidar.host_ip, lidar.command_port), 1 << 16)?;
                 let destinations = Sdk2Destinations {
-                    host_ip: lidar.host_ip,
+                    host_ip: lidar.multicast.unwrap_or(lidar.host_ip),
                     push_port: command.local_addr()?.port(),
                     point_port: points.local_addr()?.port(),
                     imu_port: imu.local_addr()?.port(),
