@@ -17,6 +17,8 @@ pub struct PointCloud {
     pub ring: Option<Vec<u16>>,
     /// Per-point time (seconds, the source's own clock).
     pub time: Option<Vec<f64>>,
+    /// Livox tag byte (noise confidence bits, return number) where the source has one.
+    pub tag: Option<Vec<u8>>,
 }
 
 impl PointCloud {
@@ -67,14 +69,26 @@ impl CloudBuilder {
                 intensity: intensity.then(|| Vec::with_capacity(capacity)),
                 ring: ring.then(|| Vec::with_capacity(capacity)),
                 time: time.then(|| Vec::with_capacity(capacity)),
+                tag: None,
             },
             drops: DropCounts::default(),
         }
     }
 
+    /// Keeps a tag channel too (see [`CloudBuilder::push_tagged`]).
+    pub fn with_tag(mut self) -> Self {
+        self.cloud.tag = Some(Vec::with_capacity(self.cloud.points.capacity()));
+        self
+    }
+
     /// Adds a point; `intensity`, `ring` and `time` are ignored for channels the
     /// builder was not created with.
     pub fn push(&mut self, xyz: [f64; 3], intensity: f64, ring: f64, time: f64) {
+        self.push_tagged(xyz, intensity, ring, time, 0);
+    }
+
+    /// [`CloudBuilder::push`] with a tag byte (ignored without [`CloudBuilder::with_tag`]).
+    pub fn push_tagged(&mut self, xyz: [f64; 3], intensity: f64, ring: f64, time: f64, tag: u8) {
         if !xyz.iter().all(|c| c.is_finite()) {
             self.drops.non_finite += 1;
             return;
@@ -92,6 +106,9 @@ impl CloudBuilder {
         }
         if let Some(v) = self.cloud.time.as_mut() {
             v.push(time);
+        }
+        if let Some(v) = self.cloud.tag.as_mut() {
+            v.push(tag);
         }
     }
 

@@ -461,4 +461,5 @@ fn livox_record_captures_a_live_mid70_session_that_info_and_decode_read() {
     assert!(decoded.status.success(), "{}", stderr(&decoded));
     let cloud = lcec::io::pcd::read_pcd(&dir.path().join("live.pcd")).unwrap().cloud;
     assert!(cloud.len() > 10_000, "{} points decoded from the recording", cloud.len());
+    assert_eq!(cloud.tag.as_ref().map(Vec::len), Some(cloud.len()), "the Livox tag is a PCD field");
 }

@@ -70,6 +70,7 @@ fn pcd_parser_survives_mutations() {
         intensity: Some((0..40).map(|i| i as f32).collect()),
         ring: Some((0..40).map(|i| i as u16 % 4).collect()),
         time: Some((0..40).map(|i| i as f64 * 1e-3).collect()),
+        tag: Some((0..40).map(|i| i as u8 * 3).collect()),
     };
     let seeds: Vec<Vec<u8>> = [PcdEncoding::Ascii, PcdEncoding::Binary, PcdEncoding::BinaryCompressed]
         .iter()

@@ -183,6 +183,10 @@ fn append(into: &mut PointCloud, from: &PointCloud) {
         (Some(a), Some(b)) => a.extend_from_slice(b),
         (a, _) => *a = None,
     }
+    match (&mut into.tag, &from.tag) {
+        (Some(a), Some(b)) => a.extend_from_slice(b),
+        (a, _) => *a = None,
+    }
     into.ring = None;
     into.time = None;
 }

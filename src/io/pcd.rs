@@ -90,6 +90,7 @@ struct Channels {
     intensity: Option<usize>,
     ring: Option<usize>,
     time: Option<usize>,
+    tag: Option<usize>,
 }
 
 impl Channels {
@@ -114,21 +115,28 @@ impl Channels {
             intensity: find(&["intensity", "reflectivity", "reflectance"]),
             ring: find(&["ring"]),
             time: find(&["time", "timestamp", "t"]),
+            tag: find(&["tag"]),
         })
     }
 
     fn builder(&self, capacity: usize) -> CloudBuilder {
-        CloudBuilder::new(capacity, self.intensity.is_some(), self.ring.is_some(), self.time.is_some())
+        let builder = CloudBuilder::new(capacity, self.intensity.is_some(), self.ring.is_some(), self.time.is_some());
+        if self.tag.is_some() {
+            builder.with_tag()
+        } else {
+            builder
+        }
     }
 
     /// Feeds one point, given a way to read the first element of field `i`.
     fn push(&self, builder: &mut CloudBuilder, value: impl Fn(usize) -> f64) {
         let get = |index: Option<usize>| index.map_or(0.0, &value);
-        builder.push(
+        builder.push_tagged(
             [value(self.xyz[0]), value(self.xyz[1]), value(self.xyz[2])],
             get(self.intensity),
             get(self.ring),
             get(self.time),
+            get(self.tag).clamp(0.0, 255.0) as u8,
         );
     }
 }
@@ -438,7 +446,7 @@ fn decode_ascii(header: &Header, channels: &Channels, data: &[u8]) -> Result<(Po
     Ok(builder.finish())
 }
 
-/// Encodes a cloud as PCD v0.7 with fields `x y z intensity [ring] [time]`
+/// Encodes a cloud as PCD v0.7 with fields `x y z intensity [ring] [time] [tag]`
 /// (F4 F4 F4 F4 U2 F8; intensity 0 when the cloud has none).
 pub fn encode_pcd(cloud: &PointCloud, encoding: PcdEncoding) -> Vec<u8> {
     let n = cloud.len();
@@ -454,6 +462,11 @@ pub fn encode_pcd(cloud: &PointCloud, encoding: PcdEncoding) -> Vec<u8> {
         names.push("time");
         sizes.push("8");
         types.push("F");
+    }
+    if cloud.tag.is_some() {
+        names.push("tag");
+        sizes.push("1");
+        types.push("U");
     }
     let mut out = format!(
         "# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\nFIELDS {}\nSIZE {}\nTYPE {}\nCOUNT {}\nWIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA {}\n",
@@ -477,6 +490,9 @@ pub fn encode_pcd(cloud: &PointCloud, encoding: PcdEncoding) -> Vec<u8> {
     if let Some(time) = &cloud.time {
         columns.push(time.iter().flat_map(|t| t.to_le_bytes()).collect());
     }
+    if let Some(tag) = &cloud.tag {
+        columns.push(tag.clone());
+    }
     match encoding {
         PcdEncoding::Ascii => {
             use std::fmt::Write;
@@ -489,6 +505,9 @@ pub fn encode_pcd(cloud: &PointCloud, encoding: PcdEncoding) -> Vec<u8> {
                 }
                 if let Some(time) = &cloud.time {
                     let _ = write!(text, " {}", time[i]);
+                }
+                if let Some(tag) = &cloud.tag {
+                    let _ = write!(text, " {}", tag[i]);
                 }
                 text.push('\n');
             }
@@ -542,6 +561,7 @@ mod tests {
             intensity: Some(vec![12.0, 255.0, 0.5]),
             ring: Some(vec![0, 63, 7]),
             time: Some(vec![0.0, 0.05, 0.099]),
+            tag: Some(vec![0, 0x12, 0xFF]),
         }
     }
 

@@ -166,6 +166,7 @@ pub fn scan(scene: &Scene, model: LidarModel, seconds: f64, noise: &LidarNoise, 
         intensity: Some(Vec::with_capacity(shots as usize)),
         ring: spinning.then(Vec::new),
         time: Some(Vec::with_capacity(shots as usize)),
+        tag: None,
     };
     let origin = Point3::origin();
     for index in 0..shots {

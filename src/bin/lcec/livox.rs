@@ -317,7 +317,8 @@ fn decode_to_pcd(input: &Path, output: &Path, seconds: Option<f64>) -> Result<()
     }
     let (_, packets) = load(input)?;
     let (mut batch, mut imu) = (PointBatch::default(), Vec::new());
-    let mut cloud = PointCloud { intensity: Some(Vec::new()), time: Some(Vec::new()), ..Default::default() };
+    let mut cloud =
+        PointCloud { intensity: Some(Vec::new()), time: Some(Vec::new()), tag: Some(Vec::new()), ..Default::default() };
     let mut start: Option<u64> = None;
     let mut errors = 0;
     for packet in &packets {
@@ -339,6 +340,7 @@ fn decode_to_pcd(input: &Path, output: &Path, seconds: Option<f64>) -> Result<()
             cloud.points.push(Point3::new(batch.x[i], batch.y[i], batch.z[i]));
             cloud.intensity.as_mut().expect("created with intensity").push(batch.reflectivity[i] as f32);
             cloud.time.as_mut().expect("created with time").push(t);
+            cloud.tag.as_mut().expect("created with tag").push(batch.tag[i]);
         }
     }
     anyhow::ensure!(!cloud.is_empty(), "{}: no Livox point packets found ({} decode errors)", input.display(), errors);

@@ -281,6 +281,7 @@ fn window_cloud(points: &PointBatch) -> PointCloud {
         intensity: Some(points.reflectivity.iter().map(|&r| f32::from(r)).collect()),
         ring: None,
         time: None,
+        tag: Some(points.tag.clone()),
     }
 }
 
