@@ -55,23 +55,34 @@ impl PointBatch {
         t0: u64,
         step_ns: u64,
     ) -> (usize, usize) {
-        self.reserve(records.len() / stride);
+        let n = records.len() / stride;
+        self.reserve(n);
+        let field = |rec: &[u8], at: usize| i32::from_le_bytes([rec[at], rec[at + 1], rec[at + 2], rec[at + 3]]);
+        let is_zero = |rec: &[u8]| field(rec, 0) == 0 && field(rec, 4) == 0 && field(rec, 8) == 0;
+        let records = || records.chunks_exact(stride).map(|rec| &rec[..14]);
+        if !records().any(is_zero) {
+            // The common case, no missing returns: one exact-size pass per column, which
+            // the compiler turns into tight loops without per-point capacity checks.
+            self.x.extend(records().map(|r| field(r, 0) as f32 / 1000.0));
+            self.y.extend(records().map(|r| field(r, 4) as f32 / 1000.0));
+            self.z.extend(records().map(|r| field(r, 8) as f32 / 1000.0));
+            self.reflectivity.extend(records().map(|r| r[12]));
+            self.tag.extend(records().map(|r| r[13]));
+            self.time_ns.extend((0..n as u64).map(|k| t0 + k * step_ns));
+            return (n, 0);
+        }
         let (mut kept, mut zero) = (0, 0);
-        for (k, rec) in records.chunks_exact(stride).enumerate() {
-            let rec = &rec[..14];
-            let x = i32::from_le_bytes([rec[0], rec[1], rec[2], rec[3]]);
-            let y = i32::from_le_bytes([rec[4], rec[5], rec[6], rec[7]]);
-            let z = i32::from_le_bytes([rec[8], rec[9], rec[10], rec[11]]);
-            if x == 0 && y == 0 && z == 0 {
+        for (k, rec) in records().enumerate() {
+            if is_zero(rec) {
                 zero += 1;
                 continue;
             }
-            self.x.push(x as f32 / 1000.0);
-            self.y.push(y as f32 / 1000.0);
-            self.z.push(z as f32 / 1000.0);
-            self.reflectivity.push(rec[12]);
-            self.tag.push(rec[13]);
-            self.time_ns.push(t0 + k as u64 * step_ns);
+            self.push(
+                [field(rec, 0) as f32 / 1000.0, field(rec, 4) as f32 / 1000.0, field(rec, 8) as f32 / 1000.0],
+                rec[12],
+                rec[13],
+                t0 + k as u64 * step_ns,
+            );
             kept += 1;
         }
         (kept, zero)
