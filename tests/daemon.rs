@@ -348,6 +348,7 @@ fn a_correct_extrinsic_is_left_alone_and_an_outage_is_reported_and_recovered() {
     let (code, health) = rig.health();
     assert_eq!((code, health["status"].as_str()), (200, Some("ok")), "{health}");
     assert_eq!(health["state"], "ok", "{health}");
+    assert_eq!(health["lidar_time_base"], "NoSync", "the emulator's clock is free-running: {health}");
     let mut pings = 0;
     let mut buf = [0u8; 4096];
     while let Ok(n) = notify.recv(&mut buf) {

@@ -66,6 +66,8 @@ pub struct IoGauges {
     /// Why the LiDAR or camera could not be opened, or the camera's last error
     /// (cleared by the next good frame).
     pub last_lidar_error: Option<String>,
+    /// The clock of the LiDAR's packet times (`NoSync`, `Ptp`, `Gps`, …).
+    pub lidar_time_base: Option<String>,
     pub last_camera_error: Option<String>,
 }
 
@@ -257,6 +259,7 @@ impl Telemetry {
             "origin": core.as_ref().map(|c| c.service.origin.as_str()),
             "last_verdict": core.as_ref().and_then(|c| c.last_verdict.clone()),
             "lidar_data_age_s": age(io.last_lidar_data),
+            "lidar_time_base": io.lidar_time_base,
             "camera_frame_age_s": age(io.last_camera_frame),
             "sync": io.sync,
         });

@@ -64,7 +64,7 @@ pub fn classify(payload: &[u8]) -> PacketKind {
         _ => PacketKind::Unknown,
     }
 }
-pub use points::{ImuSample, PointBatch, RawReturn, SensorTime, TimeBase};
+pub use points::{ImuSample, PointBatch, RawReturn, SensorTime, TimeBase, TimeJump, TimeTracker, TimedBatch};
 
 #[cfg(test)]
 pub(crate) mod tests {

@@ -3,7 +3,7 @@
 //! decoded batches. Addresses and ports all come from configuration — tests
 //! use 127.0.0.1 only.
 
-use crate::points::{ImuSample, PointBatch};
+use crate::points::{ImuSample, PointBatch, SensorTime, TimeTracker, TimedBatch};
 use crate::record::Tap;
 use crate::sdk1;
 use crate::session::{Session, SessionConfig, SessionEvent, SessionState};
@@ -77,10 +77,16 @@ impl Counters {
     }
 }
 
+/// The stream every point source yields — a live SDK1/SDK2 driver ([`run_sdk1`],
+/// [`run_sdk2`]) or a replayed capture or recording ([`crate::replay::replay`]) —
+/// so a consumer (the accumulator, the daemon) never knows which it reads.
+pub type PointSource = mpsc::Receiver<DriverMessage>;
+
 /// What the driver hands its consumer.
 #[derive(Debug, Clone)]
 pub enum DriverMessage {
-    Points(PointBatch),
+    /// A packet's points with their sensor time (never host time) and any clock jump.
+    Points(TimedBatch),
     Imu(Vec<ImuSample>),
     Event(SessionEvent),
     State(SessionState),
@@ -131,6 +137,7 @@ pub async fn run_sdk1(
     mut shutdown: watch::Receiver<bool>,
 ) -> io::Result<()> {
     let mut session = Session::new(config);
+    let mut tracker = TimeTracker::default();
     let local = |socket: &UdpSocket| match socket.local_addr() {
         Ok(std::net::SocketAddr::V4(a)) => a,
         _ => SocketAddrV4::new(Ipv4Addr::UNSPECIFIED, 0),
@@ -168,7 +175,7 @@ pub async fn run_sdk1(
                         match sdk1::decode_points(&b3[..n], sdk1::MID70_POINT_INTERVAL_NS, &mut batch, &mut imu) {
                             Ok(summary) => {
                                 session.handle_data(std::time::Instant::now());
-                                deliver(&out, &counters, summary.points, batch, imu);
+                                deliver(&out, &counters, summary.points, batch, imu, summary.time, &mut tracker);
                             }
                             Err(_) => Counters::add(&counters.decode_errors, 1),
                         }
@@ -194,17 +201,24 @@ pub async fn run_sdk1(
 }
 
 /// Counts a decoded packet and hands it on without ever blocking the receive
-/// loop: a full channel drops the batch and counts the drop.
+/// loop: a full channel drops the batch and counts the drop. Point packets'
+/// times go through the sensor's `tracker`, so jumps travel with the batch.
 fn deliver(
     out: &mpsc::Sender<DriverMessage>,
     counters: &Counters,
     points: usize,
     batch: PointBatch,
     imu: Vec<ImuSample>,
+    time: SensorTime,
+    tracker: &mut TimeTracker,
 ) {
     Counters::add(&counters.points, points as u64);
     Counters::add(&counters.imu_samples, imu.len() as u64);
-    let message = if imu.is_empty() { DriverMessage::Points(batch) } else { DriverMessage::Imu(imu) };
+    let message = if imu.is_empty() {
+        DriverMessage::Points(TimedBatch { points: batch, time, jump: tracker.observe(time) })
+    } else {
+        DriverMessage::Imu(imu)
+    };
     if out.try_send(message).is_err() {
         Counters::add(&counters.dropped_batches, 1);
     }
@@ -237,6 +251,7 @@ pub async fn run_sdk2(
     let (points_at, imu_at) = (local(&points_socket), local(&imu_socket));
     let mut udp_counters: std::collections::HashMap<Ipv4Addr, crate::sdk2::UdpCounter> =
         std::collections::HashMap::new();
+    let mut trackers: std::collections::HashMap<Ipv4Addr, TimeTracker> = std::collections::HashMap::new();
     let (mut b1, mut b2) = (vec![0u8; 2048], vec![0u8; 2048]);
     loop {
         let (n, from, from_points) = tokio::select! {
@@ -260,7 +275,8 @@ pub async fn run_sdk2(
                     let lost = udp_counters.entry(*from.ip()).or_default().observe(summary.header.udp_cnt);
                     Counters::add(&counters.lost, lost);
                 }
-                deliver(&out, &counters, summary.points, batch, imu);
+                let tracker = trackers.entry(*from.ip()).or_default();
+                deliver(&out, &counters, summary.points, batch, imu, summary.header.time(), tracker);
             }
             Err(_) => Counters::add(&counters.decode_errors, 1),
         }

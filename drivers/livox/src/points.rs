@@ -143,3 +143,86 @@ pub struct RawReturn {
     pub reflectivity: u8,
     pub tag: u8,
 }
+
+/// Decoded points with where their time comes from, as every source delivers them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TimedBatch {
+    pub points: PointBatch,
+    /// The packet's timestamp and its clock.
+    pub time: SensorTime,
+    /// A discontinuity of the sensor clock just before this batch.
+    pub jump: Option<TimeJump>,
+}
+
+/// A discontinuity of a sensor's clock between consecutive packets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TimeJump {
+    /// Time went back by this much (ns): the sensor restarted, or its time source was reset.
+    Backwards(u64),
+    /// Time leapt forward by more than the tracker's gap (ns): data was lost or the clock stepped.
+    Forward(u64),
+    /// The clock itself changed (e.g. PTP lock gained or lost).
+    BaseChanged { from: TimeBase, to: TimeBase },
+}
+
+/// Watches one sensor's packet times for jumps, resets and clock changes.
+#[derive(Debug, Clone)]
+pub struct TimeTracker {
+    last: Option<SensorTime>,
+    gap_ns: u64,
+}
+
+/// Packets may arrive this much out of order (ns) without being a jump.
+const REORDER_TOLERANCE_NS: u64 = 1_000_000;
+
+impl TimeTracker {
+    /// A tracker calling a forward step of more than `gap_ns` a jump.
+    pub fn new(gap_ns: u64) -> Self {
+        Self { last: None, gap_ns }
+    }
+
+    /// Folds in the next packet's time; returns the jump before it, if any.
+    pub fn observe(&mut self, time: SensorTime) -> Option<TimeJump> {
+        let jump = self.last.and_then(|last| {
+            if last.base != time.base {
+                Some(TimeJump::BaseChanged { from: last.base, to: time.base })
+            } else if time.ns + REORDER_TOLERANCE_NS < last.ns {
+                Some(TimeJump::Backwards(last.ns - time.ns))
+            } else if time.ns > last.ns.saturating_add(self.gap_ns) {
+                Some(TimeJump::Forward(time.ns - last.ns))
+            } else {
+                None
+            }
+        });
+        self.last = Some(time);
+        jump
+    }
+}
+
+impl Default for TimeTracker {
+    /// A one-second gap: a Livox sensor sends packets every 0.5–1 ms.
+    fn default() -> Self {
+        Self::new(1_000_000_000)
+    }
+}
+
+#[cfg(test)]
+mod time_tests {
+    use super::*;
+
+    fn at(ns: u64) -> SensorTime {
+        SensorTime { base: TimeBase::NoSync, ns }
+    }
+
+    #[test]
+    fn jumps_resets_and_clock_changes_are_reported() {
+        let mut tracker = TimeTracker::default();
+        assert_eq!(tracker.observe(at(5_000_000_000)), None);
+        assert_eq!(tracker.observe(at(5_000_960_000)), None);
+        assert_eq!(tracker.observe(at(5_000_500_000)), None, "reordering within 1 ms");
+        assert_eq!(tracker.observe(at(100_000)), Some(TimeJump::Backwards(5_000_400_000)), "sensor restarted");
+        assert_eq!(tracker.observe(at(3_000_100_000)), Some(TimeJump::Forward(3_000_000_000)));
+        let ptp = SensorTime { base: TimeBase::Ptp, ns: 1_700_000_000_000_000_000 };
+        assert_eq!(tracker.observe(ptp), Some(TimeJump::BaseChanged { from: TimeBase::NoSync, to: TimeBase::Ptp }));
+    }
+}

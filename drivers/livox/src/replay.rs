@@ -24,13 +24,15 @@ pub struct TimedPacket {
     pub payload: Vec<u8>,
 }
 
-/// Decodes and sends every point/IMU packet; control frames and unknown
-/// payloads are skipped. Returns (packets sent, packets that failed to decode).
+/// Decodes and sends every point/IMU packet — the same `DriverMessage` stream a
+/// live driver yields, sensor times and jumps included (one recording is taken
+/// as one sensor); control frames and unknown payloads are skipped. Returns (packets sent, packets that failed to decode).
 /// Stops early when the consumer goes away.
 pub async fn replay(packets: &[TimedPacket], pace: Pace, out: &mpsc::Sender<DriverMessage>) -> (usize, usize) {
     let (mut sent, mut errors) = (0, 0);
     let start = tokio::time::Instant::now();
     let t0 = packets.first().map_or(0, |p| p.at_ns);
+    let mut tracker = crate::points::TimeTracker::default();
     for packet in packets {
         if let Pace::Recorded { speed } = pace {
             let offset = packet.at_ns.saturating_sub(t0) as f64 / speed.max(1e-6);
@@ -39,16 +41,23 @@ pub async fn replay(packets: &[TimedPacket], pace: Pace, out: &mpsc::Sender<Driv
         let (mut batch, mut imu) = (PointBatch::default(), Vec::new());
         let decoded = match classify(&packet.payload) {
             PacketKind::Sdk1Points(_) => {
-                sdk1::decode_points(&packet.payload, sdk1::MID70_POINT_INTERVAL_NS, &mut batch, &mut imu).map(|_| ())
+                sdk1::decode_points(&packet.payload, sdk1::MID70_POINT_INTERVAL_NS, &mut batch, &mut imu)
+                    .map(|s| s.time)
             }
-            PacketKind::Sdk2Points(_) => sdk2::decode_points(&packet.payload, &mut batch, &mut imu).map(|_| ()),
+            PacketKind::Sdk2Points(_) => {
+                sdk2::decode_points(&packet.payload, &mut batch, &mut imu).map(|s| s.header.time())
+            }
             _ => continue,
         };
-        if decoded.is_err() {
+        let Ok(time) = decoded else {
             errors += 1;
             continue;
-        }
-        let message = if imu.is_empty() { DriverMessage::Points(batch) } else { DriverMessage::Imu(imu) };
+        };
+        let message = if imu.is_empty() {
+            DriverMessage::Points(crate::points::TimedBatch { points: batch, time, jump: tracker.observe(time) })
+        } else {
+            DriverMessage::Imu(imu)
+        };
         if out.send(message).await.is_err() {
             break;
         }

@@ -81,7 +81,7 @@ fn twice_mid360_line_rate_for_10_s_loses_nothing_the_kernel_does_not_report() {
             if let Ok(Some(DriverMessage::Points(batch))) =
                 tokio::time::timeout(Duration::from_millis(100), rx.recv()).await
             {
-                points += batch.len();
+                points += batch.points.len();
             }
         }
         let rss_late = resident_bytes();

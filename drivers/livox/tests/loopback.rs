@@ -65,7 +65,7 @@ async fn connects_streams_notices_loss_and_reconnects() {
         wait_for(
             &mut rx,
             Duration::from_secs(2),
-            |m| matches!(m, DriverMessage::Points(b) if b.len() == 96 && b.x[0] >= 5.0)
+            |m| matches!(m, DriverMessage::Points(b) if b.points.len() == 96 && b.points.x[0] >= 5.0 && b.time.base == lcec_livox::TimeBase::NoSync)
         )
         .await,
         "points arrive"
@@ -89,6 +89,14 @@ async fn connects_streams_notices_loss_and_reconnects() {
     assert!(
         wait_for(&mut rx, Duration::from_secs(3), |m| matches!(m, DriverMessage::Event(SessionEvent::Connected))).await,
         "reconnected"
+    );
+    assert!(
+        wait_for(&mut rx, Duration::from_secs(3), |m| matches!(
+            m,
+            DriverMessage::Points(b) if matches!(b.jump, Some(lcec_livox::TimeJump::Backwards(_)))
+        ))
+        .await,
+        "the restarted LiDAR's clock reset is reported with its first batch"
     );
     assert!(counters.points.load(Ordering::Relaxed) >= 96);
     assert_eq!(counters.decode_errors.load(Ordering::Relaxed), 0);
@@ -141,7 +149,8 @@ async fn mid360_streams_passively_and_can_be_redirected_with_0x0100() {
     let state = configure_sdk2(&command, lidar, destinations).await.unwrap();
     assert_eq!(state, 1, "SAMPLING");
     assert!(
-        wait_for(&mut rx, Duration::from_secs(2), |m| matches!(m, DriverMessage::Points(b) if b.len() == 96)).await,
+        wait_for(&mut rx, Duration::from_secs(2), |m| matches!(m, DriverMessage::Points(b) if b.points.len() == 96))
+            .await,
         "redirected stream arrives"
     );
     tokio::time::sleep(Duration::from_millis(300)).await;

@@ -60,7 +60,7 @@ async fn inside_the_namespace() {
         let mut points = 0;
         while points < 20_000 {
             if let Some(DriverMessage::Points(batch)) = rx.recv().await {
-                points += batch.len();
+                points += batch.points.len();
             }
         }
         points

@@ -305,8 +305,16 @@ async fn pairing(
     loop {
         tokio::select! {
             message = lidar.recv() => match message {
-                Some(DriverMessage::Points(batch)) => {
-                    telemetry.io().last_lidar_data = Some(Instant::now());
+                Some(DriverMessage::Points(timed)) => {
+                    {
+                        let mut io = telemetry.io();
+                        io.last_lidar_data = Some(Instant::now());
+                        io.lidar_time_base = Some(format!("{:?}", timed.time.base));
+                    }
+                    if let Some(jump) = timed.jump {
+                        warn!(?jump, base = ?timed.time.base, "lidar sensor clock jumped");
+                    }
+                    let batch = timed.points;
                     // Windows this batch closes hold earlier data: map them before the
                     // batch updates the clock (it may be the first after a time jump).
                     for (window, end) in accumulator.push(&batch) {
