@@ -19,6 +19,14 @@ pub fn write_rgb_image(path: &Path, image: &RgbImage) -> Result<()> {
     image.save(path).map_err(|source| Error::Image { path: path.to_path_buf(), source })
 }
 
+/// Encodes an image as PNG in memory (for HTTP responses).
+pub fn encode_png(image: &image::DynamicImage) -> Vec<u8> {
+    let mut bytes = Vec::new();
+    // Encoding RGB8/L8 into a Vec cannot fail: no I/O, supported colour types.
+    let _ = image.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png);
+    bytes
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -64,7 +64,7 @@ struct ApiError(StatusCode, String);
 
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
-        (self.0, Json(json!({ "error": self.1 }))).into_response()
+        error_response(self.0, self.1)
     }
 }
 
@@ -81,15 +81,38 @@ impl From<SessionError> for ApiError {
 
 type ApiResult<T> = Result<T, ApiError>;
 
-fn png(bytes: Vec<u8>) -> Response {
+// What both servers (this toolbox and lcecd's live page) share for their requests.
+
+/// A PNG response that is never cached (the pictures follow the current extrinsic).
+pub fn png_response(bytes: Vec<u8>) -> Response {
     ([(header::CONTENT_TYPE, "image/png"), (header::CACHE_CONTROL, "no-store")], bytes).into_response()
 }
 
-/// Parses a JSON body into `T`, with the field path in the error.
-fn parse<T: serde::de::DeserializeOwned>(body: &Bytes) -> ApiResult<T> {
+/// `{"error": message}` with `status`.
+pub fn error_response(status: StatusCode, message: String) -> Response {
+    (status, Json(json!({ "error": message }))).into_response()
+}
+
+/// A JSON request body as `T`; the error names the field path.
+pub fn parse_json<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, String> {
     let mut deserializer = serde_json::Deserializer::from_slice(body);
     serde_path_to_error::deserialize(&mut deserializer)
-        .map_err(|e| ApiError(StatusCode::BAD_REQUEST, format!("request body: {}: {}", e.path(), e.inner())))
+        .map_err(|e| format!("request body: {}: {}", e.path(), e.inner()))
+}
+
+/// Whether the request carries `token` in [`TOKEN_HEADER`].
+pub fn has_token(headers: &HeaderMap, token: &str) -> bool {
+    headers.get(TOKEN_HEADER).and_then(|v| v.to_str().ok()) == Some(token)
+}
+
+/// A fresh session token: 128 random bits in hex.
+pub fn random_token() -> String {
+    use rand::Rng;
+    format!("{:032x}", rand::rng().random::<u128>())
+}
+
+fn parse<T: serde::de::DeserializeOwned>(body: &Bytes) -> ApiResult<T> {
+    parse_json(body).map_err(|reason| ApiError(StatusCode::BAD_REQUEST, reason))
 }
 
 /// The routes of the toolbox.
@@ -127,7 +150,7 @@ async fn api_state(State(state): State<UiState>) -> Json<serde_json::Value> {
 }
 
 async fn frame_image(State(state): State<UiState>, Path(index): Path<usize>) -> ApiResult<Response> {
-    Ok(png(state.session().image_png(index)?))
+    Ok(png_response(state.session().image_png(index)?))
 }
 
 async fn frame_points(State(state): State<UiState>, Path(index): Path<usize>) -> ApiResult<Response> {
@@ -136,14 +159,14 @@ async fn frame_points(State(state): State<UiState>, Path(index): Path<usize>) ->
 }
 
 async fn frame_lip(State(state): State<UiState>, Path(index): Path<usize>) -> ApiResult<Response> {
-    Ok(png(state.session().lip_png(index)?))
+    Ok(png_response(state.session().lip_png(index)?))
 }
 
 async fn iteration_picture(
     State(state): State<UiState>,
     Path((index, picture)): Path<(usize, String)>,
 ) -> ApiResult<Response> {
-    Ok(png(state.session().iteration_png(index, &picture)?))
+    Ok(png_response(state.session().iteration_png(index, &picture)?))
 }
 
 #[derive(Deserialize)]
@@ -254,8 +277,7 @@ fn default_format() -> String {
 }
 
 async fn save(State(state): State<UiState>, headers: HeaderMap, body: Bytes) -> ApiResult<Json<serde_json::Value>> {
-    let token = headers.get(TOKEN_HEADER).and_then(|v| v.to_str().ok());
-    if token != Some(&*state.token) {
+    if !has_token(&headers, &state.token) {
         return Err(ApiError(
             StatusCode::UNAUTHORIZED,
             format!("saving needs the session token in the {TOKEN_HEADER} header"),

@@ -2,7 +2,6 @@
 //! and redo stacks, and the last automatic calibration. Pure values apart from
 //! the calibration thread [`Session::start_calibration`] spawns.
 
-use std::io::Cursor;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
@@ -18,6 +17,7 @@ use crate::io::extrinsic::{
     extrinsic_from_matrix, format_extrinsic_json, format_kitti, format_ros_static_transform, format_urdf_joint,
     matrix_rows,
 };
+use crate::io::image::encode_png;
 use crate::lip::{render_lip, LipParams, NO_POINT};
 use crate::metrics::{camera_centre_in_lidar, extrinsic_errors, lidar_frame_euler, perturb_in_lidar_frame};
 use crate::overlay::{draw_iteration, DebugPicture};
@@ -134,13 +134,6 @@ pub struct Session {
     debug: Vec<IterationDebug>,
     lip: LipParams,
     frame_ids: (String, String),
-}
-
-fn encode_png(image: &image::DynamicImage) -> Vec<u8> {
-    let mut bytes = Vec::new();
-    // Encoding an in-memory image into a Vec cannot fail for RGB8/L8.
-    let _ = image.write_to(&mut Cursor::new(&mut bytes), image::ImageFormat::Png);
-    bytes
 }
 
 fn finite(value: f64) -> Value {

@@ -8,7 +8,6 @@ use clap::Args;
 use lcec::io::extrinsic::read_extrinsic_json;
 use lcec::io::frame::{read_ground_truth, Frame};
 use lcec::ui::{Session, UiFrame, UiState, TOKEN_HEADER};
-use rand::Rng;
 
 #[derive(Args)]
 pub struct UiArgs {
@@ -43,7 +42,7 @@ pub fn run(args: &UiArgs) -> Result<()> {
         Some(path) => read_extrinsic_json(path)?,
         None => first_initial.flatten().unwrap_or_else(lcec::geometry::canonical_extrinsic),
     };
-    let token = args.token.clone().unwrap_or_else(|| format!("{:032x}", rand::rng().random::<u128>()));
+    let token = args.token.clone().unwrap_or_else(lcec::ui::random_token);
     let out = args.out.clone().unwrap_or_else(|| args.frames[0].join("extrinsic_ui.json"));
     let state = UiState::new(Session::new(frames, initial), &token, out.clone());
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;

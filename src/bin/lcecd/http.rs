@@ -17,8 +17,11 @@ use axum::{Json, Router};
 use lcec::daemon::health::Telemetry;
 use lcec::geometry::CameraModel;
 use lcec::io::extrinsic::extrinsic_from_matrix;
+use lcec::io::image::encode_png;
 use lcec::overlay::{draw_overlay, OverlayParams};
-use lcec::ui::{LIVE_HTML, LIVE_JS, MAX_BODY, STYLE_CSS, TOKEN_HEADER};
+use lcec::ui::{
+    error_response as error, has_token, parse_json, png_response, LIVE_HTML, LIVE_JS, MAX_BODY, STYLE_CSS, TOKEN_HEADER,
+};
 use serde_json::json;
 use tokio::sync::watch;
 
@@ -52,18 +55,12 @@ async fn overlay(State(live): State<Live>) -> Response {
         let frame = live.telemetry.live_frame()?;
         let extrinsic = live.telemetry.core()?.service.extrinsic;
         let image = draw_overlay(&frame.image, &live.camera, &extrinsic, &frame.cloud, &OverlayParams::default());
-        let mut png = Vec::new();
-        image::DynamicImage::ImageRgb8(image)
-            .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
-            .ok()?;
-        Some(png)
+        Some(encode_png(&image::DynamicImage::ImageRgb8(image)))
     })
     .await;
     match rendered {
-        Ok(Some(png)) => {
-            ([(header::CONTENT_TYPE, "image/png"), (header::CACHE_CONTROL, "no-store")], png).into_response()
-        }
-        _ => (StatusCode::NOT_FOUND, Json(json!({ "error": "no synchronised pair yet" }))).into_response(),
+        Ok(Some(png)) => png_response(png),
+        _ => error(StatusCode::NOT_FOUND, "no synchronised pair yet".into()),
     }
 }
 
@@ -74,18 +71,13 @@ struct PublishRequest {
     matrix: [[f64; 4]; 4],
 }
 
-fn error(status: StatusCode, message: String) -> Response {
-    (status, Json(json!({ "error": message }))).into_response()
-}
-
 async fn publish(State(live): State<Live>, headers: HeaderMap, body: Bytes) -> Response {
-    if headers.get(TOKEN_HEADER).and_then(|v| v.to_str().ok()) != Some(&*live.token) {
+    if !has_token(&headers, &live.token) {
         return error(StatusCode::UNAUTHORIZED, format!("publishing needs the token in the {TOKEN_HEADER} header"));
     }
-    let mut deserializer = serde_json::Deserializer::from_slice(&body);
-    let request: PublishRequest = match serde_path_to_error::deserialize(&mut deserializer) {
+    let request: PublishRequest = match parse_json(&body) {
         Ok(request) => request,
-        Err(e) => return error(StatusCode::BAD_REQUEST, format!("request body: {}: {}", e.path(), e.inner())),
+        Err(reason) => return error(StatusCode::BAD_REQUEST, reason),
     };
     let extrinsic = match extrinsic_from_matrix(&nalgebra::Matrix4::from_fn(|r, c| request.matrix[r][c])) {
         Ok(extrinsic) => extrinsic,

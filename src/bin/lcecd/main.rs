@@ -157,7 +157,7 @@ fn run(config_path: &Path) -> Result<()> {
     let progress = core.progress();
     let result = runtime.block_on(async {
         let token = config.health.token.clone().unwrap_or_else(|| {
-            let token = format!("{:032x}", rand::Rng::random::<u128>(&mut rand::rng()));
+            let token = lcec::ui::random_token();
             info!(%token, "live page: publishing a manual extrinsic needs this token (set [health] token to fix one)");
             token
         });
