@@ -211,6 +211,11 @@ impl Supervisor {
         }
     }
 
+    /// Pairs the monitor has scored or skipped (cheap, unlike a [`Snapshot`]).
+    pub fn monitor_counts(&self) -> MonitorCounts {
+        self.monitor.counts()
+    }
+
     pub fn snapshot(&self) -> Snapshot {
         let (baseline, baseline_learnt) = self.monitor.baseline();
         Snapshot {

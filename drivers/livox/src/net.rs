@@ -56,6 +56,14 @@ fn udp_socket(receive_buffer: usize) -> io::Result<(socket2::Socket, usize)> {
     Ok((socket, granted))
 }
 
+/// The IPv4 address a socket is bound to (what a recording names as the destination).
+fn local_v4(socket: &UdpSocket) -> SocketAddrV4 {
+    match socket.local_addr() {
+        Ok(std::net::SocketAddr::V4(a)) => a,
+        _ => SocketAddrV4::new(Ipv4Addr::UNSPECIFIED, 0),
+    }
+}
+
 /// Counters of one driver, shared with whoever reports health.
 #[derive(Debug, Default)]
 pub struct Counters {
@@ -138,12 +146,8 @@ pub async fn run_sdk1(
 ) -> io::Result<()> {
     let mut session = Session::new(config);
     let mut tracker = TimeTracker::default();
-    let local = |socket: &UdpSocket| match socket.local_addr() {
-        Ok(std::net::SocketAddr::V4(a)) => a,
-        _ => SocketAddrV4::new(Ipv4Addr::UNSPECIFIED, 0),
-    };
     let (broadcast_at, command_at, data_at) =
-        (local(&sockets.broadcast), local(&sockets.command), local(&sockets.data));
+        (local_v4(&sockets.broadcast), local_v4(&sockets.command), local_v4(&sockets.data));
     let (mut b1, mut b2, mut b3) = (vec![0u8; 2048], vec![0u8; 2048], vec![0u8; 2048]);
     let mut state = session.state();
     loop {
@@ -244,11 +248,7 @@ pub async fn run_sdk2(
     tap: Option<Tap>,
     mut shutdown: watch::Receiver<bool>,
 ) -> io::Result<()> {
-    let local = |socket: &UdpSocket| match socket.local_addr() {
-        Ok(std::net::SocketAddr::V4(a)) => a,
-        _ => SocketAddrV4::new(Ipv4Addr::UNSPECIFIED, 0),
-    };
-    let (points_at, imu_at) = (local(&points_socket), local(&imu_socket));
+    let (points_at, imu_at) = (local_v4(&points_socket), local_v4(&imu_socket));
     let mut udp_counters: std::collections::HashMap<Ipv4Addr, crate::sdk2::UdpCounter> =
         std::collections::HashMap::new();
     let mut trackers: std::collections::HashMap<Ipv4Addr, TimeTracker> = std::collections::HashMap::new();

@@ -225,7 +225,7 @@ impl Core {
     }
 
     fn scored(&self) -> u64 {
-        let counts = self.supervisor.snapshot().counts;
+        let counts = self.supervisor.monitor_counts();
         counts.scored + counts.skipped
     }
 
