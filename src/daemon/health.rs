@@ -135,6 +135,13 @@ impl Exposition {
             let _ = writeln!(self.0, "lcecd_{name}{labels} {value}");
         }
     }
+
+    /// One sample per value of the label `key` (`lcecd_fault{source="lidar"} 1`).
+    fn by(&mut self, name: &str, kind: &str, help: &str, key: &str, samples: &[(&str, f64)]) {
+        let labels: Vec<String> = samples.iter().map(|(value, _)| format!("{key}=\"{value}\"")).collect();
+        let samples: Vec<(&str, f64)> = labels.iter().zip(samples).map(|(l, (_, v))| (l.as_str(), *v)).collect();
+        self.metric(name, kind, help, &samples);
+    }
 }
 
 /// Everything `/healthz` and `/metrics` report.
@@ -285,14 +292,15 @@ impl Telemetry {
             "LiDAR datagrams that did not decode.",
             &[("", n(&lidar.decode_errors))],
         );
-        e.metric(
+        e.by(
             "lidar_drops_total",
             "counter",
             "LiDAR data lost, by kind.",
+            "kind",
             &[
-                ("kind=\"udp_cnt_gap\"", n(&lidar.lost)),
-                ("kind=\"slow_consumer\"", n(&lidar.dropped_batches)),
-                ("kind=\"foreign_source\"", n(&lidar.foreign)),
+                ("udp_cnt_gap", n(&lidar.lost)),
+                ("slow_consumer", n(&lidar.dropped_batches)),
+                ("foreign_source", n(&lidar.foreign)),
             ],
         );
         e.metric("lidar_windows_total", "counter", "LiDAR windows accumulated.", &[("", n(&self.lidar_windows))]);
@@ -303,11 +311,12 @@ impl Telemetry {
             &[("", n(&self.lidar_time_jumps))],
         );
         e.metric("camera_frames_total", "counter", "Camera frames received.", &[("", n(&self.camera_frames))]);
-        e.metric(
+        e.by(
             "camera_dropped_frames_total",
             "counter",
             "Camera frames lost, by where.",
-            &[("where=\"device\"", n(&self.camera_device_dropped)), ("where=\"queue\"", n(&self.camera_overflow))],
+            "where",
+            &[("device", n(&self.camera_device_dropped)), ("queue", n(&self.camera_overflow))],
         );
         e.metric(
             "camera_errors_total",
@@ -317,11 +326,12 @@ impl Telemetry {
         );
         let io = self.io().clone();
         e.metric("sync_pairs_total", "counter", "Synchronised LiDAR-camera pairs.", &[("", io.sync.pairs as f64)]);
-        e.metric(
+        e.by(
             "sync_unpaired_total",
             "counter",
             "Frames and windows that found no partner within the skew.",
-            &[("kind=\"frame\"", io.sync.unpaired_frames as f64), ("kind=\"window\"", io.sync.unpaired_windows as f64)],
+            "kind",
+            &[("frame", io.sync.unpaired_frames as f64), ("window", io.sync.unpaired_windows as f64)],
         );
         e.metric(
             "sync_skew_seconds",
@@ -365,55 +375,47 @@ impl Telemetry {
                 DriftState::Recalibrating,
                 DriftState::Unobservable,
             ];
-            let labels: Vec<String> = states.iter().map(|s| format!("state=\"{}\"", s.as_str())).collect();
-            let samples: Vec<(&str, f64)> =
-                states.iter().zip(&labels).map(|(s, l)| (l.as_str(), f64::from(u8::from(*s == core.state)))).collect();
-            e.metric("state", "gauge", "Monitor state (1 for the current one).", &samples);
-            e.metric(
+            let one_hot: Vec<(&str, f64)> =
+                states.iter().map(|s| (s.as_str(), f64::from(u8::from(*s == core.state)))).collect();
+            e.by("state", "gauge", "Monitor state (1 for the current one).", "state", &one_hot);
+            e.by(
                 "monitor_frames_total",
                 "counter",
                 "Pairs the monitor scored or skipped.",
+                "result",
                 &[
-                    ("result=\"scored\"", core.counts.scored as f64),
-                    ("result=\"skipped\"", core.counts.skipped as f64),
-                    ("result=\"rate_limited\"", core.rate_limited as f64),
+                    ("scored", core.counts.scored as f64),
+                    ("skipped", core.counts.skipped as f64),
+                    ("rate_limited", core.rate_limited as f64),
                 ],
             );
             let r = core.recalibrations;
-            e.metric(
+            e.by(
                 "recalibrations_total",
                 "counter",
                 "Recalibrations by outcome.",
-                &[
-                    ("result=\"started\"", r.started as f64),
-                    ("result=\"accepted\"", r.accepted as f64),
-                    ("result=\"rejected\"", r.rejected as f64),
-                ],
+                "result",
+                &[("started", r.started as f64), ("accepted", r.accepted as f64), ("rejected", r.rejected as f64)],
             );
         }
         let stages = *self.stages();
         let stages = [("score", stages.prepare_and_score), ("calibrate", stages.calibrate)];
-        let labels: Vec<String> = stages.iter().map(|(name, _)| format!("stage=\"{name}\"")).collect();
-        let last: Vec<(&str, f64)> = stages.iter().zip(&labels).map(|((_, t), l)| (l.as_str(), t.last_s)).collect();
-        e.metric("stage_last_seconds", "gauge", "Latency of the last run of each core stage.", &last);
+        let last: Vec<(&str, f64)> = stages.iter().map(|(name, t)| (*name, t.last_s)).collect();
+        e.by("stage_last_seconds", "gauge", "Latency of the last run of each core stage.", "stage", &last);
         let _ =
             writeln!(e.0, "# HELP lcecd_stage_seconds Latency of the core stages.\n# TYPE lcecd_stage_seconds summary");
-        for ((_, t), l) in stages.iter().zip(&labels) {
+        for (name, t) in &stages {
             let _ = writeln!(
                 e.0,
-                "lcecd_stage_seconds_sum{{{l}}} {}\nlcecd_stage_seconds_count{{{l}}} {}",
+                "lcecd_stage_seconds_sum{{stage=\"{name}\"}} {}\nlcecd_stage_seconds_count{{stage=\"{name}\"}} {}",
                 t.sum_s, t.count
             );
         }
         let faults = self.faults.active();
         let sources = ["lidar", "camera", "state", "publish"];
-        let labels: Vec<String> = sources.iter().map(|s| format!("source=\"{s}\"")).collect();
-        let samples: Vec<(&str, f64)> = sources
-            .iter()
-            .zip(&labels)
-            .map(|(s, l)| (l.as_str(), f64::from(u8::from(faults.contains_key(s)))))
-            .collect();
-        e.metric("fault", "gauge", "Active faults (1) by source.", &samples);
+        let active: Vec<(&str, f64)> =
+            sources.iter().map(|s| (*s, f64::from(u8::from(faults.contains_key(s))))).collect();
+        e.by("fault", "gauge", "Active faults (1) by source.", "source", &active);
         e.metric("uptime_seconds", "gauge", "Seconds since start.", &[("", self.started.elapsed().as_secs_f64())]);
         e.0
     }
