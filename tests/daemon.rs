@@ -6,11 +6,10 @@
 //!
 //! The scenarios share two cores, so they run one at a time.
 
-use std::io::{Read, Write};
-use std::net::{TcpStream, UdpSocket};
+use std::io::Read;
 use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
@@ -19,28 +18,13 @@ use lcec::io::extrinsic::{read_extrinsic_json, write_extrinsic_json};
 use lcec::metrics::{extrinsic_errors, perturb_in_lidar_frame};
 use lcec::publish::{EventKind, ExtrinsicMessage, ExtrinsicSubscriber, Origin};
 
+mod common;
+use common::{free_tcp_port, free_udp_port, http, Process};
+
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 const SEED: u64 = 3;
 const LIVE_TOKEN: &str = "live-token-123";
-
-/// A child process killed when dropped.
-struct Process(Child);
-
-impl Drop for Process {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn free_udp_port() -> u16 {
-    UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-}
-
-fn free_tcp_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-}
 
 /// A rig: a simulated frame (camera image, intrinsics, truth), ports and a configuration.
 struct Rig {
@@ -175,34 +159,14 @@ ready_timeout_s = 20.0
     }
 
     fn health(&self) -> (u16, serde_json::Value) {
-        http_get(self.health_port, "/healthz").map(|(code, body)| (code, serde_json::from_str(&body).unwrap())).unwrap()
+        let (code, body) = http_get(self.health_port, "/healthz");
+        (code, serde_json::from_str(&body).unwrap())
     }
 }
 
-fn http_get(port: u16, path: &str) -> std::io::Result<(u16, String)> {
-    http_request(port, "GET", path, "", None).map(|(code, body)| (code, String::from_utf8_lossy(&body).into_owned()))
-}
-
-fn http_request(
-    port: u16,
-    method: &str,
-    path: &str,
-    body: &str,
-    token: Option<&str>,
-) -> std::io::Result<(u16, Vec<u8>)> {
-    let mut stream = TcpStream::connect(("127.0.0.1", port))?;
-    stream.set_read_timeout(Some(Duration::from_secs(5)))?;
-    let token = token.map(|t| format!("x-lcec-token: {t}\r\n")).unwrap_or_default();
-    write!(
-        stream,
-        "{method} {path} HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\nContent-Type: application/json\r\n{token}Content-Length: {}\r\n\r\n{body}",
-        body.len()
-    )?;
-    let mut response = Vec::new();
-    stream.read_to_end(&mut response)?;
-    let split = response.windows(4).position(|w| w == b"\r\n\r\n").unwrap_or(response.len());
-    let code = String::from_utf8_lossy(&response[..split]).split(' ').nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
-    Ok((code, response.get(split + 4..).unwrap_or_default().to_vec()))
+fn http_get(port: u16, path: &str) -> (u16, String) {
+    let (code, body) = http(port, "GET", path, None, &[]);
+    (code, String::from_utf8_lossy(&body).into_owned())
 }
 
 /// Waits for `READY=1` on the notify socket; returns the other notifications seen.
@@ -436,7 +400,7 @@ fn a_mid360_is_configured_and_monitored() {
     let mut watch = Watch::new(&rig.service);
     watch.until(Duration::from_secs(8), |_| false);
     assert!(!watch.messages.is_empty());
-    let (_, metrics) = http_get(rig.health_port, "/metrics").unwrap();
+    let (_, metrics) = http_get(rig.health_port, "/metrics");
     let value = |name: &str| {
         metrics
             .lines()
@@ -450,28 +414,28 @@ fn a_mid360_is_configured_and_monitored() {
     assert!(rig.log().contains("configured"), "{}", rig.log());
 
     // The live page: its HTML, the drift plot's data, the overlay.
-    let (code, page) = http_get(rig.health_port, "/").unwrap();
+    let (code, page) = http_get(rig.health_port, "/");
     assert!(code == 200 && page.contains("lcecd"), "{code} {page}");
-    let (_, live) = http_get(rig.health_port, "/api/live").unwrap();
+    let (_, live) = http_get(rig.health_port, "/api/live");
     let live: serde_json::Value = serde_json::from_str(&live).unwrap();
     assert!(!live["drift_history"].as_array().unwrap().is_empty(), "{live}");
     assert_eq!(live["state"], "degraded", "recalibration is off: the drift stays reported");
-    let (code, png) = http_request(rig.health_port, "GET", "/api/live/overlay.png", "", None).unwrap();
+    let (code, png) = http(rig.health_port, "GET", "/api/live/overlay.png", None, &[]);
     assert_eq!((code, &png[1..4]), (200, &b"PNG"[..]));
 
     // A manual extrinsic from the live page goes through the gate: the token is required,
     // a correct one is accepted and published with origin manual.
-    let body = serde_json::json!({ "T_camera_lidar": lcec::io::extrinsic::matrix_rows(&rig.truth) }).to_string();
-    let (code, _) = http_request(rig.health_port, "POST", "/api/publish", &body, None).unwrap();
+    let body = serde_json::json!({ "T_camera_lidar": lcec::io::extrinsic::matrix_rows(&rig.truth) });
+    let (code, _) = http(rig.health_port, "POST", "/api/publish", Some(&body), &[]);
     assert_eq!(code, 401);
-    let (code, answer) = http_request(rig.health_port, "POST", "/api/publish", &body, Some(LIVE_TOKEN)).unwrap();
+    let (code, answer) = http(rig.health_port, "POST", "/api/publish", Some(&body), &[("x-lcec-token", LIVE_TOKEN)]);
     assert_eq!(code, 202, "{}", String::from_utf8_lossy(&answer));
     let published =
         watch.until(Duration::from_secs(20), |w| w.messages.iter().any(|m| m.origin() == Some(Origin::Manual)));
     assert!(published.is_some(), "{:?}\n{}", watch.events, rig.log());
     let manual = *watch.messages.iter().find(|m| m.origin() == Some(Origin::Manual)).unwrap();
     assert!(close_to(&manual.extrinsic(), &rig.truth));
-    let (_, live) = http_get(rig.health_port, "/api/live").unwrap();
+    let (_, live) = http_get(rig.health_port, "/api/live");
     assert!(live.contains("\"decision\":\"accepted\"") && live.contains("\"origin\":\"manual\""), "{live}");
     let history = std::fs::read_to_string(rig.path("state/history.jsonl")).unwrap();
     assert!(history.contains("\"origin\":\"manual\""), "{history}");

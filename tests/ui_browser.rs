@@ -6,10 +6,9 @@
 //! `TcpStream` rather than a client crate. Screenshots of the main views land
 //! in `target/ui-screenshots/` (and in `docs/` with `LCEC_UPDATE_SCREENSHOTS=1`).
 
-use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use lcec::geometry::Extrinsic;
@@ -17,87 +16,12 @@ use lcec::io::extrinsic::{extrinsic_from_matrix, read_extrinsic_json};
 use lcec::metrics::extrinsic_errors;
 use serde_json::{json, Value};
 
+mod common;
+use common::{free_tcp_port, http, Process};
+
 const CHROMIUM: &str = "/usr/bin/chromium";
 const CHROMEDRIVER: &str = "/usr/bin/chromedriver";
 const TOKEN: &str = "test-token-1234";
-
-struct Process(Child);
-
-impl Drop for Process {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-}
-
-/// One HTTP/1.1 request with `Connection: close`; returns status and body.
-fn http(port: u16, method: &str, path: &str, body: Option<&Value>, headers: &[(&str, &str)]) -> (u16, Vec<u8>) {
-    let mut stream = TcpStream::connect(("127.0.0.1", port)).unwrap();
-    stream.set_read_timeout(Some(Duration::from_secs(120))).unwrap();
-    let payload = body.map(|b| b.to_string()).unwrap_or_default();
-    let mut request = format!(
-        "{method} {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\nContent-Length: {}\r\n",
-        payload.len()
-    );
-    if body.is_some() {
-        request.push_str("Content-Type: application/json\r\n");
-    }
-    for (name, value) in headers {
-        request.push_str(&format!("{name}: {value}\r\n"));
-    }
-    request.push_str("\r\n");
-    request.push_str(&payload);
-    stream.write_all(request.as_bytes()).unwrap();
-    // chromedriver answers `Connection: close` but keeps the socket open: read by
-    // Content-Length where there is one, to the end otherwise.
-    let (mut response, mut buf) = (Vec::new(), [0u8; 65536]);
-    let split = loop {
-        if let Some(split) = response.windows(4).position(|w| w == b"\r\n\r\n") {
-            break split;
-        }
-        let n = stream.read(&mut buf).unwrap();
-        assert!(n > 0, "connection closed before the headers: {}", String::from_utf8_lossy(&response));
-        response.extend_from_slice(&buf[..n]);
-    };
-    let head = String::from_utf8_lossy(&response[..split]).to_ascii_lowercase();
-    let code = head.split(' ').nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
-    let length =
-        head.lines().find_map(|l| l.strip_prefix("content-length:")).and_then(|v| v.trim().parse::<usize>().ok());
-    let mut body = response[split + 4..].to_vec();
-    match length {
-        Some(length) => {
-            while body.len() < length {
-                let n = stream.read(&mut buf).unwrap();
-                assert!(n > 0, "connection closed inside the body");
-                body.extend_from_slice(&buf[..n]);
-            }
-        }
-        None => {
-            stream.read_to_end(&mut body).unwrap();
-        }
-    }
-    if head.contains("transfer-encoding: chunked") {
-        body = dechunk(&body);
-    }
-    (code, body)
-}
-
-fn dechunk(mut data: &[u8]) -> Vec<u8> {
-    let mut out = Vec::new();
-    loop {
-        let line_end = data.windows(2).position(|w| w == b"\r\n").unwrap();
-        let size = usize::from_str_radix(String::from_utf8_lossy(&data[..line_end]).trim(), 16).unwrap();
-        if size == 0 {
-            return out;
-        }
-        out.extend_from_slice(&data[line_end + 2..line_end + 2 + size]);
-        data = &data[line_end + 4 + size..];
-    }
-}
 
 fn json_of(bytes: &[u8]) -> Value {
     serde_json::from_slice(bytes).unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(bytes)))
@@ -134,7 +58,7 @@ impl Browser {
             Path::new(CHROMIUM).exists() && Path::new(CHROMEDRIVER).exists(),
             "the browser tests need Debian's chromium and chromium-driver (apt-get install chromium chromium-driver)"
         );
-        let port = free_port();
+        let port = free_tcp_port();
         let driver = Process(
             Command::new(CHROMEDRIVER)
                 .arg(format!("--port={port}"))
@@ -242,7 +166,7 @@ fn the_toolbox_draws_nudges_calibrates_and_saves_in_a_real_browser() {
     let sim = Command::new(env!("CARGO_BIN_EXE_lcec")).args(["sim", "--seed", "1"]).arg(&frame).output().unwrap();
     assert!(sim.status.success());
     let truth = read_extrinsic_json(&frame.join("extrinsic_gt.json")).unwrap();
-    let port = free_port();
+    let port = free_tcp_port();
     let out = dir.path().join("saved.json");
     let _ui = Process(
         Command::new(env!("CARGO_BIN_EXE_lcec"))
