@@ -123,7 +123,8 @@ enum CalibrationStatus {
 
 /// The toolbox's state.
 pub struct Session {
-    frames: Vec<UiFrame>,
+    /// Shared with a running calibration thread, which reads them without the session lock.
+    frames: Arc<[UiFrame]>,
     images_png: Vec<Vec<u8>>,
     initial: Extrinsic,
     current: Extrinsic,
@@ -149,7 +150,7 @@ impl Session {
     pub fn new(frames: Vec<UiFrame>, initial: Extrinsic) -> Self {
         let images_png = frames.iter().map(|f| encode_png(&image::DynamicImage::ImageRgb8(f.image.clone()))).collect();
         Self {
-            frames,
+            frames: frames.into(),
             images_png,
             initial,
             current: initial,
@@ -397,7 +398,7 @@ impl Session {
                 return Err(SessionError::Busy);
             }
             s.calibration = CalibrationStatus::Running { started: Instant::now() };
-            (s.frames.clone(), s.current)
+            (Arc::clone(&s.frames), s.current)
         };
         let shared = Arc::clone(session);
         std::thread::spawn(move || {
