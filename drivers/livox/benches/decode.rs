@@ -1,6 +1,7 @@
 //! Decode throughput, points per second on one core: SDK1 type 2 and SDK2
 //! type 1 into the caller-owned `PointBatch` (f32 x, y, z in metres +
-//! reflectivity + tag + per-point time, lengths validated, counters kept), and
+//! reflectivity + tag + per-point time as per-packet runs, lengths validated,
+//! counters kept), and
 //! the `livox2` crate (zero-copy views) decoding the same SDK2 packets into the
 //! same f32 output, in the same run. `cargo bench -p lcec-livox --bench decode`.
 
@@ -40,6 +41,27 @@ struct Output {
     reflectivity: Vec<u8>,
 }
 
+/// `PACKETS` decodes of `packet` through livox2 into `out`, converting with `mm_to_m`.
+#[inline(always)]
+fn livox2_decode(packet: &[u8], out: &mut Output, mm_to_m: impl Fn(i32) -> f32) {
+    for _ in 0..PACKETS {
+        out.x.clear();
+        out.y.clear();
+        out.z.clear();
+        out.reflectivity.clear();
+        let packet = livox2::lidar_port::point_data::PointPacketRef::try_from_bytes(black_box(packet)).unwrap();
+        if let livox2::lidar_port::point_data::CoordinateDataRef::CartesianHigh(points) = packet.data {
+            for p in points {
+                out.x.push(mm_to_m(p.x));
+                out.y.push(mm_to_m(p.y));
+                out.z.push(mm_to_m(p.z));
+                out.reflectivity.push(p.reflectivity);
+            }
+        }
+        black_box(&*out);
+    }
+}
+
 fn decode(c: &mut Criterion) {
     let mut sdk1_packet = Vec::new();
     sdk1::encode_points(&sdk1::PointHeader::extended_cartesian(0), &returns(), &[], &mut sdk1_packet);
@@ -66,27 +88,15 @@ fn decode(c: &mut Criterion) {
             }
         })
     });
+    // livox2 twice: with the obvious f32 division, and with the f64 multiply
+    // lcec uses (same f32 results), so the ratio measures the decoders, not
+    // the arithmetic.
     let mut out = Output::default();
-    group.bench_function("livox2 sdk2 type 1", |b| {
-        b.iter(|| {
-            for _ in 0..PACKETS {
-                out.x.clear();
-                out.y.clear();
-                out.z.clear();
-                out.reflectivity.clear();
-                let packet =
-                    livox2::lidar_port::point_data::PointPacketRef::try_from_bytes(black_box(&sdk2_packet)).unwrap();
-                if let livox2::lidar_port::point_data::CoordinateDataRef::CartesianHigh(points) = packet.data {
-                    for p in points {
-                        out.x.push(p.x as f32 / 1000.0);
-                        out.y.push(p.y as f32 / 1000.0);
-                        out.z.push(p.z as f32 / 1000.0);
-                        out.reflectivity.push(p.reflectivity);
-                    }
-                }
-                black_box(&out);
-            }
-        })
+    group.bench_function("livox2 sdk2 type 1 (f32 / 1000)", |b| {
+        b.iter(|| livox2_decode(&sdk2_packet, &mut out, |v| v as f32 / 1000.0))
+    });
+    group.bench_function("livox2 sdk2 type 1 (f64 * 1e-3)", |b| {
+        b.iter(|| livox2_decode(&sdk2_packet, &mut out, |v| (v as f64 * 1e-3) as f32))
     });
     group.finish();
 }

@@ -65,7 +65,7 @@ impl Accumulator {
     pub fn push(&mut self, batch: &PointBatch) -> Vec<(Window, WindowEnd)> {
         let mut closed = Vec::new();
         for i in 0..batch.len() {
-            let t = batch.time_ns[i];
+            let t = batch.time_ns(i);
             if let Some(last) = self.last_ns {
                 let end = if t < last {
                     Some(WindowEnd::TimeJumpedBack(last - t))

@@ -340,7 +340,7 @@ mod tests {
         assert_eq!(recording.packets, frames.concat());
         let (mut batch, mut imu) = (PointBatch::default(), Vec::new());
         sdk2::decode_points(&recording.packets[1], &mut batch, &mut imu).unwrap();
-        assert_eq!((batch.len(), batch.time_ns[0]), (96, 11));
+        assert_eq!((batch.len(), batch.time_ns(0)), (96, 11));
     }
 
     #[test]

@@ -2,7 +2,13 @@
 //! that clears and reuses one batch allocates nothing in steady state.
 
 /// Decoded points (LiDAR frame, metres) with per-point sensor time.
-#[derive(Debug, Clone, Default, PartialEq)]
+///
+/// Times are stored as runs of evenly spaced points ([`TimeRun`]), not one
+/// `u64` per point: a Livox packet's points are `point interval` apart, so a
+/// packet is one run, and not writing 8 bytes per point is a third of the
+/// decoder's work. [`PointBatch::time_ns`] and [`PointBatch::times`] give every
+/// point's time exactly as decoded.
+#[derive(Debug, Clone, Default)]
 pub struct PointBatch {
     pub x: Vec<f32>,
     pub y: Vec<f32>,
@@ -11,8 +17,29 @@ pub struct PointBatch {
     pub reflectivity: Vec<u8>,
     /// Livox tag byte (noise confidences, return number); 0 where the type has none.
     pub tag: Vec<u8>,
-    /// Sensor time of the point (ns, the packet's time base; see [`SensorTime`]).
-    pub time_ns: Vec<u64>,
+    /// Sensor time (ns, the packet's time base; see [`SensorTime`]), by run;
+    /// the first run starts at point 0 and runs are in point order.
+    runs: Vec<TimeRun>,
+}
+
+/// Points `first..` (up to the next run) are at `t0_ns + k * step_ns`, k = 0, 1, …
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TimeRun {
+    pub first: usize,
+    pub t0_ns: u64,
+    pub step_ns: u64,
+}
+
+impl PartialEq for PointBatch {
+    /// Same points at the same times, however the times are split into runs.
+    fn eq(&self, other: &Self) -> bool {
+        self.x == other.x
+            && self.y == other.y
+            && self.z == other.z
+            && self.reflectivity == other.reflectivity
+            && self.tag == other.tag
+            && self.times().eq(other.times())
+    }
 }
 
 impl PointBatch {
@@ -31,17 +58,48 @@ impl PointBatch {
         self.z.clear();
         self.reflectivity.clear();
         self.tag.clear();
-        self.time_ns.clear();
+        self.runs.clear();
     }
 
-    /// Makes room for `n` more points (no allocation once the batch has grown).
-    pub(crate) fn reserve(&mut self, n: usize) {
-        self.x.reserve(n);
-        self.y.reserve(n);
-        self.z.reserve(n);
-        self.reflectivity.reserve(n);
-        self.tag.reserve(n);
-        self.time_ns.reserve(n);
+    /// Sensor time of point `i` (ns); panics when `i >= len()`, like indexing.
+    pub fn time_ns(&self, i: usize) -> u64 {
+        assert!(i < self.len(), "point {i} of {}", self.len());
+        let run = &self.runs[self.runs.partition_point(|r| r.first <= i) - 1];
+        run.t0_ns + (i - run.first) as u64 * run.step_ns
+    }
+
+    /// Every point's sensor time (ns), in point order.
+    pub fn times(&self) -> impl Iterator<Item = u64> + '_ {
+        self.runs.iter().enumerate().flat_map(move |(r, run)| {
+            let end = self.runs.get(r + 1).map_or(self.len(), |next| next.first);
+            (0..(end - run.first) as u64).map(move |k| run.t0_ns + k * run.step_ns)
+        })
+    }
+
+    /// Time of the last point, if any.
+    pub fn last_time_ns(&self) -> Option<u64> {
+        (!self.is_empty()).then(|| self.time_ns(self.len() - 1))
+    }
+
+    /// The time runs (for consumers that want packet-level timing).
+    pub fn time_runs(&self) -> &[TimeRun] {
+        &self.runs
+    }
+
+    /// Records the time of point `index`, the one after the last timed point:
+    /// extends the last run when the time continues it, else starts a run.
+    fn push_time(&mut self, index: usize, time_ns: u64) {
+        if let Some(run) = self.runs.last_mut() {
+            let count = (index - run.first) as u64;
+            if count == 1 && time_ns >= run.t0_ns {
+                run.step_ns = time_ns - run.t0_ns;
+                return;
+            }
+            if count > 1 && run.t0_ns.checked_add(count * run.step_ns) == Some(time_ns) {
+                return;
+            }
+        }
+        self.runs.push(TimeRun { first: index, t0_ns: time_ns, step_ns: 0 });
     }
 
     /// Appends the cartesian records (x, y, z i32 mm, reflectivity, tag; `stride`
@@ -56,46 +114,79 @@ impl PointBatch {
         step_ns: u64,
     ) -> (usize, usize) {
         let n = records.len() / stride;
-        self.reserve(n);
+        let start = self.len();
+        self.x.resize(start + n, 0.0);
+        self.y.resize(start + n, 0.0);
+        self.z.resize(start + n, 0.0);
+        self.reflectivity.resize(start + n, 0);
+        self.tag.resize(start + n, 0);
         let field = |rec: &[u8], at: usize| i32::from_le_bytes([rec[at], rec[at + 1], rec[at + 2], rec[at + 3]]);
-        let is_zero = |rec: &[u8]| field(rec, 0) == 0 && field(rec, 4) == 0 && field(rec, 8) == 0;
-        let records = || records.chunks_exact(stride).map(|rec| &rec[..14]);
-        if !records().any(is_zero) {
-            // The common case, no missing returns: one exact-size pass per column, which
-            // the compiler turns into tight loops without per-point capacity checks.
-            self.x.extend(records().map(|r| field(r, 0) as f32 / 1000.0));
-            self.y.extend(records().map(|r| field(r, 4) as f32 / 1000.0));
-            self.z.extend(records().map(|r| field(r, 8) as f32 / 1000.0));
-            self.reflectivity.extend(records().map(|r| r[12]));
-            self.tag.extend(records().map(|r| r[13]));
-            self.time_ns.extend((0..n as u64).map(|k| t0 + k * step_ns));
-            return (n, 0);
+        let mut zero = 0;
+        let columns = self.x[start..]
+            .iter_mut()
+            .zip(&mut self.y[start..])
+            .zip(&mut self.z[start..])
+            .zip(&mut self.reflectivity[start..])
+            .zip(&mut self.tag[start..]);
+        for (rec, ((((x, y), z), refl), tag)) in records.chunks_exact(stride).zip(columns) {
+            let rec = &rec[..14];
+            let (xi, yi, zi) = (field(rec, 0), field(rec, 4), field(rec, 8));
+            zero += ((xi | yi | zi) == 0) as usize;
+            *x = mm_to_m(xi);
+            *y = mm_to_m(yi);
+            *z = mm_to_m(zi);
+            *refl = rec[12];
+            *tag = rec[13];
         }
-        let (mut kept, mut zero) = (0, 0);
-        for (k, rec) in records().enumerate() {
-            if is_zero(rec) {
-                zero += 1;
+        if zero > 0 {
+            self.drop_zero_points(start, t0, step_ns);
+        } else if n > 0 {
+            self.runs.push(TimeRun { first: start, t0_ns: t0, step_ns });
+        }
+        (n - zero, zero)
+    }
+
+    /// Removes the points from `start` on that sit exactly at the origin (the
+    /// wire's "no return" marker), timing the kept ones as record k at
+    /// `t0 + k * step_ns`. Rare, so kept off the hot path.
+    fn drop_zero_points(&mut self, start: usize, t0: u64, step_ns: u64) {
+        let mut write = start;
+        for read in start..self.x.len() {
+            if self.x[read] == 0.0 && self.y[read] == 0.0 && self.z[read] == 0.0 {
                 continue;
             }
-            self.push(
-                [field(rec, 0) as f32 / 1000.0, field(rec, 4) as f32 / 1000.0, field(rec, 8) as f32 / 1000.0],
-                rec[12],
-                rec[13],
-                t0 + k as u64 * step_ns,
-            );
-            kept += 1;
+            self.push_time(write, t0 + (read - start) as u64 * step_ns);
+            self.x[write] = self.x[read];
+            self.y[write] = self.y[read];
+            self.z[write] = self.z[read];
+            self.reflectivity[write] = self.reflectivity[read];
+            self.tag[write] = self.tag[read];
+            write += 1;
         }
-        (kept, zero)
+        self.x.truncate(write);
+        self.y.truncate(write);
+        self.z.truncate(write);
+        self.reflectivity.truncate(write);
+        self.tag.truncate(write);
     }
 
     pub(crate) fn push(&mut self, xyz: [f32; 3], reflectivity: u8, tag: u8, time_ns: u64) {
+        self.push_time(self.len(), time_ns);
         self.x.push(xyz[0]);
         self.y.push(xyz[1]);
         self.z.push(xyz[2]);
         self.reflectivity.push(reflectivity);
         self.tag.push(tag);
-        self.time_ns.push(time_ns);
     }
+}
+
+/// Millimetres on the wire to metres. Multiplying in f64 and rounding once
+/// gives the same f32 as `v as f32 / 1000.0` over the whole range a Livox
+/// measures (tested to ±1 km), without the f32 division that otherwise bounds
+/// the decoder at a third of its speed.
+#[inline]
+pub(crate) fn mm_to_m(v: i32) -> f32 {
+    (v as f64 * 1e-3) as f32
 }
 
 /// One IMU sample: angular rate (rad/s) and acceleration (g).
@@ -207,8 +298,52 @@ impl Default for TimeTracker {
 }
 
 #[cfg(test)]
+mod unit_tests {
+    #[test]
+    fn millimetres_convert_as_exactly_as_dividing() {
+        for v in -1_000_000..=1_000_000 {
+            assert_eq!(super::mm_to_m(v), v as f32 / 1000.0, "{v} mm");
+        }
+    }
+}
+
+#[cfg(test)]
 mod time_tests {
     use super::*;
+
+    #[test]
+    fn pushed_times_come_back_exactly_in_few_runs() {
+        let times = [10, 20, 30, 40, 7, 7, 7, 100, 1_000, 1_001];
+        let mut batch = PointBatch::default();
+        for &t in &times {
+            batch.push([1.0, 2.0, 3.0], 5, 0, t);
+        }
+        assert_eq!(batch.times().collect::<Vec<_>>(), times);
+        assert_eq!((0..times.len()).map(|i| batch.time_ns(i)).collect::<Vec<_>>(), times);
+        assert_eq!(batch.last_time_ns(), Some(1_001));
+        assert_eq!(batch.time_runs().len(), 4, "{:?}", batch.time_runs());
+    }
+
+    #[test]
+    fn dropped_zero_returns_keep_their_neighbours_times() {
+        let mut records = Vec::new();
+        for k in 0..6i32 {
+            let xyz = if k == 2 || k == 3 { [0; 3] } else { [1000 * (k + 1), 0, 0] };
+            xyz.iter().for_each(|v| records.extend_from_slice(&v.to_le_bytes()));
+            records.extend_from_slice(&[k as u8, 0]);
+        }
+        let mut batch = PointBatch::default();
+        batch.push([9.0, 9.0, 9.0], 1, 0, 50);
+        assert_eq!(batch.extend_cartesian_mm(&records, 14, 100, 10), (4, 2));
+        assert_eq!(batch.x, [9.0, 1.0, 2.0, 5.0, 6.0]);
+        assert_eq!(batch.reflectivity, [1, 0, 1, 4, 5]);
+        assert_eq!(batch.times().collect::<Vec<_>>(), [50, 100, 110, 140, 150]);
+        let mut pushed = PointBatch::default();
+        for (i, t) in batch.times().enumerate() {
+            pushed.push([batch.x[i], batch.y[i], batch.z[i]], batch.reflectivity[i], batch.tag[i], t);
+        }
+        assert_eq!(pushed, batch, "equality ignores how times are split into runs");
+    }
 
     fn at(ns: u64) -> SensorTime {
         SensorTime { base: TimeBase::NoSync, ns }

@@ -3,7 +3,7 @@
 
 use crate::crc::{sdk1_crc16, sdk1_crc32};
 use crate::error::{DecodeError, Reader};
-use crate::points::{ImuSample, PointBatch, SensorTime, TimeBase};
+use crate::points::{mm_to_m, ImuSample, PointBatch, SensorTime, TimeBase};
 
 /// Header bytes before the points.
 pub const POINT_HEADER_LEN: usize = 18;
@@ -228,7 +228,7 @@ pub fn decode_points(
                 let ro = o + ret * 14;
                 let mm = [r.i32(ro)?, r.i32(ro + 4)?, r.i32(ro + 8)?];
                 let tag = if data_type.has_tag() { r.u8(ro + 13)? } else { 0 };
-                (mm.map(|v| v as f32 / 1000.0), r.u8(ro + 12)?, tag)
+                (mm.map(mm_to_m), r.u8(ro + 12)?, tag)
             };
             if xyz == [0.0; 3] {
                 summary.zero_points += 1;
@@ -585,8 +585,8 @@ mod tests {
             let (mut batch, mut imu) = (PointBatch::default(), Vec::new());
             let summary = decode_points(&bytes, MID70_POINT_INTERVAL_NS, &mut batch, &mut imu).unwrap();
             assert_eq!((summary.points, summary.header), (n, header), "{t:?}");
-            assert_eq!(batch.time_ns[0], 1_000_000);
-            assert_eq!(*batch.time_ns.last().unwrap(), 1_000_000 + (t.points_per_packet() as u64 - 1) * 10_000);
+            assert_eq!(batch.time_ns(0), 1_000_000);
+            assert_eq!(batch.last_time_ns().unwrap(), 1_000_000 + (t.points_per_packet() as u64 - 1) * 10_000);
             if t.spherical() {
                 // θ = 90°, φ = 0 → along +x at the depth.
                 assert!(

@@ -4,7 +4,7 @@
 
 use crate::crc::{sdk2_crc16, sdk2_crc32};
 use crate::error::{DecodeError, Reader};
-use crate::points::{ImuSample, PointBatch, RawReturn, SensorTime, TimeBase};
+use crate::points::{mm_to_m, ImuSample, PointBatch, RawReturn, SensorTime, TimeBase};
 
 pub const POINT_HEADER_LEN: usize = 36;
 
@@ -184,7 +184,7 @@ pub fn decode_points(
             DataType::CartesianHigh | DataType::DualCartesian => {
                 for ret in 0..(size / 14) {
                     let ro = o + ret * 14;
-                    let xyz = [r.i32(ro)?, r.i32(ro + 4)?, r.i32(ro + 8)?].map(|v| v as f32 / 1000.0);
+                    let xyz = [r.i32(ro)?, r.i32(ro + 4)?, r.i32(ro + 8)?].map(mm_to_m);
                     emit(xyz, r.u8(ro + 12)?, r.u8(ro + 13)?);
                 }
             }
@@ -656,7 +656,7 @@ mod tests {
                     assert_eq!(summary.points, n * returns);
                     assert!((batch.x[0] - 1.0).abs() < 1e-5, "{data_type:?}: {}", batch.x[0]);
                     // 4750 × 0.1 µs over 96 points: 4948 ns apart.
-                    assert_eq!(batch.time_ns[returns], 5_000_000 + 4750 * 100 / n as u64);
+                    assert_eq!(batch.time_ns(returns), 5_000_000 + 4750 * 100 / n as u64);
                 }
             }
         }

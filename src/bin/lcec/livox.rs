@@ -332,8 +332,8 @@ fn decode_to_pcd(input: &Path, output: &Path, seconds: Option<f64>) -> Result<()
             None => continue,
         }
         for i in 0..batch.len() {
-            let t0 = *start.get_or_insert(batch.time_ns[i]);
-            let t = batch.time_ns[i].saturating_sub(t0) as f64 / 1e9;
+            let t0 = *start.get_or_insert(batch.time_ns(i));
+            let t = batch.time_ns(i).saturating_sub(t0) as f64 / 1e9;
             if seconds.is_some_and(|s| t > s) {
                 continue;
             }

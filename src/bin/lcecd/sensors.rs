@@ -328,7 +328,7 @@ async fn pairing(
                             }
                         }
                     }
-                    if let Some(&last) = batch.time_ns.last() {
+                    if let Some(last) = batch.last_time_ns() {
                         clock.capture_time(Duration::from_nanos(last), SystemTime::now());
                     }
                 }
