@@ -138,6 +138,8 @@ pub enum CalibrationError {
     TooFewCorrespondences { found: usize, required: usize },
     #[error("PnP failed: {0}")]
     Pnp(#[from] PnpError),
+    #[error(transparent)]
+    Segment(#[from] crate::segment::SegmentError),
     #[error("the result does not improve on the initial extrinsic (NID {start_nid:.4} → {result_nid:.4}){}: keeping the start is safer", failure.as_ref().map(|f| format!("; matching: {f}")).unwrap_or_default())]
     NoImprovement { start_nid: f64, result_nid: f64, failure: Option<String> },
     #[error("the result lies {rotation_deg:.1}° / {translation_m:.2} m from the initial extrinsic, beyond the plausible {max_rotation_deg}° / {max_translation_m} m: most likely a mismatch — check the initial guess")]
@@ -308,7 +310,7 @@ impl Calibrator {
 
         let t = Instant::now();
         let rgb_masks: Vec<Vec<Mask>> =
-            frames.iter().map(|f| self.segmenter.segment(&SegmentInput::rgb(f.image))).collect();
+            frames.iter().map(|f| self.segmenter.segment(&SegmentInput::rgb(f.image))).collect::<Result<_, _>>()?;
         times.segment += t.elapsed();
         let t = Instant::now();
         let scorer = NidScorer::new(frames, camera, &params.nid);
@@ -494,7 +496,7 @@ impl Calibrator {
                 }
                 let t = Instant::now();
                 let valid = lip.valid_mask();
-                let lip_masks = self.segmenter.segment(&SegmentInput::lip(&lip, &valid));
+                let lip_masks = self.segmenter.segment(&SegmentInput::lip(&lip, &valid))?;
                 times.segment += t.elapsed();
                 let t = Instant::now();
                 let rgb_clipped: Vec<Mask> = match params.clip_rgb_to_lip {

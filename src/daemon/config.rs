@@ -32,6 +32,8 @@ pub struct Config {
     #[serde(default)]
     pub recalibration: RecalibrationConfig,
     #[serde(default)]
+    pub segmenter: SegmenterConfig,
+    #[serde(default)]
     pub publish: PublishConfig,
     pub state: StateConfig,
     #[serde(default)]
@@ -230,6 +232,87 @@ impl Default for RecalibrationConfig {
     }
 }
 
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SegmenterKind {
+    /// Weight-free graph segmentation.
+    Classic,
+    /// MobileSAM over ONNX Runtime (`model_dir` required).
+    Sam,
+}
+
+/// `[segmenter]`: which segmenter recalibrations use; the SAM keys mirror
+/// `lcec::segment::sam::SamParams` and its `AmgParams`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SegmenterConfig {
+    pub kind: SegmenterKind,
+    /// Directory with the encoder and decoder ONNX files.
+    pub model_dir: Option<PathBuf>,
+    pub encoder: String,
+    pub decoder: String,
+    /// libonnxruntime.so; unset: `ORT_DYLIB_PATH`, then one in `model_dir`.
+    pub runtime: Option<PathBuf>,
+    pub threads: usize,
+    pub points_per_side: usize,
+    pub points_per_batch: usize,
+    pub pred_iou_thresh: f32,
+    pub stability_score_thresh: f32,
+    pub stability_score_offset: f32,
+    pub box_nms_thresh: f32,
+    pub crop_n_layers: usize,
+    pub min_mask_region_area: usize,
+}
+
+impl Default for SegmenterConfig {
+    /// The classic segmenter; SAM values default to MobileSAM's AMG except
+    /// a 16×16 grid (a quarter of the decoder work of 32×32).
+    fn default() -> Self {
+        Self {
+            kind: SegmenterKind::Classic,
+            model_dir: None,
+            encoder: "encoder.onnx".into(),
+            decoder: "decoder.onnx".into(),
+            runtime: None,
+            threads: 2,
+            points_per_side: 16,
+            points_per_batch: 64,
+            pred_iou_thresh: 0.88,
+            stability_score_thresh: 0.95,
+            stability_score_offset: 1.0,
+            box_nms_thresh: 0.7,
+            crop_n_layers: 0,
+            min_mask_region_area: 0,
+        }
+    }
+}
+
+#[cfg(feature = "sam")]
+impl SegmenterConfig {
+    /// The SAM segmenter's parameters from this table.
+    pub fn sam_params(&self) -> crate::segment::sam::SamParams {
+        use crate::segment::sam::{AmgParams, SamParams};
+        SamParams {
+            encoder_file: self.encoder.clone(),
+            decoder_file: self.decoder.clone(),
+            runtime: self.runtime.clone(),
+            threads: self.threads,
+            amg: AmgParams {
+                points_per_side: self.points_per_side,
+                points_per_batch: self.points_per_batch,
+                pred_iou_thresh: self.pred_iou_thresh,
+                stability_score_thresh: self.stability_score_thresh,
+                stability_score_offset: self.stability_score_offset,
+                box_nms_thresh: self.box_nms_thresh,
+                crop_n_layers: self.crop_n_layers,
+                min_mask_region_area: self.min_mask_region_area,
+                ..AmgParams::default()
+            },
+            ..SamParams::default()
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PublishConfig {
@@ -291,10 +374,11 @@ impl Config {
         })?;
         let mut config = Self::parse(&text).map_err(|(key, reason)| ConfigError { file, key, reason })?;
         let base = path.parent().unwrap_or(Path::new("."));
-        let record = config.lidar.record.iter_mut();
+        let optional =
+            config.lidar.record.iter_mut().chain(&mut config.segmenter.model_dir).chain(&mut config.segmenter.runtime);
         for p in [&mut config.camera.intrinsics, &mut config.extrinsic.initial, &mut config.state.dir]
             .into_iter()
-            .chain(record)
+            .chain(optional)
         {
             if p.is_relative() {
                 *p = base.join(&*p);
@@ -393,6 +477,36 @@ impl Config {
         if !(r.min_gain.is_finite() && r.min_gain >= 0.0) {
             return bad("recalibration.min_gain", format!("must be ≥ 0, got {}", r.min_gain));
         }
+        let s = &self.segmenter;
+        if s.kind == SegmenterKind::Sam && s.model_dir.is_none() {
+            return bad("segmenter.model_dir", "kind = \"sam\" needs the directory with the ONNX files".into());
+        }
+        if !(1..=64).contains(&s.points_per_side) {
+            return bad("segmenter.points_per_side", format!("must be 1..64, got {}", s.points_per_side));
+        }
+        if s.threads == 0 || s.points_per_batch == 0 {
+            return bad("segmenter.threads", "threads and points_per_batch must be at least 1".into());
+        }
+        for (key, value) in [
+            ("segmenter.pred_iou_thresh", s.pred_iou_thresh),
+            ("segmenter.stability_score_thresh", s.stability_score_thresh),
+            ("segmenter.box_nms_thresh", s.box_nms_thresh),
+        ] {
+            if !(0.0..=1.0).contains(&value) {
+                return bad(key, format!("must be within 0..1, got {value}"));
+            }
+        }
+        positive("segmenter.stability_score_offset", s.stability_score_offset as f64)?;
+        if s.crop_n_layers > 3 {
+            return bad(
+                "segmenter.crop_n_layers",
+                format!(
+                    "{} layers is {} crops; use 0..3",
+                    s.crop_n_layers,
+                    (1..=s.crop_n_layers).map(|l| 4usize.pow(l as u32)).sum::<usize>() + 1
+                ),
+            );
+        }
         if self.publish.service.is_empty() {
             return bad("publish.service", "is empty".into());
         }
@@ -485,6 +599,11 @@ dir = "state"
         assert_eq!(err, ("lidar.ip".into(), "a Mid-360 streams to its stored destination; name its address".into()));
         let err = Config::parse(&MINIMAL.replace("[state]\ndir = \"state\"", "")).unwrap_err();
         assert!(err.1.contains("missing field `state`"), "{err:?}");
+        assert_eq!(with("[segmenter]\nkind = \"sam\"").0, "segmenter.model_dir");
+        assert_eq!(with("[segmenter]\nkind = \"mobilesam\"").0, "segmenter.kind");
+        let (key, reason) = with("[segmenter]\npred_iou_thresh = 1.5");
+        assert_eq!((key.as_str(), reason.as_str()), ("segmenter.pred_iou_thresh", "must be within 0..1, got 1.5"));
+        assert_eq!(with("[segmenter]\npoints_per_side = 0").0, "segmenter.points_per_side");
     }
 
     #[test]
@@ -495,6 +614,9 @@ dir = "state"
         let config = Config::load(&path).unwrap();
         assert_eq!(config.state.dir, dir.path().join("state"));
         assert_eq!(config.camera.source, format!("dir:{}", dir.path().join("frames").display()));
+        std::fs::write(&path, format!("{MINIMAL}\n[segmenter]\nkind = \"sam\"\nmodel_dir = \"models\"")).unwrap();
+        let config = Config::load(&path).unwrap();
+        assert_eq!(config.segmenter.model_dir, Some(dir.path().join("models")));
         let err = Config::load(&dir.path().join("missing.toml")).unwrap_err().to_string();
         assert!(err.contains("missing.toml: -:"), "{err}");
     }

@@ -11,7 +11,7 @@
 //! outside the area limits are dropped (tiny ones are noise, huge ones are
 //! ground or sky and carry no corner worth matching).
 
-use super::{Mask, SegmentInput, Segmenter};
+use super::{Mask, SegmentError, SegmentInput, Segmenter};
 use crate::imgproc::gaussian_blur;
 use rayon::prelude::*;
 
@@ -106,7 +106,15 @@ impl DisjointSet {
 }
 
 impl Segmenter for GraphSegmenter {
-    fn segment(&self, input: &SegmentInput<'_>) -> Vec<Mask> {
+    /// Never fails: every input has a segmentation, possibly empty.
+    fn segment(&self, input: &SegmentInput<'_>) -> Result<Vec<Mask>, SegmentError> {
+        Ok(self.masks(input))
+    }
+}
+
+impl GraphSegmenter {
+    /// The masks of `input` (the infallible form of [`Segmenter::segment`]).
+    pub fn masks(&self, input: &SegmentInput<'_>) -> Vec<Mask> {
         let p = &self.params;
         let f = p.downscale.max(1) as usize;
         let (w, h) = (input.width as usize, input.height as usize);
@@ -292,7 +300,7 @@ mod tests {
     fn flat_shapes_give_one_mask_each() {
         let segmenter = GraphSegmenter::new(GraphSegmenterParams { max_area_fraction: 0.5, ..Default::default() });
         let image = shapes_image();
-        let masks = segmenter.segment(&SegmentInput::rgb(&image));
+        let masks = segmenter.masks(&SegmentInput::rgb(&image));
         assert_eq!(masks.len(), 2, "background exceeds the area limit; the two shapes remain");
         let red = masks.iter().find(|m| m.contains(50, 45)).expect("a mask on the red shape");
         assert!((red.bbox.x0 as i64 - 20).abs() <= 2 && (red.bbox.x1 as i64 - 79).abs() <= 2, "{:?}", red.bbox);
@@ -308,8 +316,8 @@ mod tests {
         let gray: Vec<u8> = image.pixels().map(|p| p.0[0]).collect();
         let input = SegmentInput { width: 200, height: 120, channels: 1, pixels: &gray, valid: Some(&valid) };
         let segmenter = GraphSegmenter::new(GraphSegmenterParams { max_area_fraction: 0.5, ..Default::default() });
-        let masks = segmenter.segment(&input);
+        let masks = segmenter.masks(&input);
         assert!(masks.iter().all(|m| m.bbox.x1 < 100));
-        assert_eq!(masks, segmenter.segment(&input));
+        assert_eq!(masks, segmenter.masks(&input));
     }
 }

@@ -1,9 +1,11 @@
 //! Image segmentation into object-level masks, for both the LIP and the RGB
 //! image. [`Segmenter`] is the seam: the weight-free [`GraphSegmenter`] is the
-//! default; MobileSAM comes behind the same trait.
+//! default; [`sam::SamSegmenter`] runs MobileSAM behind the same trait.
 
 mod contour;
 mod felzenszwalb;
+#[cfg(feature = "sam")]
+pub mod sam;
 
 pub use contour::{douglas_peucker, trace_outer_contour};
 pub use felzenszwalb::{GraphSegmenter, GraphSegmenterParams};
@@ -132,7 +134,23 @@ impl Mask {
 
 /// Cuts an image into masks. Implementations are deterministic.
 pub trait Segmenter: Send + Sync {
-    fn segment(&self, image: &SegmentInput<'_>) -> Vec<Mask>;
+    /// The masks of `image`; an error only when the segmenter itself failed
+    /// (a model that cannot run), never for an image without objects.
+    fn segment(&self, image: &SegmentInput<'_>) -> Result<Vec<Mask>, SegmentError>;
+}
+
+/// A segmenter could not run.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{segmenter} segmenter: {reason}")]
+pub struct SegmentError {
+    pub segmenter: &'static str,
+    pub reason: String,
+}
+
+impl SegmentError {
+    pub fn new(segmenter: &'static str, reason: impl Into<String>) -> Self {
+        Self { segmenter, reason: reason.into() }
+    }
 }
 
 #[cfg(test)]

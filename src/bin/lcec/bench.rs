@@ -33,6 +33,9 @@ pub enum BenchKind {
     Decode(DecodeArgs),
     /// Drift monitor: score cost, detection delay per perturbation, false alarms per hour.
     Drift(crate::bench_drift::DriftArgs),
+    /// SAM automatic mask generator: time per 1200×800 image for several grids.
+    #[cfg(feature = "sam")]
+    Sam(crate::bench_sam::SamBenchArgs),
 }
 
 #[derive(Args)]
@@ -73,6 +76,8 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         BenchKind::Speed(s) => speed(s),
         BenchKind::Decode(d) => decode(d),
         BenchKind::Drift(d) => crate::bench_drift::drift(d),
+        #[cfg(feature = "sam")]
+        BenchKind::Sam(s) => crate::bench_sam::sam(s),
     }
 }
 

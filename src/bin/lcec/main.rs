@@ -11,6 +11,8 @@ macro_rules! say {
 
 mod bench;
 mod bench_drift;
+#[cfg(feature = "sam")]
+mod bench_sam;
 mod calibrate;
 mod camera;
 mod demo;

@@ -64,6 +64,8 @@ pub struct CoreSetup {
     pub manual: mpsc::Receiver<ManualRequest>,
     pub config: Config,
     pub camera: CameraModel,
+    /// The calibrator (and its loaded segmenter) every recalibration shares.
+    pub calibrator: Arc<Calibrator>,
     pub service: Persisted,
     pub store: Option<StateStore>,
     pub pairs: Arc<DropOldest<Pair>>,
@@ -122,6 +124,7 @@ type CalibrationResult = (Result<Calibration, String>, Duration);
 
 struct Core {
     supervisor: Supervisor,
+    calibrator: Arc<Calibrator>,
     config: Config,
     telemetry: Arc<Telemetry>,
     pairs: Arc<DropOldest<Pair>>,
@@ -148,6 +151,7 @@ impl Core {
         let supervisor = Supervisor::new(supervisor_params(&setup.config), setup.camera, setup.service);
         Self {
             supervisor,
+            calibrator: setup.calibrator,
             config: setup.config,
             telemetry: setup.telemetry,
             pairs: setup.pairs,
@@ -264,7 +268,9 @@ impl Core {
                     self.unrecorded.push_back(*decision);
                     self.save();
                 }
-                Output::Calibrate(job) => self.calibration = Some(start_calibration(*job)),
+                Output::Calibrate(job) => {
+                    self.calibration = Some(start_calibration(Arc::clone(&self.calibrator), *job))
+                }
             }
         }
     }
@@ -386,13 +392,13 @@ impl Core {
 }
 
 /// Runs a calibration on its own thread; the result comes back on the channel.
-fn start_calibration(job: CalibrationJob) -> mpsc::Receiver<CalibrationResult> {
+fn start_calibration(calibrator: Arc<Calibrator>, job: CalibrationJob) -> mpsc::Receiver<CalibrationResult> {
     let (done, results) = mpsc::sync_channel(1);
     let spawned = std::thread::Builder::new().name("lcecd calibration".into()).spawn(move || {
         let started = Instant::now();
         let inputs: Vec<FrameInput<'_>> =
             job.frames.iter().map(|(cloud, image)| FrameInput { cloud, image, camera: &job.camera }).collect();
-        let result = Calibrator::default().calibrate(&inputs, &job.initial).map_err(|e| e.to_string());
+        let result = calibrator.calibrate(&inputs, &job.initial).map_err(|e| e.to_string());
         let _ = done.send((result, started.elapsed()));
     });
     if let Err(err) = spawned {

@@ -17,12 +17,14 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use lcec::daemon::config::Config;
+use lcec::calibrate::{CalibrateParams, Calibrator};
+use lcec::daemon::config::{Config, SegmenterKind};
 use lcec::daemon::health::Telemetry;
 use lcec::daemon::queue::DropOldest;
 use lcec::daemon::state::{now_unix_s, Persisted, Restore, StateStore};
 use lcec::geometry::{CameraModel, Extrinsic};
 use lcec::publish::Origin;
+use lcec::segment::{GraphSegmenter, Segmenter};
 use tracing::{error, info, warn};
 
 /// The always-on LiDAR–camera extrinsic service: monitors drift, recalibrates
@@ -45,6 +47,7 @@ struct Args {
 struct Inputs {
     camera: CameraModel,
     initial: Extrinsic,
+    calibrator: Arc<Calibrator>,
 }
 
 fn load_inputs(config: &Config) -> Result<Inputs> {
@@ -52,7 +55,30 @@ fn load_inputs(config: &Config) -> Result<Inputs> {
         .with_context(|| format!("camera.intrinsics = {}", config.camera.intrinsics.display()))?;
     let initial = lcec::io::extrinsic::read_extrinsic_json(&config.extrinsic.initial)
         .with_context(|| format!("extrinsic.initial = {}", config.extrinsic.initial.display()))?;
-    Ok(Inputs { camera, initial })
+    Ok(Inputs { camera, initial, calibrator: Arc::new(calibrator(config)?) })
+}
+
+/// The calibrator recalibrations use, with the configured segmenter loaded
+/// once (for SAM: ONNX Runtime and both models, validated here at start).
+fn calibrator(config: &Config) -> Result<Calibrator> {
+    let segmenter: Box<dyn Segmenter> = match config.segmenter.kind {
+        SegmenterKind::Classic => Box::new(GraphSegmenter::default()),
+        SegmenterKind::Sam => sam_segmenter(config)?,
+    };
+    Ok(Calibrator::new(CalibrateParams::default(), segmenter))
+}
+
+#[cfg(feature = "sam")]
+fn sam_segmenter(config: &Config) -> Result<Box<dyn Segmenter>> {
+    let dir = config.segmenter.model_dir.as_deref().context("segmenter.model_dir")?;
+    let sam = lcec::segment::sam::SamSegmenter::load(dir, config.segmenter.sam_params())
+        .with_context(|| format!("segmenter.model_dir = {}", dir.display()))?;
+    Ok(Box::new(sam))
+}
+
+#[cfg(not(feature = "sam"))]
+fn sam_segmenter(_: &Config) -> Result<Box<dyn Segmenter>> {
+    anyhow::bail!("segmenter.kind = \"sam\": this lcecd was built without the `sam` feature")
 }
 
 fn check_config(path: &Path) -> Result<()> {
@@ -148,6 +174,7 @@ fn run(config_path: &Path) -> Result<()> {
         manual,
         config: config.clone(),
         camera: inputs.camera,
+        calibrator: inputs.calibrator,
         service,
         store: store.map(|(store, _)| store),
         pairs: Arc::clone(&pairs),
