@@ -22,30 +22,39 @@ fn python() -> PathBuf {
     std::env::var_os("LCEC_SAM_PYTHON").map(PathBuf::from).unwrap_or_else(|| "python3".into())
 }
 
+/// Says loudly why a test does not run, and returns `None`; under CI a
+/// missing test environment is a failure instead.
+fn missing<T>(what: String) -> Option<T> {
+    assert!(std::env::var_os("CI").is_none(), "CI must provide the SAM test environment: {what}");
+    eprintln!("\n!!! SKIPPED: {what} — run scripts/sam-test-env.sh (see README, MobileSAM) !!!\n");
+    None
+}
+
+/// Runs `scripts/SCRIPT ARGS...` with the test Python; `None` (after saying
+/// why) when it cannot run.
+fn python_script(script: &str, args: &[&std::ffi::OsStr]) -> Option<()> {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts").join(script);
+    match Command::new(python()).arg(&script).args(args).output() {
+        Ok(out) if out.status.success() => Some(()),
+        Ok(out) => missing(format!("{} failed: {}", script.display(), String::from_utf8_lossy(&out.stderr).trim())),
+        Err(e) => missing(format!("cannot run {}: {e}", python().display())),
+    }
+}
+
 /// The stand-in models in a fresh directory, or `None` (after saying why)
 /// when ONNX Runtime or the `onnx` package is genuinely absent outside CI.
 fn standin_models(batch_one: bool) -> Option<tempfile::TempDir> {
-    let missing = |what: String| {
-        assert!(std::env::var_os("CI").is_none(), "CI must provide the SAM test environment: {what}");
-        eprintln!("\n!!! SKIPPED: {what} — run scripts/sam-test-env.sh (see README, MobileSAM) !!!\n");
-        None
-    };
     match std::env::var_os("ORT_DYLIB_PATH") {
         Some(p) if Path::new(&p).is_file() => {}
         _ => return missing("ORT_DYLIB_PATH does not name libonnxruntime".into()),
     }
     let dir = tempfile::tempdir().unwrap();
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/sam_standin.py");
-    let mut command = Command::new(python());
-    command.arg(&script).arg(dir.path());
+    let mut args = vec![dir.path().as_os_str()];
     if batch_one {
-        command.arg("--batch-one");
+        args.push("--batch-one".as_ref());
     }
-    match command.output() {
-        Ok(out) if out.status.success() => Some(dir),
-        Ok(out) => missing(format!("{} failed: {}", script.display(), String::from_utf8_lossy(&out.stderr).trim())),
-        Err(e) => missing(format!("cannot run {}: {e}", python().display())),
-    }
+    python_script("sam_standin.py", &args)?;
+    Some(dir)
 }
 
 const WIDTH: u32 = 1280;
@@ -223,4 +232,60 @@ fn calibrate_with_sam_runs_the_real_runtime_and_explains_a_missing_one() {
     if !out.status.success() {
         assert!(text.contains("calibration failed"), "{text}");
     }
+}
+
+#[test]
+fn preprocessing_resizes_exactly_as_pillow() {
+    let dir = tempfile::tempdir().unwrap();
+    // Noise plus gradients: every tap weight matters.
+    let mut state = 0x2545_f491_4f6c_dd1du64;
+    let image = RgbImage::from_fn(1200, 800, |x, y| {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        let n = (state >> 56) as u32;
+        Rgb([((x / 5 + n) % 256) as u8, ((y / 3 + n / 2) % 256) as u8, (n ^ (x + y)) as u8])
+    });
+    let small = image::imageops::crop_imm(&image, 0, 0, 300, 200).to_image();
+    for (name, source, (w, h)) in
+        [("down", &image, (1024, 683)), ("up", &small, (1024, 683)), ("odd", &image, (517, 233))]
+    {
+        let (src, dst) = (dir.path().join(format!("{name}_in.png")), dir.path().join(format!("{name}_out.png")));
+        source.save(&src).unwrap();
+        let (ws, hs) = (w.to_string(), h.to_string());
+        let args = [src.as_os_str(), dst.as_os_str(), ws.as_ref(), hs.as_ref()];
+        if python_script("pil_resize.py", &args).is_none() {
+            return;
+        }
+        let pillow = image::open(&dst).unwrap().to_rgb8();
+        let ours = lcec::segment::sam::resize_bilinear_pil(source, w, h);
+        let differing = pillow.as_raw().iter().zip(ours.as_raw()).filter(|(a, b)| a != b).count();
+        assert_eq!(differing, 0, "{name}: {differing} bytes differ from Pillow");
+    }
+}
+
+#[test]
+fn lcecd_check_config_loads_and_validates_the_sam_segmenter() {
+    let Some(models) = standin_models(false) else { return };
+    let dir = tempfile::tempdir().unwrap();
+    assert!(lcec(&["sim", "frame", "--seed", "2"], dir.path(), None).status.success());
+    let config = |model_dir: &Path| {
+        let text = format!(
+            "[lidar]\nmodel = \"mid70\"\nhost_ip = \"127.0.0.1\"\nip = \"127.0.0.1\"\n\n\
+             [camera]\nsource = \"dir:frame\"\nintrinsics = \"frame/camera.yaml\"\n\n\
+             [extrinsic]\ninitial = \"frame/extrinsic_gt.json\"\n\n[state]\ndir = \"state\"\n\n\
+             [segmenter]\nkind = \"sam\"\nmodel_dir = \"{}\"\npoints_per_side = 8\n",
+            model_dir.display()
+        );
+        let path = dir.path().join("lcecd.toml");
+        std::fs::write(&path, text).unwrap();
+        Command::new(env!("CARGO_BIN_EXE_lcecd")).arg("--check-config").arg(&path).output().unwrap()
+    };
+    let ok = config(models.path());
+    assert!(ok.status.success(), "{}", String::from_utf8_lossy(&ok.stderr));
+    let empty = tempfile::tempdir().unwrap();
+    let bad = config(empty.path());
+    let stderr = String::from_utf8_lossy(&bad.stderr);
+    assert_eq!(bad.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("segmenter.model_dir") && stderr.contains("encoder.onnx"), "{stderr}");
 }

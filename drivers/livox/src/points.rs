@@ -102,18 +102,13 @@ impl PointBatch {
         self.runs.push(TimeRun { first: index, t0_ns: time_ns, step_ns: 0 });
     }
 
-    /// Appends the cartesian records (x, y, z i32 mm, reflectivity, tag; `stride`
-    /// bytes apart, one return each) spaced `step_ns` apart from `t0`; returns
-    /// (points appended, zero points skipped). The hot path of both protocols:
-    /// fixed-size records, no per-field bounds checks.
-    pub(crate) fn extend_cartesian_mm(
-        &mut self,
-        records: &[u8],
-        stride: usize,
-        t0: u64,
-        step_ns: u64,
-    ) -> (usize, usize) {
-        let n = records.len() / stride;
+    /// Appends the cartesian records (x, y, z i32 mm, reflectivity, tag: SDK1
+    /// type 2 and SDK2 type 1 alike, [`CARTESIAN_RECORD`] bytes each) spaced
+    /// `step_ns` apart from `t0`; returns (points appended, zero points
+    /// skipped). The hot path of both protocols: a record size known at
+    /// compile time, no per-field bounds checks.
+    pub(crate) fn extend_cartesian_mm(&mut self, records: &[u8], t0: u64, step_ns: u64) -> (usize, usize) {
+        let n = records.len() / CARTESIAN_RECORD;
         let start = self.len();
         self.x.resize(start + n, 0.0);
         self.y.resize(start + n, 0.0);
@@ -121,35 +116,39 @@ impl PointBatch {
         self.reflectivity.resize(start + n, 0);
         self.tag.resize(start + n, 0);
         let field = |rec: &[u8], at: usize| i32::from_le_bytes([rec[at], rec[at + 1], rec[at + 2], rec[at + 3]]);
-        let mut zero = 0;
         let columns = self.x[start..]
             .iter_mut()
             .zip(&mut self.y[start..])
             .zip(&mut self.z[start..])
             .zip(&mut self.reflectivity[start..])
             .zip(&mut self.tag[start..]);
-        for (rec, ((((x, y), z), refl), tag)) in records.chunks_exact(stride).zip(columns) {
-            let rec = &rec[..14];
+        for (rec, ((((x, y), z), refl), tag)) in records.chunks_exact(CARTESIAN_RECORD).zip(columns) {
             let (xi, yi, zi) = (field(rec, 0), field(rec, 4), field(rec, 8));
-            zero += ((xi | yi | zi) == 0) as usize;
             *x = mm_to_m(xi);
             *y = mm_to_m(yi);
             *z = mm_to_m(zi);
             *refl = rec[12];
             *tag = rec[13];
         }
-        if zero > 0 {
-            self.drop_zero_points(start, t0, step_ns);
-        } else if n > 0 {
+        // Zero returns found in a contiguous pass over the new columns (SIMD),
+        // not per record in the loop above: 0 mm is exactly 0.0 m.
+        let is_origin = |((x, y), z): ((&f32, &f32), &f32)| (*x == 0.0) & (*y == 0.0) & (*z == 0.0);
+        let columns = self.x[start..].iter().zip(&self.y[start..]).zip(&self.z[start..]);
+        if columns.fold(false, |any, p| any | is_origin(p)) {
+            let kept = self.drop_zero_points(start, t0, step_ns);
+            return (kept, n - kept);
+        }
+        if n > 0 {
             self.runs.push(TimeRun { first: start, t0_ns: t0, step_ns });
         }
-        (n - zero, zero)
+        (n, 0)
     }
 
     /// Removes the points from `start` on that sit exactly at the origin (the
     /// wire's "no return" marker), timing the kept ones as record k at
-    /// `t0 + k * step_ns`. Rare, so kept off the hot path.
-    fn drop_zero_points(&mut self, start: usize, t0: u64, step_ns: u64) {
+    /// `t0 + k * step_ns`; returns how many points it kept. Rare, so kept
+    /// off the hot path.
+    fn drop_zero_points(&mut self, start: usize, t0: u64, step_ns: u64) -> usize {
         let mut write = start;
         for read in start..self.x.len() {
             if self.x[read] == 0.0 && self.y[read] == 0.0 && self.z[read] == 0.0 {
@@ -168,6 +167,7 @@ impl PointBatch {
         self.z.truncate(write);
         self.reflectivity.truncate(write);
         self.tag.truncate(write);
+        write - start
     }
 
     pub(crate) fn push(&mut self, xyz: [f32; 3], reflectivity: u8, tag: u8, time_ns: u64) {
@@ -179,6 +179,9 @@ impl PointBatch {
         self.tag.push(tag);
     }
 }
+
+/// Bytes of one cartesian record: x, y, z (i32 mm), reflectivity, tag.
+pub(crate) const CARTESIAN_RECORD: usize = 14;
 
 /// Millimetres on the wire to metres. Multiplying in f64 and rounding once
 /// gives the same f32 as `v as f32 / 1000.0` over the whole range a Livox
@@ -334,7 +337,7 @@ mod time_tests {
         }
         let mut batch = PointBatch::default();
         batch.push([9.0, 9.0, 9.0], 1, 0, 50);
-        assert_eq!(batch.extend_cartesian_mm(&records, 14, 100, 10), (4, 2));
+        assert_eq!(batch.extend_cartesian_mm(&records, 100, 10), (4, 2));
         assert_eq!(batch.x, [9.0, 1.0, 2.0, 5.0, 6.0]);
         assert_eq!(batch.reflectivity, [1, 0, 1, 4, 5]);
         assert_eq!(batch.times().collect::<Vec<_>>(), [50, 100, 110, 140, 150]);

@@ -202,7 +202,8 @@ pub fn decode_points(
         return Ok(summary);
     }
     if data_type == DataType::ExtendedCartesian {
-        let (kept, zero) = points.extend_cartesian_mm(&datagram[POINT_HEADER_LEN..], size, time.ns, point_interval_ns);
+        debug_assert_eq!(size, crate::points::CARTESIAN_RECORD);
+        let (kept, zero) = points.extend_cartesian_mm(&datagram[POINT_HEADER_LEN..], time.ns, point_interval_ns);
         summary.points = kept;
         summary.zero_points = zero;
         return Ok(summary);

@@ -163,8 +163,8 @@ pub fn decode_points(
     }
     let step_ns = if n > 0 { header.time_interval as u64 * 100 / n as u64 } else { 0 };
     if data_type == DataType::CartesianHigh {
-        let (kept, zero) =
-            points.extend_cartesian_mm(&datagram[POINT_HEADER_LEN..], size, header.timestamp_ns, step_ns);
+        debug_assert_eq!(size, crate::points::CARTESIAN_RECORD);
+        let (kept, zero) = points.extend_cartesian_mm(&datagram[POINT_HEADER_LEN..], header.timestamp_ns, step_ns);
         summary.points = kept;
         summary.zero_points = zero;
         return Ok(summary);
