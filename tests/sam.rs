@@ -274,7 +274,7 @@ fn lcecd_check_config_loads_and_validates_the_sam_segmenter() {
             "[lidar]\nmodel = \"mid70\"\nhost_ip = \"127.0.0.1\"\nip = \"127.0.0.1\"\n\n\
              [camera]\nsource = \"dir:frame\"\nintrinsics = \"frame/camera.yaml\"\n\n\
              [extrinsic]\ninitial = \"frame/extrinsic_gt.json\"\n\n[state]\ndir = \"state\"\n\n\
-             [segmenter]\nkind = \"sam\"\nmodel_dir = \"{}\"\npoints_per_side = 8\n",
+             [segmenter]\nkind = \"sam\"\nmodel_dir = \"{}\"\n\n[segmenter.amg]\npoints_per_side = 8\n",
             model_dir.display()
         );
         let path = dir.path().join("lcecd.toml");

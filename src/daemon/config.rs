@@ -254,19 +254,12 @@ pub struct SegmenterConfig {
     /// libonnxruntime.so; unset: `ORT_DYLIB_PATH`, then one in `model_dir`.
     pub runtime: Option<PathBuf>,
     pub threads: usize,
-    pub points_per_side: usize,
-    pub points_per_batch: usize,
-    pub pred_iou_thresh: f32,
-    pub stability_score_thresh: f32,
-    pub stability_score_offset: f32,
-    pub box_nms_thresh: f32,
-    pub crop_n_layers: usize,
-    pub min_mask_region_area: usize,
+    /// `[segmenter.amg]`: the automatic mask generator (MobileSAM's defaults).
+    pub amg: crate::segment::amg::AmgParams,
 }
 
 impl Default for SegmenterConfig {
-    /// The classic segmenter; SAM values default to MobileSAM's AMG except
-    /// a 16×16 grid (a quarter of the decoder work of 32×32).
+    /// The classic segmenter.
     fn default() -> Self {
         Self {
             kind: SegmenterKind::Classic,
@@ -275,14 +268,7 @@ impl Default for SegmenterConfig {
             decoder: "decoder.onnx".into(),
             runtime: None,
             threads: 2,
-            points_per_side: 16,
-            points_per_batch: 64,
-            pred_iou_thresh: 0.88,
-            stability_score_thresh: 0.95,
-            stability_score_offset: 1.0,
-            box_nms_thresh: 0.7,
-            crop_n_layers: 0,
-            min_mask_region_area: 0,
+            amg: Default::default(),
         }
     }
 }
@@ -291,24 +277,13 @@ impl Default for SegmenterConfig {
 impl SegmenterConfig {
     /// The SAM segmenter's parameters from this table.
     pub fn sam_params(&self) -> crate::segment::sam::SamParams {
-        use crate::segment::sam::{AmgParams, SamParams};
-        SamParams {
+        crate::segment::sam::SamParams {
             encoder_file: self.encoder.clone(),
             decoder_file: self.decoder.clone(),
             runtime: self.runtime.clone(),
             threads: self.threads,
-            amg: AmgParams {
-                points_per_side: self.points_per_side,
-                points_per_batch: self.points_per_batch,
-                pred_iou_thresh: self.pred_iou_thresh,
-                stability_score_thresh: self.stability_score_thresh,
-                stability_score_offset: self.stability_score_offset,
-                box_nms_thresh: self.box_nms_thresh,
-                crop_n_layers: self.crop_n_layers,
-                min_mask_region_area: self.min_mask_region_area,
-                ..AmgParams::default()
-            },
-            ..SamParams::default()
+            amg: self.amg.clone(),
+            ..Default::default()
         }
     }
 }
@@ -481,30 +456,36 @@ impl Config {
         if s.kind == SegmenterKind::Sam && s.model_dir.is_none() {
             return bad("segmenter.model_dir", "kind = \"sam\" needs the directory with the ONNX files".into());
         }
-        if !(1..=64).contains(&s.points_per_side) {
-            return bad("segmenter.points_per_side", format!("must be 1..64, got {}", s.points_per_side));
+        let a = &s.amg;
+        if !(1..=64).contains(&a.points_per_side) {
+            return bad("segmenter.amg.points_per_side", format!("must be 1..64, got {}", a.points_per_side));
         }
-        if s.threads == 0 || s.points_per_batch == 0 {
-            return bad("segmenter.threads", "threads and points_per_batch must be at least 1".into());
+        if s.threads == 0 {
+            return bad("segmenter.threads", "must be at least 1".into());
+        }
+        if a.points_per_batch == 0 || a.crop_n_points_downscale_factor == 0 {
+            return bad(
+                "segmenter.amg.points_per_batch",
+                "points_per_batch and crop_n_points_downscale_factor must be at least 1".into(),
+            );
         }
         for (key, value) in [
-            ("segmenter.pred_iou_thresh", s.pred_iou_thresh),
-            ("segmenter.stability_score_thresh", s.stability_score_thresh),
-            ("segmenter.box_nms_thresh", s.box_nms_thresh),
+            ("segmenter.amg.pred_iou_thresh", a.pred_iou_thresh),
+            ("segmenter.amg.stability_score_thresh", a.stability_score_thresh),
+            ("segmenter.amg.box_nms_thresh", a.box_nms_thresh),
+            ("segmenter.amg.crop_nms_thresh", a.crop_nms_thresh),
+            ("segmenter.amg.crop_overlap_ratio", a.crop_overlap_ratio),
         ] {
             if !(0.0..=1.0).contains(&value) {
                 return bad(key, format!("must be within 0..1, got {value}"));
             }
         }
-        positive("segmenter.stability_score_offset", s.stability_score_offset as f64)?;
-        if s.crop_n_layers > 3 {
+        positive("segmenter.amg.stability_score_offset", a.stability_score_offset as f64)?;
+        if a.crop_n_layers > 3 {
+            let crops = (1..=a.crop_n_layers).map(|l| 4usize.pow(l as u32)).sum::<usize>() + 1;
             return bad(
-                "segmenter.crop_n_layers",
-                format!(
-                    "{} layers is {} crops; use 0..3",
-                    s.crop_n_layers,
-                    (1..=s.crop_n_layers).map(|l| 4usize.pow(l as u32)).sum::<usize>() + 1
-                ),
+                "segmenter.amg.crop_n_layers",
+                format!("{} layers is {crops} crops; use 0..3", a.crop_n_layers),
             );
         }
         if self.publish.service.is_empty() {
@@ -601,9 +582,10 @@ dir = "state"
         assert!(err.1.contains("missing field `state`"), "{err:?}");
         assert_eq!(with("[segmenter]\nkind = \"sam\"").0, "segmenter.model_dir");
         assert_eq!(with("[segmenter]\nkind = \"mobilesam\"").0, "segmenter.kind");
-        let (key, reason) = with("[segmenter]\npred_iou_thresh = 1.5");
-        assert_eq!((key.as_str(), reason.as_str()), ("segmenter.pred_iou_thresh", "must be within 0..1, got 1.5"));
-        assert_eq!(with("[segmenter]\npoints_per_side = 0").0, "segmenter.points_per_side");
+        let (key, reason) = with("[segmenter.amg]\npred_iou_thresh = 1.5");
+        assert_eq!((key.as_str(), reason.as_str()), ("segmenter.amg.pred_iou_thresh", "must be within 0..1, got 1.5"));
+        assert_eq!(with("[segmenter.amg]\npoints_per_side = 0").0, "segmenter.amg.points_per_side");
+        assert_eq!(with("[segmenter.amg]\npoints_per_sid = 8").0, "segmenter.amg.points_per_sid");
     }
 
     #[test]

@@ -2,6 +2,7 @@
 //! image. [`Segmenter`] is the seam: the weight-free [`GraphSegmenter`] is the
 //! default; [`sam::SamSegmenter`] runs MobileSAM behind the same trait.
 
+pub mod amg;
 mod contour;
 mod felzenszwalb;
 #[cfg(feature = "sam")]

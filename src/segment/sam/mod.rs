@@ -13,21 +13,20 @@
 //! low-res logits; only the masks that survive are decoded again and
 //! upsampled to full resolution.
 
-mod amg;
 mod model;
 mod preprocess;
 
 use std::path::{Path, PathBuf};
 
-pub use amg::{AmgParams, PixelBox};
+pub use super::amg::{AmgParams, PixelBox};
 pub use model::PromptBatch;
 pub use preprocess::{encoder_input, resize_bilinear_pil, resized_size};
 
-use super::{Mask, SegmentError, SegmentInput, Segmenter};
-use amg::{
+use super::amg::{
     crop_boxes, low_res_box, low_res_extent, nms, point_grid, remove_small_regions, stability_score,
     touches_inner_crop_edge, upsample_mask,
 };
+use super::{Mask, SegmentError, SegmentInput, Segmenter};
 use image::RgbImage;
 use model::{SamModel, LOW_RES_SIDE};
 use preprocess::ENCODER_SIDE;

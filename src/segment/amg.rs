@@ -1,11 +1,15 @@
 //! The pure parts of SAM's automatic mask generator (MOBILESAM.md 7.5):
 //! point grids, crop boxes, the stability score on low-resolution logits,
 //! box NMS, low-res → full-res mask upsampling and small-region cleanup.
-//! No model in here: `SamSegmenter` feeds it what the decoder returned.
+//! No model in here (and no ONNX Runtime: this module builds without the
+//! `sam` feature, so configurations parse everywhere): `SamSegmenter` feeds
+//! it what the decoder returned.
 
-/// Parameters of the automatic mask generator. Defaults are MobileSAM's
-/// `SamAutomaticMaskGenerator` defaults except where noted.
-#[derive(Debug, Clone, PartialEq)]
+/// Parameters of the automatic mask generator, MobileSAM's
+/// `SamAutomaticMaskGenerator` defaults (also the `[segmenter.amg]` table of
+/// `lcecd.toml`, which rejects unknown keys).
+#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct AmgParams {
     /// Grid points per side on crop layer 0 (32 → 1024 prompts).
     pub points_per_side: usize,
