@@ -25,6 +25,7 @@ use crate::refine::{nid_at_level, pattern_search_levels, GreyImage, LidarSamples
 use crate::segment::{GraphSegmenter, Mask, SegmentInput, Segmenter};
 use image::RgbImage;
 use nalgebra::{Matrix3, Matrix6, Point2, Point3, SymmetricEigen, Vector3};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 /// One synchronised frame pair of the rig being calibrated.
@@ -277,7 +278,8 @@ pub struct Calibration {
 /// the daemon and the UI.
 pub struct Calibrator {
     pub params: CalibrateParams,
-    segmenter: Box<dyn Segmenter>,
+    /// Shared, so a loaded model (MobileSAM) serves many calibrators.
+    segmenter: Arc<dyn Segmenter>,
 }
 
 impl Default for Calibrator {
@@ -288,6 +290,11 @@ impl Default for Calibrator {
 
 impl Calibrator {
     pub fn new(params: CalibrateParams, segmenter: Box<dyn Segmenter>) -> Self {
+        Self::with_shared_segmenter(params, segmenter.into())
+    }
+
+    /// A calibrator using a segmenter others hold too.
+    pub fn with_shared_segmenter(params: CalibrateParams, segmenter: Arc<dyn Segmenter>) -> Self {
         Self { params, segmenter }
     }
 

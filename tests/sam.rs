@@ -289,3 +289,44 @@ fn lcecd_check_config_loads_and_validates_the_sam_segmenter() {
     assert_eq!(bad.status.code(), Some(2), "{stderr}");
     assert!(stderr.contains("segmenter.model_dir") && stderr.contains("encoder.onnx"), "{stderr}");
 }
+
+#[test]
+fn the_web_toolbox_calibrates_with_sam() {
+    use common::{free_tcp_port, http, Process};
+    let Some(models) = standin_models(false) else { return };
+    let dir = tempfile::tempdir().unwrap();
+    assert!(lcec(&["sim", "frame", "--seed", "2"], dir.path(), None).status.success());
+    let refused = lcec(&["ui", "frame", "--segmenter", "sam"], dir.path(), None);
+    assert!(!refused.status.success() && String::from_utf8_lossy(&refused.stderr).contains("--model-dir"));
+    let port = free_tcp_port();
+    let _ui = Process(
+        Command::new(env!("CARGO_BIN_EXE_lcec"))
+            .args(["ui", "frame", "--segmenter", "sam", "--model-dir"])
+            .arg(models.path())
+            .args(["--bind", &format!("127.0.0.1:{port}"), "--token", "sam-test-token"])
+            .current_dir(dir.path())
+            .stdout(std::process::Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(std::time::Instant::now() < deadline, "lcec ui did not start");
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    let (status, _) = http(port, "POST", "/api/calibrate", None, &[]);
+    assert_eq!(status, 200);
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    let calibration = loop {
+        let state: serde_json::Value = serde_json::from_slice(&http(port, "GET", "/api/state", None, &[]).1).unwrap();
+        let calibration = state["calibration"].clone();
+        if calibration["state"] != "running" {
+            break calibration;
+        }
+        assert!(std::time::Instant::now() < deadline, "calibration still running");
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    };
+    // The stand-in is no MobileSAM: a refused calibration is fine, a segmenter failure is not.
+    assert!(calibration["state"] == "done" || calibration["state"] == "failed", "{calibration}");
+    assert!(!calibration.to_string().contains("segmenter"), "{calibration}");
+}

@@ -21,7 +21,7 @@ use crate::io::image::encode_png;
 use crate::lip::{render_lip, LipParams, NO_POINT};
 use crate::metrics::{camera_centre_in_lidar, extrinsic_errors, lidar_frame_euler, perturb_in_lidar_frame};
 use crate::overlay::{draw_iteration, DebugPicture};
-use crate::segment::GraphSegmenter;
+use crate::segment::{GraphSegmenter, Segmenter};
 
 /// Largest single nudge: 10° or 1 m.
 const MAX_NUDGE_DEG: f64 = 10.0;
@@ -135,6 +135,8 @@ pub struct Session {
     debug: Vec<IterationDebug>,
     lip: LipParams,
     frame_ids: (String, String),
+    /// What automatic calibration segments with (loaded once).
+    segmenter: Arc<dyn Segmenter>,
 }
 
 fn finite(value: f64) -> Value {
@@ -161,7 +163,14 @@ impl Session {
             debug: Vec::new(),
             lip: LipParams::default(),
             frame_ids: ("lidar".into(), "camera_optical".into()),
+            segmenter: Arc::new(GraphSegmenter::default()),
         }
+    }
+
+    /// Automatic calibration segments with `segmenter` instead of the weight-free default.
+    pub fn with_segmenter(mut self, segmenter: Arc<dyn Segmenter>) -> Self {
+        self.segmenter = segmenter;
+        self
     }
 
     pub fn current(&self) -> Extrinsic {
@@ -392,19 +401,19 @@ impl Session {
     /// Starts the automatic calibration of all frames from the current extrinsic on its
     /// own thread; `state_json` reports progress and the result.
     pub fn start_calibration(session: &Arc<Mutex<Self>>) -> Result<(), SessionError> {
-        let (frames, initial) = {
+        let (frames, initial, segmenter) = {
             let mut s = session.lock().unwrap_or_else(|p| p.into_inner());
             if matches!(s.calibration, CalibrationStatus::Running { .. }) {
                 return Err(SessionError::Busy);
             }
             s.calibration = CalibrationStatus::Running { started: Instant::now() };
-            (Arc::clone(&s.frames), s.current)
+            (Arc::clone(&s.frames), s.current, Arc::clone(&s.segmenter))
         };
         let shared = Arc::clone(session);
         std::thread::spawn(move || {
             let started = Instant::now();
             let params = CalibrateParams { keep_debug: true, ..CalibrateParams::default() };
-            let calibrator = Calibrator::new(params, Box::new(GraphSegmenter::default()));
+            let calibrator = Calibrator::with_shared_segmenter(params, segmenter);
             let inputs: Vec<FrameInput<'_>> =
                 frames.iter().map(|f| FrameInput { cloud: &f.cloud, image: &f.image, camera: &f.camera }).collect();
             let result = calibrator.calibrate(&inputs, &initial);

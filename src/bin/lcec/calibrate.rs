@@ -1,23 +1,15 @@
 //! `lcec calibrate`: target-free calibration of one rig from frame directories.
 
-use anyhow::{bail, Context, Result};
-use clap::{Args, ValueEnum};
+use crate::segmenter::SegmenterArgs;
+use anyhow::{Context, Result};
+use clap::Args;
 use lcec::calibrate::{CalibrateParams, Calibrator, FrameInput};
 use lcec::geometry::{canonical_extrinsic, Extrinsic};
 use lcec::io::extrinsic::{matrix_rows, read_extrinsic_json, write_extrinsic_json};
 use lcec::io::image::write_rgb_image;
 use lcec::io::Frame;
 use lcec::overlay::{draw_overlay, OverlayParams};
-use lcec::segment::{GraphSegmenter, Segmenter};
 use std::path::{Path, PathBuf};
-
-#[derive(Clone, Copy, ValueEnum)]
-pub enum SegmenterChoice {
-    /// Weight-free graph segmentation (Felzenszwalb–Huttenlocher).
-    Classic,
-    /// MobileSAM over ONNX Runtime.
-    Sam,
-}
 
 #[derive(Args)]
 pub struct CalibrateArgs {
@@ -27,17 +19,8 @@ pub struct CalibrateArgs {
     /// Initial extrinsic [default: the first frame's extrinsic_init.json, else the canonical pose].
     #[arg(long)]
     pub initial: Option<PathBuf>,
-    #[arg(long, value_enum, default_value = "classic")]
-    pub segmenter: SegmenterChoice,
-    /// MobileSAM model directory (encoder.onnx + decoder.onnx; --segmenter sam).
-    #[arg(long)]
-    pub model_dir: Option<PathBuf>,
-    /// libonnxruntime.so for --segmenter sam [default: $ORT_DYLIB_PATH, else one in --model-dir].
-    #[arg(long)]
-    pub ort_library: Option<PathBuf>,
-    /// SAM's automatic mask generator: grid points per side.
-    #[arg(long, default_value_t = 16)]
-    pub sam_points: usize,
+    #[command(flatten)]
+    pub segmenter: SegmenterArgs,
     /// Maximum virtual-camera iterations.
     #[arg(long, default_value_t = 5)]
     pub iterations: usize,
@@ -63,7 +46,7 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
     let (initial, initial_source) = initial_extrinsic(args, &frames[0])?;
     let params =
         CalibrateParams { max_iterations: args.iterations, keep_debug: args.debug_dir.is_some(), ..Default::default() };
-    let calibrator = Calibrator::new(params, segmenter(args)?);
+    let calibrator = Calibrator::new(params, args.segmenter.load()?);
     let inputs: Vec<FrameInput> =
         frames.iter().map(|f| FrameInput { cloud: &f.cloud, image: &f.image, camera: &f.camera }).collect();
     let calibration = calibrator.calibrate(&inputs, &initial).context("calibration failed; no result written")?;
@@ -135,34 +118,4 @@ fn write_debug_images(dir: &Path, frame: &Frame, calibration: &lcec::calibrate::
         }
     }
     Ok(())
-}
-
-/// The segmenter `--segmenter` names, loaded (SAM: models and ONNX Runtime).
-fn segmenter(args: &CalibrateArgs) -> Result<Box<dyn Segmenter>> {
-    match args.segmenter {
-        SegmenterChoice::Classic => Ok(Box::new(GraphSegmenter::default())),
-        SegmenterChoice::Sam => sam_segmenter(args),
-    }
-}
-
-#[cfg(feature = "sam")]
-fn sam_segmenter(args: &CalibrateArgs) -> Result<Box<dyn Segmenter>> {
-    use lcec::segment::sam::{AmgParams, SamParams, SamSegmenter};
-    let Some(dir) = &args.model_dir else {
-        bail!(
-            "--segmenter sam needs --model-dir DIR holding encoder.onnx and decoder.onnx (see the README, MobileSAM)"
-        );
-    };
-    anyhow::ensure!((1..=64).contains(&args.sam_points), "--sam-points must be 1..64, got {}", args.sam_points);
-    let params = SamParams {
-        runtime: args.ort_library.clone(),
-        amg: AmgParams { points_per_side: args.sam_points, ..Default::default() },
-        ..Default::default()
-    };
-    Ok(Box::new(SamSegmenter::load(dir, params)?))
-}
-
-#[cfg(not(feature = "sam"))]
-fn sam_segmenter(_: &CalibrateArgs) -> Result<Box<dyn Segmenter>> {
-    bail!("this lcec was built without the `sam` feature; rebuild with it or use --segmenter classic")
 }

@@ -19,6 +19,7 @@ mod demo;
 mod eval;
 mod export;
 mod livox;
+mod segmenter;
 mod sim;
 mod ui;
 mod watch;

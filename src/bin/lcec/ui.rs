@@ -9,6 +9,8 @@ use lcec::io::extrinsic::read_extrinsic_json;
 use lcec::io::frame::{read_ground_truth, Frame};
 use lcec::ui::{Session, UiFrame, UiState, TOKEN_HEADER};
 
+use crate::segmenter::SegmenterArgs;
+
 #[derive(Args)]
 pub struct UiArgs {
     /// Frame directories of one rig (DATA.md layout).
@@ -26,6 +28,9 @@ pub struct UiArgs {
     /// Initial extrinsic (default: the first frame's extrinsic_init.json, else the canonical pose).
     #[arg(long)]
     pub initial: Option<PathBuf>,
+    /// What automatic calibration segments with.
+    #[command(flatten)]
+    pub segmenter: SegmenterArgs,
 }
 
 pub fn run(args: &UiArgs) -> Result<()> {
@@ -44,7 +49,8 @@ pub fn run(args: &UiArgs) -> Result<()> {
     };
     let token = args.token.clone().unwrap_or_else(lcec::ui::random_token);
     let out = args.out.clone().unwrap_or_else(|| args.frames[0].join("extrinsic_ui.json"));
-    let state = UiState::new(Session::new(frames, initial), &token, out.clone());
+    let session = Session::new(frames, initial).with_segmenter(args.segmenter.load()?.into());
+    let state = UiState::new(session, &token, out.clone());
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
     runtime.block_on(async {
         let listener =
