@@ -148,10 +148,26 @@ pub fn low_res_box(
     scale: (f64, f64),
     crop: (u32, u32),
 ) -> Option<PixelBox> {
+    tight_box(logits, side, extent, |&l| l > 0.0).map(|cells| PixelBox {
+        x0: ((cells.x0 as f64 * scale.0) as u32).min(crop.0 - 1),
+        y0: ((cells.y0 as f64 * scale.1) as u32).min(crop.1 - 1),
+        x1: ((cells.x1 as f64 * scale.0).ceil() as u32).clamp(1, crop.0),
+        y1: ((cells.y1 as f64 * scale.1).ceil() as u32).clamp(1, crop.1),
+    })
+}
+
+/// Tight box of the cells of a row-major grid (`stride` wide) inside
+/// `extent` (columns, rows) for which `inside` holds; `None` when none does.
+pub fn tight_box<T>(
+    grid: &[T],
+    stride: usize,
+    extent: (usize, usize),
+    inside: impl Fn(&T) -> bool,
+) -> Option<PixelBox> {
     let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
-    for (y, row) in logits.chunks_exact(side).take(extent.1).enumerate() {
-        for (x, &l) in row[..extent.0].iter().enumerate() {
-            if l > 0.0 {
+    for (y, row) in grid.chunks_exact(stride).take(extent.1).enumerate() {
+        for (x, cell) in row[..extent.0].iter().enumerate() {
+            if inside(cell) {
                 x0 = x0.min(x);
                 y0 = y0.min(y);
                 x1 = x1.max(x + 1);
@@ -159,12 +175,7 @@ pub fn low_res_box(
             }
         }
     }
-    (x0 != usize::MAX).then(|| PixelBox {
-        x0: ((x0 as f64 * scale.0) as u32).min(crop.0 - 1),
-        y0: ((y0 as f64 * scale.1) as u32).min(crop.1 - 1),
-        x1: ((x1 as f64 * scale.0).ceil() as u32).clamp(1, crop.0),
-        y1: ((y1 as f64 * scale.1).ceil() as u32).clamp(1, crop.1),
-    })
+    (x0 != usize::MAX).then_some(PixelBox { x0: x0 as u32, y0: y0 as u32, x1: x1 as u32, y1: y1 as u32 })
 }
 
 /// Greedy NMS: indices of the boxes kept, best score first; a box is dropped

@@ -131,10 +131,9 @@ impl PointBatch {
             *tag = rec[13];
         }
         // Zero returns found in a contiguous pass over the new columns (SIMD),
-        // not per record in the loop above: 0 mm is exactly 0.0 m.
-        let is_origin = |((x, y), z): ((&f32, &f32), &f32)| (*x == 0.0) & (*y == 0.0) & (*z == 0.0);
+        // not per record in the loop above.
         let columns = self.x[start..].iter().zip(&self.y[start..]).zip(&self.z[start..]);
-        if columns.fold(false, |any, p| any | is_origin(p)) {
+        if columns.fold(false, |any, ((&x, &y), &z)| any | at_origin(x, y, z)) {
             let kept = self.drop_zero_points(start, t0, step_ns);
             return (kept, n - kept);
         }
@@ -151,7 +150,7 @@ impl PointBatch {
     fn drop_zero_points(&mut self, start: usize, t0: u64, step_ns: u64) -> usize {
         let mut write = start;
         for read in start..self.x.len() {
-            if self.x[read] == 0.0 && self.y[read] == 0.0 && self.z[read] == 0.0 {
+            if at_origin(self.x[read], self.y[read], self.z[read]) {
                 continue;
             }
             self.push_time(write, t0 + (read - start) as u64 * step_ns);
@@ -178,6 +177,13 @@ impl PointBatch {
         self.reflectivity.push(reflectivity);
         self.tag.push(tag);
     }
+}
+
+/// A point exactly at the origin: the wire's "no return" (0 mm is exactly 0.0 m).
+/// Non-short-circuiting, so the scan over whole columns vectorises.
+#[inline]
+fn at_origin(x: f32, y: f32, z: f32) -> bool {
+    (x == 0.0) & (y == 0.0) & (z == 0.0)
 }
 
 /// Bytes of one cartesian record: x, y, z (i32 mm), reflectivity, tag.

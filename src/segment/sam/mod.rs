@@ -23,7 +23,7 @@ pub use model::PromptBatch;
 pub use preprocess::{encoder_input, resize_bilinear_pil, resized_size};
 
 use super::amg::{
-    crop_boxes, low_res_box, low_res_extent, nms, point_grid, remove_small_regions, stability_score,
+    crop_boxes, low_res_box, low_res_extent, nms, point_grid, remove_small_regions, stability_score, tight_box,
     touches_inner_crop_edge, upsample_mask,
 };
 use super::{Mask, SegmentError, SegmentInput, Segmenter};
@@ -248,7 +248,9 @@ impl SamSegmenter {
                         bitmap[y * width as usize + x] = true;
                     }
                 }
-                let Some(bbox) = bitmap_box(&bitmap, width as usize) else { continue };
+                let Some(bbox) = tight_box(&bitmap, width as usize, (width as usize, height as usize), |&b| b) else {
+                    continue;
+                };
                 let point = [
                     crop.x0 as f64 + candidate.point[0] as f64 * to_image.0,
                     crop.y0 as f64 + candidate.point[1] as f64 * to_image.1,
@@ -274,7 +276,9 @@ impl SamSegmenter {
         let mut scores = Vec::with_capacity(masks.len());
         for mut mask in masks {
             let changed = remove_small_regions(&mut mask.bitmap, width, amg.min_mask_region_area);
-            let Some(bbox) = bitmap_box(&mask.bitmap, width) else { continue };
+            let Some(bbox) = tight_box(&mask.bitmap, width, (width, mask.bitmap.len() / width), |&b| b) else {
+                continue;
+            };
             mask.bbox = bbox;
             scores.push(if changed { 0.0 } else { 1.0 });
             cleaned.push(mask);
@@ -305,19 +309,6 @@ fn multimask_tokens(tokens: usize) -> std::ops::Range<usize> {
 fn take<T>(items: Vec<T>, indices: &[usize]) -> Vec<T> {
     let mut slots: Vec<Option<T>> = items.into_iter().map(Some).collect();
     indices.iter().filter_map(|&i| slots[i].take()).collect()
-}
-
-/// Tight box of a full-image bitmap; `None` when empty.
-fn bitmap_box(bitmap: &[bool], width: usize) -> Option<PixelBox> {
-    let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
-    for (p, _) in bitmap.iter().enumerate().filter(|(_, &b)| b) {
-        let (x, y) = (p % width, p / width);
-        x0 = x0.min(x);
-        y0 = y0.min(y);
-        x1 = x1.max(x + 1);
-        y1 = y1.max(y + 1);
-    }
-    (x0 != usize::MAX).then_some(PixelBox { x0: x0 as u32, y0: y0 as u32, x1: x1 as u32, y1: y1 as u32 })
 }
 
 impl Segmenter for SamSegmenter {
