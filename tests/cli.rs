@@ -7,9 +7,8 @@ use lcec::metrics::perturb_in_lidar_frame;
 use std::path::Path;
 use std::process::{Command, Output};
 
-fn lcec(args: &[&str], cwd: &Path) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_lcec")).args(args).current_dir(cwd).output().expect("lcec runs")
-}
+mod common;
+use common::lcec;
 
 fn stdout(output: &Output) -> String {
     String::from_utf8_lossy(&output.stdout).into_owned()

@@ -10,6 +10,7 @@
 #![cfg(feature = "sam")]
 
 mod common;
+use common::lcec;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -195,28 +196,24 @@ fn bad_model_directories_are_named_errors() {
     assert!(matches!(err, SamError::Load { .. }), "{err}");
 }
 
-fn lcec(args: &[&str], cwd: &Path, ort: Option<&str>) -> std::process::Output {
-    let mut command = Command::new(env!("CARGO_BIN_EXE_lcec"));
-    command.args(args).current_dir(cwd);
-    if let Some(path) = ort {
-        command.env("ORT_DYLIB_PATH", path);
-    }
-    command.output().expect("lcec runs")
-}
-
 #[test]
 fn calibrate_with_sam_runs_the_real_runtime_and_explains_a_missing_one() {
     let Some(models) = standin_models(false) else { return };
     let dir = tempfile::tempdir().unwrap();
-    assert!(lcec(&["sim", "frame", "--seed", "2"], dir.path(), None).status.success());
+    assert!(lcec(&["sim", "frame", "--seed", "2"], dir.path()).status.success());
     let model_dir = models.path().to_str().unwrap();
     let stderr = |out: &std::process::Output| String::from_utf8_lossy(&out.stderr).to_string();
 
-    let out = lcec(&["calibrate", "frame", "--segmenter", "sam"], dir.path(), None);
+    let out = lcec(&["calibrate", "frame", "--segmenter", "sam"], dir.path());
     assert!(!out.status.success() && stderr(&out).contains("--model-dir"), "{}", stderr(&out));
 
     let args = ["calibrate", "frame", "--segmenter", "sam", "--model-dir", model_dir, "--output", "r.json"];
-    let out = lcec(&args, dir.path(), Some("/nonexistent/libonnxruntime.so"));
+    let out = Command::new(env!("CARGO_BIN_EXE_lcec"))
+        .args(args)
+        .current_dir(dir.path())
+        .env("ORT_DYLIB_PATH", "/nonexistent/libonnxruntime.so")
+        .output()
+        .unwrap();
     let text = stderr(&out);
     assert!(!out.status.success(), "{text}");
     assert!(text.contains("ONNX Runtime not found") && text.contains("pip install onnxruntime"), "{text}");
@@ -225,7 +222,7 @@ fn calibrate_with_sam_runs_the_real_runtime_and_explains_a_missing_one() {
     // With the runtime: the whole pipeline runs on the stand-in's masks. The
     // stand-in is no MobileSAM, so the calibration may be refused, but only
     // with a calibration message, never a crash or a runtime error.
-    let out = lcec(&args, dir.path(), None);
+    let out = lcec(&args, dir.path());
     let text = stderr(&out);
     assert!(!text.contains("panicked") && !text.contains("SAM decoder failed"), "{text}");
     assert_eq!(out.status.success(), dir.path().join("r.json").exists(), "{text}");
@@ -268,7 +265,7 @@ fn preprocessing_resizes_exactly_as_pillow() {
 fn lcecd_check_config_loads_and_validates_the_sam_segmenter() {
     let Some(models) = standin_models(false) else { return };
     let dir = tempfile::tempdir().unwrap();
-    assert!(lcec(&["sim", "frame", "--seed", "2"], dir.path(), None).status.success());
+    assert!(lcec(&["sim", "frame", "--seed", "2"], dir.path()).status.success());
     let config = |model_dir: &Path| {
         let text = format!(
             "[lidar]\nmodel = \"mid70\"\nhost_ip = \"127.0.0.1\"\nip = \"127.0.0.1\"\n\n\
@@ -292,11 +289,11 @@ fn lcecd_check_config_loads_and_validates_the_sam_segmenter() {
 
 #[test]
 fn the_web_toolbox_calibrates_with_sam() {
-    use common::{free_tcp_port, http, Process};
+    use common::{free_tcp_port, http, wait_for_port, Process};
     let Some(models) = standin_models(false) else { return };
     let dir = tempfile::tempdir().unwrap();
-    assert!(lcec(&["sim", "frame", "--seed", "2"], dir.path(), None).status.success());
-    let refused = lcec(&["ui", "frame", "--segmenter", "sam"], dir.path(), None);
+    assert!(lcec(&["sim", "frame", "--seed", "2"], dir.path()).status.success());
+    let refused = lcec(&["ui", "frame", "--segmenter", "sam"], dir.path());
     assert!(!refused.status.success() && String::from_utf8_lossy(&refused.stderr).contains("--model-dir"));
     let port = free_tcp_port();
     let _ui = Process(
@@ -309,11 +306,7 @@ fn the_web_toolbox_calibrates_with_sam() {
             .spawn()
             .unwrap(),
     );
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
-    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(std::time::Instant::now() < deadline, "lcec ui did not start");
-        std::thread::sleep(std::time::Duration::from_millis(100));
-    }
+    wait_for_port(port, std::time::Duration::from_secs(30), "lcec ui");
     let (status, _) = http(port, "POST", "/api/calibrate", None, &[]);
     assert_eq!(status, 200);
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);

@@ -6,7 +6,6 @@
 //! `TcpStream` rather than a client crate. Screenshots of the main views land
 //! in `target/ui-screenshots/` (and in `docs/` with `LCEC_UPDATE_SCREENSHOTS=1`).
 
-use std::net::TcpStream;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -17,7 +16,7 @@ use lcec::metrics::extrinsic_errors;
 use serde_json::{json, Value};
 
 mod common;
-use common::{free_tcp_port, http, Process};
+use common::{free_tcp_port, http, wait_for_port, Process};
 
 const CHROMIUM: &str = "/usr/bin/chromium";
 const CHROMEDRIVER: &str = "/usr/bin/chromedriver";
@@ -67,11 +66,7 @@ impl Browser {
                 .spawn()
                 .unwrap(),
         );
-        let deadline = Instant::now() + Duration::from_secs(20);
-        while TcpStream::connect(("127.0.0.1", port)).is_err() {
-            assert!(Instant::now() < deadline, "chromedriver did not start");
-            std::thread::sleep(Duration::from_millis(100));
-        }
+        wait_for_port(port, Duration::from_secs(20), "chromedriver");
         let capabilities = json!({ "capabilities": { "alwaysMatch": {
             "browserName": "chrome",
             "goog:chromeOptions": { "binary": CHROMIUM, "args": [
@@ -178,11 +173,7 @@ fn the_toolbox_draws_nudges_calibrates_and_saves_in_a_real_browser() {
             .spawn()
             .unwrap(),
     );
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(Instant::now() < deadline, "lcec ui did not start");
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    wait_for_port(port, Duration::from_secs(30), "lcec ui");
     let state = || json_of(&http(port, "GET", "/api/state", None, &[]).1);
     let browser = Browser::start();
     browser.go(&format!("http://127.0.0.1:{port}/"));

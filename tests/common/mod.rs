@@ -17,6 +17,21 @@ impl Drop for Process {
     }
 }
 
+/// Runs `lcec ARGS` in `cwd` and waits for it to finish.
+pub fn lcec(args: &[&str], cwd: &std::path::Path) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_lcec")).args(args).current_dir(cwd).output().expect("lcec runs")
+}
+
+/// Waits until something accepts connections on loopback `port`; panics
+/// saying `what` did not start after `within`.
+pub fn wait_for_port(port: u16, within: Duration, what: &str) {
+    let deadline = std::time::Instant::now() + within;
+    while TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(std::time::Instant::now() < deadline, "{what} did not start");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
 /// A loopback UDP port free at the time of asking.
 pub fn free_udp_port() -> u16 {
     std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
