@@ -273,7 +273,6 @@ impl Default for SegmenterConfig {
     }
 }
 
-#[cfg(feature = "sam")]
 impl SegmenterConfig {
     /// The SAM segmenter's parameters from this table.
     pub fn sam_params(&self) -> crate::segment::sam::SamParams {

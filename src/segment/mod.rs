@@ -5,7 +5,6 @@
 pub mod amg;
 mod contour;
 mod felzenszwalb;
-#[cfg(feature = "sam")]
 pub mod sam;
 
 pub use contour::{douglas_peucker, trace_outer_contour};

@@ -38,9 +38,8 @@ impl SegmenterArgs {
         }
     }
 
-    #[cfg(feature = "sam")]
     fn load_sam(&self) -> Result<Box<dyn Segmenter>> {
-        use lcec::segment::sam::{AmgParams, SamParams, SamSegmenter};
+        use lcec::segment::sam::{load_segmenter, AmgParams, SamParams};
         let Some(dir) = &self.model_dir else {
             bail!("--segmenter sam needs --model-dir DIR holding encoder.onnx and decoder.onnx (see the README, MobileSAM)");
         };
@@ -50,11 +49,6 @@ impl SegmenterArgs {
             amg: AmgParams { points_per_side: self.sam_points, ..Default::default() },
             ..Default::default()
         };
-        Ok(Box::new(SamSegmenter::load(dir, params)?))
-    }
-
-    #[cfg(not(feature = "sam"))]
-    fn load_sam(&self) -> Result<Box<dyn Segmenter>> {
-        bail!("this lcec was built without the `sam` feature; rebuild with it or use --segmenter classic")
+        Ok(load_segmenter(dir, params)?)
     }
 }

@@ -63,22 +63,13 @@ fn load_inputs(config: &Config) -> Result<Inputs> {
 fn calibrator(config: &Config) -> Result<Calibrator> {
     let segmenter: Box<dyn Segmenter> = match config.segmenter.kind {
         SegmenterKind::Classic => Box::new(GraphSegmenter::default()),
-        SegmenterKind::Sam => sam_segmenter(config)?,
+        SegmenterKind::Sam => {
+            let dir = config.segmenter.model_dir.as_deref().context("segmenter.model_dir")?;
+            lcec::segment::sam::load_segmenter(dir, config.segmenter.sam_params())
+                .with_context(|| format!("segmenter.model_dir = {}", dir.display()))?
+        }
     };
     Ok(Calibrator::new(CalibrateParams::default(), segmenter))
-}
-
-#[cfg(feature = "sam")]
-fn sam_segmenter(config: &Config) -> Result<Box<dyn Segmenter>> {
-    let dir = config.segmenter.model_dir.as_deref().context("segmenter.model_dir")?;
-    let sam = lcec::segment::sam::SamSegmenter::load(dir, config.segmenter.sam_params())
-        .with_context(|| format!("segmenter.model_dir = {}", dir.display()))?;
-    Ok(Box::new(sam))
-}
-
-#[cfg(not(feature = "sam"))]
-fn sam_segmenter(_: &Config) -> Result<Box<dyn Segmenter>> {
-    anyhow::bail!("segmenter.kind = \"sam\": this lcecd was built without the `sam` feature")
 }
 
 fn check_config(path: &Path) -> Result<()> {
