@@ -8,15 +8,21 @@
 //! the pose no longer moves. Several frames of one rig are solved jointly by
 //! pooling their correspondences into one PnP.
 //!
-//! Beyond the paper: the kept iteration is chosen by NID (see [`crate::refine`]),
-//! which every iteration is scored on with the same points; a final dense NID
-//! refinement polishes the C3M estimate; and a result that does not lower the
-//! NID of the start is refused ([`CalibrationError::NoImprovement`]).
+//! Beyond the paper: a coarse yaw × pitch grid gives the first LIP a start
+//! close to the truth, keeping its three best distinct cells as competing
+//! hypotheses; the kept iteration is chosen by NID (see [`crate::refine`]),
+//! which every iteration is scored on with the same points; a final dense
+//! refinement from the C3M estimate, the start and the grid hypotheses
+//! polishes the result, the winner picked by a judge that needs both NID and
+//! the edge score ([`crate::edges`]) to agree (each is fooled alone); and a
+//! result that does not lower the NID of the start is refused
+//! ([`CalibrationError::NoImprovement`]).
 //!
 //! Wall-clock times are measured for diagnostics only; they never steer the result.
 
 use crate::c3m::{match_masks, C3mParams, Correspondence, MaskMatch};
 use crate::cloud::PointCloud;
+use crate::edges::{edge_score, EdgeImage, EdgeParams, LidarEdges};
 use crate::geometry::{CameraModel, Extrinsic};
 use crate::lip::{render_lip, LipImage, LipParams};
 use crate::metrics::{camera_centre_in_lidar, perturb_in_lidar_frame};
@@ -25,6 +31,7 @@ use crate::refine::{nid_at_level, pattern_search_levels, GreyImage, LidarSamples
 use crate::segment::{GraphSegmenter, Mask, SegmentInput, Segmenter};
 use image::RgbImage;
 use nalgebra::{Matrix3, Matrix6, Point2, Point3, SymmetricEigen, Vector3};
+use rayon::prelude::*;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -51,14 +58,17 @@ pub struct CalibrateParams {
     /// Finish with the dense NID refinement from the kept iteration.
     pub refine: bool,
     pub nid: NidParams,
+    /// The edge score that, beside NID, judges poses far apart (see [`Judge`]).
+    pub edges: EdgeParams,
     /// A result must lower the NID of the start by at least this much on each
     /// validation quarter, or it is reported as no improvement. Real sweeps
     /// show NID differences of a few 0.001 between unrelated poses, so 0.005
     /// is the margin that noise alone rarely clears; a genuine correction of
     /// a few degrees on a structured scene gains 0.03–0.1.
     pub min_nid_gain: f64,
-    /// Coarse NID grid over yaw and pitch before the first LIP (`None`: start
-    /// the virtual camera exactly at the initial extrinsic, as the paper does).
+    /// Coarse grid over yaw and pitch before the first LIP, scored by NID and
+    /// edges (`None`: start the virtual camera exactly at the initial
+    /// extrinsic, as the paper does).
     pub coarse_search: Option<CoarseSearch>,
     /// Clip RGB masks to the LIP's coverage before matching, dropping those
     /// with less than this fraction covered (`None`: match whole masks, as the
@@ -83,11 +93,19 @@ pub struct CoarseSearch {
     pub step_deg: f64,
     /// Pyramid level the grid is scored on.
     pub level: usize,
+    /// Distinct grid minima kept as start hypotheses: NID and the edge score
+    /// are each fooled now and then by a pose several degrees off, so the best
+    /// cell alone is the truth's basin only most of the time.
+    pub hypotheses: usize,
+    /// Minimum angle (°) between two kept minima.
+    pub separation_deg: f64,
+    /// Weight of the edge score against NID in the [`Judge`] (both standardised).
+    pub edge_weight: f64,
 }
 
 impl Default for CoarseSearch {
     fn default() -> Self {
-        Self { half_range_deg: 10.0, step_deg: 2.0, level: 1 }
+        Self { half_range_deg: 10.0, step_deg: 2.0, level: 1, hypotheses: 3, separation_deg: 4.0, edge_weight: 1.0 }
     }
 }
 
@@ -114,6 +132,7 @@ impl Default for CalibrateParams {
             stop: StopRule::Nid,
             refine: true,
             nid: NidParams::default(),
+            edges: EdgeParams::default(),
             min_nid_gain: 0.005,
             coarse_search: Some(CoarseSearch::default()),
             clip_rgb_to_lip: None,
@@ -210,8 +229,9 @@ pub enum CalibrationWarning {
     DenseOnly {
         reason: String,
     },
-    /// The dense refinement from the start (or the coarse pre-alignment)
-    /// scored better than from the C3M estimate, so the result rests on NID alone.
+    /// The dense refinement from the start (or a coarse-grid hypothesis)
+    /// scored better than from the C3M estimate, so the result rests on NID
+    /// and edges alone.
     StartHypothesisWon,
     /// Too few points land in the image to score the start: the guard against
     /// returning something worse could not run.
@@ -241,7 +261,7 @@ impl std::fmt::Display for CalibrationWarning {
                 write!(f, "mask matching gave no pose ({reason}); the result is from the dense NID refinement alone")
             }
             Self::StartHypothesisWon => {
-                write!(f, "the dense refinement from the start scored better than from the mask-matching estimate; the result rests on NID alone")
+                write!(f, "the dense refinement from the start scored better than from the mask-matching estimate; the result rests on NID and edges alone")
             }
             Self::Unverified => write!(f, "the start could not be scored, so improvement over it is unverified"),
         }
@@ -320,7 +340,7 @@ impl Calibrator {
             frames.iter().map(|f| self.segmenter.segment(&SegmentInput::rgb(f.image))).collect::<Result<_, _>>()?;
         times.segment += t.elapsed();
         let t = Instant::now();
-        let scorer = NidScorer::new(frames, camera, &params.nid);
+        let scorer = Scorer::new(frames, camera, &params.nid, &params.edges);
         times.refine += t.elapsed();
         let start_nid = scorer.score(initial);
         // Beyond the paper: a cheap coarse NID search for yaw and pitch around
@@ -328,10 +348,11 @@ impl Calibrator {
         // one, so the first LIP already resembles the image and C3M's strict
         // stage 1 finds references even from a start several degrees off.
         let t = Instant::now();
-        let coarse_start = match params.coarse_search {
+        let (hypotheses, judge) = match params.coarse_search {
             Some(search) => coarse_align(&scorer, initial, &search, &params.nid),
-            None => *initial,
+            None => (Vec::new(), Judge::default()),
         };
+        let coarse_start = hypotheses.first().copied().unwrap_or(*initial);
         times.refine += t.elapsed();
 
         let mut outcome = self.iterate(frames, &rgb_masks, &scorer, &coarse_start, &mut times)?;
@@ -377,34 +398,48 @@ impl Calibrator {
         if params.refine {
             let t = Instant::now();
             let levels = params.nid.pyramid_levels;
-            let score = |p: &Extrinsic, l: usize| scorer.score_at(p, l);
-            // Coarse levels from the C3M estimate — and from the start itself,
-            // the competing hypothesis for when a wrong C3M consensus sits in a
-            // poor minimum. Both are compared on the same level; only the
-            // winner is refined on the full-resolution image.
-            // Hypotheses: the C3M estimate, the coarse pre-alignment and the
-            // start itself, each searched on the coarse levels. The coarse
-            // level ranks them, but it can mislead, so the best two are
-            // finished on the full-resolution image and the lower NID wins.
-            let mut candidates: Vec<(crate::refine::Refinement, bool)> = Vec::new();
-            if let Some(r) = pattern_search_levels(&pose, &params.nid, levels, 1, score) {
-                candidates.push((r, false));
+            // Hypotheses: the C3M estimate, the start itself (for when a wrong
+            // C3M consensus sits in a poor minimum) and the coarse grid's
+            // minima, each searched on the coarse levels by the judge. The
+            // coarse level ranks them, but it can mislead, so the best two are
+            // finished on the full-resolution image and the judge picks there.
+            // NID alone steers no search across degrees: it is fooled by poses
+            // that put points on the sky (see `Judge`).
+            let judged = |p: &Extrinsic, l: usize| judge.cost_at(&scorer, p, l);
+            // (pose on level 1, its judged cost there, from a start hypothesis)
+            let mut candidates: Vec<(Extrinsic, f64, bool)> = Vec::new();
+            if let Some(r) = pattern_search_levels(&pose, &params.nid, levels, 1, judged) {
+                candidates.push((r.pose, r.final_score, false));
             }
             if best_iteration.is_some() {
-                for start in [coarse_start, *initial] {
-                    if let Some(r) = pattern_search_levels(&start, &params.nid, levels, 1, score) {
-                        candidates.push((r, true));
-                    }
+                if let Some(r) = pattern_search_levels(initial, &params.nid, levels, 1, judged) {
+                    candidates.push((r.pose, r.final_score, true));
                 }
+                // The coarse hypotheses were searched on these levels already.
+                candidates.extend(hypotheses.iter().filter_map(|h| Some((*h, judged(h, 1)?, true))));
             }
-            candidates.sort_by(|a, b| a.0.final_nid.total_cmp(&b.0.final_nid));
-            for (coarse, from_start) in candidates.into_iter().take(2) {
-                let Some(r) = pattern_search_levels(&coarse.pose, &params.nid, 1, 0, score) else { continue };
-                if final_nid.is_none_or(|n| r.final_nid < n) {
+            candidates.sort_by(|a, b| a.1.total_cmp(&b.1));
+            // The winner on the full-resolution image, by the judge; the
+            // unrefined C3M estimate competes too.
+            let mut best_cost = final_nid.and_then(|_| judged(&pose, 0)).unwrap_or(f64::INFINITY);
+            for (coarse, _, from_start) in candidates.into_iter().take(2) {
+                let Some(r) = pattern_search_levels(&coarse, &params.nid, 1, 0, judged) else { continue };
+                let Some(nid) = scorer.score(&r.pose).filter(|_| r.final_score < best_cost) else { continue };
+                best_cost = r.final_score;
+                t_camera_lidar = r.pose;
+                final_nid = Some(nid);
+                refined = true;
+                from_start_won = from_start;
+            }
+            // The judge places the result; NID alone, smoother and unbiased
+            // near the optimum, gives the last digits (the edge score's spread
+            // edges pull a few centimetres off).
+            let nid_only = |p: &Extrinsic, l: usize| scorer.score_at(p, l);
+            if let Some(r) = pattern_search_levels(&t_camera_lidar, &params.nid, 1, 0, nid_only) {
+                if final_nid.is_none_or(|n| r.final_score < n) {
                     t_camera_lidar = r.pose;
-                    final_nid = Some(r.final_nid);
+                    final_nid = Some(r.final_score);
                     refined = true;
-                    from_start_won = from_start;
                 }
             }
             if from_start_won && best_iteration.is_some() {
@@ -479,7 +514,7 @@ impl Calibrator {
         &self,
         frames: &[FrameInput<'_>],
         rgb_masks: &[Vec<Mask>],
-        scorer: &NidScorer<'_>,
+        scorer: &Scorer<'_>,
         start: &Extrinsic,
         times: &mut StageTimes,
     ) -> Result<LoopOutcome, CalibrationError> {
@@ -599,42 +634,105 @@ struct LoopOutcome {
     failure: Option<CalibrationError>,
 }
 
-/// The best pose of a yaw × pitch grid around `initial` on a coarse pyramid
-/// level, polished by the pattern search on the coarse levels; `initial`
-/// itself when nothing scores better there.
-fn coarse_align(scorer: &NidScorer<'_>, initial: &Extrinsic, search: &CoarseSearch, nid: &NidParams) -> Extrinsic {
-    let level = search.level.min(nid.pyramid_levels.saturating_sub(1));
-    let Some(mut best_score) = scorer.score_at(initial, level) else { return *initial };
-    let mut best = *initial;
-    let steps = (search.half_range_deg / search.step_deg).round() as i64;
-    for i in -steps..=steps {
-        for j in -steps..=steps {
-            let candidate = perturb_in_lidar_frame(
-                initial,
-                [i as f64 * search.step_deg, j as f64 * search.step_deg, 0.0],
-                [0.0; 3],
-            );
-            if let Some(score) = scorer.score_at(&candidate, level) {
-                if score < best_score {
-                    (best, best_score) = (candidate, score);
-                }
-            }
-        }
-    }
-    let finest = level.saturating_sub(1);
-    let score = |p: &Extrinsic, l: usize| scorer.score_at(p, l);
-    pattern_search_levels(&best, nid, level + 1, finest, score).map_or(best, |r| r.pose)
+/// How poses far apart are compared: NID and the edge score
+/// ([`crate::edges`]), each standardised by its spread over the coarse grid so
+/// that neither dominates by its units. Neither score alone is a safe judge
+/// across several degrees — NID is drawn to poses that put points on the sky,
+/// the edge score to poses that align the horizontal edges only — but the two
+/// are rarely fooled by the same pose. Lower cost is better.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Judge {
+    nid_spread: f64,
+    edge_spread: f64,
+    edge_weight: f64,
 }
 
-/// Mean NID over the frames of a calibration (see [`crate::refine`]).
+impl Default for Judge {
+    /// Typical spreads over a ±10° grid, for calibrations without a coarse search.
+    fn default() -> Self {
+        Self { nid_spread: 0.015, edge_spread: 0.4, edge_weight: 1.0 }
+    }
+}
+
+impl Judge {
+    fn cost(&self, nid: f64, edge: f64) -> f64 {
+        nid / self.nid_spread - self.edge_weight * edge / self.edge_spread
+    }
+
+    fn cost_at(&self, scorer: &Scorer<'_>, pose: &Extrinsic, level: usize) -> Option<f64> {
+        Some(self.cost(scorer.score_at(pose, level)?, scorer.edge_at(pose, level)?))
+    }
+}
+
+/// Start hypotheses from a yaw × pitch grid around `initial` on a coarse
+/// pyramid level: the distinct minima of the [`Judge`]'s cost, each polished
+/// by the pattern search on that level, best first; and the judge, its
+/// scales taken from the grid. No hypotheses when the grid cannot be scored.
+fn coarse_align(
+    scorer: &Scorer<'_>,
+    initial: &Extrinsic,
+    search: &CoarseSearch,
+    nid: &NidParams,
+) -> (Vec<Extrinsic>, Judge) {
+    let level = search.level.min(nid.pyramid_levels.saturating_sub(1));
+    let steps = (search.half_range_deg / search.step_deg).round() as i64;
+    let offsets: Vec<[f64; 3]> = (-steps..=steps)
+        .flat_map(|i| (-steps..=steps).map(move |j| [i as f64 * search.step_deg, j as f64 * search.step_deg, 0.0]))
+        .collect();
+    // Cells in parallel: each score alone is too little work to split well.
+    let cells: Vec<(Extrinsic, f64, f64)> = offsets
+        .par_iter()
+        .filter_map(|&ypr| {
+            let pose = perturb_in_lidar_frame(initial, ypr, [0.0; 3]);
+            Some((pose, scorer.score_at(&pose, level)?, scorer.edge_at(&pose, level)?))
+        })
+        .collect();
+    let spread = |values: Vec<f64>| {
+        let n = values.len().max(1) as f64;
+        let mean = values.iter().sum::<f64>() / n;
+        (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt()
+    };
+    let defaults = Judge::default();
+    let judge = Judge {
+        nid_spread: Some(spread(cells.iter().map(|c| c.1).collect()))
+            .filter(|s| *s > 1e-9)
+            .unwrap_or(defaults.nid_spread),
+        edge_spread: Some(spread(cells.iter().map(|c| c.2).collect()))
+            .filter(|s| *s > 1e-9)
+            .unwrap_or(defaults.edge_spread),
+        edge_weight: search.edge_weight,
+    };
+    let mut ranked: Vec<(Extrinsic, f64)> = cells.iter().map(|c| (c.0, judge.cost(c.1, c.2))).collect();
+    ranked.sort_by(|a, b| a.1.total_cmp(&b.1));
+    let mut minima: Vec<Extrinsic> = Vec::new();
+    for (pose, _) in ranked {
+        if minima.len() >= search.hypotheses.max(1) {
+            break;
+        }
+        if minima.iter().all(|m| m.rotation.angle_to(&pose.rotation).to_degrees() >= search.separation_deg) {
+            minima.push(pose);
+        }
+    }
+    let cost = |p: &Extrinsic, l: usize| judge.cost_at(scorer, p, l);
+    let mut polished: Vec<(Extrinsic, f64)> = minima
+        .iter()
+        .filter_map(|m| pattern_search_levels(m, nid, level + 1, level, cost).map(|r| (r.pose, r.final_score)))
+        .collect();
+    polished.sort_by(|a, b| a.1.total_cmp(&b.1));
+    (polished.into_iter().map(|p| p.0).collect(), judge)
+}
+
+/// Mean NID ([`crate::refine`]) and edge alignment ([`crate::edges`]) over
+/// the frames of a calibration.
 ///
-/// The sampled points are split, interleaved, into a fitting half (which every
+/// The NID's sampled points are split, interleaved, into a fitting half (which every
 /// search and iteration choice uses) and two validation quarters that nothing
 /// is optimised on: the no-worse-than-start guard asks the validation points,
 /// so a minimum that exists only in the fitted points' noise is not believed.
-struct NidScorer<'a> {
+struct Scorer<'a> {
     camera: &'a CameraModel,
     params: &'a NidParams,
+    edge_params: &'a EdgeParams,
     frames: Vec<ScoredFrame>,
 }
 
@@ -642,22 +740,32 @@ struct ScoredFrame {
     grey: GreyImage,
     fit: LidarSamples,
     validation: [LidarSamples; 2],
+    edge_image: EdgeImage,
+    edges: LidarEdges,
 }
 
-impl<'a> NidScorer<'a> {
-    fn new(frames: &[FrameInput<'_>], camera: &'a CameraModel, params: &'a NidParams) -> Self {
+impl<'a> Scorer<'a> {
+    fn new(
+        frames: &[FrameInput<'_>],
+        camera: &'a CameraModel,
+        params: &'a NidParams,
+        edge_params: &'a EdgeParams,
+    ) -> Self {
         let frames = frames
             .iter()
             .map(|f| {
                 let samples = LidarSamples::from_cloud(f.cloud, params);
+                let grey = GreyImage::pyramid(f.image, params.blur_sigma, params.pyramid_levels);
                 ScoredFrame {
-                    grey: GreyImage::pyramid(f.image, params.blur_sigma, params.pyramid_levels),
+                    edge_image: EdgeImage::from_grey(&grey, edge_params),
+                    edges: LidarEdges::from_cloud(f.cloud, edge_params),
+                    grey,
                     fit: samples.every_nth(2, 0),
                     validation: [samples.every_nth(4, 1), samples.every_nth(4, 3)],
                 }
             })
             .collect();
-        Self { camera, params, frames }
+        Self { camera, params, edge_params, frames }
     }
 
     /// Mean NID of the fitting points at full resolution; `None` unless every frame can be scored.
@@ -667,6 +775,11 @@ impl<'a> NidScorer<'a> {
 
     fn score_at(&self, pose: &Extrinsic, level: usize) -> Option<f64> {
         self.mean(|f| nid_at_level(self.camera, &f.grey, level, &f.fit, pose, self.params))
+    }
+
+    /// Mean edge alignment on pyramid level `level` (higher is better).
+    fn edge_at(&self, pose: &Extrinsic, level: usize) -> Option<f64> {
+        self.mean(|f| edge_score(self.camera, &f.edge_image, level, &f.edges, pose, self.edge_params))
     }
 
     /// Mean NID of each validation quarter at full resolution.

@@ -11,6 +11,7 @@ pub mod calibrate;
 pub mod cloud;
 pub mod daemon;
 pub mod drift;
+pub mod edges;
 pub mod geometry;
 pub mod imgproc;
 pub mod io;

@@ -237,6 +237,7 @@ pub fn nid_and_count(
         .par_iter()
         .zip(samples.bins.par_iter())
         .step_by(stride)
+        .with_min_len(4096)
         .fold(|| (vec![0.0f64; b * b], 0usize), accumulate)
         .reduce(
             || (vec![0.0f64; b * b], 0usize),
@@ -278,8 +279,10 @@ fn within_trust_region(start: &Extrinsic, candidate: &Extrinsic, params: &NidPar
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Refinement {
     pub pose: Extrinsic,
-    pub start_nid: f64,
-    pub final_nid: f64,
+    /// The score at the start and at the end, on the finest level searched
+    /// (NID for [`refine_nid`]; whatever `score` is for [`pattern_search`]).
+    pub start_score: f64,
+    pub final_score: f64,
     pub evaluations: usize,
 }
 
@@ -318,7 +321,7 @@ pub fn pattern_search_levels(
     finest: usize,
     score: impl Fn(&Extrinsic, usize) -> Option<f64>,
 ) -> Option<Refinement> {
-    let start_nid = score(start, finest)?;
+    let start_score = score(start, finest)?;
     let mut pose = *start;
     let mut evaluations = 1;
     for level in (finest..levels.max(finest + 1)).rev() {
@@ -362,11 +365,11 @@ pub fn pattern_search_levels(
             translation_step /= 2.0;
         }
     }
-    let final_nid = score(&pose, finest)?;
-    if final_nid >= start_nid {
-        return Some(Refinement { pose: *start, start_nid, final_nid: start_nid, evaluations });
+    let final_score = score(&pose, finest)?;
+    if final_score >= start_score {
+        return Some(Refinement { pose: *start, start_score, final_score: start_score, evaluations });
     }
-    Some(Refinement { pose, start_nid, final_nid, evaluations })
+    Some(Refinement { pose, start_score, final_score, evaluations })
 }
 
 #[cfg(test)]
@@ -415,7 +418,7 @@ mod tests {
         let refined = refine_nid(&frame.camera, &grey, &samples, &start, &params).unwrap();
         let before = extrinsic_errors(&start, &frame.truth);
         let after = extrinsic_errors(&refined.pose, &frame.truth);
-        assert!(refined.final_nid < refined.start_nid);
+        assert!(refined.final_score < refined.start_score);
         assert!(after.geodesic_deg < 0.3 * before.geodesic_deg, "{before:?} → {after:?}");
     }
 }

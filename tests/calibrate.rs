@@ -32,6 +32,17 @@ fn calibrates_fixed_mid70_seeds_from_the_canonical_pose_within_targets() {
 }
 
 #[test]
+fn is_not_drawn_to_a_pose_that_puts_points_on_the_sky() {
+    // Mid-70 seed 10 (1 s, as in the bench suite): NID alone is lower 22° from
+    // the truth — points on the uniform sky — than at it, and the calibrator
+    // refused the scene before the edge score joined the judge.
+    let f = simulate(&SimParams { seed: 10, lidar: LidarModel::Mid70, seconds: Some(1.0), ..Default::default() });
+    let c = Calibrator::default().calibrate(&[input(&f)], &canonical_extrinsic()).expect("calibrates");
+    let e = extrinsic_errors(&c.t_camera_lidar, &f.truth);
+    assert!(e.geodesic_deg <= 0.2 && e.e_t_m <= 0.05, "{e:?}");
+}
+
+#[test]
 fn without_coarse_search_the_first_lip_is_rendered_at_the_initial_extrinsic() {
     let f = frame(1, LidarModel::Mid70, None);
     let params = CalibrateParams { coarse_search: None, max_iterations: 1, ..Default::default() };
