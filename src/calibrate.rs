@@ -687,19 +687,12 @@ fn coarse_align(
             Some((pose, scorer.score_at(&pose, level)?, scorer.edge_at(&pose, level)?))
         })
         .collect();
-    let spread = |values: Vec<f64>| {
-        let n = values.len().max(1) as f64;
-        let mean = values.iter().sum::<f64>() / n;
-        (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt()
-    };
     let defaults = Judge::default();
+    let spread =
+        |values: Vec<f64>, default: f64| Some(standard_deviation(&values)).filter(|s| *s > 1e-9).unwrap_or(default);
     let judge = Judge {
-        nid_spread: Some(spread(cells.iter().map(|c| c.1).collect()))
-            .filter(|s| *s > 1e-9)
-            .unwrap_or(defaults.nid_spread),
-        edge_spread: Some(spread(cells.iter().map(|c| c.2).collect()))
-            .filter(|s| *s > 1e-9)
-            .unwrap_or(defaults.edge_spread),
+        nid_spread: spread(cells.iter().map(|c| c.1).collect(), defaults.nid_spread),
+        edge_spread: spread(cells.iter().map(|c| c.2).collect(), defaults.edge_spread),
         edge_weight: search.edge_weight,
     };
     let mut ranked: Vec<(Extrinsic, f64)> = cells.iter().map(|c| (c.0, judge.cost(c.1, c.2))).collect();
@@ -818,10 +811,7 @@ fn assess(
             warnings.push(CalibrationWarning::PointsNearlyPlanar { thickness_ratio });
         }
     }
-    let std = |values: Vec<f64>| {
-        let mean = values.iter().sum::<f64>() / values.len().max(1) as f64;
-        (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / values.len().max(1) as f64).sqrt()
-    };
+    let std = |values: Vec<f64>| standard_deviation(&values);
     // A uniform spread over the image has σ = side/√12 ≈ 0.29·side.
     let spread_x =
         std(solution.inliers.iter().map(|&i| pooled[i].pixel.x).collect()) * 12f64.sqrt() / camera.width as f64;
@@ -836,6 +826,13 @@ fn assess(
         warnings.push(CalibrationWarning::HighUncertainty { rotation_deg: rotation, translation_m: translation });
     }
     warnings
+}
+
+/// Population standard deviation; 0 for no values.
+fn standard_deviation(values: &[f64]) -> f64 {
+    let n = values.len().max(1) as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt()
 }
 
 /// Shape of a point set: eigenvalues of its covariance, largest first.

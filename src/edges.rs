@@ -109,14 +109,6 @@ impl LidarEdges {
             weights: kept.iter().map(|&c| weights[c]).collect(),
         }
     }
-
-    pub fn len(&self) -> usize {
-        self.points.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.points.is_empty()
-    }
 }
 
 fn percentile_99(cloud: &PointCloud) -> f32 {
@@ -290,7 +282,7 @@ mod tests {
     fn silhouettes_of_the_nearer_object_are_edges_and_flat_surfaces_are_not() {
         let params = EdgeParams { max_points: usize::MAX / 8, ..Default::default() };
         let edges = LidarEdges::from_cloud(&box_before_wall(), &params);
-        assert!(!edges.is_empty());
+        assert!(!edges.points.is_empty());
         for p in &edges.points {
             // Every edge point is on the box (5 m), at its border (|y| or |z| ≈ 0.5 m).
             assert!((p.x - 5.0).abs() < 0.01, "{p:?} is not on the box");
@@ -298,7 +290,7 @@ mod tests {
             assert!(border < 0.05, "{p:?} is inside the box face");
         }
         // Two cells (0.2° each) at 5 m: the border band is about 35 mm wide on every side.
-        assert!(edges.len() > 4 * 40, "{} edge points", edges.len());
+        assert!(edges.points.len() > 4 * 40, "{} edge points", edges.points.len());
     }
 
     #[test]
