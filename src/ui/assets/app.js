@@ -200,12 +200,25 @@ function showPictures() {
   }
 }
 
-async function change(path, body) {
-  try {
-    ui.state = await api(path, body === undefined ? {} : body);
-    redraw();
-    return ui.state;
-  } catch (err) { status(err.message); return null; }
+// Requests that change or read the session state run one at a time, in the
+// order they were made. Fetches may be answered out of order (a slider dragged
+// three steps sends three nudges at once), and the page would then show an older
+// state than the server holds.
+let sessionQueue = Promise.resolve();
+function inOrder(task) {
+  const run = sessionQueue.then(task);
+  sessionQueue = run.catch(() => {});
+  return run;
+}
+
+function change(path, body) {
+  return inOrder(async () => {
+    try {
+      ui.state = await api(path, body === undefined ? {} : body);
+      redraw();
+      return ui.state;
+    } catch (err) { status(err.message); return null; }
+  });
 }
 
 async function loadFrame(index) {
@@ -354,7 +367,7 @@ function wire() {
 }
 
 async function poll() {
-  ui.state = await api("/api/state");
+  ui.state = await inOrder(() => api("/api/state"));
   showState();
   if (ui.state.calibration.state === "running") setTimeout(poll, 300);
   else redraw();
