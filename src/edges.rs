@@ -235,21 +235,27 @@ pub fn edge_score(
     params: &EdgeParams,
 ) -> Option<f64> {
     let grid = &image.levels[level.min(image.levels.len() - 1)];
-    let scale = grid.width as f64 / image.full_width as f64;
-    let (sum, weight, count) = edges
-        .points
-        .par_iter()
-        .zip(edges.weights.par_iter())
-        .filter_map(|(p, &w)| {
-            let px = camera.project(&(pose * p))?;
-            let (x, y) = (px.x * scale, px.y * scale);
-            if x < 0.0 || y < 0.0 || x >= grid.width as f64 || y >= grid.height as f64 {
-                return None;
+    let projector = camera.projector(pose, grid.width as f64 / image.full_width as f64);
+    let (width, height) = (grid.width as f64, grid.height as f64);
+    // Fixed chunks summed in order: the same sum, to the last bit, on any number of threads.
+    let partial = |(points, weights): (&[Point3<f64>], &[f32])| {
+        let (mut sum, mut weight, mut count) = (0.0f64, 0.0f64, 0usize);
+        for (p, &w) in points.iter().zip(weights) {
+            let Some(px) = projector.pixel(p) else { continue };
+            if px.x < 0.0 || px.y < 0.0 || px.x >= width || px.y >= height {
+                continue;
             }
-            let value = grid.values[y as usize * grid.width + x as usize];
-            Some((w as f64 * value as f64, w as f64, 1usize))
-        })
-        .reduce(|| (0.0, 0.0, 0), |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2));
+            let value = grid.values[px.y as usize * grid.width + px.x as usize];
+            sum += w as f64 * value as f64;
+            weight += w as f64;
+            count += 1;
+        }
+        (sum, weight, count)
+    };
+    const CHUNK: usize = 2048;
+    let partials: Vec<(f64, f64, usize)> =
+        edges.points.par_chunks(CHUNK).zip(edges.weights.par_chunks(CHUNK)).map(partial).collect();
+    let (sum, weight, count) = partials.iter().fold((0.0, 0.0, 0), |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2));
     (count >= params.min_points && weight > 0.0).then(|| sum / weight)
 }
 

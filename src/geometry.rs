@@ -83,6 +83,43 @@ pub struct CameraModel {
     pub distortion: Distortion,
 }
 
+/// `camera.project(pose * p) · scale` for many LiDAR points `p` at one pose:
+/// the dense scores project tens of thousands of points per pose tried, and
+/// with the rotation as a matrix and one division per point an undistorted
+/// projection costs about half of the general path.
+#[derive(Debug, Clone, Copy)]
+pub struct PoseProjector {
+    rotation: Matrix3<f64>,
+    translation: Vector3<f64>,
+    camera: CameraModel,
+    scale: f64,
+}
+
+impl PoseProjector {
+    /// The (scaled) pixel of a LiDAR point; `None` at or behind the image plane.
+    #[inline]
+    pub fn pixel(&self, p_lidar: &Point3<f64>) -> Option<Point2<f64>> {
+        self.pixel_and_depth(p_lidar).map(|(pixel, _)| pixel)
+    }
+
+    /// The (scaled) pixel of a LiDAR point and its depth (camera z, m).
+    #[inline]
+    pub fn pixel_and_depth(&self, p_lidar: &Point3<f64>) -> Option<(Point2<f64>, f64)> {
+        let c = &self.camera;
+        let q = self.rotation * p_lidar.coords + self.translation;
+        if !matches!(c.distortion, Distortion::None) {
+            return c.project(&Point3::from(q)).map(|px| (Point2::from(px.coords * self.scale), q.z));
+        }
+        if q.z <= MIN_DEPTH {
+            return None;
+        }
+        let inverse_depth = self.scale / q.z;
+        let pixel =
+            Point2::new(c.fx * q.x * inverse_depth + c.cx * self.scale, c.fy * q.y * inverse_depth + c.cy * self.scale);
+        Some((pixel, q.z))
+    }
+}
+
 /// Iterations for the inverse distortion solvers; both converge quadratically,
 /// so this bound is only reached for points far outside the valid lens field.
 const UNDISTORT_MAX_ITERATIONS: usize = 30;
@@ -122,6 +159,16 @@ impl CameraModel {
         let normalised = Vector2::new(p_camera.x / p_camera.z, p_camera.y / p_camera.z);
         let distorted = self.distort(&normalised);
         Some(self.pixel_of(&distorted))
+    }
+
+    /// Projects many LiDAR points at one pose: see [`PoseProjector`].
+    pub fn projector(&self, pose: &Extrinsic, scale: f64) -> PoseProjector {
+        PoseProjector {
+            rotation: pose.rotation.to_rotation_matrix().into_inner(),
+            translation: pose.translation.vector,
+            camera: *self,
+            scale,
+        }
     }
 
     /// Unprojects a pixel to a unit-length viewing ray in the camera frame.
@@ -351,6 +398,25 @@ mod tests {
         assert_relative_eq!(ray, p.coords.normalize(), epsilon = 1e-9);
     }
 
+    #[test]
+    fn projector_agrees_with_project_for_every_distortion() {
+        let pose = Extrinsic::from_parts(
+            Translation3::new(0.1, -0.2, 0.05),
+            UnitQuaternion::from_euler_angles(0.03, -0.02, 0.05) * canonical_extrinsic().rotation,
+        );
+        let pinhole = CameraModel::pinhole(1200, 800, 900.0, 905.0, 600.0, 400.0);
+        for camera in [pinhole, plumb_bob_camera()] {
+            let projector = camera.projector(&pose, 0.5);
+            for p in [Point3::new(5.0, 0.4, -0.3), Point3::new(12.0, -3.0, 1.5), Point3::new(2.0, 0.9, 0.6)] {
+                let expected = camera.project(&(pose * p)).unwrap().coords * 0.5;
+                let (pixel, depth) = projector.pixel_and_depth(&p).unwrap();
+                assert_relative_eq!(pixel.coords, expected, epsilon = 1e-9);
+                assert_relative_eq!(depth, (pose * p).z, epsilon = 1e-12);
+            }
+            // Behind the camera: no pixel, on either path.
+            assert!(projector.pixel(&Point3::new(-5.0, 0.0, 0.0)).is_none());
+        }
+    }
     #[test]
     fn extrinsic_from_rt_reorthonormalises() {
         let mut r = *canonical_rotation().matrix();

@@ -103,11 +103,13 @@ pub fn render_lip(
     let mut depth = vec![f32::INFINITY; w * h];
     let mut point = vec![NO_POINT; w * h];
     // 1. z-buffer
+    let projector = camera.projector(t_virtual_lidar, 1.0);
     for (i, p) in cloud.points.iter().enumerate() {
-        let p_v = t_virtual_lidar * p.cast::<f64>();
-        let Some(px) = camera.project(&p_v).filter(|px| camera.contains(px)) else { continue };
+        let Some((px, z)) = projector.pixel_and_depth(&p.cast::<f64>()).filter(|(px, _)| camera.contains(px)) else {
+            continue;
+        };
         let pixel = px.y as usize * w + px.x as usize;
-        let z = p_v.z as f32;
+        let z = z as f32;
         if z < depth[pixel] {
             depth[pixel] = z;
             point[pixel] = i as u32;
@@ -137,7 +139,7 @@ pub fn render_lip(
         .par_iter()
         .enumerate()
         .map(|(pixel, source)| {
-            let Some(source) = *source else { return (NO_POINT, 0.0) };
+            let Some(source) = source.map(|s| s as usize) else { return (NO_POINT, 0.0) };
             let (dx, dy) = ((pixel % w) as f32 - (source % w) as f32, (pixel / w) as f32 - (source / w) as f32);
             let limit = (params.fill_scale * spacing_at(source)).clamp(1.0, params.max_fill_radius);
             if dx * dx + dy * dy <= limit * limit {
@@ -190,121 +192,140 @@ fn tile_spacing(point: &[u32], w: usize, h: usize, tile: usize) -> Vec<f32> {
 /// True when nearer points lie in at least three of the four quadrants around
 /// `pixel` within `radius`. A quadrant reaching past the image border counts as
 /// nearer: what lies beyond is unknown, and a foreground lattice's phase would
-/// otherwise leave a strip of background along every border.
+/// otherwise leave a strip of background along every border. At least one
+/// nearer point must have been seen, though.
 fn is_occluded(depth: &[f32], w: usize, h: usize, pixel: usize, radius: i64, nearer_factor: f32) -> bool {
     let (x0, y0) = ((pixel % w) as i64, (pixel / w) as i64);
     let threshold = depth[pixel] * nearer_factor;
     let (left_out, right_out) = (x0 - radius < 0, x0 + radius >= w as i64);
     let (top_out, bottom_out) = (y0 - radius < 0, y0 + radius >= h as i64);
-    // Quadrant index: (dx ≥ 0) · 2 + (dy ≥ 0).
-    let mut quadrants = [left_out || top_out, left_out || bottom_out, right_out || top_out, right_out || bottom_out];
-    let mut any_nearer = false;
-    for dy in -radius..=radius {
-        let y = y0 + dy;
-        if y < 0 || y >= h as i64 {
-            continue;
+    // Quadrants as (columns, rows) offset ranges: dx < 0 or ≥ 0, dy < 0 or ≥ 0.
+    let quadrants = [
+        (-radius..=-1, -radius..=-1, left_out || top_out),
+        (-radius..=-1, 0..=radius, left_out || bottom_out),
+        (0..=radius, -radius..=-1, right_out || top_out),
+        (0..=radius, 0..=radius, right_out || bottom_out),
+    ];
+    let has_nearer = |columns: &std::ops::RangeInclusive<i64>, rows: &std::ops::RangeInclusive<i64>| {
+        let (ya, yb) = ((y0 + rows.start()).max(0), (y0 + rows.end()).min(h as i64 - 1));
+        let (xa, xb) = ((x0 + columns.start()).max(0), (x0 + columns.end()).min(w as i64 - 1));
+        if xa > xb {
+            return false;
         }
-        for dx in -radius..=radius {
-            let x = x0 + dx;
-            if x < 0 || x >= w as i64 || (dx == 0 && dy == 0) {
-                continue;
-            }
-            if depth[y as usize * w + x as usize] < threshold {
-                quadrants[(dx >= 0) as usize * 2 + (dy >= 0) as usize] = true;
-                any_nearer = true;
-            }
+        (ya..=yb).any(|y| {
+            let row = &depth[y as usize * w..(y as usize + 1) * w];
+            // The pixel itself is never nearer than its own threshold.
+            row[xa as usize..=xb as usize].iter().any(|&d| d < threshold)
+        })
+    };
+    // Each quadrant is scanned only until the answer is known: three nearer
+    // quadrants (with one seen) decide yes, two clear ones decide no.
+    let (mut nearer, mut clear, mut seen) = (0, 0, false);
+    for (columns, rows, outside) in &quadrants {
+        if *outside && seen {
+            nearer += 1;
+        } else if has_nearer(columns, rows) {
+            nearer += 1;
+            seen = true;
+        } else if *outside {
+            nearer += 1;
+        } else {
+            clear += 1;
+        }
+        if clear >= 2 {
+            return false;
+        }
+        if nearer >= 3 && seen {
+            return true;
         }
     }
-    any_nearer && quadrants.iter().filter(|&&q| q).count() >= 3
+    false
 }
 
 /// For every pixel, the occupied pixel nearest to it (Euclidean) if one lies
 /// within `radius` rows, exactly: first, per row, the nearest occupied column to
 /// the left and right of every pixel; then, per pixel, the best of those over
 /// the rows within `radius`. Rows are independent, so both passes run in parallel.
-fn nearest_source(point: &[u32], w: usize, h: usize, radius: usize) -> Vec<Option<usize>> {
-    // Nearest occupied column in the same row, per pixel.
-    let row_nearest: Vec<Option<u32>> = point
-        .par_chunks(w)
-        .flat_map_iter(|row| {
-            let mut left = vec![None; w];
-            let mut last = None;
-            for x in 0..w {
-                if row[x] != NO_POINT {
-                    last = Some(x);
-                }
-                left[x] = last;
+fn nearest_source(point: &[u32], w: usize, h: usize, radius: usize) -> Vec<Option<u32>> {
+    // Nearest occupied column in the same row, per pixel (ties to the left).
+    let mut row_nearest: Vec<Option<u32>> = vec![None; w * h];
+    row_nearest.par_chunks_mut(w).zip(point.par_chunks(w)).for_each(|(out, row)| {
+        let mut last = None;
+        for (x, slot) in out.iter_mut().enumerate() {
+            if row[x] != NO_POINT {
+                last = Some(x as u32);
             }
-            let mut next = None;
-            let mut out = vec![None; w];
-            for x in (0..w).rev() {
-                if row[x] != NO_POINT {
-                    next = Some(x);
-                }
-                out[x] = match (left[x], next) {
-                    (Some(l), Some(r)) => Some(if x - l <= r - x { l } else { r } as u32),
-                    (Some(l), None) => Some(l as u32),
-                    (None, Some(r)) => Some(r as u32),
-                    (None, None) => None,
-                };
+            *slot = last;
+        }
+        let mut next = None;
+        for (x, slot) in out.iter_mut().enumerate().rev() {
+            if row[x] != NO_POINT {
+                next = Some(x as u32);
             }
-            out
-        })
-        .collect();
-    (0..w * h)
-        .into_par_iter()
-        .map(|pixel| {
-            let (x, y) = ((pixel % w) as i64, (pixel / w) as i64);
-            let mut best: Option<(i64, usize)> = None;
-            let (y0, y1) = ((y - radius as i64).max(0), (y + radius as i64).min(h as i64 - 1));
-            for yy in y0..=y1 {
-                let dy = yy - y;
-                if best.is_some_and(|(d, _)| dy * dy > d) {
-                    continue;
+            *slot = match (*slot, next) {
+                (Some(l), Some(r)) => Some(if x as u32 - l <= r - x as u32 { l } else { r }),
+                (left, right) => left.or(right),
+            };
+        }
+    });
+    let mut nearest = vec![None; w * h];
+    nearest.par_chunks_mut(w).enumerate().for_each(|(y, out)| {
+        for (x, slot) in out.iter_mut().enumerate() {
+            // (squared distance, row, column); ties go to the upper row.
+            let mut best: Option<(usize, usize, u32)> = None;
+            // Rows outward from the pixel's own: once a row is farther than the
+            // best distance so far, no later row can beat it.
+            for k in 0..=radius {
+                if best.is_some_and(|(d, _, _)| k * k > d) {
+                    break;
                 }
-                if let Some(column) = row_nearest[yy as usize * w + x as usize] {
-                    let dx = column as i64 - x;
-                    let d = dx * dx + dy * dy;
-                    if best.is_none_or(|(bd, _)| d < bd) {
-                        best = Some((d, yy as usize * w + column as usize));
+                let rows = [y.checked_sub(k), (k > 0 && y + k < h).then_some(y + k)];
+                for yy in rows.into_iter().flatten() {
+                    let Some(column) = row_nearest[yy * w + x] else { continue };
+                    let dx = (column as usize).abs_diff(x);
+                    let d = dx * dx + k * k;
+                    if best.is_none_or(|(bd, by, _)| d < bd || (d == bd && yy < by)) {
+                        best = Some((d, yy, column));
                     }
                 }
             }
-            best.map(|(_, source)| source)
-        })
-        .collect()
+            *slot = best.map(|(_, yy, column)| (yy * w + column as usize) as u32);
+        }
+    });
+    nearest
 }
 
 /// Histogram-equalised intensity (1–255) of the pixels with a point; 0 elsewhere.
 fn equalise(point: &[u32], cloud: &PointCloud) -> Vec<u8> {
     const BINS: usize = 1024;
-    let values: Vec<Option<f32>> =
-        point.iter().map(|&p| (p != NO_POINT).then(|| cloud.intensity_at(p as usize))).collect();
-    let (lo, hi) =
-        values.iter().flatten().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+    let values: Vec<f32> =
+        point.par_iter().map(|&p| if p == NO_POINT { f32::NAN } else { cloud.intensity_at(p as usize) }).collect();
+    let (lo, hi) = values
+        .iter()
+        .filter(|v| !v.is_nan())
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &v| (lo.min(v), hi.max(v)));
     if !lo.is_finite() {
         return vec![0; point.len()];
     }
     let span = (hi - lo).max(1e-6);
-    let bin = |v: f32| (((v - lo) / span) * (BINS - 1) as f32).round() as usize;
-    let mut histogram = [0usize; BINS];
-    for v in values.iter().flatten() {
-        histogram[bin(*v)] += 1;
+    // Bin per pixel; BINS marks a pixel without a point.
+    let bins: Vec<u16> = values
+        .par_iter()
+        .map(|&v| if v.is_nan() { BINS as u16 } else { (((v - lo) / span) * (BINS - 1) as f32).round() as u16 })
+        .collect();
+    let mut histogram = [0usize; BINS + 1];
+    for &b in &bins {
+        histogram[b as usize] += 1;
     }
-    let total: usize = histogram.iter().sum();
-    let mut cumulative = [0usize; BINS];
+    let total: usize = histogram[..BINS].iter().sum();
+    // Each bin's output level, computed once rather than per pixel.
+    let mut level = [0u8; BINS + 1];
     let mut running = 0;
-    for (c, h) in cumulative.iter_mut().zip(histogram) {
+    for (out, h) in level[..BINS].iter_mut().zip(histogram) {
         running += h;
-        *c = running;
+        *out = (1.0 + 254.0 * running as f32 / total as f32).round() as u8;
     }
-    values
-        .iter()
-        .map(|v| match v {
-            Some(v) => (1.0 + 254.0 * cumulative[bin(*v)] as f32 / total as f32).round() as u8,
-            None => 0,
-        })
-        .collect()
+    bins.par_iter().map(|&b| level[b as usize]).collect()
 }
 
 #[cfg(test)]
@@ -388,7 +409,7 @@ mod tests {
             let d =
                 |s: usize| ((pixel % w) as i64 - (s % w) as i64).pow(2) + ((pixel / w) as i64 - (s / w) as i64).pow(2);
             let best = (0..w * h).filter(|&s| point[s] != NO_POINT).map(d).min().unwrap();
-            assert_eq!(d(source.unwrap()), best, "pixel {pixel}");
+            assert_eq!(d(source.unwrap() as usize), best, "pixel {pixel}");
         }
     }
 }

@@ -219,33 +219,33 @@ pub fn nid_and_count(
     let b = params.bins;
     // Coarse levels need fewer points: every 2^level-th one.
     let stride = 1usize << level.min(4);
-    let accumulate = |(mut joint, mut count): (Vec<f64>, usize), (p, &lidar_bin): (&Point3<f64>, &u8)| {
-        let Some(px) = camera.project(&(pose * p)) else { return (joint, count) };
-        let Some(g) = grey.sample(&Point2::new(px.x * scale, px.y * scale)) else { return (joint, count) };
-        // Soft assignment of the grey value to its two nearest bins keeps the score smooth.
-        let position = (g / 256.0 * b as f32 - 0.5).clamp(0.0, (b - 1) as f32);
-        let low = position.floor() as usize;
-        let frac = (position - low as f32) as f64;
-        let high = (low + 1).min(b - 1);
-        joint[lidar_bin as usize * b + low] += 1.0 - frac;
-        joint[lidar_bin as usize * b + high] += frac;
-        count += 1;
+    let projector = camera.projector(pose, scale);
+    // Each chunk of sampled points fills its own joint histogram.
+    let histogram = |(points, bins): (&[Point3<f64>], &[u8])| {
+        let mut joint = vec![0.0f64; b * b];
+        let mut count = 0usize;
+        for (p, &lidar_bin) in points.iter().zip(bins).step_by(stride) {
+            let Some(g) = projector.pixel(p).and_then(|px| grey.sample(&px)) else { continue };
+            // Soft assignment of the grey value to its two nearest bins keeps the score smooth.
+            let position = (g / 256.0 * b as f32 - 0.5).clamp(0.0, (b - 1) as f32);
+            let low = position as usize; // floor: position ≥ 0
+            let frac = (position - low as f32) as f64;
+            let high = (low + 1).min(b - 1);
+            joint[lidar_bin as usize * b + low] += 1.0 - frac;
+            joint[lidar_bin as usize * b + high] += frac;
+            count += 1;
+        }
         (joint, count)
     };
-    let (joint, count) = samples
-        .points
-        .par_iter()
-        .zip(samples.bins.par_iter())
-        .step_by(stride)
-        .with_min_len(4096)
-        .fold(|| (vec![0.0f64; b * b], 0usize), accumulate)
-        .reduce(
-            || (vec![0.0f64; b * b], 0usize),
-            |(mut a, na), (bb, nb)| {
-                a.iter_mut().zip(bb).for_each(|(x, y)| *x += y);
-                (a, na + nb)
-            },
-        );
+    // Chunks are whole multiples of the stride, so every stride-th point is
+    // kept; summed in order, they give the same histogram on any number of threads.
+    let chunk = 4096 * stride;
+    let partials: Vec<(Vec<f64>, usize)> =
+        samples.points.par_chunks(chunk).zip(samples.bins.par_chunks(chunk)).map(histogram).collect();
+    let (joint, count) = partials.into_iter().fold((vec![0.0f64; b * b], 0usize), |(mut a, na), (bb, nb)| {
+        a.iter_mut().zip(bb).for_each(|(x, y)| *x += y);
+        (a, na + nb)
+    });
     let min_points = params.min_points / stride;
     if count < min_points {
         return None;
