@@ -15,8 +15,12 @@
 //! refinement from the C3M estimate, the start and the grid hypotheses
 //! polishes the result, the winner picked by a judge that needs both NID and
 //! the edge score ([`crate::edges`]) to agree (each is fooled alone); and a
-//! result that does not lower the NID of the start is refused
-//! ([`CalibrationError::NoImprovement`]).
+//! result is refused unless held-out points show it lowers the NID of the
+//! start ([`CalibrationError::NoImprovement`], or
+//! [`CalibrationError::Unverifiable`] when too few of them are in view) and
+//! the edge alignment does not get worse ([`CalibrationError::ScoresDisagree`]).
+//! The dense scores use only the points the camera can see from somewhere in
+//! the trust region ([`crate::refine::points_in_reach`]).
 //!
 //! Wall-clock times are measured for diagnostics only; they never steer the result.
 
@@ -27,7 +31,7 @@ use crate::geometry::{CameraModel, Extrinsic};
 use crate::lip::{render_lip, LipImage, LipParams};
 use crate::metrics::{camera_centre_in_lidar, perturb_in_lidar_frame};
 use crate::pnp::{solve_pnp_ransac, PnpError, PnpParams, PnpSolution};
-use crate::refine::{nid_at_level, pattern_search_levels, GreyImage, LidarSamples, NidParams};
+use crate::refine::{nid_at_level, pattern_search_levels, points_in_reach, GreyImage, LidarSamples, NidParams};
 use crate::segment::{GraphSegmenter, Mask, SegmentInput, Segmenter};
 use image::RgbImage;
 use nalgebra::{Matrix3, Matrix6, Point2, Point3, SymmetricEigen, Vector3};
@@ -162,6 +166,10 @@ pub enum CalibrationError {
     Segment(#[from] crate::segment::SegmentError),
     #[error("the result does not improve on the initial extrinsic (NID {start_nid:.4} → {result_nid:.4}){}: keeping the start is safer", failure.as_ref().map(|f| format!("; matching: {f}")).unwrap_or_default())]
     NoImprovement { start_nid: f64, result_nid: f64, failure: Option<String> },
+    #[error("fewer than {min_points} validation points land in the image at the start or at the result, so the result cannot be shown to beat the start: accumulate a longer cloud or pass several frame pairs")]
+    Unverifiable { min_points: usize },
+    #[error("NID improves but the edge alignment gets worse ({start_edge:.3} → {result_edge:.3}): the scores disagree, so the result is not trusted — keeping the start is safer")]
+    ScoresDisagree { start_edge: f64, result_edge: f64 },
     #[error("the result lies {rotation_deg:.1}° / {translation_m:.2} m from the initial extrinsic, beyond the plausible {max_rotation_deg}° / {max_translation_m} m: most likely a mismatch — check the initial guess")]
     Implausible { rotation_deg: f64, translation_m: f64, max_rotation_deg: f64, max_translation_m: f64 },
 }
@@ -233,9 +241,6 @@ pub enum CalibrationWarning {
     /// scored better than from the C3M estimate, so the result rests on NID
     /// and edges alone.
     StartHypothesisWon,
-    /// Too few points land in the image to score the start: the guard against
-    /// returning something worse could not run.
-    Unverified,
 }
 
 impl std::fmt::Display for CalibrationWarning {
@@ -263,7 +268,6 @@ impl std::fmt::Display for CalibrationWarning {
             Self::StartHypothesisWon => {
                 write!(f, "the dense refinement from the start scored better than from the mask-matching estimate; the result rests on NID and edges alone")
             }
-            Self::Unverified => write!(f, "the start could not be scored, so improvement over it is unverified"),
         }
     }
 }
@@ -340,7 +344,7 @@ impl Calibrator {
             frames.iter().map(|f| self.segmenter.segment(&SegmentInput::rgb(f.image))).collect::<Result<_, _>>()?;
         times.segment += t.elapsed();
         let t = Instant::now();
-        let scorer = Scorer::new(frames, camera, &params.nid, &params.edges);
+        let scorer = Scorer::new(frames, camera, initial, &params.nid, &params.edges);
         times.refine += t.elapsed();
         let start_nid = scorer.score(initial);
         // Beyond the paper: a cheap coarse NID search for yaw and pitch around
@@ -460,17 +464,27 @@ impl Calibrator {
             });
         }
         // Never return something no better than the start, judged on the
-        // validation points: each quarter must improve by at least `min_nid_gain`.
-        let start_check = scorer.validate(initial);
-        let result_check = scorer.validate(&t_camera_lidar);
-        if let (Some(start), Some(end)) = (start_check, result_check) {
-            let gains = [start[0] - end[0], start[1] - end[1]];
-            if gains[0] < params.min_nid_gain || gains[1] < params.min_nid_gain {
-                return Err(CalibrationError::NoImprovement {
-                    start_nid: (start[0] + start[1]) / 2.0,
-                    result_nid: (end[0] + end[1]) / 2.0,
-                    failure: failure.map(|f| f.to_string()),
-                });
+        // validation points: each quarter must improve by at least
+        // `min_nid_gain`. What cannot be judged is not returned either.
+        let (Some(start), Some(end)) = (scorer.validate(initial), scorer.validate(&t_camera_lidar)) else {
+            return Err(CalibrationError::Unverifiable { min_points: params.nid.min_points });
+        };
+        let gains = [start[0] - end[0], start[1] - end[1]];
+        if gains[0] < params.min_nid_gain || gains[1] < params.min_nid_gain {
+            return Err(CalibrationError::NoImprovement {
+                start_nid: (start[0] + start[1]) / 2.0,
+                result_nid: (end[0] + end[1]) / 2.0,
+                failure: failure.map(|f| f.to_string()),
+            });
+        }
+        // The edge alignment is a second witness: it helped choose the result,
+        // so its agreement is necessary rather than sufficient, but a result
+        // whose NID gain comes with worse edges is a false NID minimum (seen
+        // on real sparse sweeps).
+        if let (Some(start_edge), Some(result_edge)) = (scorer.edge_at(initial, 0), scorer.edge_at(&t_camera_lidar, 0))
+        {
+            if result_edge < start_edge {
+                return Err(CalibrationError::ScoresDisagree { start_edge, result_edge });
             }
         }
         let mut warnings = match &solution {
@@ -478,9 +492,6 @@ impl Calibrator {
             None => vec![CalibrationWarning::DenseOnly { reason: failure.map(|f| f.to_string()).unwrap_or_default() }],
         };
         warnings.extend(warnings_extra);
-        if start_check.is_none() || result_check.is_none() {
-            warnings.push(CalibrationWarning::Unverified);
-        }
         times.total = started.elapsed();
         let (inliers, mean_error_px, covariance) = match &solution {
             Some(s) => (s.inliers.len(), s.mean_error_px, s.covariance),
@@ -741,17 +752,27 @@ impl<'a> Scorer<'a> {
     fn new(
         frames: &[FrameInput<'_>],
         camera: &'a CameraModel,
+        initial: &Extrinsic,
         params: &'a NidParams,
         edge_params: &'a EdgeParams,
     ) -> Self {
         let frames = frames
             .iter()
             .map(|f| {
-                let samples = LidarSamples::from_cloud(f.cloud, params);
+                // Each search may start anywhere in the trust region around
+                // the initial extrinsic and move a trust region further.
+                let in_reach = points_in_reach(
+                    f.cloud,
+                    camera,
+                    initial,
+                    2.0 * params.max_rotation_deg,
+                    2.0 * params.max_translation_m,
+                );
+                let samples = LidarSamples::from_cloud(&in_reach, params);
                 let grey = GreyImage::pyramid(f.image, params.blur_sigma, params.pyramid_levels);
                 ScoredFrame {
                     edge_image: EdgeImage::from_grey(&grey, edge_params),
-                    edges: LidarEdges::from_cloud(f.cloud, edge_params),
+                    edges: LidarEdges::from_cloud(&in_reach, edge_params),
                     grey,
                     fit: samples.every_nth(2, 0),
                     validation: [samples.every_nth(4, 1), samples.every_nth(4, 3)],

@@ -30,6 +30,20 @@ impl PointCloud {
         self.points.is_empty()
     }
 
+    /// The points at `indices`, in that order, with every channel.
+    pub fn select(&self, indices: &[usize]) -> PointCloud {
+        fn pick<T: Copy>(channel: &Option<Vec<T>>, indices: &[usize]) -> Option<Vec<T>> {
+            channel.as_ref().map(|values| indices.iter().map(|&i| values[i]).collect())
+        }
+        PointCloud {
+            points: indices.iter().map(|&i| self.points[i]).collect(),
+            intensity: pick(&self.intensity, indices),
+            ring: pick(&self.ring, indices),
+            time: pick(&self.time, indices),
+            tag: pick(&self.tag, indices),
+        }
+    }
+
     /// Intensity of point `i`, or 0 when the cloud has none.
     pub fn intensity_at(&self, i: usize) -> f32 {
         self.intensity.as_ref().map_or(0.0, |v| v[i])
@@ -120,6 +134,23 @@ impl CloudBuilder {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn select_keeps_every_channel_in_the_given_order() {
+        let cloud = PointCloud {
+            points: (0..4).map(|i| Point3::new(i as f32, 0.0, 1.0)).collect(),
+            intensity: Some(vec![10.0, 11.0, 12.0, 13.0]),
+            ring: None,
+            time: Some(vec![0.0, 0.1, 0.2, 0.3]),
+            tag: Some(vec![0, 1, 2, 3]),
+        };
+        let picked = cloud.select(&[3, 1]);
+        assert_eq!(picked.points, vec![Point3::new(3.0, 0.0, 1.0), Point3::new(1.0, 0.0, 1.0)]);
+        assert_eq!(picked.intensity, Some(vec![13.0, 11.0]));
+        assert_eq!(picked.ring, None);
+        assert_eq!(picked.time, Some(vec![0.3, 0.1]));
+        assert_eq!(picked.tag, Some(vec![3, 1]));
+    }
 
     #[test]
     fn builder_drops_and_counts_invalid_points() {

@@ -171,6 +171,21 @@ impl CameraModel {
         }
     }
 
+    /// The widest angle (rad) between the optical axis and the ray of any
+    /// pixel: the half-angle of the cone that holds the whole view, measured
+    /// through the lens model so that a fisheye's wide field is right too.
+    pub fn half_field_of_view(&self) -> f64 {
+        // The widest ray leaves through the border; 16 samples per side find
+        // it to well under a degree for any realistic distortion.
+        const PER_SIDE: usize = 16;
+        let (w, h) = (self.width as f64, self.height as f64);
+        let border = (0..=PER_SIDE).flat_map(|i| {
+            let f = i as f64 / PER_SIDE as f64;
+            [Point2::new(f * w, 0.0), Point2::new(f * w, h), Point2::new(0.0, f * h), Point2::new(w, f * h)]
+        });
+        border.map(|pixel| self.unproject(&pixel).angle(&Vector3::z())).fold(0.0, f64::max)
+    }
+
     /// Unprojects a pixel to a unit-length viewing ray in the camera frame.
     pub fn unproject(&self, pixel: &Point2<f64>) -> Vector3<f64> {
         let normalised = self.undistort(&self.normalised_of(pixel));
@@ -396,6 +411,17 @@ mod tests {
         let p = Point3::new(-0.8, 0.3, 2.5);
         let ray = camera.unproject(&camera.project(&p).unwrap());
         assert_relative_eq!(ray, p.coords.normalize(), epsilon = 1e-9);
+    }
+
+    #[test]
+    fn half_field_of_view_is_the_corner_ray_of_a_pinhole_and_wider_through_a_fisheye() {
+        let pinhole = CameraModel::pinhole(1200, 800, 900.0, 905.0, 600.0, 400.0);
+        let corner = (600.0f64 / 900.0).hypot(400.0 / 905.0).atan();
+        assert_relative_eq!(pinhole.half_field_of_view(), corner, epsilon = 1e-12);
+        let fisheye =
+            CameraModel { distortion: Distortion::Equidistant { k1: 0.0, k2: 0.0, k3: 0.0, k4: 0.0 }, ..pinhole };
+        // Equidistant: the angle is the radius over the focal length.
+        assert_relative_eq!(fisheye.half_field_of_view(), (600.0f64 / 900.0).hypot(400.0 / 905.0), epsilon = 1e-6);
     }
 
     #[test]

@@ -15,7 +15,7 @@ use crate::geometry::{CameraModel, Extrinsic};
 use crate::imgproc::gaussian_blur;
 use crate::metrics::{camera_centre_in_lidar, perturb_in_lidar_frame};
 use image::RgbImage;
-use nalgebra::{Point2, Point3};
+use nalgebra::{Point2, Point3, Vector3};
 use rayon::prelude::*;
 
 /// Parameters of the NID score and its pattern search.
@@ -63,6 +63,38 @@ impl Default for NidParams {
             max_translation_m: 0.6,
         }
     }
+}
+
+/// The points of `cloud` that the camera could see from any pose within
+/// `rotation_deg` / `translation_m` of `pose`, and that alone.
+///
+/// Why: a spinning or 360° LiDAR puts three quarters of its points behind or
+/// beside the camera; the dense scores subsample a fixed number of points, so
+/// without this most of their budget projects nowhere. The test is a cone
+/// around the optical axis (the view's half-angle, widened by the rotation
+/// and by the angle the translation can shift a point at its range), so it is
+/// conservative: no pose inside the region sees a point it drops.
+pub fn points_in_reach(
+    cloud: &PointCloud,
+    camera: &CameraModel,
+    pose: &Extrinsic,
+    rotation_deg: f64,
+    translation_m: f64,
+) -> PointCloud {
+    let half_angle = camera.half_field_of_view() + rotation_deg.to_radians();
+    let keep: Vec<usize> = (0..cloud.len())
+        .into_par_iter()
+        .filter(|&i| {
+            let q = pose * cloud.points[i].cast::<f64>();
+            let range = q.coords.norm();
+            if range <= translation_m {
+                return true;
+            }
+            let shift = (translation_m / range).asin();
+            q.coords.angle(&Vector3::z()) <= half_angle + shift
+        })
+        .collect();
+    cloud.select(&keep)
 }
 
 /// The image side of the NID score: a pyramid of blurred grey images, level 0
@@ -405,6 +437,37 @@ mod tests {
             let off = nid(&frame.camera, &grey, &samples, &perturb_in_lidar_frame(&frame.truth, ypr, shift), &params)
                 .unwrap();
             assert!(off > at_truth, "{ypr:?} {shift:?}: {off} ≤ {at_truth}");
+        }
+    }
+
+    #[test]
+    fn points_in_reach_keep_everything_a_pose_in_the_region_can_see() {
+        let frame = small_frame();
+        let cloud = PointCloud {
+            points: frame.cloud.points.iter().flat_map(|p| [*p, -*p]).collect(), // a 360° cloud: half behind
+            ..Default::default()
+        };
+        let (rotation_deg, translation_m) = (6.0, 0.3);
+        let kept = points_in_reach(&cloud, &frame.camera, &frame.truth, rotation_deg, translation_m);
+        assert!(kept.len() < cloud.len() * 3 / 5, "{} of {}", kept.len(), cloud.len());
+        let in_image = |pose: &Extrinsic, points: &[Point3<f32>]| {
+            let projector = frame.camera.projector(pose, 1.0);
+            let (w, h) = (frame.camera.width as f64, frame.camera.height as f64);
+            points
+                .iter()
+                .filter(|p| {
+                    projector.pixel(&p.cast()).is_some_and(|px| px.x >= 0.0 && px.y >= 0.0 && px.x < w && px.y < h)
+                })
+                .count()
+        };
+        // Poses at the edge of the region see exactly as many points in the subset as in the whole.
+        for (ypr, shift) in [
+            ([6.0, 0.0, 0.0], [0.0, 0.3, 0.0]),
+            ([0.0, -6.0, 0.0], [0.0, 0.0, 0.3]),
+            ([0.0, 0.0, 6.0], [0.3, 0.0, 0.0]),
+        ] {
+            let pose = perturb_in_lidar_frame(&frame.truth, ypr, shift);
+            assert_eq!(in_image(&pose, &kept.points), in_image(&pose, &cloud.points), "{ypr:?} {shift:?}");
         }
     }
 

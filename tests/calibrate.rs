@@ -86,6 +86,22 @@ fn refuses_to_return_something_no_better_than_the_start() {
 }
 
 #[test]
+fn refuses_a_result_it_cannot_verify() {
+    // A sparse cloud (as a single sweep of a 32-beam LiDAR gives a camera):
+    // too few points in each validation quarter to show any gain over the start.
+    let f = frame(1, LidarModel::Mid70, None);
+    let keep: Vec<usize> = (0..f.cloud.len()).step_by(f.cloud.len() / 4000).collect();
+    let sparse = f.cloud.select(&keep);
+    let start = perturb_in_lidar_frame(&f.truth, [2.0, -1.0, 0.5], [0.05, 0.0, -0.05]);
+    let err = Calibrator::default()
+        .calibrate(&[FrameInput { cloud: &sparse, ..input(&f) }], &start)
+        .map(|c| c.t_camera_lidar)
+        .unwrap_err();
+    assert_eq!(err, CalibrationError::Unverifiable { min_points: 800 }, "{err}");
+    assert!(err.to_string().contains("accumulate"), "{err}");
+}
+
+#[test]
 fn rejects_bad_input_with_a_reason() {
     let f = frame(1, LidarModel::Mid70, None);
     let empty = PointCloud::default();
