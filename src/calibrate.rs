@@ -174,7 +174,9 @@ pub enum CalibrationError {
     Implausible { rotation_deg: f64, translation_m: f64, max_rotation_deg: f64, max_translation_m: f64 },
 }
 
-/// Wall time per stage, summed over iterations and frames.
+/// Wall time per stage, summed over iterations and frames. The RGB
+/// segmentation runs beside the scorer set-up and the coarse search, so the
+/// stages can add up to more than `total`.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct StageTimes {
     pub lip: Duration,
@@ -339,25 +341,35 @@ impl Calibrator {
         let params = &self.params;
         let mut times = StageTimes::default();
 
-        let t = Instant::now();
-        let rgb_masks: Vec<Vec<Mask>> =
-            frames.iter().map(|f| self.segmenter.segment(&SegmentInput::rgb(f.image))).collect::<Result<_, _>>()?;
-        times.segment += t.elapsed();
-        let t = Instant::now();
-        let scorer = Scorer::new(frames, camera, initial, &params.nid, &params.edges);
-        times.refine += t.elapsed();
-        let start_nid = scorer.score(initial);
-        // Beyond the paper: a cheap coarse NID search for yaw and pitch around
-        // the start gives the virtual camera a first pose closer to the real
-        // one, so the first LIP already resembles the image and C3M's strict
-        // stage 1 finds references even from a start several degrees off.
-        let t = Instant::now();
-        let (hypotheses, judge) = match params.coarse_search {
-            Some(search) => coarse_align(&scorer, initial, &search, &params.nid),
-            None => (Vec::new(), Judge::default()),
+        // The RGB masks need nothing from the scores: segmenting them beside
+        // the scorer and the coarse search puts the core that the
+        // segmenter's sequential union–find leaves idle to work.
+        let segment_rgb = || {
+            let t = Instant::now();
+            let masks: Result<Vec<Vec<Mask>>, _> =
+                frames.iter().map(|f| self.segmenter.segment(&SegmentInput::rgb(f.image))).collect();
+            (masks, t.elapsed())
         };
+        let score_and_search = || {
+            let t = Instant::now();
+            let scorer = Scorer::new(frames, camera, initial, &params.nid, &params.edges);
+            let start_nid = scorer.score(initial);
+            // Beyond the paper: a cheap coarse NID search for yaw and pitch around
+            // the start gives the virtual camera a first pose closer to the real
+            // one, so the first LIP already resembles the image and C3M's strict
+            // stage 1 finds references even from a start several degrees off.
+            let (hypotheses, judge) = match params.coarse_search {
+                Some(search) => coarse_align(&scorer, initial, &search, &params.nid),
+                None => (Vec::new(), Judge::default()),
+            };
+            (scorer, start_nid, hypotheses, judge, t.elapsed())
+        };
+        let ((rgb_masks, segment_time), (scorer, start_nid, hypotheses, judge, refine_time)) =
+            rayon::join(segment_rgb, score_and_search);
+        let rgb_masks = rgb_masks?;
+        times.segment += segment_time;
+        times.refine += refine_time;
         let coarse_start = hypotheses.first().copied().unwrap_or(*initial);
-        times.refine += t.elapsed();
 
         let mut outcome = self.iterate(frames, &rgb_masks, &scorer, &coarse_start, &mut times)?;
         // The coarse pre-alignment can pick a false minimum: when the loop from

@@ -270,8 +270,12 @@ pub fn nid_and_count(
         (joint, count)
     };
     // Chunks are whole multiples of the stride, so every stride-th point is
-    // kept; summed in order, they give the same histogram on any number of threads.
-    let chunk = 4096 * stride;
+    // kept; summed in order, they give the same histogram on any number of
+    // threads. Their size depends on the level's point count alone (eight
+    // chunks, at least 1024 points), so the coarse levels, with few points,
+    // still keep every core busy.
+    let sampled = samples.points.len().div_ceil(stride);
+    let chunk = sampled.div_ceil(8).max(1024) * stride;
     let partials: Vec<(Vec<f64>, usize)> =
         samples.points.par_chunks(chunk).zip(samples.bins.par_chunks(chunk)).map(histogram).collect();
     let (joint, count) = partials.into_iter().fold((vec![0.0f64; b * b], 0usize), |(mut a, na), (bb, nb)| {
