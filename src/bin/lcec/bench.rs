@@ -4,9 +4,8 @@
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use lcec::calibrate::{CalibrateParams, Calibrator, FrameInput};
-use lcec::cloud::PointCloud;
-use lcec::geometry::{canonical_extrinsic, extrinsic_from_rt, CameraModel, Extrinsic};
-use lcec::io::datasets;
+use lcec::geometry::{canonical_extrinsic, extrinsic_from_rt, Extrinsic};
+use lcec::io::datasets::{self, LabelledFrame};
 use lcec::metrics::{camera_centre_in_lidar, extrinsic_errors, projection_displacement};
 use lcec::segment::GraphSegmenter;
 use lcec::sim::{simulate, LidarModel, SimParams};
@@ -105,21 +104,21 @@ struct Row {
     seconds: f64,
 }
 
-/// One calibration case: a frame pair, its reference and where to start.
+/// One calibration case: a frame pair (or several of one rig, solved
+/// jointly), its reference and where to start.
 struct Scene<'a> {
-    cloud: &'a PointCloud,
-    image: &'a image::RgbImage,
-    camera: &'a CameraModel,
+    frames: Vec<FrameInput<'a>>,
     truth: &'a Extrinsic,
     start: Extrinsic,
 }
 
 fn run_scene(group: &str, name: String, scene: &Scene<'_>, params: &CalibrateParams) -> Row {
-    let (cloud, camera, truth, start) = (scene.cloud, scene.camera, scene.truth, &scene.start);
+    let (truth, start) = (scene.truth, &scene.start);
+    let (cloud, camera) = (scene.frames[0].cloud, scene.frames[0].camera);
     let before = extrinsic_errors(start, truth);
     let started = Instant::now();
     let calibrator = Calibrator::new(*params, Box::new(GraphSegmenter::default()));
-    let result = calibrator.calibrate(&[FrameInput { cloud, image: scene.image, camera }], start);
+    let result = calibrator.calibrate(&scene.frames, start);
     let seconds = started.elapsed().as_secs_f64();
     let outcome = result
         .map(|c| {
@@ -235,9 +234,7 @@ fn accuracy(args: &AccuracyArgs) -> Result<()> {
             let frame =
                 simulate(&SimParams { seed, lidar: model, seconds: Some(suite_seconds(model)), ..Default::default() });
             let scene = Scene {
-                cloud: &frame.cloud,
-                image: &frame.image,
-                camera: &frame.camera,
+                frames: vec![FrameInput { cloud: &frame.cloud, image: &frame.image, camera: &frame.camera }],
                 truth: &frame.truth,
                 start: canonical_extrinsic(),
             };
@@ -262,19 +259,36 @@ fn accuracy(args: &AccuracyArgs) -> Result<()> {
             let mut rng = Pcg64Mcg::seed_from_u64(1000 + i as u64);
             let start = perturb_randomly(&frame.reference, REAL_PERTURBATION_DEG, REAL_PERTURBATION_M, &mut rng);
             let group = if frame.reference_doubtful { "real (doubtful reference)" } else { "real" };
-            let scene = Scene {
-                cloud: &frame.cloud,
-                image: &frame.image,
-                camera: &frame.camera,
-                truth: &frame.reference,
-                start,
-            };
+            let scene = Scene { frames: vec![labelled_input(frame)], truth: &frame.reference, start };
             let row = run_scene(group, frame.name.clone(), &scene, &recalibration);
+            print_row(&row)?;
+            rows.push(row);
+        }
+        // Frames of one rig (same camera, same reference) solved jointly: the
+        // multi-frame path on real data.
+        let mut rigs: Vec<Vec<&LabelledFrame>> = Vec::new();
+        for frame in frames.iter().filter(|f| !f.reference_doubtful) {
+            match rigs.iter_mut().find(|rig| rig[0].camera == frame.camera && rig[0].reference == frame.reference) {
+                Some(rig) => rig.push(frame),
+                None => rigs.push(vec![frame]),
+            }
+        }
+        for (i, rig) in rigs.iter().filter(|rig| rig.len() > 1).enumerate() {
+            let mut rng = Pcg64Mcg::seed_from_u64(2000 + i as u64);
+            let start = perturb_randomly(&rig[0].reference, REAL_PERTURBATION_DEG, REAL_PERTURBATION_M, &mut rng);
+            let scene =
+                Scene { frames: rig.iter().map(|f| labelled_input(f)).collect(), truth: &rig[0].reference, start };
+            let name = rig.iter().map(|f| f.name.as_str()).collect::<Vec<_>>().join(" + ");
+            let row = run_scene("real, frames of one rig jointly", name, &scene, &recalibration);
             print_row(&row)?;
             rows.push(row);
         }
     }
     summarise(&rows)
+}
+
+fn labelled_input(frame: &LabelledFrame) -> FrameInput<'_> {
+    FrameInput { cloud: &frame.cloud, image: &frame.image, camera: &frame.camera }
 }
 
 fn speed(args: &SpeedArgs) -> Result<()> {
