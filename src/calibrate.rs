@@ -475,30 +475,12 @@ impl Calibrator {
                 max_translation_m: params.nid.max_translation_m,
             });
         }
-        // Never return something no better than the start, judged on the
-        // validation points: each quarter must improve by at least
-        // `min_nid_gain`. What cannot be judged is not returned either.
-        let (Some(start), Some(end)) = (scorer.validate(initial), scorer.validate(&t_camera_lidar)) else {
-            return Err(CalibrationError::Unverifiable { min_points: params.nid.min_points });
-        };
-        let gains = [start[0] - end[0], start[1] - end[1]];
-        if gains[0] < params.min_nid_gain || gains[1] < params.min_nid_gain {
-            return Err(CalibrationError::NoImprovement {
-                start_nid: (start[0] + start[1]) / 2.0,
-                result_nid: (end[0] + end[1]) / 2.0,
-                failure: failure.map(|f| f.to_string()),
-            });
-        }
-        // The edge alignment is a second witness: it helped choose the result,
-        // so its agreement is necessary rather than sufficient, but a result
-        // whose NID gain comes with worse edges is a false NID minimum (seen
-        // on real sparse sweeps).
-        if let (Some(start_edge), Some(result_edge)) = (scorer.edge_at(initial, 0), scorer.edge_at(&t_camera_lidar, 0))
-        {
-            if result_edge < start_edge {
-                return Err(CalibrationError::ScoresDisagree { start_edge, result_edge });
-            }
-        }
+        check_improvement(
+            &Evidence::of(&scorer, initial),
+            &Evidence::of(&scorer, &t_camera_lidar),
+            params,
+            failure.as_ref(),
+        )?;
         let mut warnings = match &solution {
             Some(solution) => assess(solution, &pooled, camera),
             None => vec![CalibrationWarning::DenseOnly { reason: failure.map(|f| f.to_string()).unwrap_or_default() }],
@@ -738,6 +720,53 @@ fn coarse_align(
     (polished.into_iter().map(|p| p.0).collect(), judge)
 }
 
+/// What the scores say of one pose, for the guard against making the start worse.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Evidence {
+    /// NID of each validation quarter (`None`: too few of its points in view).
+    validation: Option<[f64; 2]>,
+    /// Edge alignment on the full-resolution image.
+    edge: Option<f64>,
+}
+
+impl Evidence {
+    fn of(scorer: &Scorer<'_>, pose: &Extrinsic) -> Self {
+        Self { validation: scorer.validate(pose), edge: scorer.edge_at(pose, 0) }
+    }
+}
+
+/// Refuses a result that the evidence does not show to beat its start.
+///
+/// Each validation quarter (points nothing was fitted on) must lower its NID
+/// by at least `min_nid_gain`; what cannot be judged is not returned either.
+/// The edge alignment is a second witness: it helped choose the result, so
+/// its agreement is necessary rather than sufficient, but a result whose NID
+/// gain comes with worse edges is a false NID minimum (seen on real sparse
+/// sweeps). `failure` is why C3M gave no pose, if it did not.
+fn check_improvement(
+    start: &Evidence,
+    result: &Evidence,
+    params: &CalibrateParams,
+    failure: Option<&CalibrationError>,
+) -> Result<(), CalibrationError> {
+    let (Some(before), Some(after)) = (start.validation, result.validation) else {
+        return Err(CalibrationError::Unverifiable { min_points: params.nid.min_points });
+    };
+    if before[0] - after[0] < params.min_nid_gain || before[1] - after[1] < params.min_nid_gain {
+        return Err(CalibrationError::NoImprovement {
+            start_nid: (before[0] + before[1]) / 2.0,
+            result_nid: (after[0] + after[1]) / 2.0,
+            failure: failure.map(|f| f.to_string()),
+        });
+    }
+    if let (Some(start_edge), Some(result_edge)) = (start.edge, result.edge) {
+        if result_edge < start_edge {
+            return Err(CalibrationError::ScoresDisagree { start_edge, result_edge });
+        }
+    }
+    Ok(())
+}
+
 /// Mean NID ([`crate::refine`]) and edge alignment ([`crate::edges`]) over
 /// the frames of a calibration.
 ///
@@ -925,5 +954,53 @@ impl Calibration {
                 "total": ms(self.times.total),
             },
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn evidence(validation: Option<[f64; 2]>, edge: Option<f64>) -> Evidence {
+        Evidence { validation, edge }
+    }
+
+    #[test]
+    fn the_guard_passes_only_a_result_every_witness_calls_better() {
+        let params = CalibrateParams::default(); // min_nid_gain 0.005
+        let start = evidence(Some([0.90, 0.91]), Some(1.5));
+        let check = |result: Evidence| check_improvement(&start, &result, &params, None);
+        assert_eq!(check(evidence(Some([0.85, 0.86]), Some(1.8))), Ok(()));
+        // One quarter gains too little.
+        let err = check(evidence(Some([0.85, 0.907]), Some(1.8))).unwrap_err();
+        assert!(
+            matches!(err, CalibrationError::NoImprovement { start_nid, result_nid, .. }
+            if (start_nid - 0.905).abs() < 1e-12 && (result_nid - 0.8785).abs() < 1e-12),
+            "{err:?}"
+        );
+        // NID agrees, edges do not.
+        assert_eq!(
+            check(evidence(Some([0.85, 0.86]), Some(1.4))),
+            Err(CalibrationError::ScoresDisagree { start_edge: 1.5, result_edge: 1.4 })
+        );
+        // No edge score at all leaves NID to decide.
+        assert_eq!(check(evidence(Some([0.85, 0.86]), None)), Ok(()));
+        // Nothing to judge by, at the result or at the start.
+        let unverifiable = Err(CalibrationError::Unverifiable { min_points: params.nid.min_points });
+        assert_eq!(check(evidence(None, Some(1.8))), unverifiable);
+        let blind_start = evidence(None, Some(1.5));
+        assert_eq!(
+            check_improvement(&blind_start, &evidence(Some([0.5, 0.5]), Some(2.0)), &params, None),
+            unverifiable
+        );
+    }
+
+    #[test]
+    fn a_refusal_says_why_matching_failed_too() {
+        let params = CalibrateParams::default();
+        let failure = CalibrationError::TooFewCorrespondences { found: 3, required: 8 };
+        let same = evidence(Some([0.9, 0.9]), Some(1.5));
+        let err = check_improvement(&same, &same, &params, Some(&failure)).unwrap_err();
+        assert!(err.to_string().contains("only 3 correspondences"), "{err}");
     }
 }
