@@ -29,9 +29,11 @@ use crate::cloud::PointCloud;
 use crate::edges::{edge_score, EdgeImage, EdgeParams, LidarEdges};
 use crate::geometry::{CameraModel, Extrinsic};
 use crate::lip::{render_lip, LipImage, LipParams};
-use crate::metrics::{camera_centre_in_lidar, perturb_in_lidar_frame};
+use crate::metrics::perturb_in_lidar_frame;
 use crate::pnp::{solve_pnp_ransac, PnpError, PnpParams, PnpSolution};
-use crate::refine::{nid_at_level, pattern_search_levels, points_in_reach, GreyImage, LidarSamples, NidParams};
+use crate::refine::{
+    distance_between, nid_at_level, pattern_search_levels, points_in_reach, GreyImage, LidarSamples, NidParams,
+};
 use crate::segment::{GraphSegmenter, Mask, SegmentInput, Segmenter};
 use image::RgbImage;
 use nalgebra::{Matrix3, Matrix6, Point2, Point3, SymmetricEigen, Vector3};
@@ -465,8 +467,7 @@ impl Calibrator {
         }
         // Never return something implausibly far from the start: the NID search
         // is bounded by this region, and a C3M estimate beyond it is a mismatch.
-        let moved_deg = initial.rotation.angle_to(&t_camera_lidar.rotation).to_degrees();
-        let moved_m = (camera_centre_in_lidar(initial) - camera_centre_in_lidar(&t_camera_lidar)).norm();
+        let (moved_deg, moved_m) = distance_between(initial, &t_camera_lidar);
         if moved_deg > params.nid.max_rotation_deg || moved_m > params.nid.max_translation_m {
             return Err(CalibrationError::Implausible {
                 rotation_deg: moved_deg,

@@ -18,7 +18,7 @@
 use crate::cloud::PointCloud;
 use crate::geometry::{CameraModel, Extrinsic};
 use crate::imgproc::gaussian_blur;
-use crate::refine::GreyImage;
+use crate::refine::{fold_chunks_in_order, GreyImage};
 use nalgebra::Point3;
 use rayon::prelude::*;
 
@@ -237,7 +237,6 @@ pub fn edge_score(
     let grid = &image.levels[level.min(image.levels.len() - 1)];
     let projector = camera.projector(pose, grid.width as f64 / image.full_width as f64);
     let (width, height) = (grid.width as f64, grid.height as f64);
-    // Fixed chunks summed in order: the same sum, to the last bit, on any number of threads.
     let partial = |(points, weights): (&[Point3<f64>], &[f32])| {
         let (mut sum, mut weight, mut count) = (0.0f64, 0.0f64, 0usize);
         for (p, &w) in points.iter().zip(weights) {
@@ -252,10 +251,8 @@ pub fn edge_score(
         }
         (sum, weight, count)
     };
-    const CHUNK: usize = 2048;
-    let partials: Vec<(f64, f64, usize)> =
-        edges.points.par_chunks(CHUNK).zip(edges.weights.par_chunks(CHUNK)).map(partial).collect();
-    let (sum, weight, count) = partials.iter().fold((0.0, 0.0, 0), |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2));
+    let (sum, weight, count) =
+        fold_chunks_in_order(&edges.points, &edges.weights, 2048, partial, |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2))?;
     (count >= params.min_points && weight > 0.0).then(|| sum / weight)
 }
 

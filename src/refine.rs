@@ -270,18 +270,17 @@ pub fn nid_and_count(
         (joint, count)
     };
     // Chunks are whole multiples of the stride, so every stride-th point is
-    // kept; summed in order, they give the same histogram on any number of
-    // threads. Their size depends on the level's point count alone (eight
+    // kept. Their size depends on the level's point count alone (eight
     // chunks, at least 1024 points), so the coarse levels, with few points,
     // still keep every core busy.
     let sampled = samples.points.len().div_ceil(stride);
     let chunk = sampled.div_ceil(8).max(1024) * stride;
-    let partials: Vec<(Vec<f64>, usize)> =
-        samples.points.par_chunks(chunk).zip(samples.bins.par_chunks(chunk)).map(histogram).collect();
-    let (joint, count) = partials.into_iter().fold((vec![0.0f64; b * b], 0usize), |(mut a, na), (bb, nb)| {
-        a.iter_mut().zip(bb).for_each(|(x, y)| *x += y);
-        (a, na + nb)
-    });
+    let (joint, count) =
+        fold_chunks_in_order(&samples.points, &samples.bins, chunk, histogram, |(mut a, na), (bb, nb)| {
+            a.iter_mut().zip(bb).for_each(|(x, y)| *x += y);
+            (a, na + nb)
+        })
+        .unwrap_or_else(|| (vec![0.0; b * b], 0));
     let min_points = params.min_points / stride;
     if count < min_points {
         return None;
@@ -306,9 +305,35 @@ pub fn nid_and_count(
     Some((1.0 - mutual / h_joint, count))
 }
 
+/// `map` over fixed chunks of two parallel slices, run in parallel, then the
+/// results combined left to right in chunk order (`None` for empty slices).
+///
+/// Why not a rayon `reduce`: its grouping of floating-point sums follows the
+/// work-stealing schedule, so a score could differ in its last bits from run
+/// to run and tip a search one way or the other. Fixed chunks in a fixed order
+/// give the same bits on any number of threads.
+pub fn fold_chunks_in_order<A: Sync, B: Sync, T: Send>(
+    a: &[A],
+    b: &[B],
+    chunk: usize,
+    map: impl Fn((&[A], &[B])) -> T + Sync + Send,
+    combine: impl FnMut(T, T) -> T,
+) -> Option<T> {
+    let partials: Vec<T> = a.par_chunks(chunk.max(1)).zip(b.par_chunks(chunk.max(1))).map(map).collect();
+    partials.into_iter().reduce(combine)
+}
+
+/// How far `candidate` lies from `start`: rotation angle (°) and camera-centre
+/// shift (m, in the LiDAR frame) — the two measures of the trust region.
+pub fn distance_between(start: &Extrinsic, candidate: &Extrinsic) -> (f64, f64) {
+    let rotation_deg = start.rotation.angle_to(&candidate.rotation).to_degrees();
+    let translation_m = (camera_centre_in_lidar(start) - camera_centre_in_lidar(candidate)).norm();
+    (rotation_deg, translation_m)
+}
+
 fn within_trust_region(start: &Extrinsic, candidate: &Extrinsic, params: &NidParams) -> bool {
-    start.rotation.angle_to(&candidate.rotation).to_degrees() <= params.max_rotation_deg
-        && (camera_centre_in_lidar(start) - camera_centre_in_lidar(candidate)).norm() <= params.max_translation_m
+    let (rotation_deg, translation_m) = distance_between(start, candidate);
+    rotation_deg <= params.max_rotation_deg && translation_m <= params.max_translation_m
 }
 
 /// Result of [`refine_nid`].
@@ -456,13 +481,7 @@ mod tests {
         assert!(kept.len() < cloud.len() * 3 / 5, "{} of {}", kept.len(), cloud.len());
         let in_image = |pose: &Extrinsic, points: &[Point3<f32>]| {
             let projector = frame.camera.projector(pose, 1.0);
-            let (w, h) = (frame.camera.width as f64, frame.camera.height as f64);
-            points
-                .iter()
-                .filter(|p| {
-                    projector.pixel(&p.cast()).is_some_and(|px| px.x >= 0.0 && px.y >= 0.0 && px.x < w && px.y < h)
-                })
-                .count()
+            points.iter().filter(|p| projector.pixel(&p.cast()).is_some_and(|px| frame.camera.contains(&px))).count()
         };
         // Poses at the edge of the region see exactly as many points in the subset as in the whole.
         for (ypr, shift) in [
