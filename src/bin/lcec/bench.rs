@@ -32,6 +32,9 @@ pub enum BenchKind {
     Decode(DecodeArgs),
     /// Drift monitor: score cost, detection delay per perturbation, false alarms per hour.
     Drift(crate::bench_drift::DriftArgs),
+    /// Score landscapes around the reference: where NID and the edge score put
+    /// their minimum when no search is involved.
+    Landscape(crate::bench_landscape::LandscapeArgs),
     /// SAM automatic mask generator: time per 1200×800 image for several grids.
     #[cfg(feature = "sam")]
     Sam(crate::bench_sam::SamBenchArgs),
@@ -75,6 +78,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         BenchKind::Speed(s) => speed(s),
         BenchKind::Decode(d) => decode(d),
         BenchKind::Drift(d) => crate::bench_drift::drift(d),
+        BenchKind::Landscape(l) => crate::bench_landscape::landscape(l),
         #[cfg(feature = "sam")]
         BenchKind::Sam(s) => crate::bench_sam::sam(s),
     }

@@ -11,6 +11,7 @@ macro_rules! say {
 
 mod bench;
 mod bench_drift;
+mod bench_landscape;
 #[cfg(feature = "sam")]
 mod bench_sam;
 mod calibrate;

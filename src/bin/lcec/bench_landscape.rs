@@ -1,0 +1,296 @@
+//! `lcec bench landscape`: can the dense scores locate the reference at all?
+//!
+//! `bench accuracy` measures the whole calibrator; when it fails on a frame,
+//! that may be the search's fault or the scores'. This bench takes the search
+//! away: it scores every pose of a grid around the reference — rotations
+//! (±`--rotation-deg`, translation held at the reference) and camera-centre
+//! shifts (±`--translation-m`, rotation held) — and reports where each score
+//! has its minimum and how the reference ranks among the grid's poses. A
+//! score whose grid minimum lies far from the reference cannot be made to
+//! find it by any search.
+//!
+//! The scores are the calibrator's, built as it builds them: NID of the
+//! fitting half of the samples, the edge alignment, and the two combined,
+//! each standardised by its spread over the grid (the calibrator's judge
+//! standardises by the spread over its coarse grid).
+
+use anyhow::{Context, Result};
+use clap::Args;
+use lcec::cloud::PointCloud;
+use lcec::edges::{edge_score, EdgeImage, EdgeParams, LidarEdges};
+use lcec::geometry::{CameraModel, Extrinsic};
+use lcec::io::datasets;
+use lcec::metrics::perturb_in_lidar_frame;
+use lcec::refine::{nid_at_level, points_in_reach, GreyImage, LidarSamples, NidParams};
+use lcec::sim::{simulate, LidarModel, SimParams};
+use rayon::prelude::*;
+use std::path::PathBuf;
+
+#[derive(Args)]
+pub struct LandscapeArgs {
+    /// Half-width of the rotation grid (°, yaw × pitch × roll, 1° steps).
+    #[arg(long, default_value_t = 6)]
+    pub rotation_deg: u32,
+    /// Half-width of the camera-centre grid (m, x × y × z, steps of a sixth of it).
+    #[arg(long, default_value_t = 0.3)]
+    pub translation_m: f64,
+    /// Pyramid level the grids are scored on (the calibrator's coarse levels are 1–3).
+    #[arg(long, default_value_t = 1)]
+    pub level: usize,
+    /// Synthetic seeds per model (Mid-70, spin64) scored beside the real frames, for contrast.
+    #[arg(long, default_value_t = 3)]
+    pub seeds: u64,
+    /// A `data/real/`-style folder of real frames [default: ../shared/data/real if present].
+    #[arg(long)]
+    pub real: Option<PathBuf>,
+}
+
+/// Steps each side of the reference on every axis of the translation grid.
+const TRANSLATION_STEPS: i32 = 6;
+
+/// The two scores of one pose, both oriented so that lower is better.
+#[derive(Debug, Clone, Copy)]
+struct Scores {
+    nid: f64,
+    negated_edge: f64,
+}
+
+/// One frame's scores, built as the calibrator builds them around a start.
+struct Landscape<'a> {
+    camera: &'a CameraModel,
+    grey: GreyImage,
+    fit: LidarSamples,
+    edge_image: EdgeImage,
+    edges: LidarEdges,
+    nid: NidParams,
+    edge_params: EdgeParams,
+    level: usize,
+}
+
+impl<'a> Landscape<'a> {
+    fn new(
+        cloud: &PointCloud,
+        image: &image::RgbImage,
+        camera: &'a CameraModel,
+        around: &Extrinsic,
+        level: usize,
+    ) -> Self {
+        let (nid, edge_params) = (NidParams::default(), EdgeParams::default());
+        // 12° / 0.6 m: more than any grid pose moves, as the calibrator's
+        // reach is twice its trust region.
+        let in_reach = points_in_reach(cloud, camera, around, nid.max_rotation_deg, nid.max_translation_m);
+        let grey = GreyImage::pyramid(image, nid.blur_sigma, nid.pyramid_levels);
+        Self {
+            camera,
+            edge_image: EdgeImage::from_grey(&grey, &edge_params),
+            edges: LidarEdges::from_cloud(&in_reach, &edge_params),
+            grey,
+            fit: LidarSamples::from_cloud(&in_reach, &nid).every_nth(2, 0),
+            nid,
+            edge_params,
+            level,
+        }
+    }
+
+    fn scores(&self, pose: &Extrinsic) -> Option<Scores> {
+        let nid = nid_at_level(self.camera, &self.grey, self.level, &self.fit, pose, &self.nid)?;
+        let edge = edge_score(self.camera, &self.edge_image, self.level, &self.edges, pose, &self.edge_params)?;
+        Some(Scores { nid, negated_edge: -edge })
+    }
+}
+
+/// Where one score puts its grid minimum, and how the reference ranks.
+#[derive(Debug, Clone, Copy)]
+struct Verdict {
+    /// Distance of the grid minimum from the reference (° or m).
+    minimum_at: f64,
+    /// Grid poses scoring strictly better than the reference.
+    better_than_reference: usize,
+}
+
+/// Verdicts for NID, edges and the two combined over one grid of
+/// `(distance from the reference, pose)`; the reference is the cell at distance 0.
+fn judge_grid(landscape: &Landscape<'_>, grid: &[(f64, Extrinsic)]) -> Option<[Verdict; 3]> {
+    let scored: Vec<(f64, Scores)> =
+        grid.par_iter().filter_map(|(distance, pose)| Some((*distance, landscape.scores(pose)?))).collect();
+    let reference = scored.iter().find(|(d, _)| *d < 1e-9)?.1;
+    let spread = |of: fn(&Scores) -> f64| {
+        let values: Vec<f64> = scored.iter().map(|(_, s)| of(s)).collect();
+        let mean = values.iter().sum::<f64>() / values.len() as f64;
+        (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / values.len() as f64).sqrt().max(1e-12)
+    };
+    let (nid_spread, edge_spread) = (spread(|s| s.nid), spread(|s| s.negated_edge));
+    // 0: NID, 1: edges, 2: both, standardised.
+    let cost = |which: usize, s: &Scores| match which {
+        0 => s.nid,
+        1 => s.negated_edge,
+        _ => s.nid / nid_spread + s.negated_edge / edge_spread,
+    };
+    Some([0, 1, 2].map(|which| {
+        let minimum = scored
+            .iter()
+            .min_by(|a, b| cost(which, &a.1).total_cmp(&cost(which, &b.1)))
+            .expect("the reference was scored");
+        Verdict {
+            minimum_at: minimum.0,
+            better_than_reference: scored.iter().filter(|(_, s)| cost(which, s) < cost(which, &reference)).count(),
+        }
+    }))
+}
+
+fn rotation_grid(reference: &Extrinsic, half_deg: i32) -> Vec<(f64, Extrinsic)> {
+    let steps: Vec<f64> = (-half_deg..=half_deg).map(f64::from).collect();
+    let mut grid = Vec::new();
+    for &yaw in &steps {
+        for &pitch in &steps {
+            for &roll in &steps {
+                let pose = perturb_in_lidar_frame(reference, [yaw, pitch, roll], [0.0; 3]);
+                grid.push((reference.rotation.angle_to(&pose.rotation).to_degrees(), pose));
+            }
+        }
+    }
+    grid
+}
+
+fn translation_grid(reference: &Extrinsic, half_m: f64) -> Vec<(f64, Extrinsic)> {
+    let step = half_m / TRANSLATION_STEPS as f64;
+    let steps: Vec<f64> = (-TRANSLATION_STEPS..=TRANSLATION_STEPS).map(|i| i as f64 * step).collect();
+    let mut grid = Vec::new();
+    for &x in &steps {
+        for &y in &steps {
+            for &z in &steps {
+                grid.push(((x * x + y * y + z * z).sqrt(), perturb_in_lidar_frame(reference, [0.0; 3], [x, y, z])));
+            }
+        }
+    }
+    grid
+}
+
+struct Case {
+    group: String,
+    rotation: Option<[Verdict; 3]>,
+    translation: Option<[Verdict; 3]>,
+}
+
+fn run_case(
+    group: &str,
+    name: &str,
+    frame: (&PointCloud, &image::RgbImage, &CameraModel),
+    reference: &Extrinsic,
+    args: &LandscapeArgs,
+) -> Result<Case> {
+    let landscape = Landscape::new(frame.0, frame.1, frame.2, reference, args.level);
+    let case = Case {
+        group: group.into(),
+        rotation: judge_grid(&landscape, &rotation_grid(reference, args.rotation_deg as i32)),
+        translation: judge_grid(&landscape, &translation_grid(reference, args.translation_m)),
+    };
+    let cells = |v: &Option<[Verdict; 3]>, unit: &str, digits: usize| match v {
+        Some(v) => v
+            .iter()
+            .map(|v| format!("{:.digits$} {unit} ({})", v.minimum_at, v.better_than_reference))
+            .collect::<Vec<_>>()
+            .join(" | "),
+        None => "— | — | —".into(),
+    };
+    say!("| {group} | {name} | {} | {} |", cells(&case.rotation, "°", 1), cells(&case.translation, "m", 2));
+    Ok(case)
+}
+
+pub fn landscape(args: &LandscapeArgs) -> Result<()> {
+    say!(
+        "Grid minimum's distance from the reference (and how many grid poses score better than it), on level {}: \
+         rotation grid ±{}° (1° steps), translation grid ±{} m ({:.3} m steps).",
+        args.level,
+        args.rotation_deg,
+        args.translation_m,
+        args.translation_m / TRANSLATION_STEPS as f64
+    );
+    say!("");
+    say!("| group | scene | rotation: NID | edges | both | translation: NID | edges | both |");
+    say!("|---|---|---|---|---|---|---|---|");
+    let mut cases = Vec::new();
+    for model in [LidarModel::Mid70, LidarModel::Spin64] {
+        for seed in 0..args.seeds {
+            // As `bench accuracy`'s suites: 1 s of Mid-70, one spin64 revolution.
+            let seconds = if model == LidarModel::Mid70 { 1.0 } else { 0.1 };
+            let f = simulate(&SimParams { seed, lidar: model, seconds: Some(seconds), ..Default::default() });
+            let frame = (&f.cloud, &f.image, &f.camera);
+            cases.push(run_case(&format!("synthetic {model}"), &format!("seed {seed}"), frame, &f.truth, args)?);
+        }
+    }
+    let real = args.real.clone().or_else(|| {
+        let default = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/real");
+        default.is_dir().then_some(default)
+    });
+    if let Some(dir) = real {
+        let frames =
+            datasets::discover(&dir).with_context(|| format!("reading real frames under {}", dir.display()))?;
+        for f in &frames {
+            let group = if f.reference_doubtful { "real (doubtful reference)" } else { "real" };
+            cases.push(run_case(group, &f.name, (&f.cloud, &f.image, &f.camera), &f.reference, args)?);
+        }
+    }
+    summarise(&cases, args)
+}
+
+/// Per group and score: the scenes whose grid minimum lies within one grid
+/// step of the reference (1°; one translation step).
+fn summarise(cases: &[Case], args: &LandscapeArgs) -> Result<()> {
+    let translation_step = args.translation_m / TRANSLATION_STEPS as f64;
+    say!("");
+    say!(
+        "| group | scenes | rotation minimum within 1°: NID | edges | both | \
+         translation minimum within {translation_step:.3} m: NID | edges | both |"
+    );
+    say!("|---|---|---|---|---|---|---|---|");
+    let mut groups: Vec<&str> = Vec::new();
+    for case in cases {
+        if !groups.contains(&case.group.as_str()) {
+            groups.push(&case.group);
+        }
+    }
+    for group in groups {
+        let of: Vec<&Case> = cases.iter().filter(|c| c.group == group).collect();
+        let count = |grid: fn(&Case) -> Option<[Verdict; 3]>, score: usize, within: f64| {
+            of.iter().filter(|c| grid(c).is_some_and(|v| v[score].minimum_at <= within + 1e-9)).count()
+        };
+        let row = |grid: fn(&Case) -> Option<[Verdict; 3]>, within: f64| {
+            (0..3).map(|s| format!("{}/{}", count(grid, s, within), of.len())).collect::<Vec<_>>().join(" | ")
+        };
+        say!(
+            "| {group} | {} | {} | {} |",
+            of.len(),
+            row(|c| c.rotation, 1.0),
+            row(|c| c.translation, translation_step)
+        );
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use lcec::geometry::canonical_extrinsic;
+    use lcec::metrics::camera_centre_in_lidar;
+
+    #[test]
+    fn each_grid_holds_the_reference_once_and_measures_distances_from_it() {
+        let reference = canonical_extrinsic();
+        let rotations = rotation_grid(&reference, 2);
+        assert_eq!(rotations.len(), 125);
+        assert_eq!(rotations.iter().filter(|(d, _)| *d < 1e-9).count(), 1);
+        for (distance, pose) in &rotations {
+            assert!((reference.rotation.angle_to(&pose.rotation).to_degrees() - distance).abs() < 1e-9);
+            assert!((camera_centre_in_lidar(pose) - camera_centre_in_lidar(&reference)).norm() < 1e-9);
+        }
+        let shifts = translation_grid(&reference, 0.3);
+        assert_eq!(shifts.len(), 13usize.pow(3));
+        assert_eq!(shifts.iter().filter(|(d, _)| *d < 1e-9).count(), 1);
+        for (distance, pose) in &shifts {
+            let moved = (camera_centre_in_lidar(pose) - camera_centre_in_lidar(&reference)).norm();
+            assert!((moved - distance).abs() < 1e-9, "{moved} vs {distance}");
+            assert!(reference.rotation.angle_to(&pose.rotation) < 1e-9);
+        }
+    }
+}
