@@ -33,6 +33,7 @@ use crate::metrics::perturb_in_lidar_frame;
 use crate::pnp::{solve_pnp_ransac, PnpError, PnpParams, PnpSolution};
 use crate::refine::{
     distance_between, nid_at_level, pattern_search_levels, points_in_reach, GreyImage, LidarSamples, NidParams,
+    Refinement,
 };
 use crate::segment::{GraphSegmenter, Mask, SegmentInput, Segmenter};
 use image::RgbImage;
@@ -426,11 +427,16 @@ impl Calibrator {
             let judged = |p: &Extrinsic, l: usize| judge.cost_at(&scorer, p, l);
             // (pose on level 1, its judged cost there, from a start hypothesis)
             let mut candidates: Vec<(Extrinsic, f64, bool)> = Vec::new();
-            if let Some(r) = pattern_search_levels(&pose, &params.nid, levels, 1, judged) {
+            // Independent searches run side by side (the result is the same).
+            let (from_estimate, from_start) = rayon::join(
+                || pattern_search_levels(&pose, &params.nid, levels, 1, judged),
+                || best_iteration.and_then(|_| pattern_search_levels(initial, &params.nid, levels, 1, judged)),
+            );
+            if let Some(r) = from_estimate {
                 candidates.push((r.pose, r.final_score, false));
             }
             if best_iteration.is_some() {
-                if let Some(r) = pattern_search_levels(initial, &params.nid, levels, 1, judged) {
+                if let Some(r) = from_start {
                     candidates.push((r.pose, r.final_score, true));
                 }
                 // The coarse hypotheses were searched on these levels already.
@@ -440,8 +446,14 @@ impl Calibrator {
             // The winner on the full-resolution image, by the judge; the
             // unrefined C3M estimate competes too.
             let mut best_cost = final_nid.and_then(|_| judged(&pose, 0)).unwrap_or(f64::INFINITY);
-            for (coarse, _, from_start) in candidates.into_iter().take(2) {
-                let Some(r) = pattern_search_levels(&coarse, &params.nid, 1, 0, judged) else { continue };
+            // The two finishes are independent; they are compared in rank order.
+            let finished: Vec<(Option<Refinement>, bool)> = candidates
+                .par_iter()
+                .take(2)
+                .map(|(coarse, _, from_start)| (pattern_search_levels(coarse, &params.nid, 1, 0, judged), *from_start))
+                .collect();
+            for (finish, from_start) in finished {
+                let Some(r) = finish else { continue };
                 let Some(nid) = scorer.score(&r.pose).filter(|_| r.final_score < best_cost) else { continue };
                 best_cost = r.final_score;
                 t_camera_lidar = r.pose;
@@ -713,8 +725,10 @@ fn coarse_align(
         }
     }
     let cost = |p: &Extrinsic, l: usize| judge.cost_at(scorer, p, l);
+    // The polishes are independent: side by side they keep both cores busier
+    // than each one's chunked scores alone.
     let mut polished: Vec<(Extrinsic, f64)> = minima
-        .iter()
+        .par_iter()
         .filter_map(|m| pattern_search_levels(m, nid, level + 1, level, cost).map(|r| (r.pose, r.final_score)))
         .collect();
     polished.sort_by(|a, b| a.1.total_cmp(&b.1));
