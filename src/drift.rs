@@ -35,10 +35,11 @@
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
 
+use crate::cloud::PointCloud;
 use crate::geometry::{CameraModel, Extrinsic};
 use crate::imgproc::gaussian_blur;
 use crate::metrics::perturb_in_lidar_frame;
-use crate::refine::{nid, nid_and_count, GreyImage, LidarSamples, NidParams};
+use crate::refine::{nid, nid_and_count, points_in_reach, GreyImage, LidarSamples, NidParams};
 
 /// Parameters of the drift score and the sequential test.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -185,6 +186,22 @@ impl MonitorImage {
     pub fn nid(&self, samples: &LidarSamples, pose: &Extrinsic, params: &DriftParams) -> Option<f64> {
         nid(&self.camera, &self.grey, samples, pose, &params.nid)
     }
+}
+
+/// The LiDAR side of a drift score: NID samples of the points that the
+/// extrinsic in service or one of its neighbours can see.
+///
+/// Why not the whole cloud: the point budget is an even subsample, and a 360°
+/// LiDAR puts three quarters of its points outside the camera's view, so a
+/// Mid-360 window would land barely `min_points` in the image.
+pub fn monitor_samples(
+    cloud: &PointCloud,
+    camera: &CameraModel,
+    extrinsic: &Extrinsic,
+    params: &DriftParams,
+) -> LidarSamples {
+    let in_reach = points_in_reach(cloud, camera, extrinsic, params.rotation_probe_deg, params.translation_probe_m);
+    LidarSamples::from_cloud(&in_reach, &params.nid)
 }
 
 /// The 12 probe poses around `extrinsic`.
@@ -406,7 +423,7 @@ mod tests {
     fn score(frame: &SimFrame, pose: &Extrinsic) -> Result<FrameScore, Skip> {
         let params = DriftParams::default();
         let image = MonitorImage::new(&frame.image, &frame.camera, &params);
-        score_pair(&image, &LidarSamples::from_cloud(&frame.cloud, &params.nid), pose, &params)
+        score_pair(&image, &monitor_samples(&frame.cloud, &frame.camera, pose, &params), pose, &params)
     }
 
     fn margin(m: f64) -> FrameScore {
@@ -424,6 +441,28 @@ mod tests {
             assert!(shifted.margin > at_truth.margin + 0.002, "5 cm: {} vs {}", shifted.margin, at_truth.margin);
             assert!(at_truth.points > 1_000);
         }
+    }
+
+    #[test]
+    fn a_360_degree_window_is_scored_on_the_points_in_view() {
+        let frame =
+            simulate(&SimParams { seed: 2, lidar: LidarModel::Mid360, seconds: Some(0.1), ..SimParams::default() });
+        let params = DriftParams::default();
+        let image = MonitorImage::new(&frame.image, &frame.camera, &params);
+        let counting = NidParams { min_points: 1, ..params.nid };
+        let in_view = |samples: &LidarSamples| {
+            nid_and_count(&image.camera, &image.grey, 0, samples, &frame.truth, &counting).map_or(0, |s| s.1)
+        };
+        let whole_cloud = LidarSamples::from_cloud(&frame.cloud, &params.nid);
+        let reach = monitor_samples(&frame.cloud, &frame.camera, &frame.truth, &params);
+        let (whole, reached) = (in_view(&whole_cloud), in_view(&reach));
+        // An even subsample of the whole window spends most of the budget
+        // behind the camera and lands too few points to be scored.
+        assert!(whole < params.nid.min_points, "{whole} in view");
+        assert!(score_pair(&image, &whole_cloud, &frame.truth, &params).is_err());
+        assert!(reach.points.len() <= params.nid.max_points);
+        assert!(reached >= params.nid.min_points && reached as f64 >= 1.5 * whole as f64, "{reached} vs {whole}");
+        assert!(score_pair(&image, &reach, &frame.truth, &params).is_ok());
     }
 
     #[test]
@@ -448,7 +487,7 @@ mod tests {
         let params = DriftParams { unobservable_after: 3, ..DriftParams::default() };
         let blank =
             MonitorImage::new(&RgbImage::from_pixel(1200, 800, image::Rgb([40, 40, 40])), &frame.camera, &params);
-        let samples = LidarSamples::from_cloud(&frame.cloud, &params.nid);
+        let samples = monitor_samples(&frame.cloud, &frame.camera, &frame.truth, &params);
         let skip = score_pair(&blank, &samples, &frame.truth, &params).unwrap_err();
         assert!(matches!(skip, Skip::Featureless { .. }), "{skip}");
         let far_away = perturb_in_lidar_frame(&frame.truth, [120.0, 0.0, 0.0], [0.0; 3]);

@@ -29,7 +29,8 @@ use crate::cloud::PointCloud;
 use crate::daemon::gate::{judge, Candidate, GateParams, ValidationFrame, Verdict};
 use crate::daemon::state::{now_unix_s, Decision, Persisted};
 use crate::drift::{
-    score_pair, Baseline, DriftMonitor, DriftParams, DriftState, FrameScore, MonitorCounts, MonitorImage,
+    monitor_samples, score_pair, Baseline, DriftMonitor, DriftParams, DriftState, FrameScore, MonitorCounts,
+    MonitorImage,
 };
 use crate::geometry::{CameraModel, Extrinsic};
 use crate::publish::{EventKind, Origin};
@@ -276,7 +277,7 @@ impl Supervisor {
         self.next_score_at = Some(slot + interval);
         let drift = &self.params.drift;
         let image = MonitorImage::new(&pair.image, &self.camera, drift);
-        let samples = LidarSamples::from_cloud(&pair.cloud, &drift.nid);
+        let samples = monitor_samples(&pair.cloud, &self.camera, &self.service.extrinsic, drift);
         let score = score_pair(&image, &samples, &self.service.extrinsic, drift);
         if let Ok(score) = &score {
             self.last_score = Some(*score);

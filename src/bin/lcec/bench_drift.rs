@@ -10,9 +10,8 @@
 
 use anyhow::Result;
 use clap::Args;
-use lcec::drift::{score_pair, DriftMonitor, DriftParams, DriftState, FrameScore, MonitorImage};
+use lcec::drift::{monitor_samples, score_pair, DriftMonitor, DriftParams, DriftState, FrameScore, MonitorImage};
 use lcec::metrics::perturb_in_lidar_frame;
-use lcec::refine::LidarSamples;
 use lcec::sim::{random_mounting, simulate, LidarModel, SimParams};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
@@ -23,9 +22,12 @@ pub struct DriftArgs {
     /// Synthetic scenes the rig drives through.
     #[arg(long, default_value_t = 60)]
     pub frames: u64,
-    /// Seconds of Mid-70 points per frame (0.1 s ≈ 10 k points).
+    /// Seconds of points per frame (0.1 s ≈ 10 k Mid-70 returns).
     #[arg(long, default_value_t = 0.1)]
     pub seconds: f64,
+    /// LiDAR model of the rig.
+    #[arg(long, default_value = "mid70")]
+    pub lidar: LidarModel,
     /// Seed of the rig's mounting.
     #[arg(long, default_value_t = 7)]
     pub rig: u64,
@@ -67,7 +69,7 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
     for scene in 0..args.frames {
         let frame = simulate(&SimParams {
             seed: 1_000 + scene,
-            lidar: LidarModel::Mid70,
+            lidar: args.lidar,
             seconds: Some(args.seconds),
             extrinsic: Some(mounting),
             ..SimParams::default()
@@ -75,15 +77,18 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
         single.install(|| {
             let start = Instant::now();
             let image = MonitorImage::new(&frame.image, &frame.camera, &params);
-            let samples = LidarSamples::from_cloud(&frame.cloud, &params.nid);
+            let samples = monitor_samples(&frame.cloud, &frame.camera, &mounting, &params);
             prepare_ms.push(start.elapsed().as_secs_f64() * 1e3);
             let start = Instant::now();
             let at_truth = score_pair(&image, &samples, &mounting, &params);
             score_ms.push(start.elapsed().as_secs_f64() * 1e3);
             points.push(frame.cloud.len());
             truth_scores.push(at_truth);
+            // The monitor takes its samples around the extrinsic in service: here the drifted one.
             for (scores, (_, ypr, shift)) in perturbed_scores.iter_mut().zip(PERTURBATIONS) {
-                scores.push(score_pair(&image, &samples, &perturb_in_lidar_frame(&mounting, ypr, shift), &params));
+                let in_service = perturb_in_lidar_frame(&mounting, ypr, shift);
+                let samples = monitor_samples(&frame.cloud, &frame.camera, &in_service, &params);
+                scores.push(score_pair(&image, &samples, &in_service, &params));
             }
         });
     }
