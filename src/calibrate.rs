@@ -817,18 +817,30 @@ impl<'a> Scorer<'a> {
             .map(|f| {
                 // Each search may start anywhere in the trust region around
                 // the initial extrinsic and move a trust region further.
-                let in_reach = points_in_reach(
-                    f.cloud,
-                    camera,
-                    initial,
-                    2.0 * params.max_rotation_deg,
-                    2.0 * params.max_translation_m,
-                );
-                let samples = LidarSamples::from_cloud(&in_reach, params);
-                let grey = GreyImage::pyramid(f.image, params.blur_sigma, params.pyramid_levels);
+                let lidar_side = || {
+                    let in_reach = points_in_reach(
+                        f.cloud,
+                        camera,
+                        initial,
+                        2.0 * params.max_rotation_deg,
+                        2.0 * params.max_translation_m,
+                    );
+                    let (samples, edges) = rayon::join(
+                        || LidarSamples::from_cloud(&in_reach, params),
+                        || LidarEdges::from_cloud(&in_reach, edge_params),
+                    );
+                    (samples, edges)
+                };
+                let image_side = || {
+                    let grey = GreyImage::pyramid(f.image, params.blur_sigma, params.pyramid_levels);
+                    let edge_image = EdgeImage::from_grey(&grey, edge_params);
+                    (grey, edge_image)
+                };
+                // The two sides are independent, and each has sequential parts.
+                let ((samples, edges), (grey, edge_image)) = rayon::join(lidar_side, image_side);
                 ScoredFrame {
-                    edge_image: EdgeImage::from_grey(&grey, edge_params),
-                    edges: LidarEdges::from_cloud(&in_reach, edge_params),
+                    edge_image,
+                    edges,
                     grey,
                     fit: samples.every_nth(2, 0),
                     validation: [samples.every_nth(4, 1), samples.every_nth(4, 3)],
