@@ -194,18 +194,24 @@ fn perturb_randomly(t: &Extrinsic, angle_deg: f64, shift_m: f64, rng: &mut Pcg64
     extrinsic_from_rt(rotation.matrix(), &-(rotation * centre))
 }
 
+/// `items` by group, groups in the order they first appear.
+pub fn by_group<'a, T>(items: &'a [T], group: impl Fn(&'a T) -> &'a str) -> Vec<(&'a str, Vec<&'a T>)> {
+    let mut groups: Vec<(&str, Vec<&T>)> = Vec::new();
+    for item in items {
+        let name = group(item);
+        match groups.iter_mut().find(|(g, _)| *g == name) {
+            Some((_, members)) => members.push(item),
+            None => groups.push((name, vec![item])),
+        }
+    }
+    groups
+}
+
 fn summarise(rows: &[Row]) -> Result<()> {
     say!("");
     say!("| group | scenes | solved | median geodesic | median e_r | median e_t | within 1° & 0.1 m | median time |");
     say!("|---|---|---|---|---|---|---|---|");
-    let mut groups: Vec<&str> = Vec::new();
-    for row in rows {
-        if !groups.contains(&row.group.as_str()) {
-            groups.push(&row.group);
-        }
-    }
-    for group in groups {
-        let of: Vec<&Row> = rows.iter().filter(|r| r.group == group).collect();
+    for (group, of) in by_group(rows, |r| &r.group) {
         let solved: Vec<(f64, f64, f64)> =
             of.iter().filter_map(|r| r.outcome.as_ref().ok().map(|o| (o.0, o.1, o.2))).collect();
         let within = solved.iter().filter(|(g, _, t)| *g <= 1.0 && *t <= 0.1).count();

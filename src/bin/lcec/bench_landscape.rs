@@ -244,14 +244,7 @@ fn summarise(cases: &[Case], args: &LandscapeArgs) -> Result<()> {
          translation minimum within {translation_step:.3} m: NID | edges | both |"
     );
     say!("|---|---|---|---|---|---|---|---|");
-    let mut groups: Vec<&str> = Vec::new();
-    for case in cases {
-        if !groups.contains(&case.group.as_str()) {
-            groups.push(&case.group);
-        }
-    }
-    for group in groups {
-        let of: Vec<&Case> = cases.iter().filter(|c| c.group == group).collect();
+    for (group, of) in crate::bench::by_group(cases, |c| &c.group) {
         let count = |grid: fn(&Case) -> Option<[Verdict; 3]>, score: usize, within: f64| {
             of.iter().filter(|c| grid(c).is_some_and(|v| v[score].minimum_at <= within + 1e-9)).count()
         };
