@@ -186,6 +186,21 @@ impl MonitorImage {
     pub fn nid(&self, samples: &LidarSamples, pose: &Extrinsic, params: &DriftParams) -> Option<f64> {
         nid(&self.camera, &self.grey, samples, pose, &params.nid)
     }
+
+    /// [`Self::nid`] and the number of samples that landed in the image.
+    pub fn nid_and_count(
+        &self,
+        samples: &LidarSamples,
+        pose: &Extrinsic,
+        params: &DriftParams,
+    ) -> Option<(f64, usize)> {
+        nid_and_count(&self.camera, &self.grey, 0, samples, pose, &params.nid)
+    }
+
+    /// The camera model at this image's resolution.
+    pub fn camera(&self) -> &CameraModel {
+        &self.camera
+    }
 }
 
 /// The LiDAR side of a drift score: NID samples of the points that the

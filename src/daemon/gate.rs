@@ -12,10 +12,11 @@
 use serde::Serialize;
 
 use crate::calibrate::Calibration;
+use crate::cloud::PointCloud;
 use crate::drift::{DriftParams, MonitorImage};
 use crate::geometry::Extrinsic;
 use crate::metrics::extrinsic_errors;
-use crate::refine::LidarSamples;
+use crate::refine::{distance_between, points_in_reach, LidarSamples, NidParams};
 
 /// The gate's thresholds (`[recalibration]` in the configuration).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -23,19 +24,21 @@ pub struct GateParams {
     pub min_gain: f64,
     pub max_rotation_sigma_deg: f64,
     pub max_translation_sigma_m: f64,
+    /// LiDAR samples per validation window for the NID comparison.
+    pub validation_points: usize,
 }
 
 impl Default for GateParams {
     fn default() -> Self {
-        Self { min_gain: 0.002, max_rotation_sigma_deg: 0.5, max_translation_sigma_m: 0.05 }
+        Self { min_gain: 0.002, max_rotation_sigma_deg: 0.5, max_translation_sigma_m: 0.05, validation_points: 30_000 }
     }
 }
 
-/// One validation frame: an image and the LiDAR samples of a window not used by the solver.
+/// One validation frame: an image and the LiDAR window of a pair not used by the solver.
 #[derive(Debug, Clone)]
 pub struct ValidationFrame {
     pub image: MonitorImage,
-    pub samples: LidarSamples,
+    pub cloud: PointCloud,
 }
 
 /// What the gate measured; recorded in the history with the decision.
@@ -44,6 +47,8 @@ pub struct GateEvidence {
     /// NID of the extrinsic in service and of the candidate, per validation frame.
     pub service_nid: Vec<f64>,
     pub candidate_nid: Vec<f64>,
+    /// Validation samples that landed in the image at the extrinsic in service, per frame scored.
+    pub points: Vec<usize>,
     /// Mean of `service_nid − candidate_nid`.
     pub mean_gain: f64,
     /// Largest per-axis 1-σ of the candidate (`None` for a manual one).
@@ -103,6 +108,7 @@ pub fn judge(
     let mut evidence = GateEvidence {
         service_nid: Vec::new(),
         candidate_nid: Vec::new(),
+        points: Vec::new(),
         mean_gain: f64::NAN,
         rotation_sigma_deg: candidate.sigma.map(|(r, _)| largest(&r)),
         translation_sigma_m: candidate.sigma.map(|(_, t)| largest(&t)),
@@ -111,15 +117,23 @@ pub fn judge(
     };
     let change = extrinsic_errors(&candidate.extrinsic, service);
     (evidence.change_deg, evidence.change_m) = (change.e_r_deg, change.e_t_m);
+    // The samples are the points that either extrinsic can see: the view from
+    // the one in service, widened by the change. An even subsample of the whole
+    // window would spend most of the budget behind a 360° LiDAR's camera.
+    let (reach_deg, reach_m) = distance_between(service, &candidate.extrinsic);
+    let nid = NidParams { max_points: params.validation_points, ..drift.nid };
     for frame in validation {
-        let scored = frame.image.nid(&frame.samples, service, drift).zip(frame.image.nid(
-            &frame.samples,
+        let in_reach = points_in_reach(&frame.cloud, frame.image.camera(), service, reach_deg, reach_m);
+        let samples = LidarSamples::from_cloud(&in_reach, &nid);
+        let scored = frame.image.nid_and_count(&samples, service, drift).zip(frame.image.nid(
+            &samples,
             &candidate.extrinsic,
             drift,
         ));
-        if let Some((s, c)) = scored {
+        if let Some(((s, points), c)) = scored {
             evidence.service_nid.push(s);
             evidence.candidate_nid.push(c);
+            evidence.points.push(points);
         }
     }
     let gains: Vec<f64> = evidence.service_nid.iter().zip(&evidence.candidate_nid).map(|(s, c)| s - c).collect();
@@ -173,9 +187,28 @@ mod tests {
     }
 
     #[test]
+    fn validation_samples_are_the_points_either_extrinsic_can_see() {
+        let frame =
+            simulate(&SimParams { seed: 5, lidar: LidarModel::Mid360, seconds: Some(1.0), ..SimParams::default() });
+        let drift = DriftParams::default();
+        let params = GateParams { validation_points: 8_000, ..GateParams::default() };
+        assert!(frame.cloud.len() > 5 * params.validation_points, "the window must exceed the budget");
+        let image = MonitorImage::new(&frame.image, &frame.camera, &drift);
+        let validation = [ValidationFrame { image: image.clone(), cloud: frame.cloud.clone() }];
+        let drifted = perturb_in_lidar_frame(&frame.truth, [1.0, 0.0, 0.0], [0.0, 0.03, 0.0]);
+        let (verdict, evidence) = judge(&Candidate::manual(frame.truth), &drifted, &validation, &drift, &params);
+        assert_eq!(verdict, Verdict::Accept, "{evidence:?}");
+        // An even subsample of the whole 360° window lands a small share of the budget in the image.
+        let whole =
+            LidarSamples::from_cloud(&frame.cloud, &NidParams { max_points: params.validation_points, ..drift.nid });
+        let whole_in_view = image.nid_and_count(&whole, &drifted, &drift).map_or(0, |s| s.1);
+        assert!(evidence.points[0] > params.validation_points / 2, "{evidence:?}");
+        assert!(evidence.points[0] > 3 * whole_in_view, "{} vs {whole_in_view}", evidence.points[0]);
+    }
+
+    #[test]
     fn only_a_better_and_certain_candidate_passes() {
         let drift = DriftParams::default();
-        let nid = NidParams { max_points: 30_000, ..drift.nid };
         let validation: Vec<ValidationFrame> = (0..2)
             .map(|seed| {
                 let frame = simulate(&SimParams {
@@ -184,10 +217,7 @@ mod tests {
                     seconds: Some(0.3 + 0.1 * f64::from(seed)),
                     ..SimParams::default()
                 });
-                ValidationFrame {
-                    image: MonitorImage::new(&frame.image, &frame.camera, &drift),
-                    samples: LidarSamples::from_cloud(&frame.cloud, &nid),
-                }
+                ValidationFrame { image: MonitorImage::new(&frame.image, &frame.camera, &drift), cloud: frame.cloud }
             })
             .collect();
         let truth = simulate(&SimParams { seed: 11, seconds: Some(0.05), ..SimParams::default() }).truth;

@@ -34,7 +34,6 @@ use crate::drift::{
 };
 use crate::geometry::{CameraModel, Extrinsic};
 use crate::publish::{EventKind, Origin};
-use crate::refine::{LidarSamples, NidParams};
 
 /// Parameters of the supervisor (from `[monitor]` and `[recalibration]`).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -51,8 +50,6 @@ pub struct SupervisorParams {
     pub time_budget: Duration,
     pub retry_after: Duration,
     pub gate: GateParams,
-    /// LiDAR samples per validation window for the gate's NID.
-    pub validation_points: usize,
 }
 
 impl Default for SupervisorParams {
@@ -67,7 +64,6 @@ impl Default for SupervisorParams {
             time_budget: Duration::from_secs(60),
             retry_after: Duration::from_secs(30),
             gate: GateParams::default(),
-            validation_points: 30_000,
         }
     }
 }
@@ -344,13 +340,12 @@ impl Supervisor {
         ])
     }
 
-    fn validation_frames(&self, windows: &[(PointCloud, RgbImage)]) -> Vec<ValidationFrame> {
-        let nid = NidParams { max_points: self.params.validation_points, ..self.params.drift.nid };
+    fn validation_frames(&self, windows: Vec<(PointCloud, RgbImage)>) -> Vec<ValidationFrame> {
         windows
-            .iter()
+            .into_iter()
             .map(|(cloud, image)| ValidationFrame {
-                image: MonitorImage::new(image, &self.camera, &self.params.drift),
-                samples: LidarSamples::from_cloud(cloud, &nid),
+                image: MonitorImage::new(&image, &self.camera, &self.params.drift),
+                cloud,
             })
             .collect()
     }
@@ -362,12 +357,12 @@ impl Supervisor {
         };
         match purpose {
             Purpose::Manual(extrinsic) => {
-                let validation = self.validation_frames(&windows);
+                let validation = self.validation_frames(windows);
                 self.decide(now, Origin::Manual, Candidate::manual(extrinsic), None, &validation, json!({}))
             }
             Purpose::Recalibration => {
                 let mut windows = windows;
-                let validation = self.validation_frames(&windows.split_off(self.params.calibration_frames));
+                let validation = self.validation_frames(windows.split_off(self.params.calibration_frames));
                 self.phase = Phase::Calibrating { started, validation };
                 vec![Output::Calibrate(Box::new(CalibrationJob {
                     frames: windows,

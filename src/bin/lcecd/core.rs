@@ -105,8 +105,8 @@ fn supervisor_params(config: &Config) -> SupervisorParams {
             min_gain: r.min_gain,
             max_rotation_sigma_deg: r.max_rotation_sigma_deg,
             max_translation_sigma_m: r.max_translation_sigma_m,
+            ..GateParams::default()
         },
-        ..SupervisorParams::default()
     }
 }
 
