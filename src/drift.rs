@@ -39,7 +39,7 @@ use crate::cloud::PointCloud;
 use crate::geometry::{CameraModel, Extrinsic};
 use crate::imgproc::gaussian_blur;
 use crate::metrics::perturb_in_lidar_frame;
-use crate::refine::{nid, nid_and_count, points_in_reach, GreyImage, LidarSamples, NidParams};
+use crate::refine::{nid_and_count, points_in_reach, GreyImage, LidarSamples, NidParams};
 
 /// Parameters of the drift score and the sequential test.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -184,7 +184,7 @@ impl MonitorImage {
 impl MonitorImage {
     /// NID of `samples` under `pose` on this image (`None`: too few points land in it).
     pub fn nid(&self, samples: &LidarSamples, pose: &Extrinsic, params: &DriftParams) -> Option<f64> {
-        nid(&self.camera, &self.grey, samples, pose, &params.nid)
+        self.nid_and_count(samples, pose, params).map(|(score, _)| score)
     }
 
     /// [`Self::nid`] and the number of samples that landed in the image.
@@ -246,13 +246,12 @@ pub fn score_pair(
     if image.grey_std < params.min_grey_std {
         return Err(Skip::Featureless { grey_std: image.grey_std });
     }
-    let camera = &image.camera;
-    let Some((centre, points)) = nid_and_count(camera, &image.grey, 0, samples, extrinsic, &params.nid) else {
+    let Some((centre, points)) = image.nid_and_count(samples, extrinsic, params) else {
         return Err(Skip::TooFewPoints { points: 0 });
     };
     let best_neighbour_nid = neighbours(extrinsic, params)
         .iter()
-        .filter_map(|pose| nid(camera, &image.grey, samples, pose, &params.nid))
+        .filter_map(|pose| image.nid(samples, pose, params))
         .fold(f64::INFINITY, f64::min);
     if !best_neighbour_nid.is_finite() {
         return Err(Skip::TooFewPoints { points });
