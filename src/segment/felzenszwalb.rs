@@ -110,17 +110,110 @@ impl Segmenter for GraphSegmenter {
     fn segment(&self, input: &SegmentInput<'_>) -> Result<Vec<Mask>, SegmentError> {
         Ok(self.masks(input))
     }
+
+    /// Cuts the masks from `partition` when it was made as this segmenter
+    /// would make it, rather than segmenting the image a second time.
+    fn segment_partitioned(&self, input: &SegmentInput<'_>, partition: &Partition) -> Result<Vec<Mask>, SegmentError> {
+        let (a, b) = (&self.params, &partition.params);
+        let same_cut = a.downscale == b.downscale && a.sigma == b.sigma && a.k == b.k && a.min_size == b.min_size;
+        Ok(if same_cut { self.masks_of(partition, input.valid) } else { self.masks(input) })
+    }
+}
+
+/// The whole segmentation before any area limit: every pixel's component.
+///
+/// Kept at the resolution it was cut at (each label covers `downscale ×
+/// downscale` image pixels): a quarter of the memory of a full-resolution
+/// map, so the consistency score's random look-ups mostly hit the cache.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Partition {
+    /// Size of the image (full resolution).
+    pub width: u32,
+    pub height: u32,
+    /// Row-major component of each downscaled pixel, numbered densely from
+    /// 0; [`Partition::NONE`] where most of the pixel's image pixels were invalid.
+    labels: Vec<u32>,
+    /// Columns of `labels` (`width / downscale`; the last `width mod
+    /// downscale` image columns, and rows likewise, belong to no component).
+    columns: usize,
+    /// Number of components.
+    pub count: usize,
+    /// The parameters it was cut with (only those before the area limits matter).
+    pub params: GraphSegmenterParams,
+}
+
+impl Partition {
+    /// The label of pixels in no component.
+    pub const NONE: u32 = u32::MAX;
+
+    /// A partition of a `width × height` image from labels of its
+    /// `columns`-wide downscaled grid (by `params.downscale`).
+    pub fn from_labels(
+        width: u32,
+        height: u32,
+        columns: usize,
+        labels: Vec<u32>,
+        params: GraphSegmenterParams,
+    ) -> Self {
+        let count = labels.iter().filter(|&&l| l != Self::NONE).map(|&l| l as usize + 1).max().unwrap_or(0);
+        Self { width, height, labels, columns, count, params }
+    }
+
+    /// The component at image pixel (x, y), if any.
+    #[inline]
+    pub fn label(&self, x: u32, y: u32) -> Option<u32> {
+        let f = self.params.downscale.max(1) as usize;
+        let (column, row) = (x as usize / f, y as usize / f);
+        if column >= self.columns {
+            return None;
+        }
+        let label = *self.labels.get(row * self.columns + column)?;
+        (label != Self::NONE).then_some(label)
+    }
 }
 
 impl GraphSegmenter {
-    /// The masks of `input` (the infallible form of [`Segmenter::segment`]).
+    /// The masks of `input` (the infallible form of [`Segmenter::segment`]):
+    /// the components of [`GraphSegmenter::partition`] within the area limits.
     pub fn masks(&self, input: &SegmentInput<'_>) -> Vec<Mask> {
+        self.masks_of(&self.partition(input), input.valid)
+    }
+
+    /// The components of `partition` within the area limits, as masks of the
+    /// image pixels where `valid` (full resolution) holds.
+    fn masks_of(&self, partition: &Partition, valid: Option<&[bool]>) -> Vec<Mask> {
+        let p = &self.params;
+        let (w, h) = (partition.width as usize, partition.height as usize);
+        let mut members: Vec<Vec<usize>> = vec![Vec::new(); partition.count];
+        for y in 0..h {
+            for x in 0..w {
+                let full = y * w + x;
+                let Some(label) = partition.label(x as u32, y as u32) else { continue };
+                if valid.is_none_or(|v| v[full]) {
+                    members[label as usize].push(full);
+                }
+            }
+        }
+        let total = (w * h) as f64;
+        members
+            .into_par_iter()
+            .filter(|pixels| {
+                let fraction = pixels.len() as f64 / total;
+                fraction >= p.min_area_fraction && fraction <= p.max_area_fraction
+            })
+            .filter_map(|pixels| Mask::from_pixels(partition.width, &pixels, p.corner_tolerance))
+            .collect()
+    }
+
+    /// Every component of `input`, however small or large: what the masks are
+    /// cut from, and what [`crate::consistency`] explains LiDAR reflectivity by.
+    pub fn partition(&self, input: &SegmentInput<'_>) -> Partition {
         let p = &self.params;
         let f = p.downscale.max(1) as usize;
         let (w, h) = (input.width as usize, input.height as usize);
         let (sw, sh) = (w / f, h / f);
         if sw < 2 || sh < 2 {
-            return Vec::new();
+            return Partition::from_labels(input.width, input.height, sw, vec![Partition::NONE; sw * sh], *p);
         }
         let (channels, valid) = downscale(input, f, sw, sh);
         let smoothed: Vec<Vec<f32>> = channels.par_iter().map(|c| gaussian_blur(c, sw, sh, p.sigma)).collect();
@@ -174,29 +267,19 @@ impl GraphSegmenter {
         }
         merge_fragments(&mut sets, &edges, &smoothed, p.min_size);
 
-        // Labels at full resolution (nearest), respecting the full-resolution validity.
-        let mut members: std::collections::BTreeMap<u32, Vec<usize>> = std::collections::BTreeMap::new();
-        for y in 0..sh * f {
-            for x in 0..sw * f {
-                let small = (y / f) * sw + x / f;
-                let full = y * w + x;
-                if !valid[small] || input.valid.is_some_and(|v| !v[full]) {
-                    continue;
-                }
-                members.entry(sets.find(small as u32)).or_default().push(full);
-            }
+        // Labels numbered in the order of the components' roots.
+        let mut is_root = vec![false; sw * sh];
+        for small in (0..sw * sh).filter(|&small| valid[small]) {
+            is_root[sets.find(small as u32) as usize] = true;
         }
-        let total = (w * h) as f64;
-        members
-            .into_values()
-            .collect::<Vec<_>>()
-            .into_par_iter()
-            .filter(|pixels| {
-                let fraction = pixels.len() as f64 / total;
-                fraction >= p.min_area_fraction && fraction <= p.max_area_fraction
-            })
-            .filter_map(|pixels| Mask::from_pixels(input.width, &pixels, p.corner_tolerance))
-            .collect()
+        let mut dense = vec![Partition::NONE; sw * sh];
+        for (count, (label, _)) in dense.iter_mut().zip(&is_root).filter(|(_, &root)| root).enumerate() {
+            *label = count as u32;
+        }
+        let labels = (0..sw * sh)
+            .map(|small| if valid[small] { dense[sets.find(small as u32) as usize] } else { Partition::NONE })
+            .collect();
+        Partition::from_labels(input.width, input.height, sw, labels, *p)
     }
 }
 
@@ -307,6 +390,29 @@ mod tests {
         assert!((red.area as i64 - 60 * 50).abs() < 300, "area {}", red.area);
         assert_eq!(red.corners.len(), 4, "{:?}", red.corners);
         assert!(masks.iter().any(|m| m.contains(150, 70)));
+    }
+
+    #[test]
+    fn the_partition_covers_every_pixel_and_the_masks_are_cut_from_it() {
+        let image = shapes_image();
+        let input = SegmentInput::rgb(&image);
+        let segmenter = GraphSegmenter::new(GraphSegmenterParams { max_area_fraction: 0.5, ..Default::default() });
+        let partition = segmenter.partition(&input);
+        // Background and two shapes; no area limit applies to the partition.
+        assert_eq!(partition.count, 3);
+        let background = partition.label(5, 5).unwrap();
+        assert_eq!(partition.label(199, 119), Some(background));
+        assert_ne!(partition.label(50, 45), Some(background));
+        assert_ne!(partition.label(150, 70), partition.label(50, 45));
+        assert_eq!(partition.label(200, 0), None, "outside the image");
+        // Masks cut from a partition made the same way are the masks; one cut
+        // otherwise (a k so large that the whole image is one component) is not used.
+        let masks = segmenter.masks(&input);
+        assert_eq!(masks.len(), 2);
+        assert_eq!(segmenter.segment_partitioned(&input, &partition).unwrap(), masks);
+        let other = GraphSegmenter::new(GraphSegmenterParams { k: 1e9, ..Default::default() }).partition(&input);
+        assert_eq!(other.count, 1);
+        assert_eq!(segmenter.segment_partitioned(&input, &other).unwrap(), masks);
     }
 
     #[test]

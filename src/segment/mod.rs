@@ -8,7 +8,7 @@ mod felzenszwalb;
 pub mod sam;
 
 pub use contour::{douglas_peucker, trace_outer_contour};
-pub use felzenszwalb::{GraphSegmenter, GraphSegmenterParams};
+pub use felzenszwalb::{GraphSegmenter, GraphSegmenterParams, Partition};
 
 use crate::lip::LipImage;
 use image::RgbImage;
@@ -137,6 +137,15 @@ pub trait Segmenter: Send + Sync {
     /// The masks of `image`; an error only when the segmenter itself failed
     /// (a model that cannot run), never for an image without objects.
     fn segment(&self, image: &SegmentInput<'_>) -> Result<Vec<Mask>, SegmentError>;
+
+    /// The masks of `image` when the weight-free segmenter's whole partition
+    /// of it is already known (the calibrator makes one for its consistency
+    /// score): a segmenter that cuts its masks from such a partition may use
+    /// it; the others segment as [`Segmenter::segment`] does.
+    fn segment_partitioned(&self, image: &SegmentInput<'_>, partition: &Partition) -> Result<Vec<Mask>, SegmentError> {
+        let _ = partition;
+        self.segment(image)
+    }
 }
 
 /// A segmenter could not run.
