@@ -13,8 +13,9 @@
 //! hypotheses; the kept iteration is chosen by NID (see [`crate::refine`]),
 //! which every iteration is scored on with the same points; a final dense
 //! refinement from the C3M estimate, the start and the grid hypotheses
-//! polishes the result, the winner picked by a judge that needs both NID and
-//! the edge score ([`crate::edges`]) to agree (each is fooled alone); and a
+//! polishes the result, the winner picked by a judge that weighs NID, the
+//! edge score ([`crate::edges`]) and the segment consistency
+//! ([`crate::consistency`]) together (each is fooled alone); and a
 //! result is refused unless held-out points show it lowers the NID of the
 //! start ([`CalibrationError::NoImprovement`], or
 //! [`CalibrationError::Unverifiable`] when too few of them are in view) and
@@ -26,6 +27,7 @@
 
 use crate::c3m::{match_masks, C3mParams, Correspondence, MaskMatch};
 use crate::cloud::PointCloud;
+use crate::consistency::unexplained_variance;
 use crate::edges::{edge_score, EdgeImage, EdgeParams, LidarEdges};
 use crate::geometry::{CameraModel, Extrinsic};
 use crate::lip::{render_lip, LipImage, LipParams};
@@ -35,7 +37,7 @@ use crate::refine::{
     distance_between, nid_at_level, pattern_search_levels, points_in_reach, GreyImage, LidarSamples, NidParams,
     Refinement,
 };
-use crate::segment::{GraphSegmenter, Mask, SegmentInput, Segmenter};
+use crate::segment::{GraphSegmenter, GraphSegmenterParams, Mask, Partition, SegmentInput, Segmenter};
 use image::RgbImage;
 use nalgebra::{Matrix3, Matrix6, Point2, Point3, SymmetricEigen, Vector3};
 use rayon::prelude::*;
@@ -67,6 +69,9 @@ pub struct CalibrateParams {
     pub nid: NidParams,
     /// The edge score that, beside NID, judges poses far apart (see [`Judge`]).
     pub edges: EdgeParams,
+    /// The whole-image segmentation the consistency score explains LiDAR
+    /// reflectivity by (the weight-free segmenter, whatever segments C3M's masks).
+    pub segments: GraphSegmenterParams,
     /// A result must lower the NID of the start by at least this much on each
     /// validation quarter, or it is reported as no improvement. Real sweeps
     /// show NID differences of a few 0.001 between unrelated poses, so 0.005
@@ -108,11 +113,22 @@ pub struct CoarseSearch {
     pub separation_deg: f64,
     /// Weight of the edge score against NID in the [`Judge`] (both standardised).
     pub edge_weight: f64,
+    /// Weight of the segment consistency ([`crate::consistency`]) against NID
+    /// in the [`Judge`] (standardised too; 0 leaves it out).
+    pub consistency_weight: f64,
 }
 
 impl Default for CoarseSearch {
     fn default() -> Self {
-        Self { half_range_deg: 10.0, step_deg: 2.0, level: 1, hypotheses: 3, separation_deg: 4.0, edge_weight: 1.0 }
+        Self {
+            half_range_deg: 10.0,
+            step_deg: 2.0,
+            level: 1,
+            hypotheses: 3,
+            separation_deg: 4.0,
+            edge_weight: 1.0,
+            consistency_weight: 0.75,
+        }
     }
 }
 
@@ -140,6 +156,7 @@ impl Default for CalibrateParams {
             refine: true,
             nid: NidParams::default(),
             edges: EdgeParams::default(),
+            segments: GraphSegmenterParams::default(),
             min_nid_gain: 0.005,
             coarse_search: Some(CoarseSearch::default()),
             clip_rgb_to_lip: None,
@@ -344,18 +361,23 @@ impl Calibrator {
         let params = &self.params;
         let mut times = StageTimes::default();
 
-        // The RGB masks need nothing from the scores: segmenting them beside
-        // the scorer and the coarse search puts the core that the
-        // segmenter's sequential union–find leaves idle to work.
+        // The scorer segments each image as a whole (its consistency score
+        // needs the partition); the RGB masks are cut from that partition when
+        // the segmenter can, beside the coarse search.
+        let t = Instant::now();
+        let scorer = Scorer::new(frames, camera, initial, &params.nid, &params.edges, &params.segments);
+        times.refine += t.elapsed();
         let segment_rgb = || {
             let t = Instant::now();
-            let masks: Result<Vec<Vec<Mask>>, _> =
-                frames.iter().map(|f| self.segmenter.segment(&SegmentInput::rgb(f.image))).collect();
+            let masks: Result<Vec<Vec<Mask>>, _> = frames
+                .iter()
+                .zip(&scorer.frames)
+                .map(|(f, scored)| self.segmenter.segment_partitioned(&SegmentInput::rgb(f.image), &scored.segments))
+                .collect();
             (masks, t.elapsed())
         };
-        let score_and_search = || {
+        let search = || {
             let t = Instant::now();
-            let scorer = Scorer::new(frames, camera, initial, &params.nid, &params.edges);
             let start_nid = scorer.score(initial);
             // Beyond the paper: a cheap coarse NID search for yaw and pitch around
             // the start gives the virtual camera a first pose closer to the real
@@ -365,10 +387,9 @@ impl Calibrator {
                 Some(search) => coarse_align(&scorer, initial, &search, &params.nid),
                 None => (Vec::new(), Judge::default()),
             };
-            (scorer, start_nid, hypotheses, judge, t.elapsed())
+            (start_nid, hypotheses, judge, t.elapsed())
         };
-        let ((rgb_masks, segment_time), (scorer, start_nid, hypotheses, judge, refine_time)) =
-            rayon::join(segment_rgb, score_and_search);
+        let ((rgb_masks, segment_time), (start_nid, hypotheses, judge, refine_time)) = rayon::join(segment_rgb, search);
         let rgb_masks = rgb_masks?;
         times.segment += segment_time;
         times.refine += refine_time;
@@ -652,33 +673,51 @@ struct LoopOutcome {
     failure: Option<CalibrationError>,
 }
 
-/// How poses far apart are compared: NID and the edge score
-/// ([`crate::edges`]), each standardised by its spread over the coarse grid so
-/// that neither dominates by its units. Neither score alone is a safe judge
-/// across several degrees — NID is drawn to poses that put points on the sky,
-/// the edge score to poses that align the horizontal edges only — but the two
-/// are rarely fooled by the same pose. Lower cost is better.
+/// How poses far apart are compared: NID, the edge score ([`crate::edges`])
+/// and the segment consistency ([`crate::consistency`]), each standardised by
+/// its spread over the coarse grid so that none dominates by its units. No
+/// score alone is a safe judge across several degrees — NID is drawn to poses
+/// that put points on the sky, the edge score to poses that align the
+/// horizontal edges only — but they are rarely fooled by the same pose.
+/// Lower cost is better.
+///
+/// The consistency weight (0.75) was chosen on `lcec bench accuracy` from
+/// 0.5 / 0.75 / 1. At 1 the synthetic Mid-360 suite drops from 16 to 13 of 20
+/// within 1° / 0.1 m. At 0.5 and at 1, Pandar64 ours_1 is returned with a
+/// rotation worse than its 3° start (3.4°, 4.8°). At 0.75 the synthetic suites
+/// keep their gains and no real result comes back with a worse rotation than
+/// its start (the README has the figures).
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Judge {
     nid_spread: f64,
     edge_spread: f64,
+    consistency_spread: f64,
     edge_weight: f64,
+    consistency_weight: f64,
 }
 
 impl Default for Judge {
     /// Typical spreads over a ±10° grid, for calibrations without a coarse search.
     fn default() -> Self {
-        Self { nid_spread: 0.015, edge_spread: 0.4, edge_weight: 1.0 }
+        let weights = CoarseSearch::default();
+        Self {
+            nid_spread: 0.015,
+            edge_spread: 0.4,
+            consistency_spread: 0.1,
+            edge_weight: weights.edge_weight,
+            consistency_weight: weights.consistency_weight,
+        }
     }
 }
 
 impl Judge {
-    fn cost(&self, nid: f64, edge: f64) -> f64 {
+    fn cost(&self, [nid, edge, consistency]: [f64; 3]) -> f64 {
         nid / self.nid_spread - self.edge_weight * edge / self.edge_spread
+            + self.consistency_weight * consistency / self.consistency_spread
     }
 
     fn cost_at(&self, scorer: &Scorer<'_>, pose: &Extrinsic, level: usize) -> Option<f64> {
-        Some(self.cost(scorer.score_at(pose, level)?, scorer.edge_at(pose, level)?))
+        Some(self.cost(scorer.scores_at(pose, level)?))
     }
 }
 
@@ -698,22 +737,24 @@ fn coarse_align(
         .flat_map(|i| (-steps..=steps).map(move |j| [i as f64 * search.step_deg, j as f64 * search.step_deg, 0.0]))
         .collect();
     // Cells in parallel: each score alone is too little work to split well.
-    let cells: Vec<(Extrinsic, f64, f64)> = offsets
+    let cells: Vec<(Extrinsic, [f64; 3])> = offsets
         .par_iter()
         .filter_map(|&ypr| {
             let pose = perturb_in_lidar_frame(initial, ypr, [0.0; 3]);
-            Some((pose, scorer.score_at(&pose, level)?, scorer.edge_at(&pose, level)?))
+            Some((pose, scorer.scores_at(&pose, level)?))
         })
         .collect();
     let defaults = Judge::default();
     let spread =
         |values: Vec<f64>, default: f64| Some(standard_deviation(&values)).filter(|s| *s > 1e-9).unwrap_or(default);
     let judge = Judge {
-        nid_spread: spread(cells.iter().map(|c| c.1).collect(), defaults.nid_spread),
-        edge_spread: spread(cells.iter().map(|c| c.2).collect(), defaults.edge_spread),
+        nid_spread: spread(cells.iter().map(|c| c.1[0]).collect(), defaults.nid_spread),
+        edge_spread: spread(cells.iter().map(|c| c.1[1]).collect(), defaults.edge_spread),
+        consistency_spread: spread(cells.iter().map(|c| c.1[2]).collect(), defaults.consistency_spread),
         edge_weight: search.edge_weight,
+        consistency_weight: search.consistency_weight,
     };
-    let mut ranked: Vec<(Extrinsic, f64)> = cells.iter().map(|c| (c.0, judge.cost(c.1, c.2))).collect();
+    let mut ranked: Vec<(Extrinsic, f64)> = cells.iter().map(|c| (c.0, judge.cost(c.1))).collect();
     ranked.sort_by(|a, b| a.1.total_cmp(&b.1));
     let mut minima: Vec<Extrinsic> = Vec::new();
     for (pose, _) in ranked {
@@ -802,6 +843,8 @@ struct ScoredFrame {
     validation: [LidarSamples; 2],
     edge_image: EdgeImage,
     edges: LidarEdges,
+    /// The image's whole weight-free segmentation, for the consistency score.
+    segments: Partition,
 }
 
 impl<'a> Scorer<'a> {
@@ -811,7 +854,9 @@ impl<'a> Scorer<'a> {
         initial: &Extrinsic,
         params: &'a NidParams,
         edge_params: &'a EdgeParams,
+        segments: &GraphSegmenterParams,
     ) -> Self {
+        let segmenter = GraphSegmenter::new(*segments);
         let frames = frames
             .iter()
             .map(|f| {
@@ -836,11 +881,14 @@ impl<'a> Scorer<'a> {
                     let edge_image = EdgeImage::from_grey(&grey, edge_params);
                     (grey, edge_image)
                 };
-                // The two sides are independent, and each has sequential parts.
-                let ((samples, edges), (grey, edge_image)) = rayon::join(lidar_side, image_side);
+                let segments = || segmenter.partition(&SegmentInput::rgb(f.image));
+                // The sides are independent, and each has sequential parts.
+                let ((samples, edges), ((grey, edge_image), segments)) =
+                    rayon::join(lidar_side, || rayon::join(image_side, segments));
                 ScoredFrame {
                     edge_image,
                     edges,
+                    segments,
                     grey,
                     fit: samples.every_nth(2, 0),
                     validation: [samples.every_nth(4, 1), samples.every_nth(4, 3)],
@@ -857,6 +905,16 @@ impl<'a> Scorer<'a> {
 
     fn score_at(&self, pose: &Extrinsic, level: usize) -> Option<f64> {
         self.mean(|f| nid_at_level(self.camera, &f.grey, level, &f.fit, pose, self.params))
+    }
+
+    /// NID, edge alignment and segment consistency on pyramid level `level`.
+    fn scores_at(&self, pose: &Extrinsic, level: usize) -> Option<[f64; 3]> {
+        Some([self.score_at(pose, level)?, self.edge_at(pose, level)?, self.consistency_at(pose, level)?])
+    }
+
+    /// Mean unexplained reflectivity variance ([`crate::consistency`]) of the fitting points.
+    fn consistency_at(&self, pose: &Extrinsic, level: usize) -> Option<f64> {
+        self.mean(|f| unexplained_variance(self.camera, &f.segments, &f.fit, pose, level, self.params.min_points))
     }
 
     /// Mean edge alignment on pyramid level `level` (higher is better).

@@ -9,6 +9,7 @@
 pub mod c3m;
 pub mod calibrate;
 pub mod cloud;
+pub mod consistency;
 pub mod daemon;
 pub mod drift;
 pub mod edges;

@@ -10,18 +10,22 @@
 //! find it by any search.
 //!
 //! The scores are the calibrator's, built as it builds them: NID of the
-//! fitting half of the samples, the edge alignment, and the two combined,
-//! each standardised by its spread over the grid (the calibrator's judge
-//! standardises by the spread over its coarse grid).
+//! fitting half of the samples, the edge alignment, the segment consistency,
+//! and the judge that weighs the three, each standardised by its spread over
+//! the grid (the calibrator's judge standardises by the spread over its
+//! coarse grid).
 
 use anyhow::{Context, Result};
 use clap::Args;
+use lcec::calibrate::CoarseSearch;
 use lcec::cloud::PointCloud;
+use lcec::consistency::unexplained_variance;
 use lcec::edges::{edge_score, EdgeImage, EdgeParams, LidarEdges};
 use lcec::geometry::{CameraModel, Extrinsic};
 use lcec::io::datasets;
 use lcec::metrics::perturb_in_lidar_frame;
 use lcec::refine::{nid_at_level, points_in_reach, GreyImage, LidarSamples, NidParams};
+use lcec::segment::{GraphSegmenter, Partition, SegmentInput};
 use lcec::sim::{simulate, LidarModel, SimParams};
 use rayon::prelude::*;
 use std::path::PathBuf;
@@ -48,11 +52,12 @@ pub struct LandscapeArgs {
 /// Steps each side of the reference on every axis of the translation grid.
 const TRANSLATION_STEPS: i32 = 6;
 
-/// The two scores of one pose, both oriented so that lower is better.
+/// The three scores of one pose, all oriented so that lower is better.
 #[derive(Debug, Clone, Copy)]
 struct Scores {
     nid: f64,
     negated_edge: f64,
+    unexplained: f64,
 }
 
 /// One frame's scores, built as the calibrator builds them around a start.
@@ -64,6 +69,7 @@ struct Landscape<'a> {
     edges: LidarEdges,
     nid: NidParams,
     edge_params: EdgeParams,
+    segments: Partition,
     level: usize,
 }
 
@@ -84,6 +90,7 @@ impl<'a> Landscape<'a> {
             camera,
             edge_image: EdgeImage::from_grey(&grey, &edge_params),
             edges: LidarEdges::from_cloud(&in_reach, &edge_params),
+            segments: GraphSegmenter::default().partition(&SegmentInput::rgb(image)),
             grey,
             fit: LidarSamples::from_cloud(&in_reach, &nid).every_nth(2, 0),
             nid,
@@ -95,7 +102,9 @@ impl<'a> Landscape<'a> {
     fn scores(&self, pose: &Extrinsic) -> Option<Scores> {
         let nid = nid_at_level(self.camera, &self.grey, self.level, &self.fit, pose, &self.nid)?;
         let edge = edge_score(self.camera, &self.edge_image, self.level, &self.edges, pose, &self.edge_params)?;
-        Some(Scores { nid, negated_edge: -edge })
+        let unexplained =
+            unexplained_variance(self.camera, &self.segments, &self.fit, pose, self.level, self.nid.min_points)?;
+        Some(Scores { nid, negated_edge: -edge, unexplained })
     }
 }
 
@@ -108,9 +117,12 @@ struct Verdict {
     better_than_reference: usize,
 }
 
-/// Verdicts for NID, edges and the two combined over one grid of
+/// The scores a grid is judged by, in the order of the table's columns.
+const SCORES: usize = 4;
+
+/// Verdicts for NID, edges, consistency and the judge over one grid of
 /// `(distance from the reference, pose)`; the reference is the cell at distance 0.
-fn judge_grid(landscape: &Landscape<'_>, grid: &[(f64, Extrinsic)]) -> Option<[Verdict; 3]> {
+fn judge_grid(landscape: &Landscape<'_>, grid: &[(f64, Extrinsic)]) -> Option<[Verdict; SCORES]> {
     let scored: Vec<(f64, Scores)> =
         grid.par_iter().filter_map(|(distance, pose)| Some((*distance, landscape.scores(pose)?))).collect();
     let reference = scored.iter().find(|(d, _)| *d < 1e-9)?.1;
@@ -120,13 +132,20 @@ fn judge_grid(landscape: &Landscape<'_>, grid: &[(f64, Extrinsic)]) -> Option<[V
         (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / values.len() as f64).sqrt().max(1e-12)
     };
     let (nid_spread, edge_spread) = (spread(|s| s.nid), spread(|s| s.negated_edge));
-    // 0: NID, 1: edges, 2: both, standardised.
+    let consistency_spread = spread(|s| s.unexplained);
+    let weights = CoarseSearch::default();
+    // 0: NID, 1: edges, 2: consistency, 3: the judge (standardised, weighted).
     let cost = |which: usize, s: &Scores| match which {
         0 => s.nid,
         1 => s.negated_edge,
-        _ => s.nid / nid_spread + s.negated_edge / edge_spread,
+        2 => s.unexplained,
+        _ => {
+            s.nid / nid_spread
+                + weights.edge_weight * s.negated_edge / edge_spread
+                + weights.consistency_weight * s.unexplained / consistency_spread
+        }
     };
-    Some([0, 1, 2].map(|which| {
+    Some([0, 1, 2, 3].map(|which| {
         let minimum = scored
             .iter()
             .min_by(|a, b| cost(which, &a.1).total_cmp(&cost(which, &b.1)))
@@ -168,8 +187,8 @@ fn translation_grid(reference: &Extrinsic, half_m: f64) -> Vec<(f64, Extrinsic)>
 
 struct Case {
     group: String,
-    rotation: Option<[Verdict; 3]>,
-    translation: Option<[Verdict; 3]>,
+    rotation: Option<[Verdict; SCORES]>,
+    translation: Option<[Verdict; SCORES]>,
 }
 
 fn run_case(
@@ -185,13 +204,13 @@ fn run_case(
         rotation: judge_grid(&landscape, &rotation_grid(reference, args.rotation_deg as i32)),
         translation: judge_grid(&landscape, &translation_grid(reference, args.translation_m)),
     };
-    let cells = |v: &Option<[Verdict; 3]>, unit: &str, digits: usize| match v {
+    let cells = |v: &Option<[Verdict; SCORES]>, unit: &str, digits: usize| match v {
         Some(v) => v
             .iter()
             .map(|v| format!("{:.digits$} {unit} ({})", v.minimum_at, v.better_than_reference))
             .collect::<Vec<_>>()
             .join(" | "),
-        None => "— | — | —".into(),
+        None => ["—"; SCORES].join(" | "),
     };
     say!("| {group} | {name} | {} | {} |", cells(&case.rotation, "°", 1), cells(&case.translation, "m", 2));
     Ok(case)
@@ -207,8 +226,8 @@ pub fn landscape(args: &LandscapeArgs) -> Result<()> {
         args.translation_m / TRANSLATION_STEPS as f64
     );
     say!("");
-    say!("| group | scene | rotation: NID | edges | both | translation: NID | edges | both |");
-    say!("|---|---|---|---|---|---|---|---|");
+    say!("| group | scene | rotation: NID | edges | consistency | judge | translation: NID | edges | consistency | judge |");
+    say!("|---|---|---|---|---|---|---|---|---|---|");
     let mut cases = Vec::new();
     for model in [LidarModel::Mid70, LidarModel::Spin64] {
         for seed in 0..args.seeds {
@@ -240,16 +259,16 @@ fn summarise(cases: &[Case], args: &LandscapeArgs) -> Result<()> {
     let translation_step = args.translation_m / TRANSLATION_STEPS as f64;
     say!("");
     say!(
-        "| group | scenes | rotation minimum within 1°: NID | edges | both | \
-         translation minimum within {translation_step:.3} m: NID | edges | both |"
+        "| group | scenes | rotation minimum within 1°: NID | edges | consistency | judge | \
+         translation minimum within {translation_step:.3} m: NID | edges | consistency | judge |"
     );
-    say!("|---|---|---|---|---|---|---|---|");
+    say!("|---|---|---|---|---|---|---|---|---|---|");
     for (group, of) in crate::bench::by_group(cases, |c| &c.group) {
-        let count = |grid: fn(&Case) -> Option<[Verdict; 3]>, score: usize, within: f64| {
+        let count = |grid: fn(&Case) -> Option<[Verdict; SCORES]>, score: usize, within: f64| {
             of.iter().filter(|c| grid(c).is_some_and(|v| v[score].minimum_at <= within + 1e-9)).count()
         };
-        let row = |grid: fn(&Case) -> Option<[Verdict; 3]>, within: f64| {
-            (0..3).map(|s| format!("{}/{}", count(grid, s, within), of.len())).collect::<Vec<_>>().join(" | ")
+        let row = |grid: fn(&Case) -> Option<[Verdict; SCORES]>, within: f64| {
+            (0..SCORES).map(|s| format!("{}/{}", count(grid, s, within), of.len())).collect::<Vec<_>>().join(" | ")
         };
         say!(
             "| {group} | {} | {} | {} |",

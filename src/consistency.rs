@@ -1,0 +1,152 @@
+//! Segment consistency score: how much of the LiDAR reflectivity the image's
+//! segments explain — the correlation ratio (Roche, Malandain, Pennec &
+//! Ayache, "The correlation ratio as a new similarity measure for multimodal
+//! image registration", MICCAI 1998) with the image segment as the category.
+//!
+//! At the right pose the points that land in one image segment lie on one
+//! surface of one object and share its reflectivity; a pose error slides
+//! points of the neighbouring objects into each segment and raises the
+//! variance within it. The score is the fraction of the reflectivity variance
+//! the segments leave unexplained (lower is better).
+//!
+//! Why beside NID and the edges ([`crate::refine`], [`crate::edges`]): both of
+//! those pool the whole image into one histogram or one mean, so on a sparse
+//! real sweep a pose can trade a few misaligned objects for many points on
+//! texture. This score asks every segment on its own. Measured with
+//! `lcec bench landscape` on the 16 real frames of `../shared/data/real/`
+//! (±6° rotation grid, full resolution): NID and edges combined rank a pose
+//! within 1° of the reference first on 8; with this score added, on 11.
+//!
+//! The segments are the weight-free segmenter's whole partition
+//! ([`crate::segment::Partition`]), not its size-limited masks: the road and
+//! the sky are segments too, and points of a building that slide onto the sky
+//! must count against the pose.
+
+use crate::geometry::{CameraModel, Extrinsic};
+use crate::refine::{fold_chunks_in_order, LidarSamples};
+use crate::segment::Partition;
+use nalgebra::Point3;
+
+/// The fraction of the samples' reflectivity variance (their rank bins, so
+/// any intensity scale gives the same score) left unexplained by the image
+/// segment each sample lands in, at `pose`; 0 when every segment holds one
+/// reflectivity, about 1 when the segments say nothing about it.
+///
+/// On pyramid level `level` every 2^level-th sample is used, as NID does on
+/// the coarse levels (the segments themselves are looked up at full
+/// resolution). `None` when fewer than `min_points / 2^level` samples land in
+/// a segment, or when they all share one reflectivity.
+pub fn unexplained_variance(
+    camera: &CameraModel,
+    segments: &Partition,
+    samples: &LidarSamples,
+    pose: &Extrinsic,
+    level: usize,
+    min_points: usize,
+) -> Option<f64> {
+    let stride = 1usize << level.min(4);
+    let projector = camera.projector(pose, 1.0);
+    let (width, height) = (segments.width as f64, segments.height as f64);
+    // Projecting is the work, so it runs in parallel and only lists where
+    // each sample landed; the sums are integers, so adding them up in one
+    // pass costs little and gives the same result in any order.
+    let land = |(points, bins): (&[Point3<f64>], &[u8])| {
+        let mut landed: Vec<(u32, u8)> = Vec::with_capacity(points.len() / stride + 1);
+        for (p, &bin) in points.iter().zip(bins).step_by(stride) {
+            let Some(px) = projector.pixel(p) else { continue };
+            if px.x < 0.0 || px.y < 0.0 || px.x >= width || px.y >= height {
+                continue;
+            }
+            if let Some(label) = segments.label(px.x as u32, px.y as u32) {
+                landed.push((label, bin));
+            }
+        }
+        landed
+    };
+    // Chunks are whole multiples of the stride, as in `nid_and_count`.
+    let sampled = samples.points.len().div_ceil(stride);
+    let chunk = sampled.div_ceil(8).max(1024) * stride;
+    let landed = fold_chunks_in_order(&samples.points, &samples.bins, chunk, land, |mut a, b| {
+        a.extend(b);
+        a
+    })?;
+    if landed.len() < min_points / stride {
+        return None;
+    }
+    // Per segment: sample count, sum and sum of squares of the rank bins.
+    let mut moments = vec![[0u64; 3]; segments.count];
+    for &(label, bin) in &landed {
+        let (m, value) = (&mut moments[label as usize], u64::from(bin));
+        m[0] += 1;
+        m[1] += value;
+        m[2] += value * value;
+    }
+    let squares_about_mean = |[n, sum, squares]: [u64; 3]| {
+        if n == 0 {
+            return 0.0;
+        }
+        squares as f64 - (sum as f64) * (sum as f64) / n as f64
+    };
+    let total = moments.iter().fold([0u64; 3], |t, m| [t[0] + m[0], t[1] + m[1], t[2] + m[2]]);
+    let total_squares = squares_about_mean(total);
+    if total_squares <= 1e-9 {
+        return None;
+    }
+    let within: f64 = moments.iter().map(|&m| squares_about_mean(m)).sum();
+    Some(within / total_squares)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::metrics::perturb_in_lidar_frame;
+    use crate::refine::NidParams;
+    use crate::segment::{GraphSegmenter, GraphSegmenterParams, SegmentInput};
+    use crate::sim::{simulate, LidarModel, SimParams};
+
+    #[test]
+    fn lowest_at_the_true_extrinsic_on_a_synthetic_scene() {
+        let frame =
+            simulate(&SimParams { seed: 3, lidar: LidarModel::Mid70, seconds: Some(0.5), ..Default::default() });
+        let segments = GraphSegmenter::default().partition(&SegmentInput::rgb(&frame.image));
+        let samples = LidarSamples::from_cloud(&frame.cloud, &NidParams::default());
+        let score = |pose: &Extrinsic| unexplained_variance(&frame.camera, &segments, &samples, pose, 0, 1000).unwrap();
+        let at_truth = score(&frame.truth);
+        assert!(at_truth < 0.5, "the segments explain only {:.0} % of the variance", 100.0 * (1.0 - at_truth));
+        for (ypr, xyz) in [([2.0, 0.0, 0.0], [0.0; 3]), ([0.0, 1.0, 0.0], [0.0; 3]), ([0.0; 3], [0.0, 0.2, 0.0])] {
+            let off = score(&perturb_in_lidar_frame(&frame.truth, ypr, xyz));
+            assert!(off > at_truth, "{ypr:?} {xyz:?}: {off} ≤ {at_truth}");
+        }
+    }
+
+    /// Two segments (left and right half); points of reflectivity 0 on the
+    /// left, 1 on the right of the true pose.
+    #[test]
+    fn counts_the_variance_within_segments_against_the_variance_overall() {
+        let camera = CameraModel::pinhole(100, 100, 100.0, 100.0, 50.0, 50.0);
+        let params = GraphSegmenterParams { downscale: 1, ..Default::default() };
+        let labels = (0..100 * 100).map(|i| if i % 100 < 50 { 0 } else { 1 }).collect();
+        let segments = Partition::from_labels(100, 100, 100, labels, params);
+        let identity = Extrinsic::identity();
+        let mut points = Vec::new();
+        let mut bins = Vec::new();
+        for i in 0..40 {
+            for j in 0..40 {
+                let (x, y) = (-0.45 + i as f64 * 0.9 / 39.0, -0.45 + j as f64 * 0.9 / 39.0);
+                points.push(Point3::new(x, y, 1.0));
+                bins.push(u8::from(x > 0.0));
+            }
+        }
+        let samples = LidarSamples { points, bins };
+        let aligned = unexplained_variance(&camera, &segments, &samples, &identity, 0, 100).unwrap();
+        assert!(aligned < 1e-9, "{aligned}");
+        // Shifted by a quarter of the image, the right segment holds dark and bright points.
+        let shifted = Extrinsic::translation(0.25, 0.0, 0.0);
+        let off = unexplained_variance(&camera, &segments, &samples, &shifted, 0, 100).unwrap();
+        assert!(off > 0.3 && off < 1.0, "{off}");
+        // Too few samples in view, and one reflectivity only, give no score.
+        assert_eq!(unexplained_variance(&camera, &segments, &samples, &identity, 0, 5000), None);
+        let flat = LidarSamples { points: samples.points.clone(), bins: vec![3; samples.bins.len()] };
+        assert_eq!(unexplained_variance(&camera, &segments, &flat, &identity, 0, 100), None);
+    }
+}
