@@ -23,7 +23,7 @@
 //! must count against the pose.
 
 use crate::geometry::{CameraModel, Extrinsic};
-use crate::refine::{fold_chunks_in_order, LidarSamples};
+use crate::refine::{fold_chunks_in_order, level_chunk, level_stride, LidarSamples};
 use crate::segment::Partition;
 use nalgebra::Point3;
 
@@ -33,8 +33,8 @@ use nalgebra::Point3;
 /// reflectivity, about 1 when the segments say nothing about it.
 ///
 /// On pyramid level `level` every 2^level-th sample is used, as NID does on
-/// the coarse levels (the segments themselves are looked up at full
-/// resolution). `None` when fewer than `min_points / 2^level` samples land in
+/// the coarse levels (the segments are looked up by full-resolution pixel on
+/// every level). `None` when fewer than `min_points / 2^level` samples land in
 /// a segment, or when they all share one reflectivity.
 pub fn unexplained_variance(
     camera: &CameraModel,
@@ -44,7 +44,7 @@ pub fn unexplained_variance(
     level: usize,
     min_points: usize,
 ) -> Option<f64> {
-    let stride = 1usize << level.min(4);
+    let stride = level_stride(level);
     let projector = camera.projector(pose, 1.0);
     let (width, height) = (segments.width as f64, segments.height as f64);
     // Projecting is the work, so it runs in parallel and only lists where
@@ -63,9 +63,7 @@ pub fn unexplained_variance(
         }
         landed
     };
-    // Chunks are whole multiples of the stride, as in `nid_and_count`.
-    let sampled = samples.points.len().div_ceil(stride);
-    let chunk = sampled.div_ceil(8).max(1024) * stride;
+    let chunk = level_chunk(samples.points.len(), stride);
     let landed = fold_chunks_in_order(&samples.points, &samples.bins, chunk, land, |mut a, b| {
         a.extend(b);
         a

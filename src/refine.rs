@@ -249,8 +249,7 @@ pub fn nid_and_count(
     let grey = pyramid.level(level);
     let scale = grey.width as f64 / pyramid.width as f64;
     let b = params.bins;
-    // Coarse levels need fewer points: every 2^level-th one.
-    let stride = 1usize << level.min(4);
+    let stride = level_stride(level);
     let projector = camera.projector(pose, scale);
     // Each chunk of sampled points fills its own joint histogram.
     let histogram = |(points, bins): (&[Point3<f64>], &[u8])| {
@@ -269,12 +268,7 @@ pub fn nid_and_count(
         }
         (joint, count)
     };
-    // Chunks are whole multiples of the stride, so every stride-th point is
-    // kept. Their size depends on the level's point count alone (eight
-    // chunks, at least 1024 points), so the coarse levels, with few points,
-    // still keep every core busy.
-    let sampled = samples.points.len().div_ceil(stride);
-    let chunk = sampled.div_ceil(8).max(1024) * stride;
+    let chunk = level_chunk(samples.points.len(), stride);
     let (joint, count) =
         fold_chunks_in_order(&samples.points, &samples.bins, chunk, histogram, |(mut a, na), (bb, nb)| {
             a.iter_mut().zip(bb).for_each(|(x, y)| *x += y);
@@ -303,6 +297,19 @@ pub fn nid_and_count(
     }
     let mutual = h_lidar + h_grey - h_joint;
     Some((1.0 - mutual / h_joint, count))
+}
+
+/// Coarse pyramid levels need fewer samples: every 2^level-th one.
+pub fn level_stride(level: usize) -> usize {
+    1usize << level.min(4)
+}
+
+/// Chunk length for scoring `samples` samples at `stride`: a whole multiple
+/// of the stride, so every stride-th sample is kept, and sized by the level's
+/// sample count alone (eight chunks, at least 1024 samples), so the coarse
+/// levels, with few samples, still keep every core busy.
+pub fn level_chunk(samples: usize, stride: usize) -> usize {
+    samples.div_ceil(stride).div_ceil(8).max(1024) * stride
 }
 
 /// `map` over fixed chunks of two parallel slices, run in parallel, then the
