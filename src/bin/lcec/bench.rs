@@ -32,8 +32,8 @@ pub enum BenchKind {
     Decode(DecodeArgs),
     /// Drift monitor: score cost, detection delay per perturbation, false alarms per hour.
     Drift(crate::bench_drift::DriftArgs),
-    /// Score landscapes around the reference: where NID and the edge score put
-    /// their minimum when no search is involved.
+    /// Score landscapes around the reference: where NID, the edge score, the
+    /// segment consistency and the judge put their minimum when no search is involved.
     Landscape(crate::bench_landscape::LandscapeArgs),
     /// SAM automatic mask generator: time per 1200×800 image for several grids.
     #[cfg(feature = "sam")]
