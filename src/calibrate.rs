@@ -27,7 +27,7 @@
 
 use crate::c3m::{match_masks, C3mParams, Correspondence, MaskMatch};
 use crate::cloud::PointCloud;
-use crate::consistency::unexplained_variance;
+use crate::consistency::nid_and_unexplained_variance;
 use crate::edges::{edge_score, EdgeImage, EdgeParams, LidarEdges};
 use crate::geometry::{CameraModel, Extrinsic};
 use crate::lip::{render_lip, LipImage, LipParams};
@@ -908,13 +908,17 @@ impl<'a> Scorer<'a> {
     }
 
     /// NID, edge alignment and segment consistency on pyramid level `level`.
+    /// NID and consistency read the same fitting samples, so one projection
+    /// of them serves both.
     fn scores_at(&self, pose: &Extrinsic, level: usize) -> Option<[f64; 3]> {
-        Some([self.score_at(pose, level)?, self.edge_at(pose, level)?, self.consistency_at(pose, level)?])
-    }
-
-    /// Mean unexplained reflectivity variance ([`crate::consistency`]) of the fitting points.
-    fn consistency_at(&self, pose: &Extrinsic, level: usize) -> Option<f64> {
-        self.mean(|f| unexplained_variance(self.camera, &f.segments, &f.fit, pose, level, self.params.min_points))
+        let mut sums = [0.0; 2];
+        for f in &self.frames {
+            let scores =
+                nid_and_unexplained_variance(self.camera, &f.grey, &f.segments, &f.fit, pose, level, self.params)?;
+            sums.iter_mut().zip(scores).for_each(|(sum, score)| *sum += score);
+        }
+        let n = self.frames.len() as f64;
+        Some([sums[0] / n, self.edge_at(pose, level)?, sums[1] / n])
     }
 
     /// Mean edge alignment on pyramid level `level` (higher is better).

@@ -23,9 +23,9 @@
 //! must count against the pose.
 
 use crate::geometry::{CameraModel, Extrinsic};
-use crate::refine::{fold_chunks_in_order, level_chunk, level_stride, LidarSamples};
+use crate::refine::{level_stride, tally_projected, GreyImage, JointHistogram, LidarSamples, NidParams};
 use crate::segment::Partition;
-use nalgebra::Point3;
+use nalgebra::Point2;
 
 /// The fraction of the samples' reflectivity variance (their rank bins, so
 /// any intensity scale gives the same score) left unexplained by the image
@@ -44,63 +44,115 @@ pub fn unexplained_variance(
     level: usize,
     min_points: usize,
 ) -> Option<f64> {
-    let stride = level_stride(level);
-    let projector = camera.projector(pose, 1.0);
-    let (width, height) = (segments.width as f64, segments.height as f64);
-    // Projecting is the work, so it runs in parallel and only lists where
-    // each sample landed; the sums are integers, so adding them up in one
-    // pass costs little and gives the same result in any order.
-    let land = |(points, bins): (&[Point3<f64>], &[u8])| {
-        let mut landed: Vec<(u32, u8)> = Vec::with_capacity(points.len() / stride + 1);
-        for (p, &bin) in points.iter().zip(bins).step_by(stride) {
-            let Some(px) = projector.pixel(p) else { continue };
-            if px.x < 0.0 || px.y < 0.0 || px.x >= width || px.y >= height {
-                continue;
-            }
-            if let Some(label) = segments.label(px.x as u32, px.y as u32) {
-                landed.push((label, bin));
-            }
-        }
-        landed
-    };
-    let chunk = level_chunk(samples.points.len(), stride);
-    let landed = fold_chunks_in_order(&samples.points, &samples.bins, chunk, land, |mut a, b| {
-        a.extend(b);
-        a
-    })?;
-    if landed.len() < min_points / stride {
+    let landings = tally_projected(
+        camera,
+        samples,
+        pose,
+        level,
+        Landings::default,
+        |landings, pixel, bin| landings.add(segments, pixel, bin),
+        Landings::merge,
+    )?;
+    landings.unexplained_variance(segments, min_points / level_stride(level))
+}
+
+/// NID ([`crate::refine`]) and [`unexplained_variance`] of the same samples
+/// at the same pose on pyramid level `level`, from one projection of them:
+/// the calibrator's judge asks for both at every pose it compares, and
+/// projecting is most of the work of either. `None` unless both can be scored.
+pub fn nid_and_unexplained_variance(
+    camera: &CameraModel,
+    pyramid: &GreyImage,
+    segments: &Partition,
+    samples: &LidarSamples,
+    pose: &Extrinsic,
+    level: usize,
+    params: &NidParams,
+) -> Option<[f64; 2]> {
+    let grey = pyramid.at_level(level);
+    let (histogram, landings) = tally_projected(
+        camera,
+        samples,
+        pose,
+        level,
+        || (JointHistogram::new(params.bins), Landings::default()),
+        |(histogram, landings), pixel, bin| {
+            histogram.add(grey, pixel, bin);
+            landings.add(segments, pixel, bin);
+        },
+        |(h, l), (other_h, other_l)| (h.merge(other_h), l.merge(other_l)),
+    )?;
+    let min_points = params.min_points / level_stride(level);
+    if histogram.count() < min_points {
         return None;
     }
-    // Per segment: sample count, sum and sum of squares of the rank bins.
-    let mut moments = vec![[0u64; 3]; segments.count];
-    for &(label, bin) in &landed {
-        let (m, value) = (&mut moments[label as usize], u64::from(bin));
-        m[0] += 1;
-        m[1] += value;
-        m[2] += value * value;
-    }
-    let squares_about_mean = |[n, sum, squares]: [u64; 3]| {
-        if n == 0 {
-            return 0.0;
+    Some([histogram.nid()?, landings.unexplained_variance(segments, min_points)?])
+}
+
+/// Where samples landed: (segment label, rank bin) of each sample that fell
+/// on a segment, in sample order.
+///
+/// Why a list and not per-segment sums straight away: every parallel chunk
+/// would need sums for every segment (thousands), more to clear and merge
+/// than the list of its few thousand samples is to keep.
+#[derive(Debug, Clone, Default, PartialEq)]
+struct Landings(Vec<(u32, u8)>);
+
+impl Landings {
+    #[inline]
+    fn add(&mut self, segments: &Partition, pixel: &Point2<f64>, bin: u8) {
+        if pixel.x < 0.0 || pixel.y < 0.0 || pixel.x >= segments.width as f64 || pixel.y >= segments.height as f64 {
+            return;
         }
-        squares as f64 - (sum as f64) * (sum as f64) / n as f64
-    };
-    let total = moments.iter().fold([0u64; 3], |t, m| [t[0] + m[0], t[1] + m[1], t[2] + m[2]]);
-    let total_squares = squares_about_mean(total);
-    if total_squares <= 1e-9 {
-        return None;
+        if let Some(label) = segments.label(pixel.x as u32, pixel.y as u32) {
+            self.0.push((label, bin));
+        }
     }
-    let within: f64 = moments.iter().map(|&m| squares_about_mean(m)).sum();
-    Some(within / total_squares)
+
+    fn merge(mut self, other: Self) -> Self {
+        self.0.extend(other.0);
+        self
+    }
+
+    /// The score over the landed samples; `None` for fewer than `min_points`
+    /// or one reflectivity only. The sums are integers, so they are the same
+    /// in any order.
+    fn unexplained_variance(&self, segments: &Partition, min_points: usize) -> Option<f64> {
+        if self.0.len() < min_points {
+            return None;
+        }
+        // Per segment: sample count, sum and sum of squares of the rank bins.
+        let mut moments = vec![[0u64; 3]; segments.count];
+        for &(label, bin) in &self.0 {
+            let (m, value) = (&mut moments[label as usize], u64::from(bin));
+            m[0] += 1;
+            m[1] += value;
+            m[2] += value * value;
+        }
+        let squares_about_mean = |[n, sum, squares]: [u64; 3]| {
+            if n == 0 {
+                return 0.0;
+            }
+            squares as f64 - (sum as f64) * (sum as f64) / n as f64
+        };
+        let total = moments.iter().fold([0u64; 3], |t, m| [t[0] + m[0], t[1] + m[1], t[2] + m[2]]);
+        let total_squares = squares_about_mean(total);
+        if total_squares <= 1e-9 {
+            return None;
+        }
+        let within: f64 = moments.iter().map(|&m| squares_about_mean(m)).sum();
+        Some(within / total_squares)
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::metrics::perturb_in_lidar_frame;
-    use crate::refine::NidParams;
+    use crate::refine::nid_at_level;
     use crate::segment::{GraphSegmenter, GraphSegmenterParams, SegmentInput};
     use crate::sim::{simulate, LidarModel, SimParams};
+    use nalgebra::Point3;
 
     #[test]
     fn lowest_at_the_true_extrinsic_on_a_synthetic_scene() {
@@ -115,6 +167,27 @@ mod tests {
             let off = score(&perturb_in_lidar_frame(&frame.truth, ypr, xyz));
             assert!(off > at_truth, "{ypr:?} {xyz:?}: {off} ≤ {at_truth}");
         }
+    }
+
+    #[test]
+    fn one_pass_gives_both_scores_exactly_as_two_would() {
+        let frame =
+            simulate(&SimParams { seed: 5, lidar: LidarModel::Mid70, seconds: Some(0.5), ..Default::default() });
+        let params = NidParams::default();
+        let segments = GraphSegmenter::default().partition(&SegmentInput::rgb(&frame.image));
+        let samples = LidarSamples::from_cloud(&frame.cloud, &params);
+        let grey = GreyImage::pyramid(&frame.image, params.blur_sigma, params.pyramid_levels);
+        let pose = perturb_in_lidar_frame(&frame.truth, [1.0, -0.5, 0.3], [0.05, 0.0, -0.1]);
+        for level in [0, 2] {
+            let both = nid_and_unexplained_variance(&frame.camera, &grey, &segments, &samples, &pose, level, &params);
+            let nid = nid_at_level(&frame.camera, &grey, level, &samples, &pose, &params).unwrap();
+            let unexplained =
+                unexplained_variance(&frame.camera, &segments, &samples, &pose, level, params.min_points).unwrap();
+            assert_eq!(both, Some([nid, unexplained]), "level {level}");
+        }
+        // Too few samples for NID: neither score.
+        let strict = NidParams { min_points: 10 * samples.points.len(), ..params };
+        assert_eq!(nid_and_unexplained_variance(&frame.camera, &grey, &segments, &samples, &pose, 0, &strict), None);
     }
 
     /// Two segments (left and right half); points of reflectivity 0 on the

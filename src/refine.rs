@@ -108,6 +108,13 @@ pub struct GreyImage {
     pub coarser: Vec<GreyImage>,
 }
 
+/// One level of a grey pyramid and its scale against the full-resolution image.
+#[derive(Debug, Clone, Copy)]
+pub struct GreyLevel<'a> {
+    pub image: &'a GreyImage,
+    pub scale: f64,
+}
+
 impl GreyImage {
     pub fn from_rgb(image: &RgbImage, blur_sigma: f32) -> Self {
         Self::pyramid(image, blur_sigma, 1)
@@ -153,6 +160,12 @@ impl GreyImage {
         } else {
             &self.coarser[(l - 1).min(self.coarser.len() - 1)]
         }
+    }
+
+    /// Level `l` with its scale against this (full-resolution) image.
+    pub fn at_level(&self, l: usize) -> GreyLevel<'_> {
+        let image = self.level(l);
+        GreyLevel { image, scale: image.width as f64 / self.width as f64 }
     }
 
     pub fn levels(&self) -> usize {
@@ -246,57 +259,122 @@ pub fn nid_and_count(
     pose: &Extrinsic,
     params: &NidParams,
 ) -> Option<(f64, usize)> {
-    let grey = pyramid.level(level);
-    let scale = grey.width as f64 / pyramid.width as f64;
-    let b = params.bins;
-    let stride = level_stride(level);
-    let projector = camera.projector(pose, scale);
-    // Each chunk of sampled points fills its own joint histogram.
-    let histogram = |(points, bins): (&[Point3<f64>], &[u8])| {
-        let mut joint = vec![0.0f64; b * b];
-        let mut count = 0usize;
-        for (p, &lidar_bin) in points.iter().zip(bins).step_by(stride) {
-            let Some(g) = projector.pixel(p).and_then(|px| grey.sample(&px)) else { continue };
-            // Soft assignment of the grey value to its two nearest bins keeps the score smooth.
-            let position = (g / 256.0 * b as f32 - 0.5).clamp(0.0, (b - 1) as f32);
-            let low = position as usize; // floor: position ≥ 0
-            let frac = (position - low as f32) as f64;
-            let high = (low + 1).min(b - 1);
-            joint[lidar_bin as usize * b + low] += 1.0 - frac;
-            joint[lidar_bin as usize * b + high] += frac;
-            count += 1;
+    let grey = pyramid.at_level(level);
+    let histogram = tally_projected(
+        camera,
+        samples,
+        pose,
+        level,
+        || JointHistogram::new(params.bins),
+        |joint, pixel, bin| joint.add(grey, pixel, bin),
+        JointHistogram::merge,
+    )?;
+    let count = histogram.count();
+    if count < params.min_points / level_stride(level) {
+        return None;
+    }
+    Some((histogram.nid()?, count))
+}
+
+/// The joint histogram of LiDAR rank bins and grey levels that NID is
+/// computed from, filled one landed sample at a time.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointHistogram {
+    bins: usize,
+    /// Row-major: LiDAR bin × grey bin.
+    cells: Vec<f64>,
+    count: usize,
+}
+
+impl JointHistogram {
+    pub fn new(bins: usize) -> Self {
+        Self { bins, cells: vec![0.0; bins * bins], count: 0 }
+    }
+
+    /// Adds the sample of rank bin `lidar_bin` that landed at full-resolution
+    /// `pixel`, read on one level of the grey pyramid; a pixel off that image
+    /// adds nothing.
+    #[inline]
+    pub fn add(&mut self, grey: GreyLevel<'_>, pixel: &Point2<f64>, lidar_bin: u8) {
+        let Some(g) = grey.image.sample(&Point2::from(pixel.coords * grey.scale)) else { return };
+        // Soft assignment of the grey value to its two nearest bins keeps the score smooth.
+        let b = self.bins;
+        let position = (g / 256.0 * b as f32 - 0.5).clamp(0.0, (b - 1) as f32);
+        let low = position as usize; // floor: position ≥ 0
+        let frac = (position - low as f32) as f64;
+        let high = (low + 1).min(b - 1);
+        self.cells[lidar_bin as usize * b + low] += 1.0 - frac;
+        self.cells[lidar_bin as usize * b + high] += frac;
+        self.count += 1;
+    }
+
+    /// The sum of two histograms (of disjoint samples).
+    pub fn merge(mut self, other: Self) -> Self {
+        self.cells.iter_mut().zip(other.cells).for_each(|(a, b)| *a += b);
+        self.count += other.count;
+        self
+    }
+
+    /// Samples added.
+    pub fn count(&self) -> usize {
+        self.count
+    }
+
+    /// 1 − I(L; G) / H(L, G); `None` while the histogram is empty or all in one cell.
+    pub fn nid(&self) -> Option<f64> {
+        let (b, total) = (self.bins, self.count as f64);
+        let entropy = |values: &mut dyn Iterator<Item = f64>| -> f64 {
+            values
+                .filter(|&v| v > 0.0)
+                .map(|v| {
+                    let p = v / total;
+                    -p * p.ln()
+                })
+                .sum()
+        };
+        let cells = &self.cells;
+        let h_joint = entropy(&mut cells.iter().copied());
+        let h_lidar = entropy(&mut (0..b).map(|r| cells[r * b..(r + 1) * b].iter().sum::<f64>()));
+        let h_grey = entropy(&mut (0..b).map(|c| (0..b).map(|r| cells[r * b + c]).sum::<f64>()));
+        if h_joint <= 0.0 {
+            return None;
         }
-        (joint, count)
+        let mutual = h_lidar + h_grey - h_joint;
+        Some(1.0 - mutual / h_joint)
+    }
+}
+
+/// One pass over the samples a score on pyramid level `level` reads (every
+/// [`level_stride`]-th one): each that projects in front of the camera at
+/// `pose` is handed to `add` with its full-resolution pixel and its rank bin.
+/// Chunks fill their own tally from `empty` in parallel and are merged in
+/// chunk order ([`fold_chunks_in_order`]); `None` for no samples.
+///
+/// Projecting is most of the work of every dense score, so scores that read
+/// the same samples at the same pose share one pass (see
+/// [`crate::consistency::nid_and_unexplained_variance`]).
+pub fn tally_projected<T: Send>(
+    camera: &CameraModel,
+    samples: &LidarSamples,
+    pose: &Extrinsic,
+    level: usize,
+    empty: impl Fn() -> T + Sync + Send,
+    add: impl Fn(&mut T, &Point2<f64>, u8) + Sync + Send,
+    merge: impl FnMut(T, T) -> T,
+) -> Option<T> {
+    let stride = level_stride(level);
+    let projector = camera.projector(pose, 1.0);
+    let tally = |(points, bins): (&[Point3<f64>], &[u8])| {
+        let mut tally = empty();
+        for (p, &bin) in points.iter().zip(bins).step_by(stride) {
+            if let Some(pixel) = projector.pixel(p) {
+                add(&mut tally, &pixel, bin);
+            }
+        }
+        tally
     };
     let chunk = level_chunk(samples.points.len(), stride);
-    let (joint, count) =
-        fold_chunks_in_order(&samples.points, &samples.bins, chunk, histogram, |(mut a, na), (bb, nb)| {
-            a.iter_mut().zip(bb).for_each(|(x, y)| *x += y);
-            (a, na + nb)
-        })
-        .unwrap_or_else(|| (vec![0.0; b * b], 0));
-    let min_points = params.min_points / stride;
-    if count < min_points {
-        return None;
-    }
-    let total = count as f64;
-    let entropy = |values: &mut dyn Iterator<Item = f64>| -> f64 {
-        values
-            .filter(|&v| v > 0.0)
-            .map(|v| {
-                let p = v / total;
-                -p * p.ln()
-            })
-            .sum()
-    };
-    let h_joint = entropy(&mut joint.iter().copied());
-    let h_lidar = entropy(&mut (0..b).map(|r| joint[r * b..(r + 1) * b].iter().sum::<f64>()));
-    let h_grey = entropy(&mut (0..b).map(|c| (0..b).map(|r| joint[r * b + c]).sum::<f64>()));
-    if h_joint <= 0.0 {
-        return None;
-    }
-    let mutual = h_lidar + h_grey - h_joint;
-    Some((1.0 - mutual / h_joint, count))
+    fold_chunks_in_order(&samples.points, &samples.bins, chunk, tally, merge)
 }
 
 /// Coarse pyramid levels need fewer samples: every 2^level-th one.
