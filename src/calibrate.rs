@@ -27,17 +27,14 @@
 
 use crate::c3m::{match_masks, C3mParams, Correspondence, MaskMatch};
 use crate::cloud::PointCloud;
-use crate::consistency::nid_and_unexplained_variance;
-use crate::edges::{edge_score, EdgeImage, EdgeParams, LidarEdges};
+use crate::edges::EdgeParams;
 use crate::geometry::{CameraModel, Extrinsic};
+use crate::judge::{standard_deviation, Judge, JudgeWeights, Scorer, Scores};
 use crate::lip::{render_lip, LipImage, LipParams};
 use crate::metrics::perturb_in_lidar_frame;
 use crate::pnp::{solve_pnp_ransac, PnpError, PnpParams, PnpSolution};
-use crate::refine::{
-    distance_between, nid_at_level, pattern_search_levels, points_in_reach, GreyImage, LidarSamples, NidParams,
-    Refinement,
-};
-use crate::segment::{GraphSegmenter, GraphSegmenterParams, Mask, Partition, SegmentInput, Segmenter};
+use crate::refine::{distance_between, pattern_search_levels, NidParams, Refinement};
+use crate::segment::{GraphSegmenter, GraphSegmenterParams, Mask, SegmentInput, Segmenter};
 use image::RgbImage;
 use nalgebra::{Matrix3, Matrix6, Point2, Point3, SymmetricEigen, Vector3};
 use rayon::prelude::*;
@@ -111,11 +108,9 @@ pub struct CoarseSearch {
     pub hypotheses: usize,
     /// Minimum angle (°) between two kept minima.
     pub separation_deg: f64,
-    /// Weight of the edge score against NID in the [`Judge`] (both standardised).
-    pub edge_weight: f64,
-    /// Weight of the segment consistency ([`crate::consistency`]) against NID
-    /// in the [`Judge`] (standardised too; 0 leaves it out).
-    pub consistency_weight: f64,
+    /// How the [`Judge`] weighs the edge score and the segment consistency
+    /// ([`crate::consistency`]) against NID.
+    pub judge: JudgeWeights,
 }
 
 impl Default for CoarseSearch {
@@ -126,8 +121,7 @@ impl Default for CoarseSearch {
             level: 1,
             hypotheses: 3,
             separation_deg: 4.0,
-            edge_weight: 1.0,
-            consistency_weight: 0.75,
+            judge: JudgeWeights::default(),
         }
     }
 }
@@ -371,21 +365,21 @@ impl Calibrator {
             let t = Instant::now();
             let masks: Result<Vec<Vec<Mask>>, _> = frames
                 .iter()
-                .zip(&scorer.frames)
-                .map(|(f, scored)| self.segmenter.segment_partitioned(&SegmentInput::rgb(f.image), &scored.segments))
+                .enumerate()
+                .map(|(i, f)| self.segmenter.segment_partitioned(&SegmentInput::rgb(f.image), scorer.partition(i)))
                 .collect();
             (masks, t.elapsed())
         };
         let search = || {
             let t = Instant::now();
-            let start_nid = scorer.score(initial);
+            let start_nid = scorer.nid(initial);
             // Beyond the paper: a cheap coarse NID search for yaw and pitch around
             // the start gives the virtual camera a first pose closer to the real
             // one, so the first LIP already resembles the image and C3M's strict
             // stage 1 finds references even from a start several degrees off.
             let (hypotheses, judge) = match params.coarse_search {
                 Some(search) => coarse_align(&scorer, initial, &search, &params.nid),
-                None => (Vec::new(), Judge::default()),
+                None => (Vec::new(), Judge::typical(JudgeWeights::default())),
             };
             (start_nid, hypotheses, judge, t.elapsed())
         };
@@ -475,7 +469,7 @@ impl Calibrator {
                 .collect();
             for (finish, from_start) in finished {
                 let Some(r) = finish else { continue };
-                let Some(nid) = scorer.score(&r.pose).filter(|_| r.final_score < best_cost) else { continue };
+                let Some(nid) = scorer.nid(&r.pose).filter(|_| r.final_score < best_cost) else { continue };
                 best_cost = r.final_score;
                 t_camera_lidar = r.pose;
                 final_nid = Some(nid);
@@ -485,7 +479,7 @@ impl Calibrator {
             // The judge places the result; NID alone, smoother and unbiased
             // near the optimum, gives the last digits (the edge score's spread
             // edges pull a few centimetres off).
-            let nid_only = |p: &Extrinsic, l: usize| scorer.score_at(p, l);
+            let nid_only = |p: &Extrinsic, l: usize| scorer.nid_at(p, l);
             if let Some(r) = pattern_search_levels(&t_camera_lidar, &params.nid, 1, 0, nid_only) {
                 if final_nid.is_none_or(|n| r.final_score < n) {
                     t_camera_lidar = r.pose;
@@ -632,7 +626,7 @@ impl Calibrator {
                 }
             };
             let t = Instant::now();
-            let nid = scorer.score(&solution.pose);
+            let nid = scorer.nid(&solution.pose);
             times.refine += t.elapsed();
             report.inliers = solution.inliers.len();
             report.mean_error_px = Some(solution.mean_error_px);
@@ -673,54 +667,6 @@ struct LoopOutcome {
     failure: Option<CalibrationError>,
 }
 
-/// How poses far apart are compared: NID, the edge score ([`crate::edges`])
-/// and the segment consistency ([`crate::consistency`]), each standardised by
-/// its spread over the coarse grid so that none dominates by its units. No
-/// score alone is a safe judge across several degrees — NID is drawn to poses
-/// that put points on the sky, the edge score to poses that align the
-/// horizontal edges only — but they are rarely fooled by the same pose.
-/// Lower cost is better.
-///
-/// The consistency weight (0.75) was chosen on `lcec bench accuracy` from
-/// 0.5 / 0.75 / 1. At 1 the synthetic Mid-360 suite drops from 16 to 13 of 20
-/// within 1° / 0.1 m. At 0.5 and at 1, Pandar64 ours_1 is returned with a
-/// rotation worse than its 3° start (3.4°, 4.8°). At 0.75 the synthetic suites
-/// keep their gains and no real result comes back with a worse rotation than
-/// its start (the README has the figures).
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Judge {
-    nid_spread: f64,
-    edge_spread: f64,
-    consistency_spread: f64,
-    edge_weight: f64,
-    consistency_weight: f64,
-}
-
-impl Default for Judge {
-    /// Typical spreads over a ±10° grid, for calibrations without a coarse search.
-    fn default() -> Self {
-        let weights = CoarseSearch::default();
-        Self {
-            nid_spread: 0.015,
-            edge_spread: 0.4,
-            consistency_spread: 0.1,
-            edge_weight: weights.edge_weight,
-            consistency_weight: weights.consistency_weight,
-        }
-    }
-}
-
-impl Judge {
-    fn cost(&self, [nid, edge, consistency]: [f64; 3]) -> f64 {
-        nid / self.nid_spread - self.edge_weight * edge / self.edge_spread
-            + self.consistency_weight * consistency / self.consistency_spread
-    }
-
-    fn cost_at(&self, scorer: &Scorer<'_>, pose: &Extrinsic, level: usize) -> Option<f64> {
-        Some(self.cost(scorer.scores_at(pose, level)?))
-    }
-}
-
 /// Start hypotheses from a yaw × pitch grid around `initial` on a coarse
 /// pyramid level: the distinct minima of the [`Judge`]'s cost, each polished
 /// by the pattern search on that level, best first; and the judge, its
@@ -737,24 +683,16 @@ fn coarse_align(
         .flat_map(|i| (-steps..=steps).map(move |j| [i as f64 * search.step_deg, j as f64 * search.step_deg, 0.0]))
         .collect();
     // Cells in parallel: each score alone is too little work to split well.
-    let cells: Vec<(Extrinsic, [f64; 3])> = offsets
+    let cells: Vec<(Extrinsic, Scores)> = offsets
         .par_iter()
         .filter_map(|&ypr| {
             let pose = perturb_in_lidar_frame(initial, ypr, [0.0; 3]);
             Some((pose, scorer.scores_at(&pose, level)?))
         })
         .collect();
-    let defaults = Judge::default();
-    let spread =
-        |values: Vec<f64>, default: f64| Some(standard_deviation(&values)).filter(|s| *s > 1e-9).unwrap_or(default);
-    let judge = Judge {
-        nid_spread: spread(cells.iter().map(|c| c.1[0]).collect(), defaults.nid_spread),
-        edge_spread: spread(cells.iter().map(|c| c.1[1]).collect(), defaults.edge_spread),
-        consistency_spread: spread(cells.iter().map(|c| c.1[2]).collect(), defaults.consistency_spread),
-        edge_weight: search.edge_weight,
-        consistency_weight: search.consistency_weight,
-    };
-    let mut ranked: Vec<(Extrinsic, f64)> = cells.iter().map(|c| (c.0, judge.cost(c.1))).collect();
+    let scored: Vec<Scores> = cells.iter().map(|c| c.1).collect();
+    let judge = Judge::fitted(&scored, search.judge);
+    let mut ranked: Vec<(Extrinsic, f64)> = cells.iter().map(|c| (c.0, judge.cost(&c.1))).collect();
     ranked.sort_by(|a, b| a.1.total_cmp(&b.1));
     let mut minima: Vec<Extrinsic> = Vec::new();
     for (pose, _) in ranked {
@@ -823,122 +761,6 @@ fn check_improvement(
     Ok(())
 }
 
-/// Mean NID ([`crate::refine`]) and edge alignment ([`crate::edges`]) over
-/// the frames of a calibration.
-///
-/// The NID's sampled points are split, interleaved, into a fitting half (which every
-/// search and iteration choice uses) and two validation quarters that nothing
-/// is optimised on: the no-worse-than-start guard asks the validation points,
-/// so a minimum that exists only in the fitted points' noise is not believed.
-struct Scorer<'a> {
-    camera: &'a CameraModel,
-    params: &'a NidParams,
-    edge_params: &'a EdgeParams,
-    frames: Vec<ScoredFrame>,
-}
-
-struct ScoredFrame {
-    grey: GreyImage,
-    fit: LidarSamples,
-    validation: [LidarSamples; 2],
-    edge_image: EdgeImage,
-    edges: LidarEdges,
-    /// The image's whole weight-free segmentation, for the consistency score.
-    segments: Partition,
-}
-
-impl<'a> Scorer<'a> {
-    fn new(
-        frames: &[FrameInput<'_>],
-        camera: &'a CameraModel,
-        initial: &Extrinsic,
-        params: &'a NidParams,
-        edge_params: &'a EdgeParams,
-        segments: &GraphSegmenterParams,
-    ) -> Self {
-        let segmenter = GraphSegmenter::new(*segments);
-        let frames = frames
-            .iter()
-            .map(|f| {
-                // Each search may start anywhere in the trust region around
-                // the initial extrinsic and move a trust region further.
-                let lidar_side = || {
-                    let in_reach = points_in_reach(
-                        f.cloud,
-                        camera,
-                        initial,
-                        2.0 * params.max_rotation_deg,
-                        2.0 * params.max_translation_m,
-                    );
-                    let (samples, edges) = rayon::join(
-                        || LidarSamples::from_cloud(&in_reach, params),
-                        || LidarEdges::from_cloud(&in_reach, edge_params),
-                    );
-                    (samples, edges)
-                };
-                let image_side = || {
-                    let grey = GreyImage::pyramid(f.image, params.blur_sigma, params.pyramid_levels);
-                    let edge_image = EdgeImage::from_grey(&grey, edge_params);
-                    (grey, edge_image)
-                };
-                let segments = || segmenter.partition(&SegmentInput::rgb(f.image));
-                // The sides are independent, and each has sequential parts.
-                let ((samples, edges), ((grey, edge_image), segments)) =
-                    rayon::join(lidar_side, || rayon::join(image_side, segments));
-                ScoredFrame {
-                    edge_image,
-                    edges,
-                    segments,
-                    grey,
-                    fit: samples.every_nth(2, 0),
-                    validation: [samples.every_nth(4, 1), samples.every_nth(4, 3)],
-                }
-            })
-            .collect();
-        Self { camera, params, edge_params, frames }
-    }
-
-    /// Mean NID of the fitting points at full resolution; `None` unless every frame can be scored.
-    fn score(&self, pose: &Extrinsic) -> Option<f64> {
-        self.score_at(pose, 0)
-    }
-
-    fn score_at(&self, pose: &Extrinsic, level: usize) -> Option<f64> {
-        self.mean(|f| nid_at_level(self.camera, &f.grey, level, &f.fit, pose, self.params))
-    }
-
-    /// NID, edge alignment and segment consistency on pyramid level `level`.
-    /// NID and consistency read the same fitting samples, so one projection
-    /// of them serves both.
-    fn scores_at(&self, pose: &Extrinsic, level: usize) -> Option<[f64; 3]> {
-        let mut sums = [0.0; 2];
-        for f in &self.frames {
-            let scores =
-                nid_and_unexplained_variance(self.camera, &f.grey, &f.segments, &f.fit, pose, level, self.params)?;
-            sums.iter_mut().zip(scores).for_each(|(sum, score)| *sum += score);
-        }
-        let n = self.frames.len() as f64;
-        Some([sums[0] / n, self.edge_at(pose, level)?, sums[1] / n])
-    }
-
-    /// Mean edge alignment on pyramid level `level` (higher is better).
-    fn edge_at(&self, pose: &Extrinsic, level: usize) -> Option<f64> {
-        self.mean(|f| edge_score(self.camera, &f.edge_image, level, &f.edges, pose, self.edge_params))
-    }
-
-    /// Mean NID of each validation quarter at full resolution.
-    fn validate(&self, pose: &Extrinsic) -> Option<[f64; 2]> {
-        let quarter =
-            |q: usize| self.mean(|f| nid_at_level(self.camera, &f.grey, 0, &f.validation[q], pose, self.params));
-        Some([quarter(0)?, quarter(1)?])
-    }
-
-    fn mean(&self, per_frame: impl Fn(&ScoredFrame) -> Option<f64>) -> Option<f64> {
-        let total: Option<f64> = self.frames.iter().map(per_frame).sum();
-        total.map(|t| t / self.frames.len() as f64)
-    }
-}
-
 /// Warns when the inliers constrain the pose poorly: too few, all on one
 /// plane or line in 3D, one region of the image, or a wide covariance.
 fn assess(
@@ -980,12 +802,6 @@ fn assess(
 }
 
 /// Population standard deviation; 0 for no values.
-fn standard_deviation(values: &[f64]) -> f64 {
-    let n = values.len().max(1) as f64;
-    let mean = values.iter().sum::<f64>() / n;
-    (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt()
-}
-
 /// Shape of a point set: eigenvalues of its covariance, largest first.
 pub fn spread_eigenvalues(points: &[Vector3<f64>]) -> [f64; 3] {
     let n = points.len().max(1) as f64;

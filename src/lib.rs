@@ -16,6 +16,7 @@ pub mod edges;
 pub mod geometry;
 pub mod imgproc;
 pub mod io;
+pub mod judge;
 pub mod lip;
 pub mod metrics;
 pub mod overlay;

@@ -9,23 +9,23 @@
 //! score whose grid minimum lies far from the reference cannot be made to
 //! find it by any search.
 //!
-//! The scores are the calibrator's, built as it builds them: NID of the
+//! The scores are the calibrator's own ([`lcec::judge::Scorer`], built around
+//! the reference as the calibrator builds it around its start): NID of the
 //! fitting half of the samples, the edge alignment, the segment consistency,
-//! and the judge that weighs the three, each standardised by its spread over
-//! the grid (the calibrator's judge standardises by the spread over its
-//! coarse grid).
+//! and the [`lcec::judge::Judge`] that weighs the three, here fitted to the
+//! spreads over the grid (the calibrator's to those over its coarse grid).
 
 use anyhow::{Context, Result};
 use clap::Args;
-use lcec::calibrate::CoarseSearch;
+use lcec::calibrate::FrameInput;
 use lcec::cloud::PointCloud;
-use lcec::consistency::unexplained_variance;
-use lcec::edges::{edge_score, EdgeImage, EdgeParams, LidarEdges};
+use lcec::edges::EdgeParams;
 use lcec::geometry::{CameraModel, Extrinsic};
 use lcec::io::datasets;
+use lcec::judge::{Judge, JudgeWeights, Scorer, Scores};
 use lcec::metrics::perturb_in_lidar_frame;
-use lcec::refine::{nid_at_level, points_in_reach, GreyImage, LidarSamples, NidParams};
-use lcec::segment::{GraphSegmenter, Partition, SegmentInput};
+use lcec::refine::NidParams;
+use lcec::segment::GraphSegmenterParams;
 use lcec::sim::{simulate, LidarModel, SimParams};
 use rayon::prelude::*;
 use std::path::PathBuf;
@@ -52,62 +52,6 @@ pub struct LandscapeArgs {
 /// Steps each side of the reference on every axis of the translation grid.
 const TRANSLATION_STEPS: i32 = 6;
 
-/// The three scores of one pose, all oriented so that lower is better.
-#[derive(Debug, Clone, Copy)]
-struct Scores {
-    nid: f64,
-    negated_edge: f64,
-    unexplained: f64,
-}
-
-/// One frame's scores, built as the calibrator builds them around a start.
-struct Landscape<'a> {
-    camera: &'a CameraModel,
-    grey: GreyImage,
-    fit: LidarSamples,
-    edge_image: EdgeImage,
-    edges: LidarEdges,
-    nid: NidParams,
-    edge_params: EdgeParams,
-    segments: Partition,
-    level: usize,
-}
-
-impl<'a> Landscape<'a> {
-    fn new(
-        cloud: &PointCloud,
-        image: &image::RgbImage,
-        camera: &'a CameraModel,
-        around: &Extrinsic,
-        level: usize,
-    ) -> Self {
-        let (nid, edge_params) = (NidParams::default(), EdgeParams::default());
-        // 12° / 0.6 m: more than any grid pose moves, as the calibrator's
-        // reach is twice its trust region.
-        let in_reach = points_in_reach(cloud, camera, around, nid.max_rotation_deg, nid.max_translation_m);
-        let grey = GreyImage::pyramid(image, nid.blur_sigma, nid.pyramid_levels);
-        Self {
-            camera,
-            edge_image: EdgeImage::from_grey(&grey, &edge_params),
-            edges: LidarEdges::from_cloud(&in_reach, &edge_params),
-            segments: GraphSegmenter::default().partition(&SegmentInput::rgb(image)),
-            grey,
-            fit: LidarSamples::from_cloud(&in_reach, &nid).every_nth(2, 0),
-            nid,
-            edge_params,
-            level,
-        }
-    }
-
-    fn scores(&self, pose: &Extrinsic) -> Option<Scores> {
-        let nid = nid_at_level(self.camera, &self.grey, self.level, &self.fit, pose, &self.nid)?;
-        let edge = edge_score(self.camera, &self.edge_image, self.level, &self.edges, pose, &self.edge_params)?;
-        let unexplained =
-            unexplained_variance(self.camera, &self.segments, &self.fit, pose, self.level, self.nid.min_points)?;
-        Some(Scores { nid, negated_edge: -edge, unexplained })
-    }
-}
-
 /// Where one score puts its grid minimum, and how the reference ranks.
 #[derive(Debug, Clone, Copy)]
 struct Verdict {
@@ -122,28 +66,18 @@ const SCORES: usize = 4;
 
 /// Verdicts for NID, edges, consistency and the judge over one grid of
 /// `(distance from the reference, pose)`; the reference is the cell at distance 0.
-fn judge_grid(landscape: &Landscape<'_>, grid: &[(f64, Extrinsic)]) -> Option<[Verdict; SCORES]> {
+fn judge_grid(scorer: &Scorer<'_>, level: usize, grid: &[(f64, Extrinsic)]) -> Option<[Verdict; SCORES]> {
     let scored: Vec<(f64, Scores)> =
-        grid.par_iter().filter_map(|(distance, pose)| Some((*distance, landscape.scores(pose)?))).collect();
+        grid.par_iter().filter_map(|(distance, pose)| Some((*distance, scorer.scores_at(pose, level)?))).collect();
     let reference = scored.iter().find(|(d, _)| *d < 1e-9)?.1;
-    let spread = |of: fn(&Scores) -> f64| {
-        let values: Vec<f64> = scored.iter().map(|(_, s)| of(s)).collect();
-        let mean = values.iter().sum::<f64>() / values.len() as f64;
-        (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / values.len() as f64).sqrt().max(1e-12)
-    };
-    let (nid_spread, edge_spread) = (spread(|s| s.nid), spread(|s| s.negated_edge));
-    let consistency_spread = spread(|s| s.unexplained);
-    let weights = CoarseSearch::default();
-    // 0: NID, 1: edges, 2: consistency, 3: the judge (standardised, weighted).
+    let values: Vec<Scores> = scored.iter().map(|(_, s)| *s).collect();
+    let judge = Judge::fitted(&values, JudgeWeights::default());
+    // 0: NID, 1: edges, 2: consistency, 3: the judge; all lower-is-better.
     let cost = |which: usize, s: &Scores| match which {
         0 => s.nid,
-        1 => s.negated_edge,
-        2 => s.unexplained,
-        _ => {
-            s.nid / nid_spread
-                + weights.edge_weight * s.negated_edge / edge_spread
-                + weights.consistency_weight * s.unexplained / consistency_spread
-        }
+        1 => -s.edge,
+        2 => s.consistency,
+        _ => judge.cost(s),
     };
     Some([0, 1, 2, 3].map(|which| {
         let minimum = scored
@@ -198,11 +132,14 @@ fn run_case(
     reference: &Extrinsic,
     args: &LandscapeArgs,
 ) -> Result<Case> {
-    let landscape = Landscape::new(frame.0, frame.1, frame.2, reference, args.level);
+    let (nid, edges) = (NidParams::default(), EdgeParams::default());
+    let (cloud, image, camera) = frame;
+    let input = FrameInput { cloud, image, camera };
+    let scorer = Scorer::new(&[input], camera, reference, &nid, &edges, &GraphSegmenterParams::default());
     let case = Case {
         group: group.into(),
-        rotation: judge_grid(&landscape, &rotation_grid(reference, args.rotation_deg as i32)),
-        translation: judge_grid(&landscape, &translation_grid(reference, args.translation_m)),
+        rotation: judge_grid(&scorer, args.level, &rotation_grid(reference, args.rotation_deg as i32)),
+        translation: judge_grid(&scorer, args.level, &translation_grid(reference, args.translation_m)),
     };
     let cells = |v: &Option<[Verdict; SCORES]>, unit: &str, digits: usize| match v {
         Some(v) => v
