@@ -389,7 +389,17 @@ impl Calibrator {
         times.refine += refine_time;
         let coarse_start = hypotheses.first().copied().unwrap_or(*initial);
 
-        let mut outcome = self.iterate(frames, &rgb_masks, &scorer, &coarse_start, &mut times)?;
+        // The dense search from the start itself (a hypothesis of the final
+        // refinement below) does not depend on the loop, and the loop is
+        // mostly sequential (the LIP's segmentation), so the search runs
+        // beside it on the other core.
+        let levels = params.nid.pyramid_levels;
+        let judged = |p: &Extrinsic, l: usize| judge.cost_at(&scorer, p, l);
+        let (outcome, from_start) = rayon::join(
+            || self.iterate(frames, &rgb_masks, &scorer, &coarse_start, &mut times),
+            || params.refine.then(|| pattern_search_levels(initial, &params.nid, levels, 1, judged)).flatten(),
+        );
+        let mut outcome = outcome?;
         // The coarse pre-alignment can pick a false minimum: when the loop from
         // it finds nothing clearly better than the start, run it from the start too.
         let clearly_better = |o: &LoopOutcome| match (&o.best, start_nid) {
@@ -431,7 +441,6 @@ impl Calibrator {
         let mut from_start_won = false;
         if params.refine {
             let t = Instant::now();
-            let levels = params.nid.pyramid_levels;
             // Hypotheses: the C3M estimate, the start itself (for when a wrong
             // C3M consensus sits in a poor minimum) and the coarse grid's
             // minima, each searched on the coarse levels by the judge. The
@@ -439,14 +448,13 @@ impl Calibrator {
             // finished on the full-resolution image and the judge picks there.
             // NID alone steers no search across degrees: it is fooled by poses
             // that put points on the sky (see `Judge`).
-            let judged = |p: &Extrinsic, l: usize| judge.cost_at(&scorer, p, l);
             // (pose on level 1, its judged cost there, from a start hypothesis)
             let mut candidates: Vec<(Extrinsic, f64, bool)> = Vec::new();
-            // Independent searches run side by side (the result is the same).
-            let (from_estimate, from_start) = rayon::join(
-                || pattern_search_levels(&pose, &params.nid, levels, 1, judged),
-                || best_iteration.and_then(|_| pattern_search_levels(initial, &params.nid, levels, 1, judged)),
-            );
+            // Without a C3M estimate `pose` is the start, searched already.
+            let from_estimate = match best_iteration {
+                Some(_) => pattern_search_levels(&pose, &params.nid, levels, 1, judged),
+                None => from_start,
+            };
             if let Some(r) = from_estimate {
                 candidates.push((r.pose, r.final_score, false));
             }
