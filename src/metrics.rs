@@ -14,7 +14,7 @@
 //! judged by; e_r is reported beside it for comparison with the paper.
 
 use crate::geometry::{canonical_rotation, CameraModel, Extrinsic};
-use nalgebra::{Point2, Point3, Rotation3, Vector3};
+use nalgebra::{Matrix6, Point2, Point3, Rotation3, Vector3, Vector6};
 use serde::Serialize;
 
 /// Errors of an estimated extrinsic against a reference.
@@ -72,6 +72,29 @@ pub fn extrinsic_errors(estimate: &Extrinsic, truth: &Extrinsic) -> ExtrinsicErr
         translation_delta_m: [translation_delta.x, translation_delta.y, translation_delta.z],
     }
 }
+
+/// How many standard deviations `estimate` lies from `truth` under its
+/// reported `covariance`: the squared Mahalanobis distance δᵀ Σ⁻¹ δ of the
+/// left perturbation δ = (ω rad, v m) with truth = exp(δ)·estimate, in the
+/// convention of [`crate::pnp::PnpSolution::covariance`]. A covariance that
+/// describes its estimate's error gives values distributed as χ² with 6
+/// degrees of freedom (mean 6, 95 % below 12.59). `None` when the covariance
+/// is not finite or not invertible (no uncertainty was reported).
+pub fn error_mahalanobis_squared(estimate: &Extrinsic, truth: &Extrinsic, covariance: &Matrix6<f64>) -> Option<f64> {
+    if !covariance.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let step = truth * estimate.inverse();
+    let (omega, v) = (step.rotation.scaled_axis(), step.translation.vector);
+    let delta = Vector6::new(omega.x, omega.y, omega.z, v.x, v.y, v.z);
+    let inverse = covariance.try_inverse()?;
+    Some(delta.dot(&(inverse * delta)))
+}
+
+/// The 95 % quantile of χ² with 6 degrees of freedom: an estimate's true
+/// error lies inside this [`error_mahalanobis_squared`] with probability 0.95
+/// when its covariance is right.
+pub const CHI2_6DOF_95: f64 = 12.592;
 
 /// ε: mean pixel distance between projected LiDAR points and their image pixels
 /// (paper, section IV-C). Pairs whose point lands behind the camera are counted
@@ -134,6 +157,26 @@ mod tests {
 
     fn mounted() -> Extrinsic {
         perturb_in_lidar_frame(&canonical_extrinsic(), [3.0, -2.0, 1.0], [0.1, -0.2, 0.05])
+    }
+
+    #[test]
+    fn the_mahalanobis_distance_counts_each_axis_in_its_own_sigma() {
+        use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+        let estimate = mounted();
+        // σ: 0.01 rad about every axis, 0.02 m along x, 0.1 m along y and z.
+        let covariance = Matrix6::from_diagonal(&Vector6::new(1e-4, 1e-4, 1e-4, 4e-4, 1e-2, 1e-2));
+        // The truth lies 2σ off about the camera's z axis and 3σ along its x axis.
+        let step = Isometry3::from_parts(
+            Translation3::new(0.06, 0.0, 0.0),
+            UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0, 0.02)),
+        );
+        let d2 = error_mahalanobis_squared(&estimate, &(step * estimate), &covariance).unwrap();
+        assert_relative_eq!(d2, 4.0 + 9.0, epsilon = 1e-9);
+        assert_relative_eq!(error_mahalanobis_squared(&estimate, &estimate, &covariance).unwrap(), 0.0);
+        // No uncertainty reported: no distance.
+        let unknown = Matrix6::from_diagonal_element(f64::INFINITY);
+        assert_eq!(error_mahalanobis_squared(&estimate, &(step * estimate), &unknown), None);
+        assert_eq!(error_mahalanobis_squared(&estimate, &estimate, &Matrix6::zeros()), None);
     }
 
     #[test]

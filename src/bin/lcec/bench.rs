@@ -6,7 +6,9 @@ use clap::{Args, Subcommand};
 use lcec::calibrate::{CalibrateParams, Calibrator, FrameInput};
 use lcec::geometry::{canonical_extrinsic, extrinsic_from_rt, Extrinsic};
 use lcec::io::datasets::{self, LabelledFrame};
-use lcec::metrics::{camera_centre_in_lidar, extrinsic_errors, projection_displacement};
+use lcec::metrics::{
+    camera_centre_in_lidar, error_mahalanobis_squared, extrinsic_errors, projection_displacement, CHI2_6DOF_95,
+};
 use lcec::segment::GraphSegmenter;
 use lcec::sim::{simulate, LidarModel, SimParams};
 use nalgebra::{Rotation3, Unit, Vector3};
@@ -104,8 +106,19 @@ struct Row {
     name: String,
     start_geodesic: f64,
     start_e_t: f64,
-    outcome: Result<(f64, f64, f64, Option<f64>), String>,
+    outcome: Result<Answer, String>,
     seconds: f64,
+}
+
+/// The errors of a returned result.
+struct Answer {
+    geodesic_deg: f64,
+    e_r_deg: f64,
+    e_t_m: f64,
+    epsilon_px: Option<f64>,
+    /// The true error's squared Mahalanobis distance under the reported
+    /// covariance (`None`: no uncertainty reported).
+    error_d2: Option<f64>,
 }
 
 /// One calibration case: a frame pair (or several of one rig, solved
@@ -127,12 +140,13 @@ fn run_scene(group: &str, name: String, scene: &Scene<'_>, params: &CalibratePar
     let outcome = result
         .map(|c| {
             let e = extrinsic_errors(&c.t_camera_lidar, truth);
-            (
-                e.geodesic_deg,
-                e.e_r_deg,
-                e.e_t_m,
-                projection_displacement(camera, &c.t_camera_lidar, truth, &cloud.points),
-            )
+            Answer {
+                geodesic_deg: e.geodesic_deg,
+                e_r_deg: e.e_r_deg,
+                e_t_m: e.e_t_m,
+                epsilon_px: projection_displacement(camera, &c.t_camera_lidar, truth, &cloud.points),
+                error_d2: error_mahalanobis_squared(&c.t_camera_lidar, truth, &c.covariance),
+            }
         })
         .map_err(|e| e.to_string());
     Row { group: group.into(), name, start_geodesic: before.geodesic_deg, start_e_t: before.e_t_m, outcome, seconds }
@@ -140,16 +154,16 @@ fn run_scene(group: &str, name: String, scene: &Scene<'_>, params: &CalibratePar
 
 fn print_row(row: &Row) -> Result<()> {
     match &row.outcome {
-        Ok((geo, e_r, e_t, eps)) => say!(
+        Ok(a) => say!(
             "| {} | {} | {:.2}° / {:.3} m | {:.3} | {:.3} | {:.4} | {} | {:.2} |",
             row.group,
             row.name,
             row.start_geodesic,
             row.start_e_t,
-            geo,
-            e_r,
-            e_t,
-            eps.map_or("–".into(), |e| format!("{e:.2}")),
+            a.geodesic_deg,
+            a.e_r_deg,
+            a.e_t_m,
+            a.epsilon_px.map_or("–".into(), |e| format!("{e:.2}")),
             row.seconds
         ),
         Err(e) => say!(
@@ -212,25 +226,40 @@ fn summarise(rows: &[Row]) -> Result<()> {
     say!("| group | scenes | solved | median geodesic | median e_r | median e_t | within 1° & 0.1 m | median time |");
     say!("|---|---|---|---|---|---|---|---|");
     for (group, of) in by_group(rows, |r| &r.group) {
-        let solved: Vec<(f64, f64, f64)> =
-            of.iter().filter_map(|r| r.outcome.as_ref().ok().map(|o| (o.0, o.1, o.2))).collect();
-        let within = solved.iter().filter(|(g, _, t)| *g <= 1.0 && *t <= 0.1).count();
+        let solved: Vec<&Answer> = of.iter().filter_map(|r| r.outcome.as_ref().ok()).collect();
+        let within = solved.iter().filter(|a| a.geodesic_deg <= 1.0 && a.e_t_m <= 0.1).count();
         // Refused scenes count as misses in the medians: the value is +∞.
-        let with_misses = |f: fn(&(f64, f64, f64)) -> f64| {
-            median(of.iter().map(|r| r.outcome.as_ref().ok().map_or(f64::INFINITY, |o| f(&(o.0, o.1, o.2)))).collect())
+        let with_misses = |f: fn(&Answer) -> f64| {
+            median(of.iter().map(|r| r.outcome.as_ref().ok().map_or(f64::INFINITY, f)).collect())
         };
         say!(
             "| {group} | {} | {} | {:.3}° | {:.3}° | {:.4} m | {}/{} ({:.0} %) | {:.2} s |",
             of.len(),
             solved.len(),
-            with_misses(|o| o.0),
-            with_misses(|o| o.1),
-            with_misses(|o| o.2),
+            with_misses(|a| a.geodesic_deg),
+            with_misses(|a| a.e_r_deg),
+            with_misses(|a| a.e_t_m),
             within,
             of.len(),
             100.0 * within as f64 / of.len().max(1) as f64,
             median(of.iter().map(|r| r.seconds).collect())
         );
+    }
+    summarise_uncertainty(rows)
+}
+
+/// Does the reported covariance describe the error? Per group: how many
+/// answers (of those that report one) have their true error inside the 95 %
+/// ellipsoid, and the median squared Mahalanobis distance (5.35, the median
+/// of χ² with 6 degrees of freedom, when right).
+fn summarise_uncertainty(rows: &[Row]) -> Result<()> {
+    say!("");
+    say!("| group | answers with an uncertainty | true error inside the reported 95 % ellipsoid | median d² (χ²₆: 5.3) |");
+    say!("|---|---|---|---|");
+    for (group, of) in by_group(rows, |r| &r.group) {
+        let d2: Vec<f64> = of.iter().filter_map(|r| r.outcome.as_ref().ok()?.error_d2).collect();
+        let (answers, inside) = (d2.len(), d2.iter().filter(|&&d| d <= CHI2_6DOF_95).count());
+        say!("| {group} | {answers} | {inside}/{answers} | {:.1} |", median(d2));
     }
     Ok(())
 }
