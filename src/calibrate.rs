@@ -32,7 +32,9 @@ use crate::geometry::{CameraModel, Extrinsic};
 use crate::judge::{standard_deviation, Judge, JudgeWeights, Scorer, Scores};
 use crate::lip::{render_lip, LipImage, LipParams};
 use crate::metrics::perturb_in_lidar_frame;
-use crate::pnp::{solve_pnp_ransac, PnpError, PnpParams, PnpSolution};
+use crate::pnp::{
+    pose_covariance, rotation_sigma_deg, solve_pnp_ransac, translation_sigma_m, PnpError, PnpParams, PnpSolution,
+};
 use crate::refine::{distance_between, pattern_search_levels, NidParams, Refinement};
 use crate::segment::{GraphSegmenter, GraphSegmenterParams, Mask, SegmentInput, Segmenter};
 use image::RgbImage;
@@ -299,8 +301,10 @@ pub struct Calibration {
     pub correspondences: usize,
     /// ε of the kept C3M estimate (px; NaN when there is none).
     pub mean_error_px: f64,
-    /// 6×6 covariance of the left perturbation (ω rad, v m) from the PnP
-    /// Jacobian at the C3M estimate (infinite when there is none).
+    /// 6×6 covariance of the left perturbation (ω rad, v m) of
+    /// `t_camera_lidar`: σ²(JᵀJ)⁻¹ of the kept C3M estimate's inlier
+    /// correspondences, evaluated at the result with σ² their residual
+    /// variance there (infinite when C3M gave no estimate).
     pub covariance: Matrix6<f64>,
     pub rotation_sigma_deg: [f64; 3],
     pub translation_sigma_m: [f64; 3],
@@ -517,20 +521,27 @@ impl Calibrator {
             params,
             failure.as_ref(),
         )?;
+        // The returned pose's uncertainty: the kept estimate's inlier
+        // correspondences, their residuals taken under the result, which the
+        // dense refinement usually moved — so a result they disagree with
+        // reports a wide one. At the estimate instead, the true error lay
+        // inside the 95 % ellipsoid on 14 of 20 scenes of each synthetic
+        // suite; here on 17–18 of 20 (`lcec bench accuracy`, README).
+        let covariance = match &solution {
+            Some(s) => {
+                let points: Vec<Point3<f64>> = pooled.iter().map(|c| c.point).collect();
+                let pixels: Vec<Point2<f64>> = pooled.iter().map(|c| c.pixel).collect();
+                pose_covariance(camera, &points, &pixels, &s.inliers, &t_camera_lidar)
+            }
+            None => Matrix6::from_diagonal_element(f64::INFINITY),
+        };
         let mut warnings = match &solution {
-            Some(solution) => assess(solution, &pooled, camera),
+            Some(solution) => assess(solution, &covariance, &pooled, camera),
             None => vec![CalibrationWarning::DenseOnly { reason: failure.map(|f| f.to_string()).unwrap_or_default() }],
         };
         warnings.extend(warnings_extra);
         times.total = started.elapsed();
-        let (inliers, mean_error_px, covariance) = match &solution {
-            Some(s) => (s.inliers.len(), s.mean_error_px, s.covariance),
-            None => (0, f64::NAN, Matrix6::from_diagonal_element(f64::INFINITY)),
-        };
-        let sigma = |range: std::ops::Range<usize>, convert: fn(f64) -> f64| -> [f64; 3] {
-            let v: Vec<f64> = range.map(|i| convert(covariance[(i, i)].max(0.0).sqrt())).collect();
-            [v[0], v[1], v[2]]
-        };
+        let (inliers, mean_error_px) = solution.as_ref().map_or((0, f64::NAN), |s| (s.inliers.len(), s.mean_error_px));
         Ok(Calibration {
             t_camera_lidar,
             best_iteration,
@@ -538,8 +549,8 @@ impl Calibrator {
             correspondences: pooled.len(),
             mean_error_px,
             covariance,
-            rotation_sigma_deg: sigma(0..3, f64::to_degrees),
-            translation_sigma_m: sigma(3..6, |v| v),
+            rotation_sigma_deg: rotation_sigma_deg(&covariance),
+            translation_sigma_m: translation_sigma_m(&covariance),
             start_nid,
             final_nid,
             refined,
@@ -770,9 +781,11 @@ fn check_improvement(
 }
 
 /// Warns when the inliers constrain the pose poorly: too few, all on one
-/// plane or line in 3D, one region of the image, or a wide covariance.
+/// plane or line in 3D, one region of the image, or a wide `covariance`
+/// (the result's).
 fn assess(
-    solution: &crate::pnp::PnpSolution,
+    solution: &PnpSolution,
+    covariance: &Matrix6<f64>,
     pooled: &[Correspondence],
     camera: &CameraModel,
 ) -> Vec<CalibrationWarning> {
@@ -801,8 +814,8 @@ fn assess(
     if spread_x < 0.25 || spread_y < 0.15 {
         warnings.push(CalibrationWarning::PixelsInOneRegion { spread_x, spread_y });
     }
-    let rotation = solution.rotation_sigma_deg().iter().map(|s| s * s).sum::<f64>().sqrt();
-    let translation = solution.translation_sigma_m().iter().map(|s| s * s).sum::<f64>().sqrt();
+    let rotation = rotation_sigma_deg(covariance).iter().map(|s| s * s).sum::<f64>().sqrt();
+    let translation = translation_sigma_m(covariance).iter().map(|s| s * s).sum::<f64>().sqrt();
     if rotation > 0.5 || translation > 0.1 {
         warnings.push(CalibrationWarning::HighUncertainty { rotation_deg: rotation, translation_m: translation });
     }

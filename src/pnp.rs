@@ -71,16 +71,14 @@ pub struct PnpSolution {
     pub covariance: Matrix6<f64>,
 }
 
-impl PnpSolution {
-    /// 1-σ rotation uncertainty per axis (degrees).
-    pub fn rotation_sigma_deg(&self) -> [f64; 3] {
-        [0, 1, 2].map(|i| self.covariance[(i, i)].max(0.0).sqrt().to_degrees())
-    }
+/// 1-σ rotation uncertainty per axis (degrees) of a pose covariance (ω rad, v m).
+pub fn rotation_sigma_deg(covariance: &Matrix6<f64>) -> [f64; 3] {
+    [0, 1, 2].map(|i| covariance[(i, i)].max(0.0).sqrt().to_degrees())
+}
 
-    /// 1-σ translation uncertainty per axis (metres).
-    pub fn translation_sigma_m(&self) -> [f64; 3] {
-        [3, 4, 5].map(|i| self.covariance[(i, i)].max(0.0).sqrt())
-    }
+/// 1-σ translation uncertainty per axis (metres) of a pose covariance (ω rad, v m).
+pub fn translation_sigma_m(covariance: &Matrix6<f64>) -> [f64; 3] {
+    [3, 4, 5].map(|i| covariance[(i, i)].max(0.0).sqrt())
 }
 
 fn reprojection_error(camera: &CameraModel, pose: &Extrinsic, point: &Point3<f64>, pixel: &Point2<f64>) -> f64 {
@@ -432,8 +430,9 @@ pub fn refine_lm(
     pose
 }
 
-/// σ²·(JᵀJ)⁻¹ at the solution, σ² the residual variance (2N − 6 degrees of freedom).
-fn pose_covariance(
+/// σ²·(JᵀJ)⁻¹ at `pose` over the correspondences `subset`, σ² their
+/// residual variance under `pose` (2N − 6 degrees of freedom).
+pub fn pose_covariance(
     camera: &CameraModel,
     points: &[Point3<f64>],
     pixels: &[Point2<f64>],
@@ -511,7 +510,7 @@ mod tests {
         assert!(solution.inliers.iter().all(|i| i % 4 != 0), "an outlier was kept");
         assert!(solution.inliers.len() >= 85, "{}", solution.inliers.len());
         assert!(solution.mean_error_px < 2.0);
-        let sigma = solution.rotation_sigma_deg();
+        let sigma = rotation_sigma_deg(&solution.covariance);
         assert!(sigma.iter().all(|s| *s > 0.0 && *s < 0.1), "{sigma:?}");
     }
 
