@@ -512,6 +512,14 @@ mod tests {
         assert!(solution.mean_error_px < 2.0);
         let sigma = rotation_sigma_deg(&solution.covariance);
         assert!(sigma.iter().all(|s| *s > 0.0 && *s < 0.1), "{sigma:?}");
+        // At a pose the inliers disagree with (1° and 5 cm off), their
+        // residuals widen the covariance: it is that pose's, not the solution's.
+        let off = perturb_in_lidar_frame(&solution.pose, [1.0, 0.0, 0.0], [0.05, 0.0, 0.0]);
+        let at_off = pose_covariance(&camera, &points, &pixels, &solution.inliers, &off);
+        assert_eq!(pose_covariance(&camera, &points, &pixels, &solution.inliers, &solution.pose), solution.covariance);
+        let (wide, narrow) = (rotation_sigma_deg(&at_off), sigma);
+        assert!(wide.iter().zip(narrow).all(|(w, n)| *w > 3.0 * n), "{wide:?} vs {narrow:?}");
+        assert!(translation_sigma_m(&at_off)[0] > 3.0 * translation_sigma_m(&solution.covariance)[0]);
     }
 
     #[test]
