@@ -386,7 +386,7 @@ pub fn level_stride(level: usize) -> usize {
 /// of the stride, so every stride-th sample is kept, and sized by the level's
 /// sample count alone (eight chunks, at least 1024 samples), so the coarse
 /// levels, with few samples, still keep every core busy.
-pub fn level_chunk(samples: usize, stride: usize) -> usize {
+fn level_chunk(samples: usize, stride: usize) -> usize {
     samples.div_ceil(stride).div_ceil(8).max(1024) * stride
 }
 
