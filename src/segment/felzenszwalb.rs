@@ -285,26 +285,39 @@ impl GraphSegmenter {
 
 /// Merges every fragment into the neighbouring component of most similar mean
 /// colour, in rounds until none is left (or no fragment has a neighbour).
+///
+/// Each round costs what is left to merge, not the image: only the edges
+/// between two components can merge anything (the FH pass leaves about a
+/// tenth of them), so only those are kept, in their sorted order, which
+/// decides ties; and each component's channel sums are kept up to date
+/// through the merges instead of being summed again.
 fn merge_fragments(sets: &mut DisjointSet, edges: &[(f32, u32, u32)], channels: &[Vec<f32>], min_size: usize) {
     let n = sets.parent.len();
-    for _round in 0..8 {
-        let mut sums = vec![[0.0f64; 3]; n];
-        for pixel in 0..n {
-            let root = sets.find(pixel as u32) as usize;
-            for (c, channel) in channels.iter().enumerate() {
-                sums[root][c] += channel[pixel] as f64;
-            }
+    let roots: Vec<u32> = (0..n as u32).map(|pixel| sets.find(pixel)).collect();
+    let mut sums = vec![[0.0f64; 3]; n];
+    for (pixel, &root) in roots.iter().enumerate() {
+        for (c, channel) in channels.iter().enumerate() {
+            sums[root as usize][c] += channel[pixel] as f64;
         }
+    }
+    let mut crossing: Vec<(u32, u32)> = edges
+        .par_iter()
+        .filter(|&&(_, a, b)| roots[a as usize] != roots[b as usize])
+        .map(|&(_, a, b)| (a, b))
+        .collect();
+    for _round in 0..8 {
         let mean = |sets: &DisjointSet, root: u32| -> [f64; 3] {
             let size = sets.size[root as usize] as f64;
             sums[root as usize].map(|s| s / size)
         };
         let mut best: std::collections::BTreeMap<u32, (f64, u32)> = std::collections::BTreeMap::new();
-        for &(_, a, b) in edges {
+        let mut still_crossing = Vec::with_capacity(crossing.len());
+        for &(a, b) in &crossing {
             let (ra, rb) = (sets.find(a), sets.find(b));
             if ra == rb {
                 continue;
             }
+            still_crossing.push((a, b));
             for (fragment, other) in [(ra, rb), (rb, ra)] {
                 if sets.is_fragment(fragment, min_size) {
                     let (mf, mo) = (mean(sets, fragment), mean(sets, other));
@@ -316,6 +329,7 @@ fn merge_fragments(sets: &mut DisjointSet, edges: &[(f32, u32, u32)], channels: 
                 }
             }
         }
+        crossing = still_crossing;
         if best.is_empty() {
             return;
         }
@@ -323,7 +337,9 @@ fn merge_fragments(sets: &mut DisjointSet, edges: &[(f32, u32, u32)], channels: 
             let (ra, rb) = (sets.find(fragment), sets.find(other));
             if ra != rb {
                 let internal = sets.internal[ra as usize].max(sets.internal[rb as usize]);
-                sets.union(ra, rb, internal);
+                let (sa, sb) = (sums[ra as usize], sums[rb as usize]);
+                let merged = sets.union(ra, rb, internal);
+                sums[merged as usize] = [sa[0] + sb[0], sa[1] + sb[1], sa[2] + sb[2]];
             }
         }
     }
