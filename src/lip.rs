@@ -243,9 +243,11 @@ fn is_occluded(depth: &[f32], w: usize, h: usize, pixel: usize, radius: i64, nea
 }
 
 /// For every pixel, the occupied pixel nearest to it (Euclidean) if one lies
-/// within `radius` rows, exactly: first, per row, the nearest occupied column to
+/// within `radius` px, exactly: first, per row, the nearest occupied column to
 /// the left and right of every pixel; then, per pixel, the best of those over
-/// the rows within `radius`. Rows are independent, so both passes run in parallel.
+/// the rows within `radius`. Rows are independent, so both passes run in
+/// parallel. A summed-area table of the occupied pixels skips, in O(1), every
+/// pixel with none in its `radius` box: the sky, most of a sparse LIP.
 fn nearest_source(point: &[u32], w: usize, h: usize, radius: usize) -> Vec<Option<u32>> {
     // Nearest occupied column in the same row, per pixel (ties to the left).
     let mut row_nearest: Vec<Option<u32>> = vec![None; w * h];
@@ -268,9 +270,14 @@ fn nearest_source(point: &[u32], w: usize, h: usize, radius: usize) -> Vec<Optio
             };
         }
     });
+    let occupied = SummedArea::of_occupied(point, w, h);
     let mut nearest = vec![None; w * h];
     nearest.par_chunks_mut(w).enumerate().for_each(|(y, out)| {
         for (x, slot) in out.iter_mut().enumerate() {
+            let (x0, y0) = (x.saturating_sub(radius), y.saturating_sub(radius));
+            if occupied.sum(x0, y0, (x + radius).min(w - 1), (y + radius).min(h - 1)) == 0 {
+                continue;
+            }
             // (squared distance, row, column); ties go to the upper row.
             let mut best: Option<(usize, usize, u32)> = None;
             // Rows outward from the pixel's own: once a row is farther than the
@@ -284,7 +291,7 @@ fn nearest_source(point: &[u32], w: usize, h: usize, radius: usize) -> Vec<Optio
                     let Some(column) = row_nearest[yy * w + x] else { continue };
                     let dx = (column as usize).abs_diff(x);
                     let d = dx * dx + k * k;
-                    if best.is_none_or(|(bd, by, _)| d < bd || (d == bd && yy < by)) {
+                    if d <= radius * radius && best.is_none_or(|(bd, by, _)| d < bd || (d == bd && yy < by)) {
                         best = Some((d, yy, column));
                     }
                 }
@@ -293,6 +300,36 @@ fn nearest_source(point: &[u32], w: usize, h: usize, radius: usize) -> Vec<Optio
         }
     });
     nearest
+}
+
+/// Summed-area table of a `w × h` grid's occupied pixels: how many lie in
+/// any axis-aligned box, in O(1).
+struct SummedArea {
+    /// `(w + 1) × (h + 1)`, with a zero first row and column.
+    table: Vec<u32>,
+    w: usize,
+}
+
+impl SummedArea {
+    fn of_occupied(point: &[u32], w: usize, h: usize) -> Self {
+        let stride = w + 1;
+        let mut table = vec![0u32; stride * (h + 1)];
+        for (y, row) in point.chunks(w).take(h).enumerate() {
+            let mut row_sum = 0;
+            for (x, &p) in row.iter().enumerate() {
+                row_sum += u32::from(p != NO_POINT);
+                table[(y + 1) * stride + x + 1] = table[y * stride + x + 1] + row_sum;
+            }
+        }
+        Self { table, w }
+    }
+
+    /// Sum over columns `x0..=x1` and rows `y0..=y1`.
+    fn sum(&self, x0: usize, y0: usize, x1: usize, y1: usize) -> u32 {
+        let stride = self.w + 1;
+        let at = |x: usize, y: usize| self.table[y * stride + x];
+        at(x1 + 1, y1 + 1) + at(x0, y0) - at(x0, y1 + 1) - at(x1 + 1, y0)
+    }
 }
 
 /// Histogram-equalised intensity (1–255) of the pixels with a point; 0 elsewhere.
@@ -404,12 +441,16 @@ mod tests {
         for &(x, y) in &[(2, 3), (20, 1), (11, 15), (5, 9), (17, 12)] {
             point[y * w + x] = 1;
         }
-        let nearest = nearest_source(&point, w, h, h);
-        for (pixel, source) in nearest.iter().enumerate() {
-            let d =
-                |s: usize| ((pixel % w) as i64 - (s % w) as i64).pow(2) + ((pixel / w) as i64 - (s / w) as i64).pow(2);
-            let best = (0..w * h).filter(|&s| point[s] != NO_POINT).map(d).min().unwrap();
-            assert_eq!(d(source.unwrap() as usize), best, "pixel {pixel}");
+        for radius in [4, h] {
+            let nearest = nearest_source(&point, w, h, radius);
+            for (pixel, source) in nearest.iter().enumerate() {
+                let d = |s: usize| {
+                    ((pixel % w) as i64 - (s % w) as i64).pow(2) + ((pixel / w) as i64 - (s / w) as i64).pow(2)
+                };
+                let within =
+                    (0..w * h).filter(|&s| point[s] != NO_POINT).map(d).filter(|&d| d <= (radius * radius) as i64);
+                assert_eq!(source.map(|s| d(s as usize)), within.min(), "pixel {pixel}, radius {radius}");
+            }
         }
     }
 }
