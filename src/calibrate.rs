@@ -393,16 +393,32 @@ impl Calibrator {
         times.refine += refine_time;
         let coarse_start = hypotheses.first().copied().unwrap_or(*initial);
 
-        // The dense search from the start itself (a hypothesis of the final
-        // refinement below) does not depend on the loop, and the loop is
-        // mostly sequential (the LIP's segmentation), so the search runs
-        // beside it on the other core.
+        // The hypotheses of the final refinement below that do not depend on
+        // the loop — the dense search from the start itself, and the coarse
+        // grid's minima — are searched beside it on the other core, and the
+        // best of them is finished on the full-resolution image there too:
+        // the loop is mostly sequential (the LIP's segmentation), and that
+        // finish is one of the two the refinement needs on most scenes.
         let levels = params.nid.pyramid_levels;
         let judged = |p: &Extrinsic, l: usize| judge.cost_at(&scorer, p, l);
-        let (outcome, from_start) = rayon::join(
-            || self.iterate(frames, &rgb_masks, &scorer, &coarse_start, &mut times),
-            || params.refine.then(|| pattern_search_levels(initial, &params.nid, levels, 1, judged)).flatten(),
-        );
+        let finish = |coarse: &Extrinsic| pattern_search_levels(coarse, &params.nid, 1, 0, judged);
+        let beside_loop = || {
+            if !params.refine {
+                return (None, Vec::new(), None);
+            }
+            let from_start = pattern_search_levels(initial, &params.nid, levels, 1, judged);
+            // (pose on level 1, its judged cost there, from a start hypothesis)
+            let independent: Vec<(Extrinsic, f64, bool)> = from_start
+                .iter()
+                .map(|r| (r.pose, r.final_score, true))
+                .chain(hypotheses.iter().filter_map(|h| Some((*h, judged(h, 1)?, true))))
+                .collect();
+            let best = independent.iter().min_by(|a, b| a.1.total_cmp(&b.1));
+            let early_finish = best.map(|(coarse, _, _)| (*coarse, finish(coarse)));
+            (from_start, independent, early_finish)
+        };
+        let (outcome, (from_start, independent, early_finish)) =
+            rayon::join(|| self.iterate(frames, &rgb_masks, &scorer, &coarse_start, &mut times), beside_loop);
         let mut outcome = outcome?;
         // The coarse pre-alignment can pick a false minimum: when the loop from
         // it finds nothing clearly better than the start, run it from the start too.
@@ -463,21 +479,23 @@ impl Calibrator {
                 candidates.push((r.pose, r.final_score, false));
             }
             if best_iteration.is_some() {
-                if let Some(r) = from_start {
-                    candidates.push((r.pose, r.final_score, true));
-                }
                 // The coarse hypotheses were searched on these levels already.
-                candidates.extend(hypotheses.iter().filter_map(|h| Some((*h, judged(h, 1)?, true))));
+                candidates.extend(independent);
             }
             candidates.sort_by(|a, b| a.1.total_cmp(&b.1));
             // The winner on the full-resolution image, by the judge; the
             // unrefined C3M estimate competes too.
             let mut best_cost = final_nid.and_then(|_| judged(&pose, 0)).unwrap_or(f64::INFINITY);
-            // The two finishes are independent; they are compared in rank order.
+            // The two finishes are independent; they are compared in rank
+            // order. A search is a function of its start, so the one finished
+            // beside the loop is reused as it is.
             let finished: Vec<(Option<Refinement>, bool)> = candidates
                 .par_iter()
                 .take(2)
-                .map(|(coarse, _, from_start)| (pattern_search_levels(coarse, &params.nid, 1, 0, judged), *from_start))
+                .map(|(coarse, _, from_start)| {
+                    let early = early_finish.filter(|(started, _)| started == coarse).map(|(_, r)| r);
+                    (early.unwrap_or_else(|| finish(coarse)), *from_start)
+                })
                 .collect();
             for (finish, from_start) in finished {
                 let Some(r) = finish else { continue };
