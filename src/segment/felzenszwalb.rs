@@ -60,6 +60,46 @@ impl GraphSegmenter {
     }
 }
 
+/// A graph edge from pixel `a` to one of its four forward neighbours, packed
+/// into one `u64` whose order is that of (weight, a, b): the weight's bits
+/// (non-negative floats order like their bit patterns), then `a`, then the
+/// neighbour, numbered in increasing `b`. Sorting a million of these is
+/// what the union–find waits for; one word each sorts and streams faster
+/// than a tuple compared field by field.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+struct Edge(u64);
+
+impl Edge {
+    fn new(weight: f32, a: u32, neighbour: usize) -> Self {
+        debug_assert!(weight >= 0.0 && a < 1 << 30 && neighbour < 4, "{weight} {a} {neighbour}");
+        Self((u64::from(weight.to_bits()) << 32) | (u64::from(a) << 2) | neighbour as u64)
+    }
+
+    fn weight(self) -> f32 {
+        f32::from_bits((self.0 >> 32) as u32)
+    }
+}
+
+/// The 8-connected pixel grid of a segmentation, `columns` wide: each pixel
+/// links to its right, lower-left, lower and lower-right neighbours (in
+/// increasing index), which covers every pair once.
+struct Graph {
+    columns: usize,
+}
+
+impl Graph {
+    fn neighbour(&self, a: u32, neighbour: usize) -> u32 {
+        let c = self.columns as u32;
+        a + [1, c - 1, c, c + 1][neighbour]
+    }
+
+    /// The two pixels an edge joins.
+    fn ends(&self, edge: Edge) -> (u32, u32) {
+        let a = (edge.0 as u32) >> 2;
+        (a, self.neighbour(a, (edge.0 & 3) as usize))
+    }
+}
+
 struct DisjointSet {
     parent: Vec<u32>,
     size: Vec<u32>,
@@ -215,12 +255,16 @@ impl GraphSegmenter {
         if sw < 2 || sh < 2 {
             return Partition::from_labels(input.width, input.height, sw, vec![Partition::NONE; sw * sh], *p);
         }
+        // Edges pack a pixel index into 30 bits (a 32 k × 32 k grid); no
+        // camera comes near, and memory would run out first.
+        assert!(sw * sh < 1 << 30, "image of {w}×{h} px too large to segment");
         let (channels, valid) = downscale(input, f, sw, sh);
         let smoothed: Vec<Vec<f32>> = channels.par_iter().map(|c| gaussian_blur(c, sw, sh, p.sigma)).collect();
         let diff = |a: usize, b: usize| smoothed.iter().map(|c| (c[a] - c[b]).powi(2)).sum::<f32>().sqrt();
 
         // 8-connected graph over valid pixels (rows in parallel, order kept).
-        let mut edges: Vec<(f32, u32, u32)> = (0..sh)
+        let graph = Graph { columns: sw };
+        let mut edges: Vec<Edge> = (0..sh)
             .into_par_iter()
             .flat_map_iter(|y| {
                 let mut row = Vec::with_capacity(sw * 4);
@@ -229,43 +273,35 @@ impl GraphSegmenter {
                     if !valid[a] {
                         continue;
                     }
-                    let mut push = |b: usize| {
+                    let below = y + 1 < sh;
+                    let neighbours = [x + 1 < sw, below && x > 0, below, below && x + 1 < sw];
+                    for (neighbour, _) in neighbours.iter().enumerate().filter(|(_, &exists)| exists) {
+                        let b = graph.neighbour(a as u32, neighbour) as usize;
                         if valid[b] {
-                            row.push((diff(a, b), a as u32, b as u32));
-                        }
-                    };
-                    if x + 1 < sw {
-                        push(a + 1);
-                    }
-                    if y + 1 < sh {
-                        push(a + sw);
-                        if x + 1 < sw {
-                            push(a + sw + 1);
-                        }
-                        if x > 0 {
-                            push(a + sw - 1);
+                            row.push(Edge::new(diff(a, b), a as u32, neighbour));
                         }
                     }
                 }
                 row
             })
             .collect();
-        // Weights are non-negative, so their bit patterns sort like the values.
-        edges.par_sort_unstable_by_key(|e| (e.0.to_bits(), e.1, e.2));
+        edges.par_sort_unstable();
 
         let mut sets = DisjointSet::new(sw, sw * sh);
-        for &(weight, a, b) in &edges {
+        for &edge in &edges {
+            let (a, b) = graph.ends(edge);
             let (ra, rb) = (sets.find(a), sets.find(b));
             if ra == rb {
                 continue;
             }
+            let weight = edge.weight();
             let threshold_a = sets.internal[ra as usize] + p.k / sets.size[ra as usize] as f32;
             let threshold_b = sets.internal[rb as usize] + p.k / sets.size[rb as usize] as f32;
             if weight <= threshold_a.min(threshold_b) {
                 sets.union(ra, rb, weight);
             }
         }
-        merge_fragments(&mut sets, &edges, &smoothed, p.min_size);
+        merge_fragments(&mut sets, &graph, &edges, &smoothed, p.min_size);
 
         // Labels numbered in the order of the components' roots.
         let mut is_root = vec![false; sw * sh];
@@ -291,7 +327,7 @@ impl GraphSegmenter {
 /// tenth of them), so only those are kept, in their sorted order, which
 /// decides ties; and each component's channel sums are kept up to date
 /// through the merges instead of being summed again.
-fn merge_fragments(sets: &mut DisjointSet, edges: &[(f32, u32, u32)], channels: &[Vec<f32>], min_size: usize) {
+fn merge_fragments(sets: &mut DisjointSet, graph: &Graph, edges: &[Edge], channels: &[Vec<f32>], min_size: usize) {
     let n = sets.parent.len();
     let roots: Vec<u32> = (0..n as u32).map(|pixel| sets.find(pixel)).collect();
     let mut sums = vec![[0.0f64; 3]; n];
@@ -302,8 +338,8 @@ fn merge_fragments(sets: &mut DisjointSet, edges: &[(f32, u32, u32)], channels: 
     }
     let mut crossing: Vec<(u32, u32)> = edges
         .par_iter()
-        .filter(|&&(_, a, b)| roots[a as usize] != roots[b as usize])
-        .map(|&(_, a, b)| (a, b))
+        .map(|&edge| graph.ends(edge))
+        .filter(|&(a, b)| roots[a as usize] != roots[b as usize])
         .collect();
     for _round in 0..8 {
         let mean = |sets: &DisjointSet, root: u32| -> [f64; 3] {
