@@ -432,6 +432,33 @@ mod tests {
     }
 
     #[test]
+    fn packed_edges_sort_as_weight_then_pixels() {
+        let graph = Graph { columns: 7 };
+        let weights = [0.0f32, 0.5, 3.25, 0.5, 255.0, 1e-7, 0.5];
+        let mut edges = Vec::new();
+        for (i, &weight) in weights.iter().enumerate() {
+            for neighbour in 0..4 {
+                edges.push(Edge::new(weight, (i * 9 % 13) as u32 + 1, neighbour));
+            }
+        }
+        let unpack = |edges: &[Edge]| -> Vec<(f32, u32, u32)> {
+            edges
+                .iter()
+                .map(|&e| {
+                    let (a, b) = graph.ends(e);
+                    (e.weight(), a, b)
+                })
+                .collect()
+        };
+        let mut tuples = unpack(&edges);
+        assert!(tuples.iter().all(|t| weights.contains(&t.0) && t.2 > t.1), "weights and ends survive packing");
+        edges.sort_unstable();
+        tuples.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)).then(x.2.cmp(&y.2)));
+        let sorted = unpack(&edges);
+        assert_eq!(sorted, tuples);
+    }
+
+    #[test]
     fn flat_shapes_give_one_mask_each() {
         let segmenter = GraphSegmenter::new(GraphSegmenterParams { max_area_fraction: 0.5, ..Default::default() });
         let image = shapes_image();
