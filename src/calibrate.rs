@@ -407,8 +407,7 @@ impl Calibrator {
                 return (None, Vec::new(), None);
             }
             let from_start = pattern_search_levels(initial, &params.nid, levels, 1, judged);
-            // (pose on level 1, its judged cost there, from a start hypothesis)
-            let independent: Vec<(Extrinsic, f64, bool)> = from_start
+            let independent: Vec<Candidate> = from_start
                 .iter()
                 .map(|r| (r.pose, r.final_score, true))
                 .chain(hypotheses.iter().filter_map(|h| Some((*h, judged(h, 1)?, true))))
@@ -468,8 +467,7 @@ impl Calibrator {
             // finished on the full-resolution image and the judge picks there.
             // NID alone steers no search across degrees: it is fooled by poses
             // that put points on the sky (see `Judge`).
-            // (pose on level 1, its judged cost there, from a start hypothesis)
-            let mut candidates: Vec<(Extrinsic, f64, bool)> = Vec::new();
+            let mut candidates: Vec<Candidate> = Vec::new();
             // Without a C3M estimate `pose` is the start, searched already.
             let from_estimate = match best_iteration {
                 Some(_) => pattern_search_levels(&pose, &params.nid, levels, 1, judged),
@@ -695,6 +693,11 @@ impl Calibrator {
     }
 }
 
+/// A hypothesis of the final refinement: its pose on pyramid level 1, its
+/// judged cost there, and whether it came from a start hypothesis (the
+/// start itself or a coarse-grid minimum) rather than the C3M estimate.
+type Candidate = (Extrinsic, f64, bool);
+
 /// What one run of the virtual-camera loop produced.
 struct LoopOutcome {
     iterations: Vec<IterationReport>,
@@ -840,7 +843,6 @@ fn assess(
     warnings
 }
 
-/// Population standard deviation; 0 for no values.
 /// Shape of a point set: eigenvalues of its covariance, largest first.
 pub fn spread_eigenvalues(points: &[Vector3<f64>]) -> [f64; 3] {
     let n = points.len().max(1) as f64;
