@@ -401,12 +401,12 @@ impl Calibrator {
         // finish is one of the two the refinement needs on most scenes.
         let levels = params.nid.pyramid_levels;
         let judged = |p: &Extrinsic, l: usize| judge.cost_at(&scorer, p, l);
-        let finish = |coarse: &Extrinsic| pattern_search_levels(coarse, &params.nid, 1, 0, judged);
+        let finish = |coarse: &Extrinsic| pattern_search_levels(coarse, &params.nid, 1, 0, None, judged);
         let beside_loop = || {
             if !params.refine {
                 return (None, Vec::new(), None);
             }
-            let from_start = pattern_search_levels(initial, &params.nid, levels, 1, judged);
+            let from_start = pattern_search_levels(initial, &params.nid, levels, 1, None, judged);
             let independent: Vec<Candidate> = from_start
                 .iter()
                 .map(|r| (r.pose, r.final_score, true))
@@ -470,7 +470,7 @@ impl Calibrator {
             let mut candidates: Vec<Candidate> = Vec::new();
             // Without a C3M estimate `pose` is the start, searched already.
             let from_estimate = match best_iteration {
-                Some(_) => pattern_search_levels(&pose, &params.nid, levels, 1, judged),
+                Some(_) => pattern_search_levels(&pose, &params.nid, levels, 1, None, judged),
                 None => from_start,
             };
             if let Some(r) = from_estimate {
@@ -508,7 +508,7 @@ impl Calibrator {
             // near the optimum, gives the last digits (the edge score's spread
             // edges pull a few centimetres off).
             let nid_only = |p: &Extrinsic, l: usize| scorer.nid_at(p, l);
-            if let Some(r) = pattern_search_levels(&t_camera_lidar, &params.nid, 1, 0, nid_only) {
+            if let Some(r) = pattern_search_levels(&t_camera_lidar, &params.nid, 1, 0, None, nid_only) {
                 if final_nid.is_none_or(|n| r.final_score < n) {
                     t_camera_lidar = r.pose;
                     final_nid = Some(r.final_score);
@@ -748,7 +748,7 @@ fn coarse_align(
     // than each one's chunked scores alone.
     let mut polished: Vec<(Extrinsic, f64)> = minima
         .par_iter()
-        .filter_map(|m| pattern_search_levels(m, nid, level + 1, level, cost).map(|r| (r.pose, r.final_score)))
+        .filter_map(|m| pattern_search_levels(m, nid, level + 1, level, None, cost).map(|r| (r.pose, r.final_score)))
         .collect();
     polished.sort_by(|a, b| a.1.total_cmp(&b.1));
     (polished.into_iter().map(|p| p.0).collect(), judge)

@@ -421,6 +421,63 @@ fn within_trust_region(start: &Extrinsic, candidate: &Extrinsic, params: &NidPar
     rotation_deg <= params.max_rotation_deg && translation_m <= params.max_translation_m
 }
 
+/// `pose` turned by `ypr_deg` (LiDAR frame) about the point `depth_m` ahead
+/// of the camera on its optical axis instead of about the camera centre: the
+/// camera swings sideways while its view of the scene at that depth stays put.
+pub fn rotate_about_pivot(pose: &Extrinsic, ypr_deg: [f64; 3], depth_m: f64) -> Extrinsic {
+    let centre = camera_centre_in_lidar(pose);
+    let optical_axis = |p: &Extrinsic| p.rotation.inverse() * Vector3::z();
+    let pivot = centre + optical_axis(pose) * depth_m;
+    let turned = perturb_in_lidar_frame(pose, ypr_deg, [0.0; 3]);
+    let shift = pivot - optical_axis(&turned) * depth_m - centre;
+    perturb_in_lidar_frame(pose, ypr_deg, shift.into())
+}
+
+/// One move of a pattern search, tried in both directions.
+///
+/// Why the swings: a lateral shift of the camera and a small yaw move the
+/// image of the scene at one depth alike, so the scores fall along a narrow
+/// diagonal valley between the two. Axis moves zig-zag down it in steps that
+/// soon drown in the scores' noise, and the search stops short; a swing moves
+/// along the valley.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Move {
+    /// A turn about one LiDAR axis (yaw, pitch, roll), the camera centre fixed.
+    Turn(usize),
+    /// A shift of the camera centre along one LiDAR axis.
+    Shift(usize),
+    /// A swing about the point `depth_m` ahead ([`rotate_about_pivot`]) by
+    /// yaw (sideways) or pitch (vertically): the camera looks along LiDAR x.
+    /// It is sized as a camera-centre step, its turn the one that keeps the
+    /// pivot in place.
+    Swing { axis: usize, depth_m: f64 },
+}
+
+impl Move {
+    /// The moves about each pose: three turns, three shifts, and the two
+    /// swings when a pivot depth is given.
+    fn all(pivot_depth_m: Option<f64>) -> Vec<Move> {
+        let axes = (0..3).map(Move::Turn).chain((0..3).map(Move::Shift));
+        let swings =
+            pivot_depth_m.into_iter().flat_map(|depth_m| (0..2).map(move |axis| Move::Swing { axis, depth_m }));
+        axes.chain(swings).collect()
+    }
+
+    fn apply(self, pose: &Extrinsic, sign: f64, rotation_step_deg: f64, translation_step_m: f64) -> Extrinsic {
+        let mut ypr = [0.0; 3];
+        let mut shift = [0.0; 3];
+        match self {
+            Move::Turn(axis) => ypr[axis] = sign * rotation_step_deg,
+            Move::Shift(axis) => shift[axis] = sign * translation_step_m,
+            Move::Swing { axis, depth_m } => {
+                ypr[axis] = sign * (translation_step_m / depth_m).to_degrees();
+                return rotate_about_pivot(pose, ypr, depth_m);
+            }
+        }
+        perturb_in_lidar_frame(pose, ypr, shift)
+    }
+}
+
 /// Result of [`refine_nid`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Refinement {
@@ -455,19 +512,23 @@ pub fn pattern_search(
     levels: usize,
     score: impl Fn(&Extrinsic, usize) -> Option<f64>,
 ) -> Option<Refinement> {
-    pattern_search_levels(start, params, levels, 0, score)
+    pattern_search_levels(start, params, levels, 0, None, score)
 }
 
 /// [`pattern_search`] over pyramid levels `levels − 1` down to `finest`; the
-/// reported NIDs are on level `finest`.
+/// reported NIDs are on level `finest`. With `pivot_depth_m` (the scene's
+/// typical depth) the search also swings the camera about the scene at that
+/// depth (see `Move`).
 pub fn pattern_search_levels(
     start: &Extrinsic,
     params: &NidParams,
     levels: usize,
     finest: usize,
+    pivot_depth_m: Option<f64>,
     score: impl Fn(&Extrinsic, usize) -> Option<f64>,
 ) -> Option<Refinement> {
     let start_score = score(start, finest)?;
+    let moves = Move::all(pivot_depth_m);
     let mut pose = *start;
     let mut evaluations = 1;
     for level in (finest..levels.max(finest + 1)).rev() {
@@ -479,16 +540,9 @@ pub fn pattern_search_levels(
         for _ in 0..halvings {
             loop {
                 let mut improved = false;
-                for axis in 0..6 {
+                for step in &moves {
                     for sign in [1.0, -1.0] {
-                        let mut ypr = [0.0; 3];
-                        let mut shift = [0.0; 3];
-                        if axis < 3 {
-                            ypr[axis] = sign * rotation_step;
-                        } else {
-                            shift[axis - 3] = sign * translation_step;
-                        }
-                        let candidate = perturb_in_lidar_frame(&pose, ypr, shift);
+                        let candidate = step.apply(&pose, sign, rotation_step, translation_step);
                         if !within_trust_region(start, &candidate, params) {
                             continue;
                         }
@@ -591,5 +645,51 @@ mod tests {
         let after = extrinsic_errors(&refined.pose, &frame.truth);
         assert!(refined.final_score < refined.start_score);
         assert!(after.geodesic_deg < 0.3 * before.geodesic_deg, "{before:?} → {after:?}");
+    }
+
+    #[test]
+    fn a_swing_keeps_the_pivot_in_place_and_moves_the_camera_sideways() {
+        let pose = perturb_in_lidar_frame(&crate::geometry::canonical_extrinsic(), [2.0, -1.0, 0.5], [0.1, 0.2, 0.0]);
+        let camera = CameraModel::pinhole(600, 400, 450.0, 450.0, 300.0, 200.0);
+        let centre = camera_centre_in_lidar(&pose);
+        let pivot = Point3::from(centre + pose.rotation.inverse() * Vector3::z() * 10.0);
+        let swung = rotate_about_pivot(&pose, [0.5, 0.0, 0.0], 10.0);
+        let pixel = |p: &Extrinsic| camera.project(&(p * pivot)).unwrap();
+        assert!((pixel(&swung) - pixel(&pose)).norm() < 1e-9, "the pivot stays on the principal point");
+        // 0.5° of yaw about a point 10 m ahead: the camera moves ≈ 8.7 cm,
+        // sideways (along LiDAR y for a camera looking along x).
+        let moved = camera_centre_in_lidar(&swung) - centre;
+        assert!((moved.norm() - 10.0 * 0.5f64.to_radians()).abs() < 1e-3, "{moved:?}");
+        assert!(moved.y.abs() > 0.99 * moved.norm(), "{moved:?}");
+        assert!((swung.rotation.angle_to(&pose.rotation).to_degrees() - 0.5).abs() < 1e-9);
+    }
+
+    #[test]
+    fn swings_follow_the_valley_of_a_shift_and_a_yaw() {
+        // The score: mean squared pixel error of a wall 10 m ahead and a few
+        // points at 40 m, against the truth. A camera moved 0.2 m sideways
+        // and turned to keep the wall in place sits in the valley: only the
+        // far points, slightly, tell it from the truth.
+        let camera = CameraModel::pinhole(600, 400, 450.0, 450.0, 300.0, 200.0);
+        let truth = crate::geometry::canonical_extrinsic();
+        let wall = (-4..=4).flat_map(|y| (-2..=2).map(move |z| Point3::new(10.0, y as f64, z as f64)));
+        let far = (-2..=2).map(|y| Point3::new(40.0, 5.0 * y as f64, 1.0));
+        let points: Vec<Point3<f64>> = wall.chain(far).collect();
+        let pixels =
+            |p: &Extrinsic| -> Vec<Point2<f64>> { points.iter().map(|q| camera.project(&(p * q)).unwrap()).collect() };
+        let expected = pixels(&truth);
+        let score = |p: &Extrinsic, _level: usize| {
+            let error: f64 = pixels(p).iter().zip(&expected).map(|(a, b)| (a - b).norm_squared()).sum();
+            Some(error / points.len() as f64)
+        };
+        let start = rotate_about_pivot(&truth, [(0.2f64 / 10.0).to_degrees(), 0.0, 0.0], 10.0);
+        let params = NidParams::default();
+        let axes = pattern_search_levels(&start, &params, 2, 0, None, score).unwrap();
+        let swings = pattern_search_levels(&start, &params, 2, 0, Some(10.0), score).unwrap();
+        let e_t = |r: &Refinement| extrinsic_errors(&r.pose, &truth).e_t_m;
+        // Axis moves crawl down the valley until their steps run out, 5 cm short.
+        assert!(e_t(&axes) > 0.02, "axis moves: {:.4} m", e_t(&axes));
+        assert!(e_t(&swings) < 0.001, "with swings: {:.4} m", e_t(&swings));
+        assert!(swings.evaluations < axes.evaluations / 2);
     }
 }
