@@ -401,7 +401,17 @@ impl Calibrator {
         // finish is one of the two the refinement needs on most scenes.
         let levels = params.nid.pyramid_levels;
         let judged = |p: &Extrinsic, l: usize| judge.cost_at(&scorer, p, l);
-        let finish = |coarse: &Extrinsic| pattern_search_levels(coarse, &params.nid, 1, 0, None, judged);
+        // The judged finishes also swing the camera about the scene's median
+        // depth (`refine::Move`), to follow the valley that a lateral shift
+        // and a yaw make together, where axis moves stop short. The other
+        // searches keep to axis moves: with swings in the coarse-level
+        // searches, real frames' searches reached the scores' false minima
+        // further out (Pandar64 ours_1 was returned 3.7° off, worse than its
+        // 3° start), and in the NID polish, meant for the last digits, NID
+        // alone carried some Mid-360 scenes 3–7 cm along the valley to where
+        // it is biased (README, *Measured*).
+        let pivot = scorer.median_depth(initial);
+        let finish = |coarse: &Extrinsic| pattern_search_levels(coarse, &params.nid, 1, 0, pivot, judged);
         let beside_loop = || {
             if !params.refine {
                 return (None, Vec::new(), None);

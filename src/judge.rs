@@ -146,6 +146,24 @@ impl<'a> Scorer<'a> {
         Some([quarter(0)?, quarter(1)?])
     }
 
+    /// Median depth (camera z, m) of the fitting samples in the image at `pose`.
+    pub fn median_depth(&self, pose: &Extrinsic) -> Option<f64> {
+        let mut depths: Vec<f64> = self
+            .frames
+            .iter()
+            .flat_map(|f| f.fit.points.iter())
+            .filter_map(|p| {
+                let q = pose * p;
+                self.camera.project(&q).filter(|px| self.camera.contains(px)).map(|_| q.z)
+            })
+            .collect();
+        if depths.is_empty() {
+            return None;
+        }
+        let middle = depths.len() / 2;
+        Some(*depths.select_nth_unstable_by(middle, f64::total_cmp).1)
+    }
+
     fn mean(&self, per_frame: impl Fn(&ScoredFrame) -> Option<f64>) -> Option<f64> {
         let total: Option<f64> = self.frames.iter().map(per_frame).sum();
         total.map(|t| t / self.frames.len() as f64)
