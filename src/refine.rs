@@ -15,7 +15,7 @@ use crate::geometry::{CameraModel, Extrinsic};
 use crate::imgproc::gaussian_blur;
 use crate::metrics::{camera_centre_in_lidar, perturb_in_lidar_frame};
 use image::RgbImage;
-use nalgebra::{Point2, Point3, Vector3};
+use nalgebra::{Isometry3, Point2, Point3, Translation3, Unit, UnitQuaternion, Vector3};
 use rayon::prelude::*;
 
 /// Parameters of the NID score and its pattern search.
@@ -421,16 +421,19 @@ fn within_trust_region(start: &Extrinsic, candidate: &Extrinsic, params: &NidPar
     rotation_deg <= params.max_rotation_deg && translation_m <= params.max_translation_m
 }
 
-/// `pose` turned by `ypr_deg` (LiDAR frame) about the point `depth_m` ahead
-/// of the camera on its optical axis instead of about the camera centre: the
-/// camera swings sideways while its view of the scene at that depth stays put.
-pub fn rotate_about_pivot(pose: &Extrinsic, ypr_deg: [f64; 3], depth_m: f64) -> Extrinsic {
-    let centre = camera_centre_in_lidar(pose);
-    let optical_axis = |p: &Extrinsic| p.rotation.inverse() * Vector3::z();
-    let pivot = centre + optical_axis(pose) * depth_m;
-    let turned = perturb_in_lidar_frame(pose, ypr_deg, [0.0; 3]);
-    let shift = pivot - optical_axis(&turned) * depth_m - centre;
-    perturb_in_lidar_frame(pose, ypr_deg, shift.into())
+/// `pose` turned by `angle_deg` about `axis` of the camera's own frame
+/// (x: the image's rows, y: its columns), through the point `depth_m` ahead
+/// on the optical axis instead of through the camera centre: the camera
+/// swings while its view of the scene at that depth stays put. In the
+/// camera's frame, so a swing about y is sideways for any mounting (a
+/// LiDAR-frame pitch would be a roll for a camera looking sideways).
+pub fn rotate_about_pivot(pose: &Extrinsic, axis: &Unit<Vector3<f64>>, angle_deg: f64, depth_m: f64) -> Extrinsic {
+    let optical_axis = |rotation: &UnitQuaternion<f64>| rotation.inverse() * Vector3::z();
+    let pivot = camera_centre_in_lidar(pose) + optical_axis(&pose.rotation) * depth_m;
+    // p_C' = Q p_C: the camera turned about its own axis, its centre kept.
+    let rotation = UnitQuaternion::from_axis_angle(axis, angle_deg.to_radians()) * pose.rotation;
+    let centre = pivot - optical_axis(&rotation) * depth_m;
+    Isometry3::from_parts(Translation3::from(-(rotation * centre)), rotation)
 }
 
 /// One move of a pattern search, tried in both directions.
@@ -446,11 +449,11 @@ enum Move {
     Turn(usize),
     /// A shift of the camera centre along one LiDAR axis.
     Shift(usize),
-    /// A swing about the point `depth_m` ahead ([`rotate_about_pivot`]) by
-    /// yaw (sideways) or pitch (vertically): the camera looks along LiDAR x.
+    /// A swing about the point `depth_m` ahead ([`rotate_about_pivot`]),
+    /// sideways (about the camera's y axis) or vertically (about its x).
     /// It is sized as a camera-centre step, its turn the one that keeps the
     /// pivot in place.
-    Swing { axis: usize, depth_m: f64 },
+    Swing { axis: Unit<Vector3<f64>>, depth_m: f64 },
 }
 
 impl Move {
@@ -458,8 +461,9 @@ impl Move {
     /// swings when a pivot depth is given.
     fn all(pivot_depth_m: Option<f64>) -> Vec<Move> {
         let axes = (0..3).map(Move::Turn).chain((0..3).map(Move::Shift));
-        let swings =
-            pivot_depth_m.into_iter().flat_map(|depth_m| (0..2).map(move |axis| Move::Swing { axis, depth_m }));
+        let swings = pivot_depth_m
+            .into_iter()
+            .flat_map(|depth_m| [Vector3::y_axis(), Vector3::x_axis()].map(|axis| Move::Swing { axis, depth_m }));
         axes.chain(swings).collect()
     }
 
@@ -470,8 +474,7 @@ impl Move {
             Move::Turn(axis) => ypr[axis] = sign * rotation_step_deg,
             Move::Shift(axis) => shift[axis] = sign * translation_step_m,
             Move::Swing { axis, depth_m } => {
-                ypr[axis] = sign * (translation_step_m / depth_m).to_degrees();
-                return rotate_about_pivot(pose, ypr, depth_m);
+                return rotate_about_pivot(pose, &axis, sign * (translation_step_m / depth_m).to_degrees(), depth_m);
             }
         }
         perturb_in_lidar_frame(pose, ypr, shift)
@@ -653,11 +656,11 @@ mod tests {
         let camera = CameraModel::pinhole(600, 400, 450.0, 450.0, 300.0, 200.0);
         let centre = camera_centre_in_lidar(&pose);
         let pivot = Point3::from(centre + pose.rotation.inverse() * Vector3::z() * 10.0);
-        let swung = rotate_about_pivot(&pose, [0.5, 0.0, 0.0], 10.0);
+        let swung = rotate_about_pivot(&pose, &Vector3::y_axis(), 0.5, 10.0);
         let pixel = |p: &Extrinsic| camera.project(&(p * pivot)).unwrap();
         assert!((pixel(&swung) - pixel(&pose)).norm() < 1e-9, "the pivot stays on the principal point");
-        // 0.5° of yaw about a point 10 m ahead: the camera moves ≈ 8.7 cm,
-        // sideways (along LiDAR y for a camera looking along x).
+        // 0.5° about the camera's y axis through a point 10 m ahead: the
+        // camera moves ≈ 8.7 cm sideways (along LiDAR y for a camera looking along x).
         let moved = camera_centre_in_lidar(&swung) - centre;
         assert!((moved.norm() - 10.0 * 0.5f64.to_radians()).abs() < 1e-3, "{moved:?}");
         assert!(moved.y.abs() > 0.99 * moved.norm(), "{moved:?}");
@@ -682,7 +685,7 @@ mod tests {
             let error: f64 = pixels(p).iter().zip(&expected).map(|(a, b)| (a - b).norm_squared()).sum();
             Some(error / points.len() as f64)
         };
-        let start = rotate_about_pivot(&truth, [(0.2f64 / 10.0).to_degrees(), 0.0, 0.0], 10.0);
+        let start = rotate_about_pivot(&truth, &Vector3::y_axis(), (0.2f64 / 10.0).to_degrees(), 10.0);
         let params = NidParams::default();
         let axes = pattern_search_levels(&start, &params, 2, 0, None, score).unwrap();
         let swings = pattern_search_levels(&start, &params, 2, 0, Some(10.0), score).unwrap();
