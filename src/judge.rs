@@ -148,14 +148,12 @@ impl<'a> Scorer<'a> {
 
     /// Median depth (camera z, m) of the fitting samples in the image at `pose`.
     pub fn median_depth(&self, pose: &Extrinsic) -> Option<f64> {
+        let projector = self.camera.projector(pose, 1.0);
         let mut depths: Vec<f64> = self
             .frames
             .iter()
             .flat_map(|f| f.fit.points.iter())
-            .filter_map(|p| {
-                let q = pose * p;
-                self.camera.project(&q).filter(|px| self.camera.contains(px)).map(|_| q.z)
-            })
+            .filter_map(|p| projector.pixel_and_depth(p).filter(|(px, _)| self.camera.contains(px)).map(|(_, z)| z))
             .collect();
         if depths.is_empty() {
             return None;
