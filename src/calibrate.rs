@@ -410,7 +410,7 @@ impl Calibrator {
         // 3° start), and in the NID polish, meant for the last digits, NID
         // alone carried some Mid-360 scenes 3–7 cm along the valley to where
         // it is biased (README, *Measured*).
-        let pivot = scorer.median_depth(initial);
+        let pivot = params.refine.then(|| scorer.median_depth(initial)).flatten();
         let finish = |coarse: &Extrinsic| pattern_search_levels(coarse, &params.nid, 1, 0, pivot, judged);
         let beside_loop = || {
             if !params.refine {
