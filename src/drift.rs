@@ -4,33 +4,43 @@
 //! alignment; a drifted one does not. Per synchronised pair we evaluate NID
 //! (normalised information distance between LiDAR intensities and the grey
 //! levels under their projections, [`crate::refine`]) at the extrinsic in
-//! service and at its 12 neighbours ±`rotation_probe_deg` about each axis and
-//! ±`translation_probe_m` along each axis (in the LiDAR frame), and take the
-//! **margin** `NID(T) − min NID(neighbours)`: positive when some neighbour aligns
-//! better. The margin is noisy per frame (texture, occlusions, the Livox
-//! pattern), and the rule "some neighbour is better" alone false-alarms on a
-//! large share of correct frames, so it is standardised by a baseline learnt on
-//! the rig — mean and spread of the margin at a known-good extrinsic — into
-//! `z = (margin − μ) / σ`.
+//! service and on both sides of it along nine probe axes: yaw, pitch and roll
+//! by ±`rotation_probe_deg` and by ±`wide_rotation_probe_deg`, and shifts of
+//! the camera by ±`translation_probe_m` across its view and ±`axial_probe_m`
+//! along its optical axis. Each axis gives a **slope**
+//! `(NID(−probe) − NID(+probe)) / 2`, standardised by a baseline learnt on
+//! the rig — its mean and spread at a known-good extrinsic — into
+//! `z = (slope − μ) / σ`.
 //!
-//! **Evidence over frames.** A one-sided CUSUM, `S ← max(0, S + z − k)`,
-//! accumulates only persistent evidence: one bad frame (rain, glare, a truck
-//! filling the view) raises `S` by a few units that decay again, while a real
-//! drift raises it every frame. `S ≥ suspect_at` is `Suspect`, `S ≥
-//! degraded_at` is `Degraded` (latched until a recalibration or a reset).
+//! Why slopes and not "is some neighbour better": at a correct extrinsic the
+//! per-frame noise of NID (texture, occlusions, the Livox pattern, 1–2 k
+//! points in view for a Mid-360 window) makes some of twelve neighbours
+//! better on most frames, so the best neighbour's margin is mostly the
+//! noise's maximum — on two of three synthetic Mid-360 rigs it raised 80–100
+//! false alarms an hour, and it found a 10 cm shift along the optical axis
+//! in at most a quarter of the trials on all three. A slope is
+//! noise around zero, whose sign flips from frame to frame at the optimum and
+//! stays put under a drift, however small the drift is against the probe.
+//!
+//! **Evidence over frames.** Per axis and per side a one-sided CUSUM,
+//! `S ← max(0, S ± z − k)`, accumulates only persistent evidence: one bad
+//! frame (rain, glare, a truck filling the view) raises `S` by a few units
+//! that decay again, while a real drift tilts the same slope every frame. The
+//! evidence is the largest `S`; `≥ suspect_at` is `Suspect`, `≥ degraded_at`
+//! is `Degraded` (latched until a recalibration or a reset).
 //!
 //! **What is not scored.** Frames with too few points in the image or a
 //! featureless image are skipped and counted; many in a row make the monitor
 //! `Unobservable`. While the baseline is learnt, an extrinsic that is *not* at
-//! the score's optimum on most frames (seen on some real sweeps, where no score
-//! peaks at the reference) also makes the window `Unobservable` rather than a
-//! trusted baseline.
+//! the score's optimum on most frames (some neighbour clearly better: seen on
+//! some real sweeps, where no score peaks at the reference) also makes the
+//! window `Unobservable` rather than a trusted baseline.
 //!
 //! **Baseline.** Until `learn_frames` frames have been scored, a prior baseline
 //! measured on synthetic rigs is used (`DriftParams::default`, see the README's
-//! drift table); frames scored while the CUSUM stays at zero then replace it
-//! with the rig's own. [`DriftMonitor::rebaseline`] starts learning again — the
-//! daemon calls it after it accepts a recalibration.
+//! drift table); frames scored while the evidence stays below `suspect_at`
+//! then replace it with the rig's own. [`DriftMonitor::rebaseline`] starts
+//! learning again — the daemon calls it after it accepts a recalibration.
 
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
@@ -40,14 +50,25 @@ use crate::geometry::{CameraModel, Extrinsic};
 use crate::imgproc::gaussian_blur;
 use crate::metrics::perturb_in_lidar_frame;
 use crate::refine::{nid_and_count, points_in_reach, GreyImage, LidarSamples, NidParams};
+use nalgebra::Vector3;
 
 /// Parameters of the drift score and the sequential test.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DriftParams {
-    /// Rotation probe (°) about each LiDAR axis.
+    /// Rotation probe (°) about each LiDAR axis, for drifts of a fraction
+    /// of a degree.
     pub rotation_probe_deg: f64,
-    /// Translation probe (m) along each LiDAR axis.
+    /// A wider rotation probe (°) about each LiDAR axis, for drifts beyond
+    /// the narrow one, where both its sides lie out on the score's flanks.
+    pub wide_rotation_probe_deg: f64,
+    /// Translation probe (m) along the camera's x and y axes, across its view.
     pub translation_probe_m: f64,
+    /// Translation probe (m) along the camera's optical axis. Longer than
+    /// the others because a shift along it only scales the image about the
+    /// principal point: a point r px off centre at depth d moves r·Δ/d px,
+    /// against f·Δ/d px (f the focal length in px) for the same shift across
+    /// the view.
+    pub axial_probe_m: f64,
     /// The NID score's own parameters (bins, blur, point budget, minimum points).
     pub nid: NidParams,
     /// The image is scored at 1/downsample resolution.
@@ -80,11 +101,19 @@ impl Default for DriftParams {
     fn default() -> Self {
         Self {
             rotation_probe_deg: 0.5,
+            wide_rotation_probe_deg: 1.5,
             translation_probe_m: 0.02,
+            axial_probe_m: 0.10,
             nid: NidParams { max_points: 8_000, min_points: 1_000, blur_sigma: 1.0, ..NidParams::default() },
             downsample: 2,
             min_grey_std: 3.0,
-            prior: Baseline { mean: 0.0, sigma: 0.002 },
+            // Learnt slope spreads on synthetic rigs (`lcec bench drift`, 0.1 s
+            // windows, nine rigs): 0.001–0.007 for the narrow turns, 0.0015–0.0055
+            // for the wide ones, 0.001–0.004 for the shifts.
+            prior: Baseline {
+                mean: [0.0; PROBE_AXES],
+                sigma: [0.005, 0.005, 0.005, 0.005, 0.005, 0.005, 0.004, 0.004, 0.004],
+            },
             learn_frames: 30,
             min_sigma: 0.001,
             cusum_slack: 1.0,
@@ -97,11 +126,48 @@ impl Default for DriftParams {
     }
 }
 
-/// Mean and spread of the margin at a good extrinsic.
+/// One axis the drift score probes on both sides.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Probe {
+    /// Yaw, pitch or roll (LiDAR frame) by `deg`.
+    Turn { lidar_axis: usize, deg: f64 },
+    /// A camera-centre shift along the camera's own axis by `m`.
+    Shift { camera_axis: usize, m: f64 },
+}
+
+impl DriftParams {
+    /// The probe axes, in the order of [`FrameScore::slopes`].
+    fn probes(&self) -> [Probe; PROBE_AXES] {
+        let turn = |lidar_axis, deg| Probe::Turn { lidar_axis, deg };
+        let (r, w, t) = (self.rotation_probe_deg, self.wide_rotation_probe_deg, self.translation_probe_m);
+        [
+            turn(0, r),
+            turn(1, r),
+            turn(2, r),
+            turn(0, w),
+            turn(1, w),
+            turn(2, w),
+            Probe::Shift { camera_axis: 0, m: t },
+            Probe::Shift { camera_axis: 1, m: t },
+            Probe::Shift { camera_axis: 2, m: self.axial_probe_m },
+        ]
+    }
+
+    /// The largest rotation (°) and camera-centre shift (m) any probe makes.
+    fn reach(&self) -> (f64, f64) {
+        (self.rotation_probe_deg.max(self.wide_rotation_probe_deg), self.translation_probe_m.max(self.axial_probe_m))
+    }
+}
+
+/// Probe axes: yaw, pitch, roll by the narrow and by the wide rotation
+/// probe, then shifts along the camera's x, y and optical axis.
+pub const PROBE_AXES: usize = 9;
+
+/// Mean and spread of each probe axis's slope at a good extrinsic.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Baseline {
-    pub mean: f64,
-    pub sigma: f64,
+    pub mean: [f64; PROBE_AXES],
+    pub sigma: [f64; PROBE_AXES],
 }
 
 /// The drift score of one pair.
@@ -113,6 +179,10 @@ pub struct FrameScore {
     pub best_neighbour_nid: f64,
     /// `nid − best_neighbour_nid`: positive when a neighbour aligns better.
     pub margin: f64,
+    /// Per probe axis ([`PROBE_AXES`]): `(NID(−probe) − NID(+probe)) / 2`, the score's slope
+    /// across the extrinsic, positive when the + side aligns better; 0 where
+    /// a side could not be scored. The sequential test runs on these.
+    pub slopes: [f64; PROBE_AXES],
     /// Points that landed in the image.
     pub points: usize,
 }
@@ -215,25 +285,33 @@ pub fn monitor_samples(
     extrinsic: &Extrinsic,
     params: &DriftParams,
 ) -> LidarSamples {
-    let in_reach = points_in_reach(cloud, camera, extrinsic, params.rotation_probe_deg, params.translation_probe_m);
+    let (rotation_deg, translation_m) = params.reach();
+    let in_reach = points_in_reach(cloud, camera, extrinsic, rotation_deg, translation_m);
     LidarSamples::from_cloud(&in_reach, &params.nid)
 }
 
-/// The 12 probe poses around `extrinsic`.
-pub fn neighbours(extrinsic: &Extrinsic, params: &DriftParams) -> Vec<Extrinsic> {
-    let (r, t) = (params.rotation_probe_deg, params.translation_probe_m);
-    let mut poses = Vec::with_capacity(12);
-    for axis in 0..3 {
-        for sign in [-1.0, 1.0] {
-            let mut ypr = [0.0; 3];
-            ypr[axis] = sign * r;
-            poses.push(perturb_in_lidar_frame(extrinsic, ypr, [0.0; 3]));
-            let mut shift = [0.0; 3];
-            shift[axis] = sign * t;
-            poses.push(perturb_in_lidar_frame(extrinsic, [0.0; 3], shift));
-        }
-    }
-    poses
+/// The probe poses around `extrinsic`, in pairs (− side, + side), one pair
+/// per probe axis ([`PROBE_AXES`], in the order of [`FrameScore::slopes`]).
+pub fn neighbours(extrinsic: &Extrinsic, params: &DriftParams) -> Vec<[Extrinsic; 2]> {
+    params
+        .probes()
+        .iter()
+        .map(|probe| {
+            [-1.0, 1.0].map(|sign| match *probe {
+                Probe::Turn { lidar_axis, deg } => {
+                    let mut ypr = [0.0; 3];
+                    ypr[lidar_axis] = sign * deg;
+                    perturb_in_lidar_frame(extrinsic, ypr, [0.0; 3])
+                }
+                Probe::Shift { camera_axis, m } => {
+                    let mut along = Vector3::zeros();
+                    along[camera_axis] = sign * m;
+                    let shift = extrinsic.rotation.inverse() * along;
+                    perturb_in_lidar_frame(extrinsic, [0.0; 3], shift.into())
+                }
+            })
+        })
+        .collect()
 }
 
 /// Scores one pair: NID at `extrinsic` against its neighbours.
@@ -249,14 +327,19 @@ pub fn score_pair(
     let Some((centre, points)) = image.nid_and_count(samples, extrinsic, params) else {
         return Err(Skip::TooFewPoints { points: 0 });
     };
-    let best_neighbour_nid = neighbours(extrinsic, params)
-        .iter()
-        .filter_map(|pose| image.nid(samples, pose, params))
-        .fold(f64::INFINITY, f64::min);
+    let probed: Vec<[Option<f64>; 2]> =
+        neighbours(extrinsic, params).iter().map(|pair| pair.map(|pose| image.nid(samples, &pose, params))).collect();
+    let best_neighbour_nid = probed.iter().flatten().flatten().copied().fold(f64::INFINITY, f64::min);
     if !best_neighbour_nid.is_finite() {
         return Err(Skip::TooFewPoints { points });
     }
-    Ok(FrameScore { nid: centre, best_neighbour_nid, margin: centre - best_neighbour_nid, points })
+    let mut slopes = [0.0; PROBE_AXES];
+    for (slope, pair) in slopes.iter_mut().zip(&probed) {
+        if let [Some(minus), Some(plus)] = pair {
+            *slope = (minus - plus) / 2.0;
+        }
+    }
+    Ok(FrameScore { nid: centre, best_neighbour_nid, margin: centre - best_neighbour_nid, slopes, points })
 }
 
 /// What the monitor concludes.
@@ -295,11 +378,12 @@ pub struct DriftMonitor {
     params: DriftParams,
     baseline: Baseline,
     learnt: bool,
-    learning: Vec<f64>,
+    learning: Vec<[f64; PROBE_AXES]>,
     /// Frames seen while learning, and how many of them had a better neighbour.
     seen_while_learning: usize,
     not_optimal_while_learning: usize,
-    cusum: f64,
+    /// Per probe axis, the evidence for a drift to its + and to its − side.
+    cusum: [[f64; 2]; PROBE_AXES],
     skipped_in_a_row: usize,
     degraded: bool,
     recalibrating: bool,
@@ -316,7 +400,7 @@ impl DriftMonitor {
             learning: Vec::new(),
             seen_while_learning: 0,
             not_optimal_while_learning: 0,
-            cusum: 0.0,
+            cusum: [[0.0; 2]; PROBE_AXES],
             skipped_in_a_row: 0,
             degraded: false,
             recalibrating: false,
@@ -337,36 +421,46 @@ impl DriftMonitor {
         };
         self.counts.scored += 1;
         self.skipped_in_a_row = 0;
-        let z = (score.margin - self.baseline.mean) / self.baseline.sigma.max(self.params.min_sigma);
-        self.cusum = (self.cusum + z - self.params.cusum_slack).max(0.0);
-        if self.cusum >= self.params.degraded_at {
+        let slack = self.params.cusum_slack;
+        for (axis, sides) in self.cusum.iter_mut().enumerate() {
+            let z =
+                (score.slopes[axis] - self.baseline.mean[axis]) / self.baseline.sigma[axis].max(self.params.min_sigma);
+            sides[0] = (sides[0] + z - slack).max(0.0);
+            sides[1] = (sides[1] - z - slack).max(0.0);
+        }
+        if self.evidence() >= self.params.degraded_at {
             self.degraded = true;
         }
         if !self.learnt && !self.degraded {
-            self.learn(score.margin);
+            self.learn(score);
         }
         self.state()
     }
 
-    fn learn(&mut self, margin: f64) {
+    fn learn(&mut self, score: &FrameScore) {
         self.seen_while_learning += 1;
-        if margin > self.params.not_optimal_margin {
+        if score.margin > self.params.not_optimal_margin {
             self.not_optimal_while_learning += 1;
         }
-        if self.cusum > 0.0 {
-            // Only margins with no drift evidence teach the baseline what "good" looks like.
+        if self.evidence() >= self.params.suspect_at {
+            // Frames already suspected of drift do not teach the baseline what "good" looks like.
             return;
         }
-        self.learning.push(margin);
+        self.learning.push(score.slopes);
         if self.learning.len() < self.params.learn_frames {
             return;
         }
         let share = self.not_optimal_while_learning as f64 / self.seen_while_learning as f64;
         self.not_at_optimum = share > self.params.max_not_optimal_share;
         let n = self.learning.len() as f64;
-        let mean = self.learning.iter().sum::<f64>() / n;
-        let sigma = (self.learning.iter().map(|m| (m - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0)).sqrt();
-        self.baseline = Baseline { mean, sigma: sigma.max(self.params.min_sigma) };
+        let mut baseline = Baseline { mean: [0.0; PROBE_AXES], sigma: [0.0; PROBE_AXES] };
+        for axis in 0..PROBE_AXES {
+            let mean = self.learning.iter().map(|s| s[axis]).sum::<f64>() / n;
+            let variance = self.learning.iter().map(|s| (s[axis] - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
+            baseline.mean[axis] = mean;
+            baseline.sigma[axis] = variance.sqrt().max(self.params.min_sigma);
+        }
+        self.baseline = baseline;
         self.learnt = true;
     }
 
@@ -378,16 +472,17 @@ impl DriftMonitor {
             DriftState::Degraded
         } else if self.skipped_in_a_row >= self.params.unobservable_after || self.not_at_optimum {
             DriftState::Unobservable
-        } else if self.cusum >= self.params.suspect_at {
+        } else if self.evidence() >= self.params.suspect_at {
             DriftState::Suspect
         } else {
             DriftState::Ok
         }
     }
 
-    /// The accumulated evidence S (in σ units).
+    /// The accumulated evidence S (in σ units): the largest of the
+    /// per-axis, per-side CUSUMs.
     pub fn evidence(&self) -> f64 {
-        self.cusum
+        self.cusum.iter().flatten().copied().fold(0.0, f64::max)
     }
 
     pub fn baseline(&self) -> (Baseline, bool) {
@@ -406,7 +501,7 @@ impl DriftMonitor {
     /// Clears the evidence, keeping the baseline: after a candidate was rejected, the
     /// drift must be detected afresh before the next attempt.
     pub fn clear_evidence(&mut self) {
-        self.cusum = 0.0;
+        self.cusum = [[0.0; 2]; PROBE_AXES];
         self.degraded = false;
     }
 
@@ -440,20 +535,43 @@ mod tests {
         score_pair(&image, &monitor_samples(&frame.cloud, &frame.camera, pose, &params), pose, &params)
     }
 
-    fn margin(m: f64) -> FrameScore {
-        FrameScore { nid: 0.9, best_neighbour_nid: 0.9 - m, margin: m, points: 5_000 }
+    /// A frame score with `margin` and these slopes.
+    fn frame(margin: f64, slopes: [f64; PROBE_AXES]) -> FrameScore {
+        FrameScore { nid: 0.9, best_neighbour_nid: 0.9 - margin, margin, slopes, points: 5_000 }
     }
 
+    /// A frame score whose probe axis `axis` has slope `slope`, the others none.
+    fn tilted(axis: usize, slope: f64) -> FrameScore {
+        let mut slopes = [0.0; PROBE_AXES];
+        slopes[axis] = slope;
+        frame(0.0, slopes)
+    }
+
+    const YAW: usize = 0;
+    const WIDE_YAW: usize = 3;
+    const CAMERA_X: usize = 6;
+    const OPTICAL_AXIS: usize = 8;
+
     #[test]
-    fn the_truth_sits_at_the_optimum_and_drift_does_not() {
-        for frame in rigs() {
+    fn a_drift_tilts_the_slopes_of_its_axis() {
+        for (i, frame) in rigs().iter().enumerate() {
+            let slopes = |ypr: [f64; 3], shift: [f64; 3]| {
+                score(frame, &perturb_in_lidar_frame(&frame.truth, ypr, shift)).unwrap().slopes
+            };
             let at_truth = score(frame, &frame.truth).unwrap();
-            let drifted = score(frame, &perturb_in_lidar_frame(&frame.truth, [0.5, 0.0, 0.0], [0.0; 3])).unwrap();
-            let shifted = score(frame, &perturb_in_lidar_frame(&frame.truth, [0.0; 3], [0.0, 0.05, 0.0])).unwrap();
-            assert!(at_truth.margin < 0.002, "truth margin {}", at_truth.margin);
-            assert!(drifted.margin > at_truth.margin + 0.01, "0.5° yaw: {} vs {}", drifted.margin, at_truth.margin);
-            assert!(shifted.margin > at_truth.margin + 0.002, "5 cm: {} vs {}", shifted.margin, at_truth.margin);
             assert!(at_truth.points > 1_000);
+            assert!(at_truth.slopes.iter().all(|s| s.abs() < 0.005), "rig {i} at the truth: {:?}", at_truth.slopes);
+            let turned = slopes([0.5, 0.0, 0.0], [0.0; 3]);
+            assert!(turned[YAW] < -0.015, "rig {i}, 0.5° yaw: {turned:?}");
+            // 2° is beyond the narrow probe, whose sides both lie on the flank: the wide one sees it.
+            let turned = slopes([2.0, 0.0, 0.0], [0.0; 3]);
+            assert!(turned[WIDE_YAW] < -0.012 && turned[WIDE_YAW] < 3.0 * turned[YAW], "rig {i}, 2° yaw: {turned:?}");
+            // 5 cm to the LiDAR's left is to the camera's −x: its + side aligns better.
+            let shifted = slopes([0.0; 3], [0.0, 0.05, 0.0]);
+            assert!(shifted[CAMERA_X] > 0.002, "rig {i}, 5 cm left: {shifted:?}");
+            // 10 cm forward, along the optical axis, which the long axial probe sees.
+            let shifted = slopes([0.0; 3], [0.1, 0.0, 0.0]);
+            assert!(shifted[OPTICAL_AXIS] < -0.0035, "rig {i}, 10 cm forward: {shifted:?}");
         }
     }
 
@@ -513,29 +631,39 @@ mod tests {
             assert_eq!(monitor.observe(Err(&skip)), DriftState::Ok);
         }
         assert_eq!(monitor.observe(Err(&skip)), DriftState::Unobservable);
-        assert_eq!(monitor.observe(Ok(&margin(0.0))), DriftState::Ok, "a scored frame ends the outage");
+        assert_eq!(monitor.observe(Ok(&tilted(YAW, 0.0))), DriftState::Ok, "a scored frame ends the outage");
         assert_eq!(monitor.counts(), MonitorCounts { scored: 1, skipped: 3 });
     }
 
     #[test]
     fn one_bad_frame_neither_triggers_nor_masks_a_drift() {
-        let params = DriftParams { prior: Baseline { mean: 0.0, sigma: 0.002 }, ..DriftParams::default() };
-        let mut monitor = DriftMonitor::new(params);
+        let sigma = 0.002;
+        let prior = Baseline { mean: [0.0; PROBE_AXES], sigma: [sigma; PROBE_AXES] };
+        let mut monitor = DriftMonitor::new(DriftParams { prior, ..DriftParams::default() });
         // One frame at 6σ (glare, a truck): suspect at most, then the evidence decays.
-        assert_eq!(monitor.observe(Ok(&margin(0.012))), DriftState::Suspect);
+        assert_eq!(monitor.observe(Ok(&tilted(CAMERA_X, 6.0 * sigma))), DriftState::Suspect);
         for _ in 0..5 {
-            monitor.observe(Ok(&margin(-0.001)));
+            monitor.observe(Ok(&tilted(CAMERA_X, -0.5 * sigma)));
         }
         assert_eq!(monitor.state(), DriftState::Ok);
         assert_eq!(monitor.evidence(), 0.0);
-        // A persistent 3σ shift with one good-looking frame in the middle still accumulates.
-        let mut states = Vec::new();
-        for m in [0.006, 0.006, -0.002, 0.006, 0.006, 0.006, 0.006] {
-            states.push(monitor.observe(Ok(&margin(m))));
+        // Slopes of 3σ whose sign flips from frame to frame are noise at the optimum: no evidence builds.
+        for i in 0..40 {
+            let sign = if i % 2 == 0 { 1.0 } else { -1.0 };
+            assert_ne!(monitor.observe(Ok(&tilted(CAMERA_X, sign * 3.0 * sigma))), DriftState::Suspect, "frame {i}");
         }
-        assert_eq!(states.last(), Some(&DriftState::Degraded), "{states:?}");
+        // A persistent 3σ tilt with one good-looking frame in the middle still accumulates,
+        // to either side of an axis.
+        for side in [1.0, -1.0] {
+            monitor.clear_evidence();
+            let mut states = Vec::new();
+            for z in [3.0, 3.0, -1.0, 3.0, 3.0, 3.0, 3.0] {
+                states.push(monitor.observe(Ok(&tilted(OPTICAL_AXIS, side * z * sigma))));
+            }
+            assert_eq!(states.last(), Some(&DriftState::Degraded), "{side}: {states:?}");
+        }
         // Degraded is latched until a recalibration is accepted.
-        monitor.observe(Ok(&margin(-0.01)));
+        monitor.observe(Ok(&tilted(OPTICAL_AXIS, 0.0)));
         assert_eq!(monitor.state(), DriftState::Degraded);
         monitor.set_recalibrating(true);
         assert_eq!(monitor.state(), DriftState::Recalibrating);
@@ -546,30 +674,31 @@ mod tests {
 
     #[test]
     fn the_rigs_baseline_is_learnt_and_an_extrinsic_off_the_optimum_is_unobservable() {
-        let params =
-            DriftParams { learn_frames: 10, prior: Baseline { mean: 0.0, sigma: 0.01 }, ..DriftParams::default() };
+        let prior = Baseline { mean: [0.0; PROBE_AXES], sigma: [0.01; PROBE_AXES] };
+        let params = DriftParams { learn_frames: 10, prior, ..DriftParams::default() };
         let mut monitor = DriftMonitor::new(params);
         for i in 0..10 {
-            monitor.observe(Ok(&margin(-0.003 + 0.0004 * f64::from(i % 3))));
+            monitor.observe(Ok(&tilted(WIDE_YAW, -0.003 + 0.0004 * f64::from(i % 3))));
         }
         let (baseline, learnt) = monitor.baseline();
         assert!(learnt);
-        assert!((baseline.mean - -0.0026).abs() < 2e-4, "{baseline:?}");
-        assert_eq!(baseline.sigma, params.min_sigma, "the spread is floored");
-        // Now 0.002 above the learnt mean is 4.6σ: a persistent shift degrades quickly.
-        let states: Vec<_> = (0..3).map(|_| monitor.observe(Ok(&margin(0.002)))).collect();
+        assert!((baseline.mean[WIDE_YAW] - -0.00264).abs() < 1e-5, "{baseline:?}");
+        assert_eq!(baseline.mean[YAW], 0.0);
+        assert_eq!(baseline.sigma, [params.min_sigma; PROBE_AXES], "the spreads are floored");
+        // Now 0.002 above the learnt mean is 4.6σ: a persistent tilt degrades quickly.
+        let states: Vec<_> = (0..3).map(|_| monitor.observe(Ok(&tilted(WIDE_YAW, 0.002)))).collect();
         assert_eq!(states, [DriftState::Ok, DriftState::Suspect, DriftState::Degraded]);
 
         // Learning where most frames have a clearly better neighbour: the score does not peak here.
         let mut monitor = DriftMonitor::new(params);
         for i in 0..30 {
-            monitor.observe(Ok(&margin(if i % 4 == 0 { -0.001 } else { 0.004 })));
+            monitor.observe(Ok(&frame(if i % 4 == 0 { -0.001 } else { 0.004 }, [0.0; PROBE_AXES])));
         }
         assert_eq!(monitor.state(), DriftState::Unobservable);
         // Neighbours better only by noise (sparse windows at a correct extrinsic) are not that.
         let mut monitor = DriftMonitor::new(params);
         for i in 0..30 {
-            monitor.observe(Ok(&margin(if i % 4 == 0 { -0.001 } else { 0.0005 })));
+            monitor.observe(Ok(&frame(if i % 4 == 0 { -0.001 } else { 0.0005 }, [0.0; PROBE_AXES])));
         }
         assert_eq!(monitor.state(), DriftState::Ok);
     }

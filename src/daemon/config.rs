@@ -173,8 +173,11 @@ impl Default for SyncConfig {
 pub struct MonitorConfig {
     /// Pairs scored per second at most (the rest are dropped, counted).
     pub rate_hz: f64,
+    /// Probe sizes of the drift score (`lcec::drift::DriftParams`).
     pub rotation_probe_deg: f64,
+    pub wide_rotation_probe_deg: f64,
     pub translation_probe_m: f64,
+    pub axial_probe_m: f64,
     /// Frames that learn the rig's baseline after start or an accepted recalibration.
     pub learn_frames: usize,
     pub cusum_slack: f64,
@@ -188,7 +191,9 @@ impl Default for MonitorConfig {
         Self {
             rate_hz: 10.0,
             rotation_probe_deg: d.rotation_probe_deg,
+            wide_rotation_probe_deg: d.wide_rotation_probe_deg,
             translation_probe_m: d.translation_probe_m,
+            axial_probe_m: d.axial_probe_m,
             learn_frames: d.learn_frames,
             cusum_slack: d.cusum_slack,
             suspect_at: d.suspect_at,
@@ -431,7 +436,9 @@ impl Config {
         let m = &self.monitor;
         positive("monitor.rate_hz", m.rate_hz)?;
         positive("monitor.rotation_probe_deg", m.rotation_probe_deg)?;
+        positive("monitor.wide_rotation_probe_deg", m.wide_rotation_probe_deg)?;
         positive("monitor.translation_probe_m", m.translation_probe_m)?;
+        positive("monitor.axial_probe_m", m.axial_probe_m)?;
         positive("monitor.cusum_slack", m.cusum_slack)?;
         positive("monitor.suspect_at", m.suspect_at)?;
         if m.degraded_at.partial_cmp(&m.suspect_at) != Some(std::cmp::Ordering::Greater) {
@@ -511,7 +518,9 @@ impl Config {
         let m = &self.monitor;
         crate::drift::DriftParams {
             rotation_probe_deg: m.rotation_probe_deg,
+            wide_rotation_probe_deg: m.wide_rotation_probe_deg,
             translation_probe_m: m.translation_probe_m,
+            axial_probe_m: m.axial_probe_m,
             learn_frames: m.learn_frames,
             cusum_slack: m.cusum_slack,
             suspect_at: m.suspect_at,

@@ -10,7 +10,9 @@
 
 use anyhow::Result;
 use clap::Args;
-use lcec::drift::{monitor_samples, score_pair, DriftMonitor, DriftParams, DriftState, FrameScore, MonitorImage};
+use lcec::drift::{
+    monitor_samples, score_pair, DriftMonitor, DriftParams, DriftState, FrameScore, MonitorImage, PROBE_AXES,
+};
 use lcec::metrics::perturb_in_lidar_frame;
 use lcec::sim::{random_mounting, simulate, LidarModel, SimParams};
 use rand::{Rng, SeedableRng};
@@ -97,20 +99,30 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
         v[v.len() / 2]
     };
     say!(
-        "drift score, one core, {} frames of {:.0} k points: prepare (grey image + samples) {:.1} ms, score (13 NID) {:.1} ms (medians)",
+        "drift score, one core, {} frames of {:.0} k points: prepare (grey image + samples) {:.1} ms, score ({} NID) {:.1} ms (medians)",
         args.frames,
         points.iter().sum::<usize>() as f64 / points.len().max(1) as f64 / 1e3,
         median(&mut prepare_ms),
+        1 + 2 * PROBE_AXES,
         median(&mut score_ms)
     );
     let learn = params.learn_frames.min(truth_scores.len() / 2);
+    // As in the daemon, frames that look drifted under the prior teach the
+    // baseline nothing, so learning goes on past `learn` frames until it has
+    // that many (the first `learn` frames, over again, at most four times).
     let learnt = |scores: &[Result<FrameScore, lcec::drift::Skip>]| {
         let mut monitor = DriftMonitor::new(DriftParams { learn_frames: learn, ..params });
-        for score in &scores[..learn] {
+        for score in scores[..learn].iter().cycle().take(4 * learn) {
+            if monitor.baseline().1 {
+                break;
+            }
             monitor.observe(score.as_ref());
         }
         monitor
     };
+    if !learnt(&truth_scores).baseline().1 {
+        say!("the rig's baseline was not learnt from {learn} frames seen four times: the prior's was used");
+    }
     say!("");
     say!("| drift (after {learn} frames learning the baseline) | detected in 1 frame | median delay | detected within 3 s |");
     say!("|---|---|---|---|");
