@@ -45,6 +45,12 @@ pub fn camera_centre_in_lidar(t_camera_lidar: &Extrinsic) -> Vector3<f64> {
     t_camera_lidar.inverse().translation.vector
 }
 
+/// The extrinsic of a camera turned by `rotation` (LiDAR → camera axes)
+/// whose centre sits at `centre` in the LiDAR frame: p_C = R(p_L − c), so t = −R c.
+pub fn extrinsic_from_rotation_and_centre(rotation: &Rotation3<f64>, centre: &Vector3<f64>) -> Extrinsic {
+    crate::geometry::extrinsic_from_rt(rotation.matrix(), &-(rotation * centre))
+}
+
 /// Wraps an angle in radians to (−π, π].
 fn wrap_angle(angle: f64) -> f64 {
     let wrapped = angle.rem_euclid(std::f64::consts::TAU);
@@ -144,9 +150,7 @@ pub fn perturb_in_lidar_frame(t_camera_lidar: &Extrinsic, ypr_deg: [f64; 3], cen
     let roll = euler.z + ypr_deg[2].to_radians();
     let rotation = canonical_rotation() * Rotation3::from_euler_angles(roll, pitch, yaw);
     let centre = camera_centre_in_lidar(t_camera_lidar) + Vector3::from(centre_shift_m);
-    // p_C = R(p_L − c) ⇒ t = −R c
-    let translation = -(rotation * centre);
-    crate::geometry::extrinsic_from_rt(rotation.matrix(), &translation)
+    extrinsic_from_rotation_and_centre(&rotation, &centre)
 }
 
 #[cfg(test)]

@@ -13,9 +13,9 @@
 use crate::cloud::PointCloud;
 use crate::geometry::{CameraModel, Extrinsic};
 use crate::imgproc::gaussian_blur;
-use crate::metrics::{camera_centre_in_lidar, perturb_in_lidar_frame};
+use crate::metrics::{camera_centre_in_lidar, extrinsic_from_rotation_and_centre, perturb_in_lidar_frame};
 use image::RgbImage;
-use nalgebra::{Isometry3, Point2, Point3, Translation3, Unit, UnitQuaternion, Vector3};
+use nalgebra::{Point2, Point3, Unit, UnitQuaternion, Vector3};
 use rayon::prelude::*;
 
 /// Parameters of the NID score and its pattern search.
@@ -433,7 +433,7 @@ pub fn rotate_about_pivot(pose: &Extrinsic, axis: &Unit<Vector3<f64>>, angle_deg
     // p_C' = Q p_C: the camera turned about its own axis, its centre kept.
     let rotation = UnitQuaternion::from_axis_angle(axis, angle_deg.to_radians()) * pose.rotation;
     let centre = pivot - optical_axis(&rotation) * depth_m;
-    Isometry3::from_parts(Translation3::from(-(rotation * centre)), rotation)
+    extrinsic_from_rotation_and_centre(&rotation.to_rotation_matrix(), &centre)
 }
 
 /// One move of a pattern search, tried in both directions.

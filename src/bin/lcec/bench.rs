@@ -4,10 +4,11 @@
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use lcec::calibrate::{CalibrateParams, Calibrator, FrameInput};
-use lcec::geometry::{canonical_extrinsic, extrinsic_from_rt, Extrinsic};
+use lcec::geometry::{canonical_extrinsic, Extrinsic};
 use lcec::io::datasets::{self, LabelledFrame};
 use lcec::metrics::{
-    camera_centre_in_lidar, error_mahalanobis_squared, extrinsic_errors, projection_displacement, CHI2_6DOF_95,
+    camera_centre_in_lidar, error_mahalanobis_squared, extrinsic_errors, extrinsic_from_rotation_and_centre,
+    projection_displacement, CHI2_6DOF_95,
 };
 use lcec::segment::GraphSegmenter;
 use lcec::sim::{simulate, LidarModel, SimParams};
@@ -205,7 +206,7 @@ fn perturb_randomly(t: &Extrinsic, angle_deg: f64, shift_m: f64, rng: &mut Pcg64
     let (axis, direction) = (unit(), unit());
     let rotation = t.rotation.to_rotation_matrix() * Rotation3::from_axis_angle(&axis, angle_deg.to_radians());
     let centre = camera_centre_in_lidar(t) + direction.into_inner() * shift_m;
-    extrinsic_from_rt(rotation.matrix(), &-(rotation * centre))
+    extrinsic_from_rotation_and_centre(&rotation, &centre)
 }
 
 /// `items` by group, groups in the order they first appear.
