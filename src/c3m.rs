@@ -165,6 +165,12 @@ pub struct Correspondence {
     pub rgb_mask: usize,
 }
 
+/// The LiDAR points and the image pixels of `correspondences`, in their
+/// order: what PnP and its covariance take.
+pub fn points_and_pixels(correspondences: &[Correspondence]) -> (Vec<Point3<f64>>, Vec<Point2<f64>>) {
+    correspondences.iter().map(|c| (c.point, c.pixel)).unzip()
+}
+
 /// Everything C3M found, for diagnostics and the debug pictures.
 #[derive(Debug, Clone, Default)]
 pub struct C3mResult {

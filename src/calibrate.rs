@@ -25,7 +25,7 @@
 //!
 //! Wall-clock times are measured for diagnostics only; they never steer the result.
 
-use crate::c3m::{match_masks, C3mParams, Correspondence, MaskMatch};
+use crate::c3m::{match_masks, points_and_pixels, C3mParams, Correspondence, MaskMatch};
 use crate::cloud::PointCloud;
 use crate::edges::EdgeParams;
 use crate::geometry::{CameraModel, Extrinsic};
@@ -38,7 +38,7 @@ use crate::pnp::{
 use crate::refine::{distance_between, pattern_search_levels, NidParams, Refinement};
 use crate::segment::{GraphSegmenter, GraphSegmenterParams, Mask, SegmentInput, Segmenter};
 use image::RgbImage;
-use nalgebra::{Matrix3, Matrix6, Point2, Point3, SymmetricEigen, Vector3};
+use nalgebra::{Matrix3, Matrix6, SymmetricEigen, Vector3};
 use rayon::prelude::*;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -555,8 +555,7 @@ impl Calibrator {
         // suite; here on 17–18 of 20 (`lcec bench accuracy`, README).
         let covariance = match &solution {
             Some(s) => {
-                let points: Vec<Point3<f64>> = pooled.iter().map(|c| c.point).collect();
-                let pixels: Vec<Point2<f64>> = pooled.iter().map(|c| c.pixel).collect();
+                let (points, pixels) = points_and_pixels(&pooled);
                 pose_covariance(camera, &points, &pixels, &s.inliers, &t_camera_lidar)
             }
             None => Matrix6::from_diagonal_element(f64::INFINITY),
@@ -657,8 +656,7 @@ impl Calibrator {
                 iterations.push(report);
                 break;
             }
-            let points: Vec<Point3<f64>> = pooled.iter().map(|c| c.point).collect();
-            let pixels: Vec<Point2<f64>> = pooled.iter().map(|c| c.pixel).collect();
+            let (points, pixels) = points_and_pixels(&pooled);
             let t = Instant::now();
             let solved = solve_pnp_ransac(camera, &points, &pixels, Some(&virtual_pose), &params.pnp);
             times.pnp += t.elapsed();
