@@ -114,7 +114,10 @@ impl Default for DriftParams {
                 mean: [0.0; PROBE_AXES],
                 sigma: [0.005, 0.005, 0.005, 0.005, 0.005, 0.005, 0.004, 0.004, 0.004],
             },
-            learn_frames: 30,
+            // 6 s at 10 Hz: on three Mid-360 rigs a baseline from 60 frames
+            // rather than 30 took false alarms from 5 to 0 an hour and the
+            // 2 cm lateral shift from 14–96 % to 88–100 % within 3 s.
+            learn_frames: 60,
             min_sigma: 0.001,
             cusum_slack: 1.0,
             suspect_at: 5.0,

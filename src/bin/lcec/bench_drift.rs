@@ -21,8 +21,9 @@ use std::time::Instant;
 
 #[derive(Args)]
 pub struct DriftArgs {
-    /// Synthetic scenes the rig drives through.
-    #[arg(long, default_value_t = 60)]
+    /// Synthetic scenes the rig drives through (the first half, at most
+    /// the monitor's learning frames, learn the baseline).
+    #[arg(long, default_value_t = 120)]
     pub frames: u64,
     /// Seconds of points per frame (0.1 s ≈ 10 k Mid-70 returns).
     #[arg(long, default_value_t = 0.1)]
