@@ -6,7 +6,9 @@
 //! learnt on the first `learn_frames` frames at the truth, then the extrinsic
 //! jumps by the perturbation and the frames until `degraded` are counted (10 Hz).
 //! False alarms: the test runs over an hour of frames (36 000) resampled from the
-//! truth scores.
+//! truth scores of the frames after the learning window, which the baseline
+//! never saw (resampling the learning frames too would test the baseline on
+//! its own training data and count too few alarms).
 
 use anyhow::Result;
 use clap::Args;
@@ -153,7 +155,7 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
     let mut monitor = learnt(&truth_scores);
     let (mut alarms, mut skipped) = (0, 0);
     for _ in 0..FRAMES_PER_HOUR {
-        let score = &truth_scores[rng.random_range(0..truth_scores.len())];
+        let score = &truth_scores[rng.random_range(learn..truth_scores.len())];
         skipped += usize::from(score.is_err());
         if monitor.observe(score.as_ref()) == DriftState::Degraded {
             alarms += 1;
@@ -162,8 +164,8 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
     }
     say!("");
     say!(
-        "false alarms on the correct extrinsic: {alarms} per hour at 10 Hz ({FRAMES_PER_HOUR} frames resampled from {}; {skipped} skipped as uninformative)",
-        truth_scores.len()
+        "false alarms on the correct extrinsic: {alarms} per hour at 10 Hz ({FRAMES_PER_HOUR} frames resampled from the {} not learnt from; {skipped} skipped as uninformative)",
+        truth_scores.len() - learn
     );
     Ok(())
 }
