@@ -295,26 +295,22 @@ pub fn monitor_samples(
 
 /// The probe poses around `extrinsic`, in pairs (− side, + side), one pair
 /// per probe axis ([`PROBE_AXES`], in the order of [`FrameScore::slopes`]).
-pub fn neighbours(extrinsic: &Extrinsic, params: &DriftParams) -> Vec<[Extrinsic; 2]> {
-    params
-        .probes()
-        .iter()
-        .map(|probe| {
-            [-1.0, 1.0].map(|sign| match *probe {
-                Probe::Turn { lidar_axis, deg } => {
-                    let mut ypr = [0.0; 3];
-                    ypr[lidar_axis] = sign * deg;
-                    perturb_in_lidar_frame(extrinsic, ypr, [0.0; 3])
-                }
-                Probe::Shift { camera_axis, m } => {
-                    let mut along = Vector3::zeros();
-                    along[camera_axis] = sign * m;
-                    let shift = extrinsic.rotation.inverse() * along;
-                    perturb_in_lidar_frame(extrinsic, [0.0; 3], shift.into())
-                }
-            })
+pub fn neighbours(extrinsic: &Extrinsic, params: &DriftParams) -> [[Extrinsic; 2]; PROBE_AXES] {
+    params.probes().map(|probe| {
+        [-1.0, 1.0].map(|sign| match probe {
+            Probe::Turn { lidar_axis, deg } => {
+                let mut ypr = [0.0; 3];
+                ypr[lidar_axis] = sign * deg;
+                perturb_in_lidar_frame(extrinsic, ypr, [0.0; 3])
+            }
+            Probe::Shift { camera_axis, m } => {
+                let mut along = Vector3::zeros();
+                along[camera_axis] = sign * m;
+                let shift = extrinsic.rotation.inverse() * along;
+                perturb_in_lidar_frame(extrinsic, [0.0; 3], shift.into())
+            }
         })
-        .collect()
+    })
 }
 
 /// Scores one pair: NID at `extrinsic` against its neighbours.
@@ -330,18 +326,15 @@ pub fn score_pair(
     let Some((centre, points)) = image.nid_and_count(samples, extrinsic, params) else {
         return Err(Skip::TooFewPoints { points: 0 });
     };
-    let probed: Vec<[Option<f64>; 2]> =
-        neighbours(extrinsic, params).iter().map(|pair| pair.map(|pose| image.nid(samples, &pose, params))).collect();
+    let probed = neighbours(extrinsic, params).map(|pair| pair.map(|pose| image.nid(samples, &pose, params)));
     let best_neighbour_nid = probed.iter().flatten().flatten().copied().fold(f64::INFINITY, f64::min);
     if !best_neighbour_nid.is_finite() {
         return Err(Skip::TooFewPoints { points });
     }
-    let mut slopes = [0.0; PROBE_AXES];
-    for (slope, pair) in slopes.iter_mut().zip(&probed) {
-        if let [Some(minus), Some(plus)] = pair {
-            *slope = (minus - plus) / 2.0;
-        }
-    }
+    let slopes = probed.map(|pair| match pair {
+        [Some(minus), Some(plus)] => (minus - plus) / 2.0,
+        _ => 0.0,
+    });
     Ok(FrameScore { nid: centre, best_neighbour_nid, margin: centre - best_neighbour_nid, slopes, points })
 }
 
