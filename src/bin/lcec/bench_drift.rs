@@ -12,9 +12,7 @@
 
 use anyhow::Result;
 use clap::Args;
-use lcec::drift::{
-    monitor_samples, score_pair, DriftMonitor, DriftParams, DriftState, FrameScore, MonitorImage, PROBE_AXES,
-};
+use lcec::drift::{monitor_samples, score_pair, DriftMonitor, DriftParams, DriftState, MonitorImage, PROBE_AXES};
 use lcec::metrics::perturb_in_lidar_frame;
 use lcec::sim::{random_mounting, simulate, LidarModel, SimParams};
 use rand::{Rng, SeedableRng};
@@ -113,9 +111,11 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
     // As in the daemon, frames that look drifted under the prior teach the
     // baseline nothing, so learning goes on past `learn` frames until it has
     // that many (the first `learn` frames, over again, at most four times).
-    let learnt = |scores: &[Result<FrameScore, lcec::drift::Skip>]| {
+    // Every trial and every restart after a false alarm starts from this
+    // monitor: a sequential test is a function of the scores it has seen.
+    let learnt = {
         let mut monitor = DriftMonitor::new(DriftParams { learn_frames: learn, ..params });
-        for score in scores[..learn].iter().cycle().take(4 * learn) {
+        for score in truth_scores[..learn].iter().cycle().take(4 * learn) {
             if monitor.baseline().1 {
                 break;
             }
@@ -123,7 +123,7 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
         }
         monitor
     };
-    if !learnt(&truth_scores).baseline().1 {
+    if !learnt.baseline().1 {
         say!("the rig's baseline was not learnt from {learn} frames seen four times: the prior's was used");
     }
     say!("");
@@ -133,7 +133,7 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
         // Each frame after the learning window starts one trial: the drift begins there.
         let (mut delays, mut first_frame, mut trials) = (Vec::new(), 0, 0);
         for start in learn..scores.len() {
-            let mut monitor = learnt(&truth_scores);
+            let mut monitor = learnt.clone();
             trials += 1;
             let delay = (0..HORIZON)
                 .map(|k| scores[(start + k - learn) % (scores.len() - learn) + learn].as_ref())
@@ -152,14 +152,14 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
         );
     }
     let mut rng = Pcg64Mcg::seed_from_u64(args.rig);
-    let mut monitor = learnt(&truth_scores);
+    let mut monitor = learnt.clone();
     let (mut alarms, mut skipped) = (0, 0);
     for _ in 0..FRAMES_PER_HOUR {
         let score = &truth_scores[rng.random_range(learn..truth_scores.len())];
         skipped += usize::from(score.is_err());
         if monitor.observe(score.as_ref()) == DriftState::Degraded {
             alarms += 1;
-            monitor = learnt(&truth_scores);
+            monitor = learnt.clone();
         }
     }
     say!("");
