@@ -512,7 +512,7 @@ mod tests {
         RIG.get_or_init(|| {
             let camera = CameraModel::pinhole(600, 400, 450.0, 450.0, 300.0, 200.0);
             let frame = simulate(&SimParams { seed: 3, seconds: Some(0.01), camera, ..SimParams::default() });
-            let scan = lidar::scan(&frame.scene, LidarModel::Mid70, 1.0, &lidar::LidarNoise::default(), 3);
+            let scan = lidar::scan(&frame.scene, LidarModel::Mid70, 0.0, 1.0, &lidar::LidarNoise::default(), 3);
             let times = scan.time.clone().unwrap();
             let windows = (0..10)
                 .map(|w| {

@@ -152,12 +152,15 @@ impl Default for LidarNoise {
     }
 }
 
-/// Scans `scene` for `seconds` with the model's pattern from the LiDAR origin.
-/// Intensity is Livox-style reflectivity 0–255: the surface's reflectivity
-/// with a mild incidence-angle fall-off (no shading, unlike the camera).
-pub fn scan(scene: &Scene, model: LidarModel, seconds: f64, noise: &LidarNoise, seed: u64) -> PointCloud {
+/// Scans `scene` for `seconds` from `start_s` into the model's pattern, from
+/// the LiDAR origin: windows at different starts are different shots of one
+/// scene, as from a LiDAR standing still. Intensity is Livox-style
+/// reflectivity 0–255: the surface's reflectivity with a mild incidence-angle
+/// fall-off (no shading, unlike the camera).
+pub fn scan(scene: &Scene, model: LidarModel, start_s: f64, seconds: f64, noise: &LidarNoise, seed: u64) -> PointCloud {
+    let first = (start_s.max(0.0) * model.point_rate()).round() as u64;
     let shots = (seconds.max(0.0) * model.point_rate()).round() as u64;
-    let mut rng = Pcg64Mcg::seed_from_u64(seed ^ 0x01d4_a50f_5ca9);
+    let mut rng = Pcg64Mcg::seed_from_u64(seed ^ 0x01d4_a50f_5ca9 ^ first);
     let range_noise = Normal::new(0.0, noise.range_sigma.max(0.0)).expect("σ ≥ 0");
     let intensity_noise = Normal::new(0.0, noise.intensity_sigma.max(0.0)).expect("σ ≥ 0");
     let spinning = model == LidarModel::Spin64;
@@ -169,7 +172,7 @@ pub fn scan(scene: &Scene, model: LidarModel, seconds: f64, noise: &LidarNoise, 
         tag: None,
     };
     let origin = Point3::origin();
-    for index in 0..shots {
+    for index in first..first + shots {
         let shot = shot(model, index);
         let Some(hit) = scene.intersect(&origin, &shot.direction) else { continue };
         if hit.distance > noise.max_range {
@@ -256,6 +259,28 @@ mod tests {
         assert!((shots[0].direction.z.asin().to_degrees() - -24.9).abs() < 1e-9);
         assert!((shots[63].direction.z.asin().to_degrees() - 2.0).abs() < 1e-9);
         assert!((LidarModel::Spin64.point_rate() * LidarModel::Spin64.default_seconds() - 128_000.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_later_window_scans_other_shots_of_the_same_scene() {
+        let scene = Scene::generate(4);
+        let noise = LidarNoise::default();
+        let (first, later) = (
+            scan(&scene, LidarModel::Mid360, 0.0, 0.05, &noise, 4),
+            scan(&scene, LidarModel::Mid360, 0.1, 0.05, &noise, 4),
+        );
+        let times = later.time.as_ref().unwrap();
+        assert!(times.iter().all(|&t| (0.1..0.15).contains(&t)), "{:?}", times.first());
+        assert!(first.time.as_ref().unwrap().iter().all(|&t| t < 0.05));
+        // Other directions, the same world: both see it out to similar ranges.
+        assert_ne!(first.points[..100], later.points[..100]);
+        let median_range = |cloud: &PointCloud| {
+            let mut r: Vec<f32> = cloud.points.iter().map(|p| p.coords.norm()).collect();
+            r.sort_by(f32::total_cmp);
+            r[r.len() / 2]
+        };
+        let (a, b) = (median_range(&first), median_range(&later));
+        assert!((a - b).abs() < 0.25 * a, "median ranges {a} and {b} m");
     }
 
     #[test]

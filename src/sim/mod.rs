@@ -84,7 +84,7 @@ pub fn simulate(params: &SimParams) -> SimFrame {
     let truth = params.extrinsic.unwrap_or_else(|| random_mounting(params.seed));
     let image = render::render_camera(&scene, &params.camera, &truth, &params.render, params.seed);
     let seconds = params.seconds.unwrap_or_else(|| params.lidar.default_seconds());
-    let cloud = lidar::scan(&scene, params.lidar, seconds, &params.lidar_noise, params.seed);
+    let cloud = lidar::scan(&scene, params.lidar, 0.0, seconds, &params.lidar_noise, params.seed);
     SimFrame { cloud, image, camera: params.camera, truth, scene }
 }
 

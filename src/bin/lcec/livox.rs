@@ -173,7 +173,7 @@ fn emulate(
         lidar_model != LidarModel::Spin64,
         "--model spin64: only the Livox models mid70 and mid360 are emulated"
     );
-    let cloud = lidar::scan(&Scene::generate(seed), lidar_model, 1.0, &lidar::LidarNoise::default(), seed);
+    let cloud = lidar::scan(&Scene::generate(seed), lidar_model, 0.0, 1.0, &lidar::LidarNoise::default(), seed);
     let returns: Vec<sdk1::RawReturn> = (0..cloud.len())
         .map(|i| {
             let p = cloud.points[i];
