@@ -29,6 +29,20 @@
 //! evidence is the largest `S`; `≥ suspect_at` is `Suspect`, `≥ degraded_at`
 //! is `Degraded` (latched until a recalibration or a reset).
 //!
+//! **One scene, one piece of evidence.** Much of a slope's spread at a
+//! correct extrinsic belongs to the scene, not to the window: on a synthetic
+//! Mid-360 rig, 40–90 % of each axis's variance stayed put over ten windows of
+//! one scene. So a vehicle standing before a scene whose slope sits 2σ out
+//! would gain a unit of evidence every frame, and degrade within seconds (2 252
+//! false alarms an hour in 5 s stops, `lcec bench drift`). The monitor keeps
+//! the scene in view, a *sighting*, by its [`SceneSignature`]: frames of the
+//! same scene are averaged, and the sighting adds its mean slope's `z − k`
+//! once, on top of the evidence of the scenes before. A drift is then found
+//! standing only if one scene shows it clearly (`z ≥ degraded_at + k`), and
+//! otherwise as soon as the view changes; the baseline is learnt from
+//! `learn_frames` different scenes. A fixed installation, which always sees
+//! one view, counts every frame instead ([`EVERY_FRAME_A_NEW_SCENE`]).
+//!
 //! **What is not scored.** Frames with too few points in the image or a
 //! featureless image are skipped and counted; many in a row make the monitor
 //! `Unobservable`. While the baseline is learnt, an extrinsic that is *not* at
@@ -36,9 +50,9 @@
 //! some real sweeps, where no score peaks at the reference) also makes the
 //! window `Unobservable` rather than a trusted baseline.
 //!
-//! **Baseline.** Until `learn_frames` frames have been scored, a prior baseline
+//! **Baseline.** Until `learn_frames` scenes have been scored, a prior baseline
 //! measured on synthetic rigs is used (`DriftParams::default`, see the README's
-//! drift table); frames scored while the evidence stays below `suspect_at`
+//! drift table); scenes scored while the evidence stays below `suspect_at`
 //! then replace it with the rig's own. [`DriftMonitor::rebaseline`] starts
 //! learning again — the daemon calls it after it accepts a recalibration.
 
@@ -78,7 +92,8 @@ pub struct DriftParams {
     pub min_grey_std: f64,
     /// Baseline used until the rig's own is learnt.
     pub prior: Baseline,
-    /// Frames scored to learn the rig's baseline.
+    /// Scenes scored to learn the rig's baseline (frames, where every frame
+    /// is a new scene).
     pub learn_frames: usize,
     /// Floor on the learnt spread, so a very regular scene cannot make the test hair-trigger.
     pub min_sigma: f64,
@@ -95,6 +110,11 @@ pub struct DriftParams {
     /// A neighbour better by less than this is noise, not a better alignment: at a correct
     /// extrinsic on sparse windows (3–4 k points in the image) margins of +0.0005 are common.
     pub not_optimal_margin: f64,
+    /// Frames whose [`SceneSignature`] correlates at least this well with the
+    /// first frame of the scene in view are that scene seen again. Between
+    /// different synthetic scenes the correlation was at most 0.92 (1 770
+    /// pairs), and a view shifted by 6 px kept at least 0.987.
+    pub same_scene_correlation: f64,
 }
 
 impl Default for DriftParams {
@@ -125,6 +145,7 @@ impl Default for DriftParams {
             unobservable_after: 20,
             max_not_optimal_share: 0.6,
             not_optimal_margin: 0.002,
+            same_scene_correlation: 0.95,
         }
     }
 }
@@ -162,6 +183,10 @@ impl DriftParams {
     }
 }
 
+/// A [`DriftParams::same_scene_correlation`] no two frames reach: every frame
+/// is a scene of its own (a fixed installation, which always sees one view).
+pub const EVERY_FRAME_A_NEW_SCENE: f64 = f64::INFINITY;
+
 /// Probe axes: yaw, pitch, roll by the narrow and by the wide rotation
 /// probe, then shifts along the camera's x, y and optical axis.
 pub const PROBE_AXES: usize = 9;
@@ -188,6 +213,59 @@ pub struct FrameScore {
     pub slopes: [f64; PROBE_AXES],
     /// Points that landed in the image.
     pub points: usize,
+    /// What the camera saw, coarsely: tells a new scene from the same one again.
+    #[serde(skip)]
+    pub scene: SceneSignature,
+}
+
+/// Cells across and down a [`SceneSignature`].
+const SIGNATURE_GRID: (usize, usize) = (16, 10);
+
+/// A coarse picture of a camera frame: the mean grey level of each cell of a
+/// 16 × 10 grid, less their mean and scaled to unit length, so that the
+/// correlation of two is 1 for the same view whatever the exposure.
+///
+/// Why the monitor needs it: much of a slope's spread at a correct extrinsic
+/// belongs to the scene, not to the window (on a synthetic Mid-360, 40–90 %
+/// per probe axis stays the same over windows of one scene), so frames of a
+/// scene seen again and again — a vehicle standing at a light — are one
+/// piece of evidence, not one each.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SceneSignature([f32; SIGNATURE_GRID.0 * SIGNATURE_GRID.1]);
+
+impl Default for SceneSignature {
+    /// No picture: correlates with nothing, so every frame is a new scene.
+    fn default() -> Self {
+        Self([0.0; SIGNATURE_GRID.0 * SIGNATURE_GRID.1])
+    }
+}
+
+impl SceneSignature {
+    /// The signature of a grey image, `width × height`, row-major.
+    pub fn of(values: &[f32], width: usize, height: usize) -> Self {
+        let (across, down) = SIGNATURE_GRID;
+        let mut sums = [0f64; SIGNATURE_GRID.0 * SIGNATURE_GRID.1];
+        let mut counts = [0usize; SIGNATURE_GRID.0 * SIGNATURE_GRID.1];
+        for (i, &value) in values.iter().enumerate().take(width * height) {
+            let cell = (i / width * down / height.max(1)) * across + i % width * across / width.max(1);
+            sums[cell] += f64::from(value);
+            counts[cell] += 1;
+        }
+        let means = std::array::from_fn::<f64, { SIGNATURE_GRID.0 * SIGNATURE_GRID.1 }, _>(|c| {
+            sums[c] / counts[c].max(1) as f64
+        });
+        let centre = means.iter().sum::<f64>() / means.len() as f64;
+        let norm = means.iter().map(|m| (m - centre).powi(2)).sum::<f64>().sqrt();
+        if norm < 1e-9 {
+            return Self::default();
+        }
+        Self(means.map(|m| ((m - centre) / norm) as f32))
+    }
+
+    /// Correlation of two signatures, −1 to 1 (0 where either has no picture).
+    pub fn correlation(&self, other: &Self) -> f64 {
+        self.0.iter().zip(&other.0).map(|(&a, &b)| f64::from(a) * f64::from(b)).sum()
+    }
 }
 
 /// Why a pair was not scored.
@@ -210,6 +288,7 @@ pub struct MonitorImage {
     camera: CameraModel,
     grey: GreyImage,
     grey_std: f64,
+    scene: SceneSignature,
 }
 
 impl MonitorImage {
@@ -244,13 +323,14 @@ impl MonitorImage {
             cy: camera.cy * scale,
             distortion: camera.distortion,
         };
+        let scene = SceneSignature::of(&values, width, height);
         let grey = GreyImage {
             width,
             height,
             values: gaussian_blur(&values, width, height, params.nid.blur_sigma),
             coarser: Vec::new(),
         };
-        Self { camera, grey, grey_std }
+        Self { camera, grey, grey_std, scene }
     }
 }
 
@@ -335,7 +415,14 @@ pub fn score_pair(
         [Some(minus), Some(plus)] => (minus - plus) / 2.0,
         _ => 0.0,
     });
-    Ok(FrameScore { nid: centre, best_neighbour_nid, margin: centre - best_neighbour_nid, slopes, points })
+    Ok(FrameScore {
+        nid: centre,
+        best_neighbour_nid,
+        margin: centre - best_neighbour_nid,
+        slopes,
+        points,
+        scene: image.scene,
+    })
 }
 
 /// What the monitor concludes.
@@ -368,18 +455,50 @@ pub struct MonitorCounts {
     pub skipped: u64,
 }
 
+/// The scene in view and the slopes scored of it so far.
+#[derive(Debug, Clone)]
+struct Sighting {
+    /// The signature of its first frame: later frames are compared with this,
+    /// not with the frame before, so a slow pan ends the sighting too.
+    reference: SceneSignature,
+    slope_sums: [f64; PROBE_AXES],
+    frames: usize,
+    /// Whether the evidence stood at `suspect_at` or above after its last frame.
+    suspected: bool,
+}
+
+impl Sighting {
+    fn new(reference: SceneSignature) -> Self {
+        Self { reference, slope_sums: [0.0; PROBE_AXES], frames: 0, suspected: false }
+    }
+
+    fn add(&mut self, slopes: &[f64; PROBE_AXES]) {
+        self.slope_sums.iter_mut().zip(slopes).for_each(|(sum, slope)| *sum += slope);
+        self.frames += 1;
+    }
+
+    fn mean_slopes(&self) -> [f64; PROBE_AXES] {
+        self.slope_sums.map(|sum| sum / self.frames.max(1) as f64)
+    }
+}
+
 /// The sequential test over frame scores.
 #[derive(Debug, Clone)]
 pub struct DriftMonitor {
     params: DriftParams,
     baseline: Baseline,
     learnt: bool,
+    /// The mean slopes of the scenes that have left the view while learning.
     learning: Vec<[f64; PROBE_AXES]>,
     /// Frames seen while learning, and how many of them had a better neighbour.
     seen_while_learning: usize,
     not_optimal_while_learning: usize,
     /// Per probe axis, the evidence for a drift to its + and to its − side.
     cusum: [[f64; 2]; PROBE_AXES],
+    /// The evidence from the scenes before the one in view.
+    cusum_before: [[f64; 2]; PROBE_AXES],
+    /// The scene in view, `None` before the first scored frame.
+    sighting: Option<Sighting>,
     skipped_in_a_row: usize,
     degraded: bool,
     recalibrating: bool,
@@ -397,6 +516,8 @@ impl DriftMonitor {
             seen_while_learning: 0,
             not_optimal_while_learning: 0,
             cusum: [[0.0; 2]; PROBE_AXES],
+            cusum_before: [[0.0; 2]; PROBE_AXES],
+            sighting: None,
             skipped_in_a_row: 0,
             degraded: false,
             recalibrating: false,
@@ -417,42 +538,66 @@ impl DriftMonitor {
         };
         self.counts.scored += 1;
         self.skipped_in_a_row = 0;
+        let new_scene = self
+            .sighting
+            .as_ref()
+            .is_none_or(|seen| seen.reference.correlation(&score.scene) < self.params.same_scene_correlation);
+        if new_scene {
+            if let Some(closed) = self.sighting.take() {
+                self.close_sighting(closed);
+            }
+            self.cusum_before = self.cusum;
+            self.sighting = Some(Sighting::new(score.scene));
+        }
+        let sighting = self.sighting.as_mut().expect("opened above");
+        sighting.add(&score.slopes);
+        let slopes = sighting.mean_slopes();
+        // One scene is one piece of evidence however long it stays in view:
+        // its frames' mean slope, on top of the evidence of the scenes before.
         let slack = self.params.cusum_slack;
-        for (axis, sides) in self.cusum.iter_mut().enumerate() {
-            let z =
-                (score.slopes[axis] - self.baseline.mean[axis]) / self.baseline.sigma[axis].max(self.params.min_sigma);
-            sides[0] = (sides[0] + z - slack).max(0.0);
-            sides[1] = (sides[1] - z - slack).max(0.0);
+        for (axis, (sides, before)) in self.cusum.iter_mut().zip(&self.cusum_before).enumerate() {
+            let z = (slopes[axis] - self.baseline.mean[axis]) / self.baseline.sigma[axis].max(self.params.min_sigma);
+            sides[0] = (before[0] + z - slack).max(0.0);
+            sides[1] = (before[1] - z - slack).max(0.0);
         }
         if self.evidence() >= self.params.degraded_at {
             self.degraded = true;
         }
+        let suspected = self.evidence() >= self.params.suspect_at;
+        let sighting = self.sighting.as_mut().expect("opened above");
+        sighting.suspected = suspected;
         if !self.learnt && !self.degraded {
-            self.learn(score);
+            self.learn(score.margin);
         }
         self.state()
     }
 
-    fn learn(&mut self, score: &FrameScore) {
+    /// A scene has left the view: while learning, it teaches the baseline its
+    /// mean slopes, unless they looked drifted.
+    fn close_sighting(&mut self, closed: Sighting) {
+        if !self.learnt && !closed.suspected {
+            self.learning.push(closed.mean_slopes());
+        }
+    }
+
+    fn learn(&mut self, margin: f64) {
         self.seen_while_learning += 1;
-        if score.margin > self.params.not_optimal_margin {
+        if margin > self.params.not_optimal_margin {
             self.not_optimal_while_learning += 1;
         }
-        if self.evidence() >= self.params.suspect_at {
-            // Frames already suspected of drift do not teach the baseline what "good" looks like.
+        // Scenes already suspected of drift do not teach the baseline what "good" looks like.
+        let in_view = self.sighting.as_ref().filter(|seen| !seen.suspected).map(Sighting::mean_slopes);
+        if self.learning.len() + usize::from(in_view.is_some()) < self.params.learn_frames {
             return;
         }
-        self.learning.push(score.slopes);
-        if self.learning.len() < self.params.learn_frames {
-            return;
-        }
+        let scenes: Vec<[f64; PROBE_AXES]> = self.learning.iter().copied().chain(in_view).collect();
         let share = self.not_optimal_while_learning as f64 / self.seen_while_learning as f64;
         self.not_at_optimum = share > self.params.max_not_optimal_share;
-        let n = self.learning.len() as f64;
+        let n = scenes.len() as f64;
         let mut baseline = Baseline { mean: [0.0; PROBE_AXES], sigma: [0.0; PROBE_AXES] };
         for axis in 0..PROBE_AXES {
-            let mean = self.learning.iter().map(|s| s[axis]).sum::<f64>() / n;
-            let variance = self.learning.iter().map(|s| (s[axis] - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
+            let mean = scenes.iter().map(|s| s[axis]).sum::<f64>() / n;
+            let variance = scenes.iter().map(|s| (s[axis] - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
             baseline.mean[axis] = mean;
             baseline.sigma[axis] = variance.sqrt().max(self.params.min_sigma);
         }
@@ -498,6 +643,9 @@ impl DriftMonitor {
     /// drift must be detected afresh before the next attempt.
     pub fn clear_evidence(&mut self) {
         self.cusum = [[0.0; 2]; PROBE_AXES];
+        self.cusum_before = self.cusum;
+        // The scene in view counts afresh, as a new one.
+        self.sighting = None;
         self.degraded = false;
     }
 
@@ -533,7 +681,14 @@ mod tests {
 
     /// A frame score with `margin` and these slopes.
     fn frame(margin: f64, slopes: [f64; PROBE_AXES]) -> FrameScore {
-        FrameScore { nid: 0.9, best_neighbour_nid: 0.9 - margin, margin, slopes, points: 5_000 }
+        FrameScore {
+            nid: 0.9,
+            best_neighbour_nid: 0.9 - margin,
+            margin,
+            slopes,
+            points: 5_000,
+            scene: SceneSignature::default(),
+        }
     }
 
     /// A frame score whose probe axis `axis` has slope `slope`, the others none.
@@ -541,6 +696,22 @@ mod tests {
         let mut slopes = [0.0; PROBE_AXES];
         slopes[axis] = slope;
         frame(0.0, slopes)
+    }
+
+    /// A frame score of scene `k` (a pseudo-random picture of its own) with these slopes.
+    fn of_scene(k: u64, slopes: [f64; PROBE_AXES]) -> FrameScore {
+        let (width, height) = (64, 40);
+        let values: Vec<f32> = (0..width * height)
+            .map(|i| {
+                let cell = (i / width / 4 * 16 + i % width / 4) as u64;
+                ((cell.wrapping_mul(2_654_435_761) ^ k.wrapping_mul(0x9e37_79b9)) % 251) as f32
+            })
+            .collect();
+        FrameScore { scene: SceneSignature::of(&values, width, height), ..frame(0.0, slopes) }
+    }
+
+    fn tilted_scene(k: u64, axis: usize, slope: f64) -> FrameScore {
+        of_scene(k, tilted(axis, slope).slopes)
     }
 
     const YAW: usize = 0;
@@ -666,6 +837,61 @@ mod tests {
         monitor.rebaseline();
         assert_eq!(monitor.state(), DriftState::Ok);
         assert_eq!(monitor.evidence(), 0.0);
+    }
+
+    #[test]
+    fn a_signature_knows_a_scene_whatever_the_exposure() {
+        let (a, b) = (of_scene(1, [0.0; PROBE_AXES]).scene, of_scene(2, [0.0; PROBE_AXES]).scene);
+        assert!((a.correlation(&a) - 1.0).abs() < 1e-6);
+        assert!(a.correlation(&b).abs() < 0.5, "{}", a.correlation(&b));
+        // The same view, brighter and with more contrast.
+        let frame = &rigs()[0];
+        let params = DriftParams::default();
+        let mut brighter = frame.image.clone();
+        brighter.pixels_mut().for_each(|p| p.0 = p.0.map(|c| (f32::from(c) * 0.8 + 30.0) as u8));
+        let (seen, again) = (
+            MonitorImage::new(&frame.image, &frame.camera, &params),
+            MonitorImage::new(&brighter, &frame.camera, &params),
+        );
+        assert!(seen.scene.correlation(&again.scene) > 0.999);
+        let other = MonitorImage::new(&rigs()[1].image, &frame.camera, &params);
+        assert!(seen.scene.correlation(&other.scene) < params.same_scene_correlation);
+        // A blank frame has no picture and is never the scene in view.
+        let blank = SceneSignature::of(&[7.0; 64 * 40], 64, 40);
+        assert_eq!((blank, blank.correlation(&blank)), (SceneSignature::default(), 0.0));
+    }
+
+    #[test]
+    fn a_scene_seen_again_is_one_piece_of_evidence() {
+        let sigma = 0.002;
+        let prior = Baseline { mean: [0.0; PROBE_AXES], sigma: [sigma; PROBE_AXES] };
+        let vehicle = DriftParams { prior, learn_frames: 10, ..DriftParams::default() };
+        // Standing before one scene whose slope sits 3σ out: one scene's worth (3 − 1), however long.
+        let mut monitor = DriftMonitor::new(vehicle);
+        for _ in 0..200 {
+            assert_eq!(monitor.observe(Ok(&tilted_scene(1, CAMERA_X, 3.0 * sigma))), DriftState::Ok);
+        }
+        assert!((monitor.evidence() - 2.0).abs() < 1e-9, "{}", monitor.evidence());
+        assert!(!monitor.baseline().1, "one scene teaches no baseline");
+        // Its frames are averaged: as many again at 0σ bring the scene's mean to 1.5σ, its evidence to 0.5.
+        for _ in 0..200 {
+            monitor.observe(Ok(&tilted_scene(1, CAMERA_X, 0.0)));
+        }
+        assert!((monitor.evidence() - 0.5).abs() < 1e-9, "{}", monitor.evidence());
+        // Driving on, scenes at 3σ one after another: the evidence of each adds up.
+        let states: Vec<_> = (2..7).map(|k| monitor.observe(Ok(&tilted_scene(k, CAMERA_X, 3.0 * sigma)))).collect();
+        assert_eq!(states.last(), Some(&DriftState::Degraded), "{states:?}");
+
+        // A fixed installation counts every frame, and learns its baseline on its one scene.
+        let fixed = DriftParams { same_scene_correlation: EVERY_FRAME_A_NEW_SCENE, ..vehicle };
+        let mut monitor = DriftMonitor::new(fixed);
+        let states: Vec<_> = (0..6).map(|_| monitor.observe(Ok(&tilted_scene(1, CAMERA_X, 3.0 * sigma)))).collect();
+        assert_eq!(states.last(), Some(&DriftState::Degraded), "{states:?}");
+        let mut monitor = DriftMonitor::new(fixed);
+        for i in 0..10 {
+            monitor.observe(Ok(&tilted_scene(1, YAW, 0.0001 * f64::from(i % 2))));
+        }
+        assert!(monitor.baseline().1);
     }
 
     #[test]

@@ -73,6 +73,7 @@ impl Rig {
         self.dir.path().join(name)
     }
 
+    /// Writes `lcecd.toml`; `extra` lines land in its last table, `[monitor]`.
     fn write_config(&self, extra: &str) {
         let lidar = match self.model {
             "mid70" => format!("broadcast_port = {}\nlidar_command_port = {}", self.broadcast_port, self.lidar_port),
@@ -112,6 +113,10 @@ token = "{LIVE_TOKEN}"
 
 [systemd]
 ready_timeout_s = 20.0
+
+# The emulator and the camera loop one scene, as a fixed installation sees it.
+[monitor]
+fixed_scene = true
 {extra}
 "#,
             model = self.model,
@@ -447,7 +452,7 @@ fn check_config_names_the_bad_key() {
     let run = |path: &Path| Command::new(env!("CARGO_BIN_EXE_lcecd")).arg("--check-config").arg(path).output().unwrap();
     let ok = run(&rig.path("lcecd.toml"));
     assert!(ok.status.success(), "{}", String::from_utf8_lossy(&ok.stderr));
-    rig.write_config("[monitor]\ncusum_slack = -1.0\n");
+    rig.write_config("cusum_slack = -1.0\n");
     let bad = run(&rig.path("lcecd.toml"));
     assert_eq!(bad.status.code(), Some(2));
     let stderr = String::from_utf8_lossy(&bad.stderr);

@@ -178,11 +178,15 @@ pub struct MonitorConfig {
     pub wide_rotation_probe_deg: f64,
     pub translation_probe_m: f64,
     pub axial_probe_m: f64,
-    /// Frames that learn the rig's baseline after start or an accepted recalibration.
+    /// Scenes that learn the rig's baseline after start or an accepted recalibration.
     pub learn_frames: usize,
     pub cusum_slack: f64,
     pub suspect_at: f64,
     pub degraded_at: f64,
+    /// A rig that always sees the same scene (a fixed installation): every
+    /// pair is evidence of its own and the baseline is learnt on that scene.
+    /// False (a vehicle): pairs of a scene seen again count as one.
+    pub fixed_scene: bool,
 }
 
 impl Default for MonitorConfig {
@@ -198,6 +202,7 @@ impl Default for MonitorConfig {
             cusum_slack: d.cusum_slack,
             suspect_at: d.suspect_at,
             degraded_at: d.degraded_at,
+            fixed_scene: false,
         }
     }
 }
@@ -525,6 +530,11 @@ impl Config {
             cusum_slack: m.cusum_slack,
             suspect_at: m.suspect_at,
             degraded_at: m.degraded_at,
+            same_scene_correlation: if m.fixed_scene {
+                crate::drift::EVERY_FRAME_A_NEW_SCENE
+            } else {
+                crate::drift::DriftParams::default().same_scene_correlation
+            },
             ..crate::drift::DriftParams::default()
         }
     }

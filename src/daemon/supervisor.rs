@@ -502,6 +502,7 @@ impl Supervisor {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::drift::EVERY_FRAME_A_NEW_SCENE;
     use crate::metrics::perturb_in_lidar_frame;
     use crate::sim::{lidar, simulate, LidarModel, SimParams};
     use std::sync::OnceLock;
@@ -552,8 +553,10 @@ mod tests {
         }
     }
 
+    /// The rig loops one scene, as a fixed installation sees it: every pair is evidence.
     fn params() -> SupervisorParams {
         SupervisorParams {
+            drift: DriftParams { same_scene_correlation: EVERY_FRAME_A_NEW_SCENE, ..DriftParams::default() },
             pairs_per_window: 2,
             calibration_frames: 2,
             validation_frames: 1,
@@ -575,6 +578,21 @@ mod tests {
         assert_eq!(s.state, DriftState::Ok);
         assert!(s.baseline_learnt);
         assert_eq!((s.counts.scored, s.recalibrations.started), (3000, 0));
+    }
+
+    #[test]
+    fn a_vehicle_standing_before_one_scene_learns_and_raises_nothing() {
+        let (frame, _) = rig();
+        let drifted = perturb_in_lidar_frame(&frame.truth, [0.0, 0.0, 0.5], [0.0; 3]);
+        let params = SupervisorParams { drift: DriftParams::default(), ..params() };
+        let mut supervisor = Supervisor::new(params, frame.camera, service(drifted));
+        let start = Instant::now();
+        for (i, pair) in pairs().take(600).enumerate() {
+            let outputs = supervisor.on_pair(start + Duration::from_millis(100 * i as u64 + 100), pair);
+            assert!(outputs.is_empty(), "pair {i}: {outputs:?}");
+        }
+        let s = supervisor.snapshot();
+        assert_eq!((s.state, s.baseline_learnt, s.counts.scored), (DriftState::Ok, false, 600));
     }
 
     #[test]
