@@ -8,12 +8,17 @@
 //! False alarms: the test runs over an hour of frames (36 000) resampled from the
 //! truth scores of the frames after the learning window, which the baseline
 //! never saw (resampling the learning frames too would test the baseline on
-//! its own training data and count too few alarms).
+//! its own training data and count too few alarms) — once driving (a new
+//! scene every frame) and once standing (`--dwell` frames on each scene
+//! drawn, different LiDAR windows of it, as at a red light).
 
 use anyhow::Result;
 use clap::Args;
-use lcec::drift::{monitor_samples, score_pair, DriftMonitor, DriftParams, DriftState, MonitorImage, PROBE_AXES};
+use lcec::drift::{
+    monitor_samples, score_pair, DriftMonitor, DriftParams, DriftState, FrameScore, MonitorImage, Skip, PROBE_AXES,
+};
 use lcec::metrics::perturb_in_lidar_frame;
+use lcec::sim::lidar::{scan, LidarNoise};
 use lcec::sim::{random_mounting, simulate, LidarModel, SimParams};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
@@ -40,6 +45,13 @@ pub struct DriftArgs {
     /// CUSUM level for `degraded` [default: the monitor's].
     #[arg(long)]
     pub degraded_at: Option<f64>,
+    /// Frames a stop holds one scene for, in the false-alarm hour standing still.
+    #[arg(long, default_value_t = 50)]
+    pub dwell: usize,
+    /// Scene-signature correlation from which a frame is the scene in view
+    /// seen again [default: the monitor's; above 1 every frame is a new scene].
+    #[arg(long)]
+    pub same_scene_correlation: Option<f64>,
 }
 
 const PERTURBATIONS: [(&str, [f64; 3], [f64; 3]); 7] = [
@@ -55,18 +67,25 @@ const PERTURBATIONS: [(&str, [f64; 3], [f64; 3]); 7] = [
 /// Frames after the jump within which a detection counts (3 s at 10 Hz).
 const HORIZON: usize = 30;
 const FRAMES_PER_HOUR: usize = 36_000;
+/// LiDAR windows scored per held-out scene for the stops (0.1 s apart), cycled through a stop.
+const STOP_WINDOWS: usize = 10;
 
 pub fn drift(args: &DriftArgs) -> Result<()> {
     let defaults = DriftParams::default();
     let params = DriftParams {
         cusum_slack: args.slack.unwrap_or(defaults.cusum_slack),
         degraded_at: args.degraded_at.unwrap_or(defaults.degraded_at),
+        same_scene_correlation: args.same_scene_correlation.unwrap_or(defaults.same_scene_correlation),
         ..defaults
     };
+    let learn = params.learn_frames.min(args.frames as usize / 2);
     say!("CUSUM slack {} σ, degraded at {}", params.cusum_slack, params.degraded_at);
     let mounting = random_mounting(args.rig);
     let single = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
     let mut truth_scores = Vec::new();
+    // Per held-out scene, the scores of its other LiDAR windows (the first is in `truth_scores` and
+    // `perturbed_scores`) at the truth and at each perturbation.
+    let mut stop_scores = Vec::new();
     let mut perturbed_scores = vec![Vec::new(); PERTURBATIONS.len()];
     let (mut prepare_ms, mut score_ms, mut points) = (Vec::new(), Vec::new(), Vec::new());
     for scene in 0..args.frames {
@@ -93,6 +112,23 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
                 let samples = monitor_samples(&frame.cloud, &frame.camera, &in_service, &params);
                 scores.push(score_pair(&image, &samples, &in_service, &params));
             }
+            if scene as usize >= learn {
+                // Per extrinsic in service (the truth, then each perturbation), its other windows.
+                let mut windows = vec![Vec::new(); 1 + PERTURBATIONS.len()];
+                for window in 1..STOP_WINDOWS {
+                    let start_s = window as f64 * args.seconds;
+                    let cloud =
+                        scan(&frame.scene, args.lidar, start_s, args.seconds, &LidarNoise::default(), 1_000 + scene);
+                    let in_service = std::iter::once(mounting).chain(
+                        PERTURBATIONS.iter().map(|(_, ypr, shift)| perturb_in_lidar_frame(&mounting, *ypr, *shift)),
+                    );
+                    for (scores, in_service) in windows.iter_mut().zip(in_service) {
+                        let samples = monitor_samples(&cloud, &frame.camera, &in_service, &params);
+                        scores.push(score_pair(&image, &samples, &in_service, &params));
+                    }
+                }
+                stop_scores.push(windows);
+            }
         });
     }
     let median = |v: &mut Vec<f64>| {
@@ -107,7 +143,6 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
         1 + 2 * PROBE_AXES,
         median(&mut score_ms)
     );
-    let learn = params.learn_frames.min(truth_scores.len() / 2);
     // As in the daemon, frames that look drifted under the prior teach the
     // baseline nothing, so learning goes on past `learn` frames until it has
     // that many (the first `learn` frames, over again, at most four times).
@@ -127,9 +162,15 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
         say!("the rig's baseline was not learnt from {learn} frames seen four times: the prior's was used");
     }
     say!("");
-    say!("| drift (after {learn} frames learning the baseline) | detected in 1 frame | median delay | detected within 3 s |");
-    say!("|---|---|---|---|");
-    for ((name, ..), scores) in PERTURBATIONS.iter().zip(&perturbed_scores) {
+    say!("| drift (after {learn} frames learning the baseline) | detected in 1 frame | median delay | detected within 3 s | standing: within 3 s |");
+    say!("|---|---|---|---|---|");
+    // The scene `held` of the held-out ones, its `window`-th LiDAR window, under the truth (0) or perturbation k + 1.
+    let stop_score = |extrinsic: usize, held: usize, window: usize| match (window % STOP_WINDOWS, extrinsic) {
+        (0, 0) => &truth_scores[learn + held],
+        (0, k) => &perturbed_scores[k - 1][learn + held],
+        (window, k) => &stop_scores[held][k][window - 1],
+    };
+    for (k, ((name, ..), scores)) in PERTURBATIONS.iter().zip(&perturbed_scores).enumerate() {
         // Each frame after the learning window starts one trial: the drift begins there.
         let (mut delays, mut first_frame, mut trials) = (Vec::new(), 0, 0);
         for start in learn..scores.len() {
@@ -145,27 +186,53 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
         }
         let detected = delays.len();
         let median_delay = if delays.is_empty() { "—".to_string() } else { format!("{:.0} ms", median(&mut delays)) };
+        // Standing: the drift is there from the first frame of a stop on each held-out scene.
+        let standing = (0..stop_scores.len())
+            .filter(|&held| {
+                let mut monitor = learnt.clone();
+                (0..HORIZON)
+                    .any(|frame| monitor.observe(stop_score(k + 1, held, frame).as_ref()) == DriftState::Degraded)
+            })
+            .count();
         say!(
-            "| {name} | {:.0} % | {median_delay} | {:.0} % |",
+            "| {name} | {:.0} % | {median_delay} | {:.0} % | {:.0} % |",
             100.0 * first_frame as f64 / trials as f64,
-            100.0 * detected as f64 / trials as f64
+            100.0 * detected as f64 / trials as f64,
+            100.0 * standing as f64 / stop_scores.len().max(1) as f64
         );
     }
+    let held_out = truth_scores.len() - learn;
     let mut rng = Pcg64Mcg::seed_from_u64(args.rig);
+    let (driving, skipped) = false_alarms(&learnt, || &truth_scores[rng.random_range(learn..truth_scores.len())]);
+    let mut rng = Pcg64Mcg::seed_from_u64(args.rig);
+    let (mut scene, mut frame) = (0, 0);
+    let (standing, _) = false_alarms(&learnt, || {
+        if frame % args.dwell.max(1) == 0 {
+            scene = rng.random_range(0..held_out);
+        }
+        frame += 1;
+        stop_score(0, scene, frame)
+    });
+    say!("");
+    say!(
+        "false alarms on the correct extrinsic: {driving} per hour at 10 Hz driving ({FRAMES_PER_HOUR} frames resampled from the {held_out} not learnt from; {skipped} skipped as uninformative), {standing} standing ({}-frame stops on one of them, {STOP_WINDOWS} LiDAR windows each)",
+        args.dwell
+    );
+    Ok(())
+}
+
+/// Alarms (and skipped frames) over an hour of frames drawn by `next`; the
+/// monitor starts again from `learnt` after each alarm.
+fn false_alarms<'a>(learnt: &DriftMonitor, mut next: impl FnMut() -> &'a Result<FrameScore, Skip>) -> (usize, usize) {
     let mut monitor = learnt.clone();
     let (mut alarms, mut skipped) = (0, 0);
     for _ in 0..FRAMES_PER_HOUR {
-        let score = &truth_scores[rng.random_range(learn..truth_scores.len())];
+        let score = next();
         skipped += usize::from(score.is_err());
         if monitor.observe(score.as_ref()) == DriftState::Degraded {
             alarms += 1;
             monitor = learnt.clone();
         }
     }
-    say!("");
-    say!(
-        "false alarms on the correct extrinsic: {alarms} per hour at 10 Hz ({FRAMES_PER_HOUR} frames resampled from the {} not learnt from; {skipped} skipped as uninformative)",
-        truth_scores.len() - learn
-    );
-    Ok(())
+    (alarms, skipped)
 }
