@@ -31,10 +31,10 @@
 //!
 //! **One scene, one piece of evidence.** Much of a slope's spread at a
 //! correct extrinsic belongs to the scene, not to the window: on a synthetic
-//! Mid-360 rig, 40–90 % of each axis's variance stayed put over ten windows of
+//! Mid-360 rig, 39–91 % of each axis's variance stayed put over ten windows of
 //! one scene. So a vehicle standing before a scene whose slope sits 2σ out
-//! would gain a unit of evidence every frame, and degrade within seconds (2 252
-//! false alarms an hour in 5 s stops, `lcec bench drift`). The monitor keeps
+//! would gain a unit of evidence every frame, and degrade within seconds (940–2 279
+//! false alarms an hour in 5 s stops on seven synthetic rigs, `lcec bench drift`). The monitor keeps
 //! the scene in view, a *sighting*, by its [`SceneSignature`]: frames of the
 //! same scene are averaged, and the sighting adds its mean slope's `z − k`
 //! once, on top of the evidence of the scenes before. A drift is then found
@@ -218,25 +218,22 @@ pub struct FrameScore {
     pub scene: SceneSignature,
 }
 
-/// Cells across and down a [`SceneSignature`].
+/// Cells across and down a [`SceneSignature`], and in all.
 const SIGNATURE_GRID: (usize, usize) = (16, 10);
+const SIGNATURE_CELLS: usize = SIGNATURE_GRID.0 * SIGNATURE_GRID.1;
 
 /// A coarse picture of a camera frame: the mean grey level of each cell of a
 /// 16 × 10 grid, less their mean and scaled to unit length, so that the
-/// correlation of two is 1 for the same view whatever the exposure.
-///
-/// Why the monitor needs it: much of a slope's spread at a correct extrinsic
-/// belongs to the scene, not to the window (on a synthetic Mid-360, 40–90 %
-/// per probe axis stays the same over windows of one scene), so frames of a
-/// scene seen again and again — a vehicle standing at a light — are one
-/// piece of evidence, not one each.
+/// correlation of two is 1 for the same view whatever the exposure. The
+/// monitor tells a scene seen again by it (see the module's *One scene, one
+/// piece of evidence*).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SceneSignature([f32; SIGNATURE_GRID.0 * SIGNATURE_GRID.1]);
+pub struct SceneSignature([f32; SIGNATURE_CELLS]);
 
 impl Default for SceneSignature {
     /// No picture: correlates with nothing, so every frame is a new scene.
     fn default() -> Self {
-        Self([0.0; SIGNATURE_GRID.0 * SIGNATURE_GRID.1])
+        Self([0.0; SIGNATURE_CELLS])
     }
 }
 
@@ -244,16 +241,17 @@ impl SceneSignature {
     /// The signature of a grey image, `width × height`, row-major.
     pub fn of(values: &[f32], width: usize, height: usize) -> Self {
         let (across, down) = SIGNATURE_GRID;
-        let mut sums = [0f64; SIGNATURE_GRID.0 * SIGNATURE_GRID.1];
-        let mut counts = [0usize; SIGNATURE_GRID.0 * SIGNATURE_GRID.1];
-        for (i, &value) in values.iter().enumerate().take(width * height) {
-            let cell = (i / width * down / height.max(1)) * across + i % width * across / width.max(1);
-            sums[cell] += f64::from(value);
-            counts[cell] += 1;
+        let column_cell: Vec<usize> = (0..width).map(|x| x * across / width).collect();
+        let mut sums = [0f64; SIGNATURE_CELLS];
+        let mut counts = [0usize; SIGNATURE_CELLS];
+        for (y, row) in values.chunks_exact(width.max(1)).take(height).enumerate() {
+            let row_cell = y * down / height * across;
+            for (&value, &column) in row.iter().zip(&column_cell) {
+                sums[row_cell + column] += f64::from(value);
+                counts[row_cell + column] += 1;
+            }
         }
-        let means = std::array::from_fn::<f64, { SIGNATURE_GRID.0 * SIGNATURE_GRID.1 }, _>(|c| {
-            sums[c] / counts[c].max(1) as f64
-        });
+        let means: [f64; SIGNATURE_CELLS] = std::array::from_fn(|c| sums[c] / counts[c].max(1) as f64);
         let centre = means.iter().sum::<f64>() / means.len() as f64;
         let norm = means.iter().map(|m| (m - centre).powi(2)).sum::<f64>().sqrt();
         if norm < 1e-9 {
@@ -538,18 +536,18 @@ impl DriftMonitor {
         };
         self.counts.scored += 1;
         self.skipped_in_a_row = 0;
-        let new_scene = self
-            .sighting
-            .as_ref()
-            .is_none_or(|seen| seen.reference.correlation(&score.scene) < self.params.same_scene_correlation);
-        if new_scene {
-            if let Some(closed) = self.sighting.take() {
-                self.close_sighting(closed);
+        let same_scene =
+            |seen: &Sighting| seen.reference.correlation(&score.scene) >= self.params.same_scene_correlation;
+        let mut sighting = match self.sighting.take() {
+            Some(seen) if same_scene(&seen) => seen,
+            previous => {
+                if let Some(closed) = previous {
+                    self.close_sighting(closed);
+                }
+                self.cusum_before = self.cusum;
+                Sighting::new(score.scene)
             }
-            self.cusum_before = self.cusum;
-            self.sighting = Some(Sighting::new(score.scene));
-        }
-        let sighting = self.sighting.as_mut().expect("opened above");
+        };
         sighting.add(&score.slopes);
         let slopes = sighting.mean_slopes();
         // One scene is one piece of evidence however long it stays in view:
@@ -563,9 +561,8 @@ impl DriftMonitor {
         if self.evidence() >= self.params.degraded_at {
             self.degraded = true;
         }
-        let suspected = self.evidence() >= self.params.suspect_at;
-        let sighting = self.sighting.as_mut().expect("opened above");
-        sighting.suspected = suspected;
+        sighting.suspected = self.evidence() >= self.params.suspect_at;
+        self.sighting = Some(sighting);
         if !self.learnt && !self.degraded {
             self.learn(score.margin);
         }
