@@ -81,6 +81,7 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
     let learn = params.learn_frames.min(args.frames as usize / 2);
     say!("CUSUM slack {} σ, degraded at {}", params.cusum_slack, params.degraded_at);
     let mounting = random_mounting(args.rig);
+    let drifted = PERTURBATIONS.map(|(_, ypr, shift)| perturb_in_lidar_frame(&mounting, ypr, shift));
     let single = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
     let mut truth_scores = Vec::new();
     // Per held-out scene, the scores of its other LiDAR windows (the first is in `truth_scores` and
@@ -107,10 +108,9 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
             points.push(frame.cloud.len());
             truth_scores.push(at_truth);
             // The monitor takes its samples around the extrinsic in service: here the drifted one.
-            for (scores, (_, ypr, shift)) in perturbed_scores.iter_mut().zip(PERTURBATIONS) {
-                let in_service = perturb_in_lidar_frame(&mounting, ypr, shift);
-                let samples = monitor_samples(&frame.cloud, &frame.camera, &in_service, &params);
-                scores.push(score_pair(&image, &samples, &in_service, &params));
+            for (scores, in_service) in perturbed_scores.iter_mut().zip(&drifted) {
+                let samples = monitor_samples(&frame.cloud, &frame.camera, in_service, &params);
+                scores.push(score_pair(&image, &samples, in_service, &params));
             }
             if scene as usize >= learn {
                 // Per extrinsic in service (the truth, then each perturbation), its other windows.
@@ -119,12 +119,9 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
                     let start_s = window as f64 * args.seconds;
                     let cloud =
                         scan(&frame.scene, args.lidar, start_s, args.seconds, &LidarNoise::default(), 1_000 + scene);
-                    let in_service = std::iter::once(mounting).chain(
-                        PERTURBATIONS.iter().map(|(_, ypr, shift)| perturb_in_lidar_frame(&mounting, *ypr, *shift)),
-                    );
-                    for (scores, in_service) in windows.iter_mut().zip(in_service) {
-                        let samples = monitor_samples(&cloud, &frame.camera, &in_service, &params);
-                        scores.push(score_pair(&image, &samples, &in_service, &params));
+                    for (scores, in_service) in windows.iter_mut().zip(std::iter::once(&mounting).chain(&drifted)) {
+                        let samples = monitor_samples(&cloud, &frame.camera, in_service, &params);
+                        scores.push(score_pair(&image, &samples, in_service, &params));
                     }
                 }
                 stop_scores.push(windows);
