@@ -241,14 +241,16 @@ impl SceneSignature {
     /// The signature of a grey image, `width × height`, row-major.
     pub fn of(values: &[f32], width: usize, height: usize) -> Self {
         let (across, down) = SIGNATURE_GRID;
-        let column_cell: Vec<usize> = (0..width).map(|x| x * across / width).collect();
+        // Cell column c spans x from ⌈c·width/across⌉: summed a run at a time, not a pixel at a time.
+        let bounds: [usize; SIGNATURE_GRID.0 + 1] = std::array::from_fn(|c| (c * width).div_ceil(across));
         let mut sums = [0f64; SIGNATURE_CELLS];
         let mut counts = [0usize; SIGNATURE_CELLS];
         for (y, row) in values.chunks_exact(width.max(1)).take(height).enumerate() {
             let row_cell = y * down / height * across;
-            for (&value, &column) in row.iter().zip(&column_cell) {
-                sums[row_cell + column] += f64::from(value);
-                counts[row_cell + column] += 1;
+            for (c, run) in bounds.windows(2).enumerate() {
+                let run = &row[run[0]..run[1]];
+                sums[row_cell + c] += f64::from(run.iter().sum::<f32>());
+                counts[row_cell + c] += run.len();
             }
         }
         let means: [f64; SIGNATURE_CELLS] = std::array::from_fn(|c| sums[c] / counts[c].max(1) as f64);
