@@ -177,6 +177,11 @@ impl DriftParams {
         ]
     }
 
+    /// Whether two frames' signatures show one scene (see `same_scene_correlation`).
+    pub fn same_scene(&self, a: &SceneSignature, b: &SceneSignature) -> bool {
+        a.correlation(b) >= self.same_scene_correlation
+    }
+
     /// The largest rotation (°) and camera-centre shift (m) any probe makes.
     fn reach(&self) -> (f64, f64) {
         (self.rotation_probe_deg.max(self.wide_rotation_probe_deg), self.translation_probe_m.max(self.axial_probe_m))
@@ -262,6 +267,13 @@ impl SceneSignature {
         Self(means.map(|m| ((m - centre) / norm) as f32))
     }
 
+    /// The signature of a camera frame, as the monitor computes it (on the frame
+    /// downsampled by `params.downsample`).
+    pub fn of_image(image: &RgbImage, params: &DriftParams) -> Self {
+        let (values, width, height) = downsampled_grey(image, params.downsample.max(1) as usize);
+        Self::of(&values, width, height)
+    }
+
     /// Correlation of two signatures, −1 to 1 (0 where either has no picture).
     pub fn correlation(&self, other: &Self) -> f64 {
         self.0.iter().zip(&other.0).map(|(&a, &b)| f64::from(a) * f64::from(b)).sum()
@@ -279,6 +291,28 @@ pub enum Skip {
     Featureless { grey_std: f64 },
 }
 
+/// Grey levels of `image` averaged over `factor × factor` blocks, row-major, and
+/// the downsampled width and height.
+fn downsampled_grey(image: &RgbImage, factor: usize) -> (Vec<f32>, usize, usize) {
+    let (width, height) = (image.width() as usize / factor, image.height() as usize / factor);
+    let raw = image.as_raw();
+    let stride = image.width() as usize * 3;
+    let mut values = vec![0f32; width * height];
+    for (i, value) in values.iter_mut().enumerate() {
+        let (x, y) = (i % width * factor, i / width * factor);
+        let mut sum = 0.0;
+        for dy in 0..factor {
+            let row = &raw[(y + dy) * stride + x * 3..][..factor * 3];
+            sum += row
+                .chunks_exact(3)
+                .map(|p| 0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32)
+                .sum::<f32>();
+        }
+        *value = sum / (factor * factor) as f32;
+    }
+    (values, width, height)
+}
+
 /// The image side of a drift score, prepared once per camera frame: grey levels at
 /// 1/`downsample` resolution (the score needs a few-pixel basin, not full detail, and
 /// blurring a full-resolution frame would cost more than scoring it), with the camera
@@ -294,22 +328,7 @@ pub struct MonitorImage {
 impl MonitorImage {
     pub fn new(image: &RgbImage, camera: &CameraModel, params: &DriftParams) -> Self {
         let factor = params.downsample.max(1) as usize;
-        let (width, height) = (image.width() as usize / factor, image.height() as usize / factor);
-        let raw = image.as_raw();
-        let stride = image.width() as usize * 3;
-        let mut values = vec![0f32; width * height];
-        for (i, value) in values.iter_mut().enumerate() {
-            let (x, y) = (i % width * factor, i / width * factor);
-            let mut sum = 0.0;
-            for dy in 0..factor {
-                let row = &raw[(y + dy) * stride + x * 3..][..factor * 3];
-                sum += row
-                    .chunks_exact(3)
-                    .map(|p| 0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32)
-                    .sum::<f32>();
-            }
-            *value = sum / (factor * factor) as f32;
-        }
+        let (values, width, height) = downsampled_grey(image, factor);
         let n = values.len().max(1) as f64;
         let mean = values.iter().map(|&v| f64::from(v)).sum::<f64>() / n;
         let grey_std = (values.iter().map(|&v| (f64::from(v) - mean).powi(2)).sum::<f64>() / n).sqrt();
@@ -538,10 +557,8 @@ impl DriftMonitor {
         };
         self.counts.scored += 1;
         self.skipped_in_a_row = 0;
-        let same_scene =
-            |seen: &Sighting| seen.reference.correlation(&score.scene) >= self.params.same_scene_correlation;
         let mut sighting = match self.sighting.take() {
-            Some(seen) if same_scene(&seen) => seen,
+            Some(seen) if self.params.same_scene(&seen.reference, &score.scene) => seen,
             previous => {
                 if let Some(closed) = previous {
                     self.close_sighting(closed);

@@ -184,8 +184,10 @@ pub struct MonitorConfig {
     pub suspect_at: f64,
     pub degraded_at: f64,
     /// A rig that always sees the same scene (a fixed installation): every
-    /// pair is evidence of its own and the baseline is learnt on that scene.
-    /// False (a vehicle): pairs of a scene seen again count as one.
+    /// pair is evidence of its own, the baseline is learnt on that scene, and
+    /// a recalibration's windows are consecutive pairs. False (a vehicle):
+    /// pairs of a scene seen again count as one, and each window of a
+    /// recalibration or manual check waits for a scene of its own.
     pub fixed_scene: bool,
 }
 

@@ -12,7 +12,18 @@
 //! calibration windows, each merged from `pairs_per_window` consecutive pairs
 //! (a Livox cloud needs about a second to fill the image), asks for a
 //! calibration of the first ones from the extrinsic in service, and hands the
-//! result to the [gate](crate::daemon::gate) with the rest. Accepted: the new
+//! result to the [gate](crate::daemon::gate) with the rest.
+//!
+//! **Every window a scene of its own.** A window starts only on a pair whose
+//! [`SceneSignature`] shows none of the scenes the windows collected so far
+//! began on; pairs of those scenes are passed over. A vehicle standing at a
+//! light would otherwise hand the solver and the gate one scene several times,
+//! and a validation window that is the solver's own scene again proves
+//! nothing: a score's false minimum is the scene's, and it would pass. While
+//! the view does not change, collection waits, within the time budget. A
+//! fixed installation ([`EVERY_FRAME_A_NEW_SCENE`](crate::drift::EVERY_FRAME_A_NEW_SCENE)) takes consecutive pairs.
+//!
+//! **Verdict.** Accepted: the new
 //! extrinsic is persisted, recorded, published, and the monitor learns its
 //! baseline again. Rejected, failed or over the time budget: the extrinsic in
 //! service stays, the decision is recorded, the drift evidence is cleared (a
@@ -30,7 +41,7 @@ use crate::daemon::gate::{judge, Candidate, GateParams, ValidationFrame, Verdict
 use crate::daemon::state::{now_unix_s, Decision, Persisted};
 use crate::drift::{
     monitor_samples, score_pair, Baseline, DriftMonitor, DriftParams, DriftState, FrameScore, MonitorCounts,
-    MonitorImage,
+    MonitorImage, SceneSignature,
 };
 use crate::geometry::{CameraModel, Extrinsic};
 use crate::publish::{EventKind, Origin};
@@ -141,16 +152,74 @@ enum Purpose {
     Manual(Extrinsic),
 }
 
+/// Windows being collected for a recalibration or a manual check.
+struct Collection {
+    started: Instant,
+    purpose: Purpose,
+    /// Windows wanted in all.
+    needed: usize,
+    windows: Vec<(PointCloud, RgbImage)>,
+    /// The window being merged, and the pairs merged into it.
+    current: Option<(PointCloud, RgbImage)>,
+    merged: usize,
+    /// The signature of each window's first image, collected or being merged.
+    scenes: Vec<SceneSignature>,
+    /// Pairs passed over because they showed a scene already collected.
+    repeated_pairs: u64,
+}
+
+impl Collection {
+    fn new(started: Instant, purpose: Purpose, needed: usize) -> Self {
+        Self {
+            started,
+            purpose,
+            needed,
+            windows: Vec::new(),
+            current: None,
+            merged: 0,
+            scenes: Vec::new(),
+            repeated_pairs: 0,
+        }
+    }
+
+    /// Merges `pair` into the window being collected, or starts a window on it if
+    /// it shows a new scene; true once all windows are there.
+    fn add(&mut self, pair: Pair, params: &SupervisorParams) -> bool {
+        match &mut self.current {
+            Some(window) => append(&mut window.0, &pair.cloud),
+            None => {
+                let scene = SceneSignature::of_image(&pair.image, &params.drift);
+                if self.scenes.iter().any(|seen| params.drift.same_scene(seen, &scene)) {
+                    self.repeated_pairs += 1;
+                    return false;
+                }
+                self.scenes.push(scene);
+                self.current = Some((pair.cloud, pair.image));
+            }
+        }
+        self.merged += 1;
+        if self.merged >= params.pairs_per_window {
+            self.windows.extend(self.current.take());
+            self.merged = 0;
+        }
+        self.windows.len() >= self.needed
+    }
+
+    /// How far it got, for a message.
+    fn progress(&self) -> String {
+        format!(
+            "{} of {} windows, each of a new scene ({} pairs of a scene already collected passed over)",
+            self.windows.len(),
+            self.needed,
+            self.repeated_pairs
+        )
+    }
+}
+
 enum Phase {
     Monitoring,
-    Collecting {
-        started: Instant,
-        purpose: Purpose,
-        windows: Vec<(PointCloud, RgbImage)>,
-        /// The window being merged (boxed: it is the bulk of the variant).
-        current: Option<Box<(PointCloud, RgbImage)>>,
-        merged: usize,
-    },
+    /// Boxed: the windows are the bulk of the phase.
+    Collecting(Box<Collection>),
     Calibrating {
         started: Instant,
         validation: Vec<ValidationFrame>,
@@ -236,21 +305,8 @@ impl Supervisor {
         self.sensor_time_ns = pair.sensor_time_ns;
         match &mut self.phase {
             Phase::Monitoring => self.monitor_pair(now, &pair),
-            Phase::Collecting { windows, current, merged, purpose, .. } => {
-                match current {
-                    Some(window) => append(&mut window.0, &pair.cloud),
-                    None => *current = Some(Box::new((pair.cloud, pair.image))),
-                }
-                *merged += 1;
-                if *merged >= self.params.pairs_per_window {
-                    windows.extend(current.take().map(|window| *window));
-                    *merged = 0;
-                }
-                let needed = match purpose {
-                    Purpose::Recalibration => self.params.calibration_frames + self.params.validation_frames,
-                    Purpose::Manual(_) => self.params.validation_frames,
-                };
-                if windows.len() >= needed {
+            Phase::Collecting(collection) => {
+                if collection.add(pair, &self.params) {
                     return self.windows_collected(now);
                 }
                 Vec::new()
@@ -295,19 +351,14 @@ impl Supervisor {
         if after == DriftState::Degraded && self.params.recalibration_enabled && may_retry {
             self.monitor.set_recalibrating(true);
             self.recalibrations.started += 1;
-            self.phase = Phase::Collecting {
-                started: now,
-                purpose: Purpose::Recalibration,
-                windows: Vec::new(),
-                current: None,
-                merged: 0,
-            };
+            let needed = self.params.calibration_frames + self.params.validation_frames;
+            self.phase = Phase::Collecting(Box::new(Collection::new(now, Purpose::Recalibration, needed)));
             outputs.push(Output::Publish);
             outputs.push(Output::Event {
                 kind: EventKind::RecalibrationStarted,
                 value: self.monitor.evidence(),
                 detail: format!(
-                    "collecting {} + {} windows",
+                    "collecting {} + {} windows, each of a new scene",
                     self.params.calibration_frames, self.params.validation_frames
                 ),
             });
@@ -323,19 +374,17 @@ impl Supervisor {
             return Err("a recalibration or another manual check is in progress".into());
         }
         self.monitor.set_recalibrating(true);
-        self.phase = Phase::Collecting {
-            started: now,
-            purpose: Purpose::Manual(extrinsic),
-            windows: Vec::new(),
-            current: None,
-            merged: 0,
-        };
+        let needed = self.params.validation_frames;
+        self.phase = Phase::Collecting(Box::new(Collection::new(now, Purpose::Manual(extrinsic), needed)));
         Ok(vec![
             Output::Publish,
             Output::Event {
                 kind: EventKind::RecalibrationStarted,
                 value: 0.0,
-                detail: format!("manual extrinsic: collecting {} validation windows", self.params.validation_frames),
+                detail: format!(
+                    "manual extrinsic: collecting {} validation windows, each of a new scene",
+                    self.params.validation_frames
+                ),
             },
         ])
     }
@@ -351,10 +400,10 @@ impl Supervisor {
     }
 
     fn windows_collected(&mut self, now: Instant) -> Vec<Output> {
-        let Phase::Collecting { started, windows, purpose, .. } = std::mem::replace(&mut self.phase, Phase::Monitoring)
-        else {
+        let Phase::Collecting(collection) = std::mem::replace(&mut self.phase, Phase::Monitoring) else {
             return Vec::new();
         };
+        let Collection { started, purpose, windows, .. } = *collection;
         match purpose {
             Purpose::Manual(extrinsic) => {
                 let validation = self.validation_frames(windows);
@@ -376,16 +425,22 @@ impl Supervisor {
     /// Ends a recalibration that outlived its time budget; call it regularly.
     pub fn on_tick(&mut self, now: Instant) -> Vec<Output> {
         let started = match &self.phase {
-            Phase::Collecting { started, .. } | Phase::Calibrating { started, .. } => *started,
+            Phase::Collecting(collection) => collection.started,
+            Phase::Calibrating { started, .. } => *started,
             Phase::Monitoring => return Vec::new(),
         };
         if now.duration_since(started) <= self.params.time_budget {
             return Vec::new();
         }
-        let (what, origin) = match self.phase {
-            Phase::Collecting { purpose: Purpose::Manual(_), .. } => ("collecting windows", Origin::Manual),
-            Phase::Collecting { .. } => ("collecting windows", Origin::Auto),
-            _ => ("calibrating", Origin::Auto),
+        let (what, origin) = match &self.phase {
+            Phase::Collecting(collection) => {
+                let origin = match collection.purpose {
+                    Purpose::Manual(_) => Origin::Manual,
+                    Purpose::Recalibration => Origin::Auto,
+                };
+                (format!("collecting windows: {}", collection.progress()), origin)
+            }
+            _ => ("calibrating".to_string(), Origin::Auto),
         };
         let reason = format!("time budget of {:.0} s exceeded while {what}", self.params.time_budget.as_secs_f64());
         self.phase = Phase::Monitoring;
@@ -504,37 +559,47 @@ mod tests {
     use super::*;
     use crate::drift::EVERY_FRAME_A_NEW_SCENE;
     use crate::metrics::perturb_in_lidar_frame;
-    use crate::sim::{lidar, simulate, LidarModel, SimParams};
+    use crate::sim::{lidar, simulate, LidarModel, SimFrame, SimParams};
     use std::sync::OnceLock;
 
     /// One rig at 600×400, and ten 0.1 s windows of one 1 s Mid-70 scan (as the emulator loops it).
     fn rig() -> &'static (SimFrame, Vec<PointCloud>) {
         static RIG: OnceLock<(SimFrame, Vec<PointCloud>)> = OnceLock::new();
-        RIG.get_or_init(|| {
-            let camera = CameraModel::pinhole(600, 400, 450.0, 450.0, 300.0, 200.0);
-            let frame = simulate(&SimParams { seed: 3, seconds: Some(0.01), camera, ..SimParams::default() });
-            let scan = lidar::scan(&frame.scene, LidarModel::Mid70, 0.0, 1.0, &lidar::LidarNoise::default(), 3);
-            let times = scan.time.clone().unwrap();
-            let windows = (0..10)
-                .map(|w| {
-                    let mut cloud = PointCloud { intensity: Some(Vec::new()), ..PointCloud::default() };
-                    for (i, t) in times.iter().enumerate() {
-                        if (t * 10.0).floor() as usize == w {
-                            cloud.points.push(scan.points[i]);
-                            cloud.intensity.as_mut().unwrap().push(scan.intensity_at(i));
-                        }
-                    }
-                    cloud
-                })
-                .collect();
-            (frame, windows)
-        })
+        RIG.get_or_init(|| scene(3, None))
     }
 
-    use crate::sim::SimFrame;
+    /// Another scene, seen by the same rig.
+    fn other_scene() -> &'static (SimFrame, Vec<PointCloud>) {
+        static OTHER: OnceLock<(SimFrame, Vec<PointCloud>)> = OnceLock::new();
+        OTHER.get_or_init(|| scene(4, Some(rig().0.truth)))
+    }
+
+    /// The scene of `seed` (the rig's extrinsic drawn from it unless given).
+    fn scene(seed: u64, extrinsic: Option<Extrinsic>) -> (SimFrame, Vec<PointCloud>) {
+        let camera = CameraModel::pinhole(600, 400, 450.0, 450.0, 300.0, 200.0);
+        let frame = simulate(&SimParams { seed, seconds: Some(0.01), camera, extrinsic, ..SimParams::default() });
+        let scan = lidar::scan(&frame.scene, LidarModel::Mid70, 0.0, 1.0, &lidar::LidarNoise::default(), seed);
+        let times = scan.time.clone().unwrap();
+        let windows = (0..10)
+            .map(|w| {
+                let mut cloud = PointCloud { intensity: Some(Vec::new()), ..PointCloud::default() };
+                for (i, t) in times.iter().enumerate() {
+                    if (t * 10.0).floor() as usize == w {
+                        cloud.points.push(scan.points[i]);
+                        cloud.intensity.as_mut().unwrap().push(scan.intensity_at(i));
+                    }
+                }
+                cloud
+            })
+            .collect();
+        (frame, windows)
+    }
 
     fn pairs() -> impl Iterator<Item = Pair> {
-        let (frame, windows) = rig();
+        pairs_of(rig())
+    }
+
+    fn pairs_of((frame, windows): &'static (SimFrame, Vec<PointCloud>)) -> impl Iterator<Item = Pair> {
         windows.iter().cycle().enumerate().map(|(i, cloud)| Pair {
             cloud: cloud.clone(),
             image: frame.image.clone(),
@@ -678,6 +743,49 @@ mod tests {
         );
         let s = supervisor.snapshot();
         assert_eq!((s.service.extrinsic, s.service.origin), (frame.truth, Origin::Manual));
+    }
+
+    #[test]
+    fn each_window_waits_for_a_scene_of_its_own() {
+        let (frame, _) = rig();
+        let drifted = perturb_in_lidar_frame(&frame.truth, [1.0, -0.8, 0.7], [0.06, -0.06, 0.05]);
+        let vehicle = SupervisorParams {
+            drift: DriftParams::default(),
+            recalibration_enabled: false,
+            validation_frames: 2,
+            ..params()
+        };
+        let start = Instant::now();
+        let at = |i: usize| start + Duration::from_millis(100 * i as u64);
+        let standing = |supervisor: &mut Supervisor| {
+            for (i, pair) in pairs().take(40).enumerate() {
+                assert!(supervisor.on_pair(at(i), pair).is_empty(), "pair {i} of one scene");
+            }
+        };
+
+        // Standing before one scene, the first window is collected and the second never starts.
+        let mut supervisor = Supervisor::new(vehicle, frame.camera, service(drifted));
+        supervisor.on_manual(start, frame.truth).unwrap();
+        standing(&mut supervisor);
+        assert!(supervisor.on_tick(at(40)).is_empty(), "within the time budget it waits");
+        // The view changes: the second window is of the new scene, and the check completes.
+        let outputs: Vec<Output> = pairs_of(other_scene())
+            .take(2)
+            .enumerate()
+            .flat_map(|(i, pair)| supervisor.on_pair(at(40 + i), pair))
+            .collect();
+        assert!(outputs.iter().any(|o| matches!(o, Output::Persist(p) if p.origin == Origin::Manual)), "{outputs:?}");
+        assert_eq!(supervisor.snapshot().service.extrinsic, frame.truth);
+
+        // A view that never changes runs out the time budget, and the rejection says why.
+        let mut supervisor = Supervisor::new(vehicle, frame.camera, service(drifted));
+        supervisor.on_manual(start, frame.truth).unwrap();
+        standing(&mut supervisor);
+        let outputs = supervisor.on_tick(start + vehicle.time_budget + Duration::from_secs(1));
+        let decision = outputs.iter().find_map(|o| if let Output::Record(d) = o { Some(d) } else { None }).unwrap();
+        assert_eq!(decision.decision, "rejected");
+        assert!(decision.why.contains("1 of 2 windows, each of a new scene (38 pairs"), "{}", decision.why);
+        assert_eq!(supervisor.snapshot().service.extrinsic, drifted);
     }
 
     #[test]
