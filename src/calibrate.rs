@@ -49,6 +49,33 @@ pub struct FrameInput<'a> {
     pub cloud: &'a PointCloud,
     pub image: &'a RgbImage,
     pub camera: &'a CameraModel,
+    /// `None`: a frame of the camera being calibrated (the *primary* one).
+    /// `Some(T_camera_primary)`: a frame of another camera of the rig, posed
+    /// by `T_camera_primary` relative to the primary camera, so that its
+    /// extrinsic is `T_camera_primary · T_primary_lidar`. The camera rig is
+    /// taken as known (a camera–camera calibration is far more precise than
+    /// a LiDAR–camera one); only the LiDAR's mounting is solved, and such a
+    /// frame joins the dense scores, where cameras looking other ways tell
+    /// apart what one camera confuses (a lateral shift and a yaw).
+    pub from_primary: Option<Extrinsic>,
+}
+
+impl<'a> FrameInput<'a> {
+    /// A frame of the primary camera.
+    pub fn new(cloud: &'a PointCloud, image: &'a RgbImage, camera: &'a CameraModel) -> Self {
+        Self { cloud, image, camera, from_primary: None }
+    }
+
+    /// This frame's extrinsic when the primary camera's is `primary`.
+    pub fn pose(&self, primary: &Extrinsic) -> Extrinsic {
+        pose_in_rig(self.from_primary.as_ref(), primary)
+    }
+}
+
+/// The extrinsic of a camera posed `from_primary` relative to the primary
+/// camera (`None`: the primary itself) when the primary's is `primary`.
+pub fn pose_in_rig(from_primary: Option<&Extrinsic>, primary: &Extrinsic) -> Extrinsic {
+    from_primary.map_or(*primary, |from_primary| from_primary * primary)
 }
 
 /// Calibration parameters; every stage's own parameters are inside.
@@ -102,6 +129,12 @@ pub struct CoarseSearch {
     /// Grid spacing (°): 2° is ~30 px at fx = 900, inside the basin of the
     /// coarsest pyramid level.
     pub step_deg: f64,
+    /// Half-width of the roll range (°, same spacing) when cameras of a rig
+    /// take part: their cameras look several ways, so the primary camera's
+    /// roll is another's pitch. On the six nuScenes cameras from six 3° /
+    /// 0.15 m starts, 4° (605 cells instead of 121) took the answers within
+    /// 0.5° / 0.1 m from 1 to 3. One camera's grid keeps its start's roll.
+    pub rig_roll_half_range_deg: f64,
     /// Pyramid level the grid is scored on.
     pub level: usize,
     /// Distinct grid minima kept as start hypotheses: NID and the edge score
@@ -120,6 +153,7 @@ impl Default for CoarseSearch {
         Self {
             half_range_deg: 10.0,
             step_deg: 2.0,
+            rig_roll_half_range_deg: 4.0,
             level: 1,
             hypotheses: 3,
             separation_deg: 4.0,
@@ -168,8 +202,10 @@ pub enum CalibrationError {
     NoFrames,
     #[error("frame {frame}: the point cloud is empty")]
     EmptyCloud { frame: usize },
-    #[error("frame {frame}: all frames of one calibration must share the camera intrinsics")]
+    #[error("frame {frame}: all frames of the primary camera must share its intrinsics")]
     MixedCameras { frame: usize },
+    #[error("frame 0 is of another camera of the rig: the first frame must be of the camera being calibrated")]
+    NoPrimaryFrame,
     #[error("frame {frame}: no LiDAR point projects into the image from the initial extrinsic — check the initial guess (--initial) and that the LiDAR and camera overlap")]
     NoOverlap { frame: usize },
     #[error("no usable masks: {lip} in the LIP, {rgb} in the image — the view may be filled by one near object, or be featureless")]
@@ -347,15 +383,22 @@ impl Calibrator {
     pub fn calibrate(&self, frames: &[FrameInput<'_>], initial: &Extrinsic) -> Result<Calibration, CalibrationError> {
         let started = Instant::now();
         let first = frames.first().ok_or(CalibrationError::NoFrames)?;
+        if first.from_primary.is_some() {
+            return Err(CalibrationError::NoPrimaryFrame);
+        }
         for (i, frame) in frames.iter().enumerate() {
             if frame.cloud.is_empty() {
                 return Err(CalibrationError::EmptyCloud { frame: i });
             }
-            if frame.camera != first.camera {
+            if frame.from_primary.is_none() && frame.camera != first.camera {
                 return Err(CalibrationError::MixedCameras { frame: i });
             }
         }
         let camera = first.camera;
+        // The mask-matching loop solves the primary camera's PnP from its own
+        // frames; the other cameras of a rig join the dense scores.
+        let primary: Vec<usize> = (0..frames.len()).filter(|&i| frames[i].from_primary.is_none()).collect();
+        let primary_frames: Vec<FrameInput<'_>> = primary.iter().map(|&i| frames[i]).collect();
         let params = &self.params;
         let mut times = StageTimes::default();
 
@@ -363,14 +406,13 @@ impl Calibrator {
         // needs the partition); the RGB masks are cut from that partition when
         // the segmenter can, beside the coarse search.
         let t = Instant::now();
-        let scorer = Scorer::new(frames, camera, initial, &params.nid, &params.edges, &params.segments);
+        let scorer = Scorer::new(frames, initial, &params.nid, &params.edges, &params.segments);
         times.refine += t.elapsed();
         let segment_rgb = || {
             let t = Instant::now();
-            let masks: Result<Vec<Vec<Mask>>, _> = frames
+            let masks: Result<Vec<Vec<Mask>>, _> = primary
                 .iter()
-                .enumerate()
-                .map(|(i, f)| self.segmenter.segment_partitioned(&SegmentInput::rgb(f.image), scorer.partition(i)))
+                .map(|&i| self.segmenter.segment_partitioned(&SegmentInput::rgb(frames[i].image), scorer.partition(i)))
                 .collect();
             (masks, t.elapsed())
         };
@@ -382,7 +424,7 @@ impl Calibrator {
             // one, so the first LIP already resembles the image and C3M's strict
             // stage 1 finds references even from a start several degrees off.
             let (hypotheses, judge) = match params.coarse_search {
-                Some(search) => coarse_align(&scorer, initial, &search, &params.nid),
+                Some(search) => coarse_align(&scorer, initial, &search, &params.nid, primary.len() < frames.len()),
                 None => (Vec::new(), Judge::typical(JudgeWeights::default())),
             };
             (start_nid, hypotheses, judge, t.elapsed())
@@ -427,7 +469,7 @@ impl Calibrator {
             (from_start, independent, early_finish)
         };
         let (outcome, (from_start, independent, early_finish)) =
-            rayon::join(|| self.iterate(frames, &rgb_masks, &scorer, &coarse_start, &mut times), beside_loop);
+            rayon::join(|| self.iterate(&primary_frames, &rgb_masks, &scorer, &coarse_start, &mut times), beside_loop);
         let mut outcome = outcome?;
         // The coarse pre-alignment can pick a false minimum: when the loop from
         // it finds nothing clearly better than the start, run it from the start too.
@@ -437,7 +479,7 @@ impl Calibrator {
             _ => false,
         };
         if coarse_start != *initial && !clearly_better(&outcome) {
-            let second = self.iterate(frames, &rgb_masks, &scorer, initial, &mut times)?;
+            let second = self.iterate(&primary_frames, &rgb_masks, &scorer, initial, &mut times)?;
             let nid_of = |o: &LoopOutcome| o.best.as_ref().and_then(|b| b.3).unwrap_or(f64::INFINITY);
             let offset = outcome.iterations.len();
             if nid_of(&second) < nid_of(&outcome) {
@@ -716,19 +758,24 @@ struct LoopOutcome {
 }
 
 /// Start hypotheses from a yaw × pitch grid around `initial` on a coarse
-/// pyramid level: the distinct minima of the [`Judge`]'s cost, each polished
-/// by the pattern search on that level, best first; and the judge, its
-/// scales taken from the grid. No hypotheses when the grid cannot be scored.
+/// pyramid level (× roll for a `rig` of cameras): the distinct minima of the
+/// [`Judge`]'s cost, each polished by the pattern search on that level, best
+/// first; and the judge, its scales taken from the grid. No hypotheses when
+/// the grid cannot be scored.
 fn coarse_align(
     scorer: &Scorer<'_>,
     initial: &Extrinsic,
     search: &CoarseSearch,
     nid: &NidParams,
+    rig: bool,
 ) -> (Vec<Extrinsic>, Judge) {
     let level = search.level.min(nid.pyramid_levels.saturating_sub(1));
     let steps = (search.half_range_deg / search.step_deg).round() as i64;
+    let roll_steps = if rig { (search.rig_roll_half_range_deg / search.step_deg).round() as i64 } else { 0 };
+    let step = search.step_deg;
     let offsets: Vec<[f64; 3]> = (-steps..=steps)
-        .flat_map(|i| (-steps..=steps).map(move |j| [i as f64 * search.step_deg, j as f64 * search.step_deg, 0.0]))
+        .flat_map(|i| (-steps..=steps).flat_map(move |j| (-roll_steps..=roll_steps).map(move |k| [i, j, k])))
+        .map(|cell| cell.map(|c| c as f64 * step))
         .collect();
     // Cells in parallel: each score alone is too little work to split well.
     let cells: Vec<(Extrinsic, Scores)> = offsets

@@ -11,11 +11,13 @@
 //! same scorer and judge to ask where their minima lie with no search
 //! involved, so what the bench measures is what the calibrator uses.
 
-use crate::calibrate::FrameInput;
+use crate::calibrate::{pose_in_rig, FrameInput};
 use crate::consistency::nid_and_unexplained_variance;
 use crate::edges::{edge_score, EdgeImage, EdgeParams, LidarEdges};
 use crate::geometry::{CameraModel, Extrinsic};
-use crate::refine::{nid_at_level, points_in_reach, GreyImage, LidarSamples, NidParams};
+use crate::refine::{
+    joint_histogram, nid_at_level, points_in_reach, GreyImage, JointHistogram, LidarSamples, NidParams,
+};
 use crate::segment::{GraphSegmenter, GraphSegmenterParams, Partition, SegmentInput};
 
 /// The three dense scores of one pose.
@@ -37,13 +39,16 @@ pub struct Scores {
 /// is optimised on: the no-worse-than-start guard asks the validation points,
 /// so a minimum that exists only in the fitted points' noise is not believed.
 pub struct Scorer<'a> {
-    camera: &'a CameraModel,
     params: &'a NidParams,
     edge_params: &'a EdgeParams,
     frames: Vec<ScoredFrame>,
 }
 
 struct ScoredFrame {
+    camera: CameraModel,
+    /// Its camera's pose relative to the primary camera, whose extrinsic the
+    /// scores are asked about (`None`: the primary camera itself).
+    from_primary: Option<Extrinsic>,
     grey: GreyImage,
     fit: LidarSamples,
     validation: [LidarSamples; 2],
@@ -58,9 +63,12 @@ impl<'a> Scorer<'a> {
     /// `initial`: each search may start anywhere in the trust region and
     /// move a trust region further, so only the points the camera can see
     /// from there are kept ([`points_in_reach`]).
+    ///
+    /// Every pose asked about is the primary camera's; a frame of another
+    /// camera of the rig ([`FrameInput::from_primary`]) is scored at that
+    /// camera's pose, so the frames of all cameras pool into one score.
     pub fn new(
         frames: &[FrameInput<'_>],
-        camera: &'a CameraModel,
         initial: &Extrinsic,
         params: &'a NidParams,
         edge_params: &'a EdgeParams,
@@ -70,11 +78,12 @@ impl<'a> Scorer<'a> {
         let frames = frames
             .iter()
             .map(|f| {
+                let (camera, initial) = (f.camera, f.pose(initial));
                 let lidar_side = || {
                     let in_reach = points_in_reach(
                         f.cloud,
                         camera,
-                        initial,
+                        &initial,
                         2.0 * params.max_rotation_deg,
                         2.0 * params.max_translation_m,
                     );
@@ -93,6 +102,8 @@ impl<'a> Scorer<'a> {
                 let ((samples, edges), ((grey, edge_image), segments)) =
                     rayon::join(lidar_side, || rayon::join(image_side, segments));
                 ScoredFrame {
+                    camera: *camera,
+                    from_primary: f.from_primary,
                     edge_image,
                     edges,
                     segments,
@@ -102,7 +113,7 @@ impl<'a> Scorer<'a> {
                 }
             })
             .collect();
-        Self { camera, params, edge_params, frames }
+        Self { params, edge_params, frames }
     }
 
     /// The whole segmentation of frame `frame`'s image (the RGB masks can be
@@ -118,7 +129,7 @@ impl<'a> Scorer<'a> {
 
     /// Mean NID of the fitting points on pyramid level `level`.
     pub fn nid_at(&self, pose: &Extrinsic, level: usize) -> Option<f64> {
-        self.mean(|f| nid_at_level(self.camera, &f.grey, level, &f.fit, pose, self.params))
+        self.mean(|f| nid_at_level(&f.camera, &f.grey, level, &f.fit, &f.pose(pose), self.params))
     }
 
     /// All three scores on pyramid level `level`. NID and consistency read
@@ -126,8 +137,8 @@ impl<'a> Scorer<'a> {
     pub fn scores_at(&self, pose: &Extrinsic, level: usize) -> Option<Scores> {
         let mut sums = [0.0; 2];
         for f in &self.frames {
-            let scores =
-                nid_and_unexplained_variance(self.camera, &f.grey, &f.segments, &f.fit, pose, level, self.params)?;
+            let (camera, pose) = (&f.camera, &f.pose(pose));
+            let scores = nid_and_unexplained_variance(camera, &f.grey, &f.segments, &f.fit, pose, level, self.params)?;
             sums.iter_mut().zip(scores).for_each(|(sum, score)| *sum += score);
         }
         let n = self.frames.len() as f64;
@@ -136,24 +147,39 @@ impl<'a> Scorer<'a> {
 
     /// Mean edge alignment on pyramid level `level` (higher is better).
     pub fn edge_at(&self, pose: &Extrinsic, level: usize) -> Option<f64> {
-        self.mean(|f| edge_score(self.camera, &f.edge_image, level, &f.edges, pose, self.edge_params))
+        self.mean(|f| edge_score(&f.camera, &f.edge_image, level, &f.edges, &f.pose(pose), self.edge_params))
     }
 
-    /// Mean NID of each validation quarter at full resolution.
+    /// NID of each validation quarter at full resolution, from one joint
+    /// histogram over all frames (`None`: fewer than `min_points` of its
+    /// samples in view in all). Pooled rather than averaged, so that a frame
+    /// with few points in view — a camera of a rig that a sparse sweep barely
+    /// reaches — adds what it has instead of making the whole unverifiable.
     pub fn validate(&self, pose: &Extrinsic) -> Option<[f64; 2]> {
-        let quarter =
-            |q: usize| self.mean(|f| nid_at_level(self.camera, &f.grey, 0, &f.validation[q], pose, self.params));
+        let quarter = |q: usize| {
+            let histogram = self
+                .frames
+                .iter()
+                .filter_map(|f| joint_histogram(&f.camera, &f.grey, 0, &f.validation[q], &f.pose(pose), self.params))
+                .reduce(JointHistogram::merge)?;
+            (histogram.count() >= self.params.min_points).then(|| histogram.nid()).flatten()
+        };
         Some([quarter(0)?, quarter(1)?])
     }
 
-    /// Median depth (camera z, m) of the fitting samples in the image at `pose`.
+    /// Median depth (camera z, m) of the fitting samples in the primary
+    /// camera's image at `pose`.
     pub fn median_depth(&self, pose: &Extrinsic) -> Option<f64> {
-        let projector = self.camera.projector(pose, 1.0);
         let mut depths: Vec<f64> = self
             .frames
             .iter()
-            .flat_map(|f| f.fit.points.iter())
-            .filter_map(|p| projector.pixel_and_depth(p).filter(|(px, _)| self.camera.contains(px)).map(|(_, z)| z))
+            .filter(|f| f.from_primary.is_none())
+            .flat_map(|f| {
+                let projector = f.camera.projector(pose, 1.0);
+                f.fit.points.iter().filter_map(move |p| {
+                    projector.pixel_and_depth(p).filter(|(px, _)| f.camera.contains(px)).map(|(_, z)| z)
+                })
+            })
             .collect();
         if depths.is_empty() {
             return None;
@@ -165,6 +191,13 @@ impl<'a> Scorer<'a> {
     fn mean(&self, per_frame: impl Fn(&ScoredFrame) -> Option<f64>) -> Option<f64> {
         let total: Option<f64> = self.frames.iter().map(per_frame).sum();
         total.map(|t| t / self.frames.len() as f64)
+    }
+}
+
+impl ScoredFrame {
+    /// This frame's camera pose when the primary camera's is `primary`.
+    fn pose(&self, primary: &Extrinsic) -> Extrinsic {
+        pose_in_rig(self.from_primary.as_ref(), primary)
     }
 }
 

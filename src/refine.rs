@@ -259,8 +259,26 @@ pub fn nid_and_count(
     pose: &Extrinsic,
     params: &NidParams,
 ) -> Option<(f64, usize)> {
+    let histogram = joint_histogram(camera, pyramid, level, samples, pose, params)?;
+    let count = histogram.count();
+    if count < params.min_points / level_stride(level) {
+        return None;
+    }
+    Some((histogram.nid()?, count))
+}
+
+/// The joint histogram of `samples` at `pose` on pyramid level `level`
+/// (`None` for no samples).
+pub fn joint_histogram(
+    camera: &CameraModel,
+    pyramid: &GreyImage,
+    level: usize,
+    samples: &LidarSamples,
+    pose: &Extrinsic,
+    params: &NidParams,
+) -> Option<JointHistogram> {
     let grey = pyramid.at_level(level);
-    let histogram = tally_projected(
+    tally_projected(
         camera,
         samples,
         pose,
@@ -268,12 +286,7 @@ pub fn nid_and_count(
         || JointHistogram::new(params.bins),
         |joint, pixel, bin| joint.add(grey, pixel, bin),
         JointHistogram::merge,
-    )?;
-    let count = histogram.count();
-    if count < params.min_points / level_stride(level) {
-        return None;
-    }
-    Some((histogram.nid()?, count))
+    )
 }
 
 /// The joint histogram of LiDAR rank bins and grey levels that NID is

@@ -7,13 +7,14 @@ use lcec::geometry::{canonical_extrinsic, Extrinsic};
 use lcec::metrics::{extrinsic_errors, perturb_in_lidar_frame};
 use lcec::segment::GraphSegmenter;
 use lcec::sim::{random_mounting, simulate, LidarModel, SimFrame, SimParams};
+use nalgebra::Vector3;
 
 fn frame(seed: u64, lidar: LidarModel, extrinsic: Option<Extrinsic>) -> SimFrame {
     simulate(&SimParams { seed, lidar, extrinsic, ..Default::default() })
 }
 
 fn input(f: &SimFrame) -> FrameInput<'_> {
-    FrameInput { cloud: &f.cloud, image: &f.image, camera: &f.camera }
+    FrameInput::new(&f.cloud, &f.image, &f.camera)
 }
 
 #[test]
@@ -102,6 +103,32 @@ fn refuses_a_result_it_cannot_verify() {
 }
 
 #[test]
+fn the_cameras_of_one_rig_verify_what_one_camera_cannot() {
+    // The sparse sweep of the test above, seen by the camera being calibrated
+    // and by a second camera of the rig turned 25° to the side: each alone has
+    // too few validation points, together they have enough.
+    let f = frame(1, LidarModel::Mid70, None);
+    let keep: Vec<usize> = (0..f.cloud.len()).step_by(f.cloud.len() / 4000).collect();
+    let sparse = f.cloud.select(&keep);
+    let from_primary = Extrinsic::rotation(Vector3::y() * 25f64.to_radians());
+    let side = frame(1, LidarModel::Mid70, Some(from_primary * f.truth));
+    let start = perturb_in_lidar_frame(&f.truth, [2.0, -1.0, 0.5], [0.05, 0.0, -0.05]);
+    let primary = FrameInput { cloud: &sparse, ..input(&f) };
+    let other = FrameInput { cloud: &sparse, from_primary: Some(from_primary), ..input(&side) };
+    let c = Calibrator::default().calibrate(&[primary, other], &start).expect("calibrates");
+    let e = extrinsic_errors(&c.t_camera_lidar, &f.truth);
+    assert!(e.geodesic_deg <= 0.5 && e.e_t_m <= 0.1, "{e:?}");
+    // The other camera's extrinsic follows from the rig.
+    let e_side = extrinsic_errors(&other.pose(&c.t_camera_lidar), &side.truth);
+    assert!((e_side.geodesic_deg - e.geodesic_deg).abs() < 1e-6, "{e_side:?}");
+    // The second camera alone gives no answer either (its search ends on a
+    // false minimum 13.6° off, refused as implausible).
+    let alone = FrameInput { from_primary: None, ..other };
+    let result = Calibrator::default().calibrate(&[alone], &(from_primary * start)).map(|c| c.t_camera_lidar);
+    assert!(result.is_err(), "{result:?}");
+}
+
+#[test]
 fn rejects_bad_input_with_a_reason() {
     let f = frame(1, LidarModel::Mid70, None);
     let empty = PointCloud::default();
@@ -119,9 +146,8 @@ fn rejects_bad_input_with_a_reason() {
     // A featureless view: flat image, constant intensity.
     let flat = image::RgbImage::from_pixel(f.camera.width, f.camera.height, image::Rgb([90, 90, 90]));
     let constant = PointCloud { intensity: Some(vec![10.0; f.cloud.len()]), ..f.cloud.clone() };
-    let err = calibrator
-        .calibrate(&[FrameInput { cloud: &constant, image: &flat, camera: &f.camera }], &canonical_extrinsic())
-        .unwrap_err();
+    let err =
+        calibrator.calibrate(&[FrameInput::new(&constant, &flat, &f.camera)], &canonical_extrinsic()).unwrap_err();
     assert!(
         matches!(
             err,
@@ -141,4 +167,8 @@ fn rejects_bad_input_with_a_reason() {
         calibrator.calibrate(&[input(&f), input(&other)], &canonical_extrinsic()).unwrap_err(),
         CalibrationError::MixedCameras { frame: 1 }
     );
+    // ... unless they are cameras of one rig; but the first frame must be of the camera calibrated.
+    let of_rig = FrameInput { from_primary: Some(Extrinsic::identity()), ..input(&other) };
+    let err = calibrator.calibrate(&[of_rig, input(&f)], &canonical_extrinsic()).unwrap_err();
+    assert_eq!(err, CalibrationError::NoPrimaryFrame);
 }

@@ -167,6 +167,39 @@ fn calibrate_failures_exit_non_zero_and_write_nothing() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("MobileSAM"));
 }
 
+#[test]
+fn calibrate_a_rig_places_every_camera_by_its_initial_extrinsic() {
+    let dir = tempfile::tempdir().unwrap();
+    assert!(lcec(&["sim", "frame", "--seed", "2"], dir.path()).status.success());
+    // --rig needs each directory's extrinsic_init.json: it places the camera in the rig.
+    let out = lcec(&["calibrate", "--rig", "frame", "frame"], dir.path());
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("frame has no extrinsic_init.json"), "{stderr}");
+    let truth = read_extrinsic_json(&dir.path().join("frame/extrinsic_gt.json")).unwrap();
+    let start = perturb_in_lidar_frame(&truth, [1.0, -1.0, 0.5], [0.06, -0.05, 0.06]);
+    write_extrinsic_json(&dir.path().join("frame/extrinsic_init.json"), &start, None).unwrap();
+    let out = lcec(&["calibrate", "frame", "--max-correction", "0,0.3"], dir.path());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--max-correction must be two positive numbers"));
+    // The same camera twice is a rig whose second camera sits on the first.
+    let out = lcec(&["calibrate", "--rig", "frame", "frame", "--output", "result.json"], dir.path());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let result: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("result.json")).unwrap()).unwrap();
+    let numbers = |m: &serde_json::Value| -> Vec<f64> {
+        m.as_array()
+            .unwrap()
+            .iter()
+            .flat_map(|row| row.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()))
+            .collect()
+    };
+    let (other, first) = (numbers(&result["other_cameras"][0]["T_camera_lidar"]), numbers(&result["T_camera_lidar"]));
+    assert!(other.iter().zip(&first).all(|(a, b)| (a - b).abs() < 1e-9), "{other:?} vs {first:?}");
+    let eval = lcec(&["eval", "--estimate", "result.json", "--truth", "frame/extrinsic_gt.json", "--json"], dir.path());
+    let json = last_json(&eval);
+    assert!(json["geodesic_deg"].as_f64().unwrap() < 0.2 && json["e_t_m"].as_f64().unwrap() < 0.05, "{json}");
+}
+
 mod livox {
     use super::{lcec, stdout};
     use lcec_livox::{capture, lvx, sdk1, sdk2, RawReturn};

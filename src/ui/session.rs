@@ -415,7 +415,7 @@ impl Session {
             let params = CalibrateParams { keep_debug: true, ..CalibrateParams::default() };
             let calibrator = Calibrator::with_shared_segmenter(params, segmenter);
             let inputs: Vec<FrameInput<'_>> =
-                frames.iter().map(|f| FrameInput { cloud: &f.cloud, image: &f.image, camera: &f.camera }).collect();
+                frames.iter().map(|f| FrameInput::new(&f.cloud, &f.image, &f.camera)).collect();
             let result = calibrator.calibrate(&inputs, &initial);
             let seconds = started.elapsed().as_secs_f64();
             let mut s = shared.lock().unwrap_or_else(|p| p.into_inner());

@@ -90,6 +90,8 @@ pub fn run(args: &BenchArgs) -> Result<()> {
 /// The real frames start from their reference perturbed by this much.
 const REAL_PERTURBATION_DEG: f64 = 3.0;
 const REAL_PERTURBATION_M: f64 = 0.15;
+/// Starts per rig of cameras in the real suite.
+const RIG_STARTS: u64 = 4;
 
 /// Accumulation used for each model in the synthetic suite: 1 s of Livox
 /// Mid-70, 3 s of Mid-360 (its 360° spreads points thin in the camera's view),
@@ -274,7 +276,7 @@ fn accuracy(args: &AccuracyArgs) -> Result<()> {
             let frame =
                 simulate(&SimParams { seed, lidar: model, seconds: Some(suite_seconds(model)), ..Default::default() });
             let scene = Scene {
-                frames: vec![FrameInput { cloud: &frame.cloud, image: &frame.image, camera: &frame.camera }],
+                frames: vec![FrameInput::new(&frame.cloud, &frame.image, &frame.camera)],
                 truth: &frame.truth,
                 start: canonical_extrinsic(),
             };
@@ -323,12 +325,45 @@ fn accuracy(args: &AccuracyArgs) -> Result<()> {
             print_row(&row)?;
             rows.push(row);
         }
+        // The cameras of one rig around one LiDAR sweep, solved jointly: each
+        // reference fixes its camera's pose relative to the first's, and one
+        // LiDAR-frame error (3° / 0.15 m) is put on all of them.
+        let mut sweeps: Vec<Vec<&LabelledFrame>> = Vec::new();
+        for frame in frames.iter().filter(|f| !f.reference_doubtful) {
+            match sweeps.iter_mut().find(|sweep| sweep[0].cloud.points == frame.cloud.points) {
+                Some(sweep) => sweep.push(frame),
+                None => sweeps.push(vec![frame]),
+            }
+        }
+        // Three rigs are too few for a median: each is solved from RIG_STARTS starts.
+        for (i, sweep) in sweeps.iter().filter(|sweep| sweep.len() > 1).enumerate() {
+            let primary = &sweep[0].reference;
+            let frames: Vec<FrameInput> = sweep
+                .iter()
+                .enumerate()
+                .map(|(k, f)| FrameInput {
+                    from_primary: (k > 0).then(|| f.reference * primary.inverse()),
+                    ..labelled_input(f)
+                })
+                .collect();
+            let cameras = sweep.iter().map(|f| f.name.rsplit('/').next().unwrap_or(&f.name)).collect::<Vec<_>>();
+            let rig = sweep[0].name.rsplit_once('/').map_or(sweep[0].name.as_str(), |(rig, _)| rig);
+            for start_seed in 0..RIG_STARTS {
+                let mut rng = Pcg64Mcg::seed_from_u64(3000 + 100 * i as u64 + start_seed);
+                let start = perturb_randomly(primary, REAL_PERTURBATION_DEG, REAL_PERTURBATION_M, &mut rng);
+                let scene = Scene { frames: frames.clone(), truth: primary, start };
+                let name = format!("{rig} {} (start {start_seed})", cameras.join("+"));
+                let row = run_scene("real, cameras of one rig jointly", name, &scene, &recalibration);
+                print_row(&row)?;
+                rows.push(row);
+            }
+        }
     }
     summarise(&rows)
 }
 
 fn labelled_input(frame: &LabelledFrame) -> FrameInput<'_> {
-    FrameInput { cloud: &frame.cloud, image: &frame.image, camera: &frame.camera }
+    FrameInput::new(&frame.cloud, &frame.image, &frame.camera)
 }
 
 fn speed(args: &SpeedArgs) -> Result<()> {
@@ -345,10 +380,8 @@ fn speed(args: &SpeedArgs) -> Result<()> {
     let calibrator = Calibrator::default();
     let mut times = Vec::new();
     for _ in 0..args.runs.max(1) {
-        let c = calibrator.calibrate(
-            &[FrameInput { cloud: &frame.cloud, image: &frame.image, camera: &frame.camera }],
-            &canonical_extrinsic(),
-        )?;
+        let c = calibrator
+            .calibrate(&[FrameInput::new(&frame.cloud, &frame.image, &frame.camera)], &canonical_extrinsic())?;
         let ms = |d: std::time::Duration| d.as_secs_f64() * 1e3;
         say!(
             "total {:.0} ms  (LIP {:.0}, segment {:.0}, C3M {:.0}, PnP {:.0}, NID {:.0}; {} iterations)",

@@ -134,8 +134,8 @@ fn run_case(
 ) -> Result<Case> {
     let (nid, edges) = (NidParams::default(), EdgeParams::default());
     let (cloud, image, camera) = frame;
-    let input = FrameInput { cloud, image, camera };
-    let scorer = Scorer::new(&[input], camera, reference, &nid, &edges, &GraphSegmenterParams::default());
+    let input = FrameInput::new(cloud, image, camera);
+    let scorer = Scorer::new(&[input], reference, &nid, &edges, &GraphSegmenterParams::default());
     let case = Case {
         group: group.into(),
         rotation: judge_grid(&scorer, args.level, &rotation_grid(reference, args.rotation_deg as i32)),

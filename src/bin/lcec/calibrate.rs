@@ -16,6 +16,13 @@ pub struct CalibrateArgs {
     /// Frame directories of one rig (solved jointly).
     #[arg(required = true)]
     pub frames: Vec<PathBuf>,
+    /// The directories are the cameras of one rig around one LiDAR: each
+    /// one's extrinsic_init.json fixes its camera's pose relative to the
+    /// first's, and only the LiDAR's mounting is solved, for all of them at
+    /// once. The result is the first camera's; every camera's is printed and
+    /// written beside it.
+    #[arg(long)]
+    pub rig: bool,
     /// Initial extrinsic [default: the first frame's extrinsic_init.json, else the canonical pose].
     #[arg(long)]
     pub initial: Option<PathBuf>,
@@ -36,7 +43,7 @@ pub struct CalibrateArgs {
     /// Largest correction to accept, as DEGREES,METRES from the initial
     /// extrinsic; results beyond are refused as mismatches [default: 12,0.6,
     /// for a first calibration from the canonical pose].
-    #[arg(long, value_delimiter = ',', num_args = 2, value_names = ["DEG", "M"])]
+    #[arg(long, value_delimiter = ',', value_name = "DEG,M")]
     pub max_correction: Option<Vec<f64>>,
 }
 
@@ -44,11 +51,26 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
     anyhow::ensure!((1..=50).contains(&args.iterations), "--iterations must be 1..50, got {}", args.iterations);
     let frames: Vec<Frame> = args.frames.iter().map(|dir| Frame::load(dir)).collect::<Result<_, _>>()?;
     let (initial, initial_source) = initial_extrinsic(args, &frames[0])?;
-    let params =
+    let mut params =
         CalibrateParams { max_iterations: args.iterations, keep_debug: args.debug_dir.is_some(), ..Default::default() };
+    if let Some(correction) = &args.max_correction {
+        let positive = |v: f64| v > 0.0 && v.is_finite();
+        let &[deg, m] = &correction[..] else {
+            anyhow::bail!("--max-correction must be two positive numbers DEG,M, got {} values", correction.len())
+        };
+        anyhow::ensure!(
+            positive(deg) && positive(m),
+            "--max-correction must be two positive numbers DEG,M (degrees, metres), got {deg},{m}"
+        );
+        (params.nid.max_rotation_deg, params.nid.max_translation_m) = (deg, m);
+    }
     let calibrator = Calibrator::new(params, args.segmenter.load()?);
-    let inputs: Vec<FrameInput> =
-        frames.iter().map(|f| FrameInput { cloud: &f.cloud, image: &f.image, camera: &f.camera }).collect();
+    let from_primary = cameras_of_rig(args, &frames)?;
+    let inputs: Vec<FrameInput> = frames
+        .iter()
+        .zip(&from_primary)
+        .map(|(f, rig)| FrameInput { from_primary: *rig, ..FrameInput::new(&f.cloud, &f.image, &f.camera) })
+        .collect();
     let calibration = calibrator.calibrate(&inputs, &initial).context("calibration failed; no result written")?;
 
     let t = calibration.t_camera_lidar;
@@ -74,12 +96,24 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
     for warning in &calibration.warnings {
         say!("  warning: {warning}");
     }
+    let mut cameras = Vec::new();
+    for (input, dir) in inputs.iter().zip(&args.frames).filter(|(input, _)| input.from_primary.is_some()) {
+        let pose = input.pose(&t);
+        say!("  {}:", dir.display());
+        for row in matrix_rows(&pose) {
+            say!("  [{:>10.6} {:>10.6} {:>10.6} {:>10.5}]", row[0], row[1], row[2], row[3]);
+        }
+        cameras.push(serde_json::json!({ "frame": dir.display().to_string(), "T_camera_lidar": matrix_rows(&pose) }));
+    }
     if let Some(path) = &args.output {
         let mut diagnostics = calibration.diagnostics_json();
         diagnostics["initial"] =
             serde_json::json!({ "source": initial_source, "T_camera_lidar": matrix_rows(&initial) });
         diagnostics["frames"] =
             serde_json::json!(args.frames.iter().map(|f| f.display().to_string()).collect::<Vec<_>>());
+        if args.rig {
+            diagnostics["other_cameras"] = serde_json::json!(cameras);
+        }
         write_extrinsic_json(path, &t, Some(&diagnostics))?;
         say!("wrote {}", path.display());
     }
@@ -93,6 +127,21 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
         say!("wrote debug images to {}", dir.display());
     }
     Ok(())
+}
+
+/// Per frame, its camera's pose relative to the first camera's (`None`: the
+/// first camera's own frames; all of them without `--rig`).
+fn cameras_of_rig(args: &CalibrateArgs, frames: &[Frame]) -> Result<Vec<Option<Extrinsic>>> {
+    if !args.rig {
+        return Ok(vec![None; frames.len()]);
+    }
+    let init = |f: &Frame| {
+        f.initial.with_context(|| {
+            format!("--rig: {} has no extrinsic_init.json, which places its camera in the rig", f.dir.display())
+        })
+    };
+    let primary = init(&frames[0])?;
+    frames.iter().enumerate().map(|(i, f)| Ok((i > 0).then_some(init(f)? * primary.inverse()))).collect()
 }
 
 fn initial_extrinsic(args: &CalibrateArgs, first: &Frame) -> Result<(Extrinsic, String)> {

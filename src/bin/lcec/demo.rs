@@ -48,7 +48,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     );
 
     let calibration = Calibrator::default()
-        .calibrate(&[FrameInput { cloud: &frame.cloud, image: &frame.image, camera: &frame.camera }], &start)
+        .calibrate(&[FrameInput::new(&frame.cloud, &frame.image, &frame.camera)], &start)
         .context("the demo calibration failed")?;
     let t = calibration.t_camera_lidar;
     let after = extrinsic_errors(&t, &frame.truth);

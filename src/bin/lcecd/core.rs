@@ -397,7 +397,7 @@ fn start_calibration(calibrator: Arc<Calibrator>, job: CalibrationJob) -> mpsc::
     let spawned = std::thread::Builder::new().name("lcecd calibration".into()).spawn(move || {
         let started = Instant::now();
         let inputs: Vec<FrameInput<'_>> =
-            job.frames.iter().map(|(cloud, image)| FrameInput { cloud, image, camera: &job.camera }).collect();
+            job.frames.iter().map(|(cloud, image)| FrameInput::new(cloud, image, &job.camera)).collect();
         let result = calibrator.calibrate(&inputs, &job.initial).map_err(|e| e.to_string());
         let _ = done.send((result, started.elapsed()));
     });
