@@ -132,8 +132,9 @@ pub struct CoarseSearch {
     /// Half-width of the roll range (°, same spacing) when cameras of a rig
     /// take part: their cameras look several ways, so the primary camera's
     /// roll is another's pitch. On the six nuScenes cameras from six 3° /
-    /// 0.15 m starts, 4° (605 cells instead of 121) took the answers within
-    /// 0.5° / 0.1 m from 1 to 3. One camera's grid keeps its start's roll.
+    /// 0.15 m starts (guards off), 4° (605 cells instead of 121) took the
+    /// answers within 0.5° / 0.1 m from 1 to 3. One camera's grid keeps its
+    /// start's roll.
     pub rig_roll_half_range_deg: f64,
     /// Pyramid level the grid is scored on.
     pub level: usize,
