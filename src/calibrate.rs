@@ -84,6 +84,11 @@ pub struct CalibrateParams {
     pub lip: LipParams,
     pub c3m: C3mParams,
     pub pnp: PnpParams,
+    /// Search rounds when cameras of a rig take part, each from the answer
+    /// before (1: one, as for a single camera). On 24 nuScenes starts of
+    /// 3° / 0.15 m (guards off), two rounds brought 15 within 1° / 0.1 m
+    /// instead of 11, at about 1.7 times the time.
+    pub rig_rounds: usize,
     /// Upper bound on virtual-camera updates.
     pub max_iterations: usize,
     /// Fewer pooled correspondences than this end an iteration without a pose.
@@ -181,6 +186,7 @@ impl Default for CalibrateParams {
             lip: LipParams::default(),
             c3m: C3mParams::default(),
             pnp: PnpParams::default(),
+            rig_rounds: 2,
             max_iterations: 5,
             min_correspondences: 8,
             stop: StopRule::Nid,
@@ -399,7 +405,6 @@ impl Calibrator {
         // The mask-matching loop solves the primary camera's PnP from its own
         // frames; the other cameras of a rig join the dense scores.
         let primary: Vec<usize> = (0..frames.len()).filter(|&i| frames[i].from_primary.is_none()).collect();
-        let primary_frames: Vec<FrameInput<'_>> = primary.iter().map(|&i| frames[i]).collect();
         let params = &self.params;
         let mut times = StageTimes::default();
 
@@ -409,6 +414,103 @@ impl Calibrator {
         let t = Instant::now();
         let scorer = Scorer::new(frames, initial, &params.nid, &params.edges, &params.segments);
         times.refine += t.elapsed();
+        let mut found = self.search(frames, &primary, &scorer, initial, &mut times)?;
+        // A rig's pooled scores have a wide basin that a search from several
+        // degrees off often misses by stopping short (README, *Cameras of one
+        // rig*): later rounds start again, coarse grid and all, from the
+        // answer before, and replace it when the held-out NID and the edges
+        // are no worse there.
+        let rig = primary.len() < frames.len();
+        for _ in 1..if rig { params.rig_rounds.max(1) } else { 1 } {
+            let Ok(next) = self.search(frames, &primary, &scorer, &found.t_camera_lidar, &mut times) else { break };
+            let no_worse = CalibrateParams { min_nid_gain: 0.0, ..*params };
+            let before = Evidence::of(&scorer, &found.t_camera_lidar);
+            if check_improvement(&before, &Evidence::of(&scorer, &next.t_camera_lidar), &no_worse, None).is_err() {
+                break;
+            }
+            found = found.then(next);
+        }
+        let Found {
+            t_camera_lidar,
+            start_nid,
+            final_nid,
+            best_iteration,
+            solution,
+            pooled,
+            failure,
+            refined,
+            warnings: warnings_extra,
+            iterations,
+            debug,
+        } = found;
+        // Never return something implausibly far from the start: the NID search
+        // is bounded by this region, and a C3M estimate beyond it is a mismatch.
+        let (moved_deg, moved_m) = distance_between(initial, &t_camera_lidar);
+        if moved_deg > params.nid.max_rotation_deg || moved_m > params.nid.max_translation_m {
+            return Err(CalibrationError::Implausible {
+                rotation_deg: moved_deg,
+                translation_m: moved_m,
+                max_rotation_deg: params.nid.max_rotation_deg,
+                max_translation_m: params.nid.max_translation_m,
+            });
+        }
+        check_improvement(
+            &Evidence::of(&scorer, initial),
+            &Evidence::of(&scorer, &t_camera_lidar),
+            params,
+            failure.as_ref(),
+        )?;
+        // The returned pose's uncertainty: the kept estimate's inlier
+        // correspondences, their residuals taken under the result, which the
+        // dense refinement usually moved — so a result they disagree with
+        // reports a wide one. At the estimate instead, the true error lay
+        // inside the 95 % ellipsoid on 14 of 20 scenes of each synthetic
+        // suite; here on 17–18 of 20 (`lcec bench accuracy`, README).
+        let covariance = match &solution {
+            Some(s) => {
+                let (points, pixels) = points_and_pixels(&pooled);
+                pose_covariance(camera, &points, &pixels, &s.inliers, &t_camera_lidar)
+            }
+            None => Matrix6::from_diagonal_element(f64::INFINITY),
+        };
+        let mut warnings = match &solution {
+            Some(solution) => assess(solution, &covariance, &pooled, camera),
+            None => vec![CalibrationWarning::DenseOnly { reason: failure.map(|f| f.to_string()).unwrap_or_default() }],
+        };
+        warnings.extend(warnings_extra);
+        times.total = started.elapsed();
+        let (inliers, mean_error_px) = solution.as_ref().map_or((0, f64::NAN), |s| (s.inliers.len(), s.mean_error_px));
+        Ok(Calibration {
+            t_camera_lidar,
+            best_iteration,
+            inliers,
+            correspondences: pooled.len(),
+            mean_error_px,
+            covariance,
+            rotation_sigma_deg: rotation_sigma_deg(&covariance),
+            translation_sigma_m: translation_sigma_m(&covariance),
+            start_nid,
+            final_nid,
+            refined,
+            warnings,
+            iterations,
+            times,
+            debug,
+        })
+    }
+    /// The search from `start`: RGB masks beside the coarse grid, the
+    /// virtual-camera loop beside the dense searches from the start and the
+    /// grid's minima, and the judged finishes; no guard (the caller's).
+    fn search(
+        &self,
+        frames: &[FrameInput<'_>],
+        primary: &[usize],
+        scorer: &Scorer<'_>,
+        start: &Extrinsic,
+        times: &mut StageTimes,
+    ) -> Result<Found, CalibrationError> {
+        let params = &self.params;
+        let primary_frames: Vec<FrameInput<'_>> = primary.iter().map(|&i| frames[i]).collect();
         let segment_rgb = || {
             let t = Instant::now();
             let masks: Result<Vec<Vec<Mask>>, _> = primary
@@ -419,13 +521,13 @@ impl Calibrator {
         };
         let search = || {
             let t = Instant::now();
-            let start_nid = scorer.nid(initial);
+            let start_nid = scorer.nid(start);
             // Beyond the paper: a cheap coarse NID search for yaw and pitch around
             // the start gives the virtual camera a first pose closer to the real
             // one, so the first LIP already resembles the image and C3M's strict
             // stage 1 finds references even from a start several degrees off.
             let (hypotheses, judge) = match params.coarse_search {
-                Some(search) => coarse_align(&scorer, initial, &search, &params.nid, primary.len() < frames.len()),
+                Some(search) => coarse_align(scorer, start, &search, &params.nid, primary.len() < frames.len()),
                 None => (Vec::new(), Judge::typical(JudgeWeights::default())),
             };
             (start_nid, hypotheses, judge, t.elapsed())
@@ -434,7 +536,7 @@ impl Calibrator {
         let rgb_masks = rgb_masks?;
         times.segment += segment_time;
         times.refine += refine_time;
-        let coarse_start = hypotheses.first().copied().unwrap_or(*initial);
+        let coarse_start = hypotheses.first().copied().unwrap_or(*start);
 
         // The hypotheses of the final refinement below that do not depend on
         // the loop — the dense search from the start itself, and the coarse
@@ -443,7 +545,7 @@ impl Calibrator {
         // the loop is mostly sequential (the LIP's segmentation), and that
         // finish is one of the two the refinement needs on most scenes.
         let levels = params.nid.pyramid_levels;
-        let judged = |p: &Extrinsic, l: usize| judge.cost_at(&scorer, p, l);
+        let judged = |p: &Extrinsic, l: usize| judge.cost_at(scorer, p, l);
         // The judged finishes also swing the camera about the scene's median
         // depth (`refine::Move`), to follow the valley that a lateral shift
         // and a yaw make together, where axis moves stop short. The other
@@ -453,13 +555,13 @@ impl Calibrator {
         // 3° start), and in the NID polish, meant for the last digits, NID
         // alone carried some Mid-360 scenes 3–7 cm along the valley to where
         // it is biased (README, *Measured*).
-        let pivot = params.refine.then(|| scorer.median_depth(initial)).flatten();
+        let pivot = params.refine.then(|| scorer.median_depth(start)).flatten();
         let finish = |coarse: &Extrinsic| pattern_search_levels(coarse, &params.nid, 1, 0, pivot, judged);
         let beside_loop = || {
             if !params.refine {
                 return (None, Vec::new(), None);
             }
-            let from_start = pattern_search_levels(initial, &params.nid, levels, 1, None, judged);
+            let from_start = pattern_search_levels(start, &params.nid, levels, 1, None, judged);
             let independent: Vec<Candidate> = from_start
                 .iter()
                 .map(|r| (r.pose, r.final_score, true))
@@ -470,7 +572,7 @@ impl Calibrator {
             (from_start, independent, early_finish)
         };
         let (outcome, (from_start, independent, early_finish)) =
-            rayon::join(|| self.iterate(&primary_frames, &rgb_masks, &scorer, &coarse_start, &mut times), beside_loop);
+            rayon::join(|| self.iterate(&primary_frames, &rgb_masks, scorer, &coarse_start, times), beside_loop);
         let mut outcome = outcome?;
         // The coarse pre-alignment can pick a false minimum: when the loop from
         // it finds nothing clearly better than the start, run it from the start too.
@@ -479,8 +581,8 @@ impl Calibrator {
             (Some(_), None) => true,
             _ => false,
         };
-        if coarse_start != *initial && !clearly_better(&outcome) {
-            let second = self.iterate(&primary_frames, &rgb_masks, &scorer, initial, &mut times)?;
+        if coarse_start != *start && !clearly_better(&outcome) {
+            let second = self.iterate(&primary_frames, &rgb_masks, scorer, start, times)?;
             let nid_of = |o: &LoopOutcome| o.best.as_ref().and_then(|b| b.3).unwrap_or(f64::INFINITY);
             let offset = outcome.iterations.len();
             if nid_of(&second) < nid_of(&outcome) {
@@ -499,7 +601,7 @@ impl Calibrator {
             Some((k, solution, pooled, nid)) => (Some(k), solution.pose, Some(solution), pooled, nid),
             // C3M found nothing usable: the dense refinement alone may still
             // improve on the start, and the guard below decides.
-            None if params.refine && start_nid.is_some() => (None, *initial, None, Vec::new(), start_nid),
+            None if params.refine && start_nid.is_some() => (None, *start, None, Vec::new(), start_nid),
             None => {
                 return Err(failure.unwrap_or(CalibrationError::TooFewCorrespondences {
                     found: 0,
@@ -573,58 +675,17 @@ impl Calibrator {
             }
             times.refine += t.elapsed();
         }
-        // Never return something implausibly far from the start: the NID search
-        // is bounded by this region, and a C3M estimate beyond it is a mismatch.
-        let (moved_deg, moved_m) = distance_between(initial, &t_camera_lidar);
-        if moved_deg > params.nid.max_rotation_deg || moved_m > params.nid.max_translation_m {
-            return Err(CalibrationError::Implausible {
-                rotation_deg: moved_deg,
-                translation_m: moved_m,
-                max_rotation_deg: params.nid.max_rotation_deg,
-                max_translation_m: params.nid.max_translation_m,
-            });
-        }
-        check_improvement(
-            &Evidence::of(&scorer, initial),
-            &Evidence::of(&scorer, &t_camera_lidar),
-            params,
-            failure.as_ref(),
-        )?;
-        // The returned pose's uncertainty: the kept estimate's inlier
-        // correspondences, their residuals taken under the result, which the
-        // dense refinement usually moved — so a result they disagree with
-        // reports a wide one. At the estimate instead, the true error lay
-        // inside the 95 % ellipsoid on 14 of 20 scenes of each synthetic
-        // suite; here on 17–18 of 20 (`lcec bench accuracy`, README).
-        let covariance = match &solution {
-            Some(s) => {
-                let (points, pixels) = points_and_pixels(&pooled);
-                pose_covariance(camera, &points, &pixels, &s.inliers, &t_camera_lidar)
-            }
-            None => Matrix6::from_diagonal_element(f64::INFINITY),
-        };
-        let mut warnings = match &solution {
-            Some(solution) => assess(solution, &covariance, &pooled, camera),
-            None => vec![CalibrationWarning::DenseOnly { reason: failure.map(|f| f.to_string()).unwrap_or_default() }],
-        };
-        warnings.extend(warnings_extra);
-        times.total = started.elapsed();
-        let (inliers, mean_error_px) = solution.as_ref().map_or((0, f64::NAN), |s| (s.inliers.len(), s.mean_error_px));
-        Ok(Calibration {
+        Ok(Found {
             t_camera_lidar,
-            best_iteration,
-            inliers,
-            correspondences: pooled.len(),
-            mean_error_px,
-            covariance,
-            rotation_sigma_deg: rotation_sigma_deg(&covariance),
-            translation_sigma_m: translation_sigma_m(&covariance),
             start_nid,
             final_nid,
+            best_iteration,
+            solution,
+            pooled,
+            failure,
             refined,
-            warnings,
+            warnings: warnings_extra,
             iterations,
-            times,
             debug,
         })
     }
@@ -741,6 +802,41 @@ impl Calibrator {
             }
         }
         Ok(LoopOutcome { iterations, debug, best, failure })
+    }
+}
+
+/// What one search found, before the guard.
+struct Found {
+    t_camera_lidar: Extrinsic,
+    /// NID at the search's start and at its answer.
+    start_nid: Option<f64>,
+    final_nid: Option<f64>,
+    best_iteration: Option<usize>,
+    /// The kept C3M estimate and its correspondences.
+    solution: Option<PnpSolution>,
+    pooled: Vec<Correspondence>,
+    /// Why C3M gave no estimate, if it did not.
+    failure: Option<CalibrationError>,
+    refined: bool,
+    warnings: Vec<CalibrationWarning>,
+    iterations: Vec<IterationReport>,
+    debug: Vec<IterationDebug>,
+}
+
+impl Found {
+    /// `next`, a later round's, with this one's start and iterations before its own.
+    fn then(mut self, next: Found) -> Found {
+        let offset = self.iterations.len();
+        self.iterations.extend(next.iterations);
+        self.debug.extend(next.debug);
+        Found {
+            start_nid: self.start_nid,
+            best_iteration: next.best_iteration.map(|k| k + offset),
+            refined: self.refined || next.refined,
+            iterations: self.iterations,
+            debug: self.debug,
+            ..next
+        }
     }
 }
 
@@ -965,6 +1061,29 @@ mod tests {
 
     fn evidence(validation: Option<[f64; 2]>, edge: Option<f64>) -> Evidence {
         Evidence { validation, edge }
+    }
+
+    #[test]
+    fn a_later_round_keeps_the_first_start_and_every_iteration() {
+        let round = |start_nid: f64, iterations: usize, best: Option<usize>, refined: bool| Found {
+            t_camera_lidar: Extrinsic::translation(start_nid, 0.0, 0.0),
+            start_nid: Some(start_nid),
+            final_nid: Some(start_nid - 0.01),
+            best_iteration: best,
+            solution: None,
+            pooled: Vec::new(),
+            failure: None,
+            refined,
+            warnings: Vec::new(),
+            iterations: vec![IterationReport::default(); iterations],
+            debug: Vec::new(),
+        };
+        let both = round(0.95, 3, Some(1), true).then(round(0.93, 2, Some(0), false));
+        assert_eq!((both.start_nid, both.final_nid), (Some(0.95), Some(0.92)));
+        assert_eq!((both.iterations.len(), both.best_iteration), (5, Some(3)));
+        assert_eq!(both.t_camera_lidar, Extrinsic::translation(0.93, 0.0, 0.0));
+        assert!(both.refined);
+        assert_eq!(round(0.95, 3, Some(1), false).then(round(0.93, 2, None, false)).best_iteration, None);
     }
 
     #[test]
