@@ -430,19 +430,7 @@ impl Calibrator {
             }
             found = found.then(next);
         }
-        let Found {
-            t_camera_lidar,
-            start_nid,
-            final_nid,
-            best_iteration,
-            solution,
-            pooled,
-            failure,
-            refined,
-            warnings: warnings_extra,
-            iterations,
-            debug,
-        } = found;
+        let t_camera_lidar = found.t_camera_lidar;
         // Never return something implausibly far from the start: the NID search
         // is bounded by this region, and a C3M estimate beyond it is a mismatch.
         let (moved_deg, moved_m) = distance_between(initial, &t_camera_lidar);
@@ -458,7 +446,7 @@ impl Calibrator {
             &Evidence::of(&scorer, initial),
             &Evidence::of(&scorer, &t_camera_lidar),
             params,
-            failure.as_ref(),
+            found.failure.as_ref(),
         )?;
         // The returned pose's uncertainty: the kept estimate's inlier
         // correspondences, their residuals taken under the result, which the
@@ -466,38 +454,43 @@ impl Calibrator {
         // reports a wide one. At the estimate instead, the true error lay
         // inside the 95 % ellipsoid on 14 of 20 scenes of each synthetic
         // suite; here on 17–18 of 20 (`lcec bench accuracy`, README).
-        let covariance = match &solution {
+        let (solution, pooled) = (&found.solution, &found.pooled);
+        let covariance = match solution {
             Some(s) => {
-                let (points, pixels) = points_and_pixels(&pooled);
+                let (points, pixels) = points_and_pixels(pooled);
                 pose_covariance(camera, &points, &pixels, &s.inliers, &t_camera_lidar)
             }
             None => Matrix6::from_diagonal_element(f64::INFINITY),
         };
-        let mut warnings = match &solution {
-            Some(solution) => assess(solution, &covariance, &pooled, camera),
-            None => vec![CalibrationWarning::DenseOnly { reason: failure.map(|f| f.to_string()).unwrap_or_default() }],
+        let mut warnings = match solution {
+            Some(solution) => assess(solution, &covariance, pooled, camera),
+            None => {
+                let reason = found.failure.as_ref().map(|f| f.to_string()).unwrap_or_default();
+                vec![CalibrationWarning::DenseOnly { reason }]
+            }
         };
-        warnings.extend(warnings_extra);
+        warnings.extend(found.warnings);
         times.total = started.elapsed();
         let (inliers, mean_error_px) = solution.as_ref().map_or((0, f64::NAN), |s| (s.inliers.len(), s.mean_error_px));
         Ok(Calibration {
             t_camera_lidar,
-            best_iteration,
+            best_iteration: found.best_iteration,
             inliers,
             correspondences: pooled.len(),
             mean_error_px,
             covariance,
             rotation_sigma_deg: rotation_sigma_deg(&covariance),
             translation_sigma_m: translation_sigma_m(&covariance),
-            start_nid,
-            final_nid,
-            refined,
+            start_nid: found.start_nid,
+            final_nid: found.final_nid,
+            refined: found.refined,
             warnings,
-            iterations,
+            iterations: found.iterations,
             times,
-            debug,
+            debug: found.debug,
         })
     }
+
     /// The search from `start`: RGB masks beside the coarse grid, the
     /// virtual-camera loop beside the dense searches from the start and the
     /// grid's minima, and the judged finishes; no guard (the caller's).
@@ -689,6 +682,7 @@ impl Calibrator {
             debug,
         })
     }
+
     /// The virtual-camera loop of section III-A from `start`: LIP, masks, C3M,
     /// PnP, repeat. Errors only when no point projects at all.
     fn iterate(
