@@ -420,15 +420,18 @@ impl Calibrator {
         // rig*): later rounds start again, coarse grid and all, from the
         // answer before, and replace it when the held-out NID and the edges
         // are no worse there.
+        // What the scores say of the answer kept, for the rounds and the guard.
+        let mut evidence = Evidence::of(&scorer, &found.t_camera_lidar);
         let rig = primary.len() < frames.len();
         for _ in 1..if rig { params.rig_rounds.max(1) } else { 1 } {
             let Ok(next) = self.search(frames, &primary, &scorer, &found.t_camera_lidar, &mut times) else { break };
             let no_worse = CalibrateParams { min_nid_gain: 0.0, ..*params };
-            let before = Evidence::of(&scorer, &found.t_camera_lidar);
-            if check_improvement(&before, &Evidence::of(&scorer, &next.t_camera_lidar), &no_worse, None).is_err() {
+            let after = Evidence::of(&scorer, &next.t_camera_lidar);
+            if check_improvement(&evidence, &after, &no_worse, None).is_err() {
                 break;
             }
             found = found.then(next);
+            evidence = after;
         }
         let t_camera_lidar = found.t_camera_lidar;
         // Never return something implausibly far from the start: the NID search
@@ -442,12 +445,7 @@ impl Calibrator {
                 max_translation_m: params.nid.max_translation_m,
             });
         }
-        check_improvement(
-            &Evidence::of(&scorer, initial),
-            &Evidence::of(&scorer, &t_camera_lidar),
-            params,
-            found.failure.as_ref(),
-        )?;
+        check_improvement(&Evidence::of(&scorer, initial), &evidence, params, found.failure.as_ref())?;
         // The returned pose's uncertainty: the kept estimate's inlier
         // correspondences, their residuals taken under the result, which the
         // dense refinement usually moved — so a result they disagree with
