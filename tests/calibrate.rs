@@ -17,6 +17,12 @@ fn input(f: &SimFrame) -> FrameInput<'_> {
     FrameInput::new(&f.cloud, &f.image, &f.camera)
 }
 
+/// About 4 000 of the frame's points, as a single sweep of a 32-beam LiDAR gives a camera.
+fn sparse_sweep(f: &SimFrame) -> PointCloud {
+    let keep: Vec<usize> = (0..f.cloud.len()).step_by(f.cloud.len() / 4000).collect();
+    f.cloud.select(&keep)
+}
+
 #[test]
 fn calibrates_fixed_mid70_seeds_from_the_canonical_pose_within_targets() {
     // Targets of the calibration issue: ≤ 0.2° and ≤ 0.05 m (the README's
@@ -91,8 +97,7 @@ fn refuses_a_result_it_cannot_verify() {
     // A sparse cloud (as a single sweep of a 32-beam LiDAR gives a camera):
     // too few points in each validation quarter to show any gain over the start.
     let f = frame(1, LidarModel::Mid70, None);
-    let keep: Vec<usize> = (0..f.cloud.len()).step_by(f.cloud.len() / 4000).collect();
-    let sparse = f.cloud.select(&keep);
+    let sparse = sparse_sweep(&f);
     let start = perturb_in_lidar_frame(&f.truth, [2.0, -1.0, 0.5], [0.05, 0.0, -0.05]);
     let err = Calibrator::default()
         .calibrate(&[FrameInput { cloud: &sparse, ..input(&f) }], &start)
@@ -108,8 +113,7 @@ fn the_cameras_of_one_rig_verify_what_one_camera_cannot() {
     // and by a second camera of the rig turned 25° to the side: each alone has
     // too few validation points, together they have enough.
     let f = frame(1, LidarModel::Mid70, None);
-    let keep: Vec<usize> = (0..f.cloud.len()).step_by(f.cloud.len() / 4000).collect();
-    let sparse = f.cloud.select(&keep);
+    let sparse = sparse_sweep(&f);
     let from_primary = Extrinsic::rotation(Vector3::y() * 25f64.to_radians());
     let side = frame(1, LidarModel::Mid70, Some(from_primary * f.truth));
     let start = perturb_in_lidar_frame(&f.truth, [2.0, -1.0, 0.5], [0.05, 0.0, -0.05]);

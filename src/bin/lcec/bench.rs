@@ -308,14 +308,9 @@ fn accuracy(args: &AccuracyArgs) -> Result<()> {
         }
         // Frames of one rig (same camera, same reference) solved jointly: the
         // multi-frame path on real data.
-        let mut rigs: Vec<Vec<&LabelledFrame>> = Vec::new();
-        for frame in frames.iter().filter(|f| !f.reference_doubtful) {
-            match rigs.iter_mut().find(|rig| rig[0].camera == frame.camera && rig[0].reference == frame.reference) {
-                Some(rig) => rig.push(frame),
-                None => rigs.push(vec![frame]),
-            }
-        }
-        for (i, rig) in rigs.iter().filter(|rig| rig.len() > 1).enumerate() {
+        let trusted: Vec<&LabelledFrame> = frames.iter().filter(|f| !f.reference_doubtful).collect();
+        let rigs = groups_of_alike(&trusted, |a, b| a.camera == b.camera && a.reference == b.reference);
+        for (i, rig) in rigs.iter().enumerate() {
             let mut rng = Pcg64Mcg::seed_from_u64(2000 + i as u64);
             let start = perturb_randomly(&rig[0].reference, REAL_PERTURBATION_DEG, REAL_PERTURBATION_M, &mut rng);
             let scene =
@@ -328,15 +323,9 @@ fn accuracy(args: &AccuracyArgs) -> Result<()> {
         // The cameras of one rig around one LiDAR sweep, solved jointly: each
         // reference fixes its camera's pose relative to the first's, and one
         // LiDAR-frame error (3° / 0.15 m) is put on all of them.
-        let mut sweeps: Vec<Vec<&LabelledFrame>> = Vec::new();
-        for frame in frames.iter().filter(|f| !f.reference_doubtful) {
-            match sweeps.iter_mut().find(|sweep| sweep[0].cloud.points == frame.cloud.points) {
-                Some(sweep) => sweep.push(frame),
-                None => sweeps.push(vec![frame]),
-            }
-        }
+        let sweeps = groups_of_alike(&trusted, |a, b| a.cloud.points == b.cloud.points);
         // Three rigs are too few for a median: each is solved from RIG_STARTS starts.
-        for (i, sweep) in sweeps.iter().filter(|sweep| sweep.len() > 1).enumerate() {
+        for (i, sweep) in sweeps.iter().enumerate() {
             let primary = &sweep[0].reference;
             let frames: Vec<FrameInput> = sweep
                 .iter()
@@ -360,6 +349,23 @@ fn accuracy(args: &AccuracyArgs) -> Result<()> {
         }
     }
     summarise(&rows)
+}
+
+/// The groups of two or more `frames` that are `alike` the group's first, in
+/// the order their first appears.
+fn groups_of_alike<'a>(
+    frames: &[&'a LabelledFrame],
+    alike: impl Fn(&LabelledFrame, &LabelledFrame) -> bool,
+) -> Vec<Vec<&'a LabelledFrame>> {
+    let mut groups: Vec<Vec<&LabelledFrame>> = Vec::new();
+    for &frame in frames {
+        match groups.iter_mut().find(|group| alike(group[0], frame)) {
+            Some(group) => group.push(frame),
+            None => groups.push(vec![frame]),
+        }
+    }
+    groups.retain(|group| group.len() > 1);
+    groups
 }
 
 fn labelled_input(frame: &LabelledFrame) -> FrameInput<'_> {
