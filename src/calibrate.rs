@@ -17,9 +17,10 @@
 //! edge score ([`crate::edges`]) and the segment consistency
 //! ([`crate::consistency`]) together (each is fooled alone); and a
 //! result is refused unless held-out points show it lowers the NID of the
-//! start ([`CalibrationError::NoImprovement`], or
-//! [`CalibrationError::Unverifiable`] when too few of them are in view) and
-//! the edge alignment does not get worse ([`CalibrationError::ScoresDisagree`]).
+//! start ([`Refusal::NoImprovement`], or [`Refusal::Unverifiable`] when too
+//! few of them are in view) and the edge alignment does not get worse
+//! ([`Refusal::ScoresDisagree`]); a refusal ([`CalibrationError::Refused`])
+//! still carries what was found.
 //! The dense scores use only the points the camera can see from somewhere in
 //! the trust region ([`crate::refine::points_in_reach`]).
 //!
@@ -223,6 +224,17 @@ pub enum CalibrationError {
     Pnp(#[from] PnpError),
     #[error(transparent)]
     Segment(#[from] crate::segment::SegmentError),
+    /// The search found `candidate`, and the guard does not believe it. The
+    /// candidate is kept for whoever wants to see what was refused (an
+    /// overlay, or `lcec bench accuracy`, which counts how often the guard
+    /// refuses a good answer); it is never the result.
+    #[error("{reason}")]
+    Refused { reason: Refusal, candidate: Extrinsic },
+}
+
+/// Why the guard refused the result the search found.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Refusal {
     #[error("the result does not improve on the initial extrinsic (NID {start_nid:.4} → {result_nid:.4}){}: keeping the start is safer", failure.as_ref().map(|f| format!("; matching: {f}")).unwrap_or_default())]
     NoImprovement { start_nid: f64, result_nid: f64, failure: Option<String> },
     #[error("fewer than {min_points} validation points land in the image at the start or at the result, so the result cannot be shown to beat the start: accumulate a longer cloud or pass several frame pairs")]
@@ -436,16 +448,18 @@ impl Calibrator {
         let t_camera_lidar = found.t_camera_lidar;
         // Never return something implausibly far from the start: the NID search
         // is bounded by this region, and a C3M estimate beyond it is a mismatch.
+        let refused = |reason| CalibrationError::Refused { reason, candidate: t_camera_lidar };
         let (moved_deg, moved_m) = distance_between(initial, &t_camera_lidar);
         if moved_deg > params.nid.max_rotation_deg || moved_m > params.nid.max_translation_m {
-            return Err(CalibrationError::Implausible {
+            return Err(refused(Refusal::Implausible {
                 rotation_deg: moved_deg,
                 translation_m: moved_m,
                 max_rotation_deg: params.nid.max_rotation_deg,
                 max_translation_m: params.nid.max_translation_m,
-            });
+            }));
         }
-        check_improvement(&Evidence::of(&scorer, initial), &evidence, params, found.failure.as_ref())?;
+        check_improvement(&Evidence::of(&scorer, initial), &evidence, params, found.failure.as_ref())
+            .map_err(refused)?;
         // The returned pose's uncertainty: the kept estimate's inlier
         // correspondences, their residuals taken under the result, which the
         // dense refinement usually moved — so a result they disagree with
@@ -926,12 +940,12 @@ fn check_improvement(
     result: &Evidence,
     params: &CalibrateParams,
     failure: Option<&CalibrationError>,
-) -> Result<(), CalibrationError> {
+) -> Result<(), Refusal> {
     let (Some(before), Some(after)) = (start.validation, result.validation) else {
-        return Err(CalibrationError::Unverifiable { min_points: params.nid.min_points });
+        return Err(Refusal::Unverifiable { min_points: params.nid.min_points });
     };
     if before[0] - after[0] < params.min_nid_gain || before[1] - after[1] < params.min_nid_gain {
-        return Err(CalibrationError::NoImprovement {
+        return Err(Refusal::NoImprovement {
             start_nid: (before[0] + before[1]) / 2.0,
             result_nid: (after[0] + after[1]) / 2.0,
             failure: failure.map(|f| f.to_string()),
@@ -939,7 +953,7 @@ fn check_improvement(
     }
     if let (Some(start_edge), Some(result_edge)) = (start.edge, result.edge) {
         if result_edge < start_edge {
-            return Err(CalibrationError::ScoresDisagree { start_edge, result_edge });
+            return Err(Refusal::ScoresDisagree { start_edge, result_edge });
         }
     }
     Ok(())
@@ -1087,19 +1101,19 @@ mod tests {
         // One quarter gains too little.
         let err = check(evidence(Some([0.85, 0.907]), Some(1.8))).unwrap_err();
         assert!(
-            matches!(err, CalibrationError::NoImprovement { start_nid, result_nid, .. }
+            matches!(err, Refusal::NoImprovement { start_nid, result_nid, .. }
             if (start_nid - 0.905).abs() < 1e-12 && (result_nid - 0.8785).abs() < 1e-12),
             "{err:?}"
         );
         // NID agrees, edges do not.
         assert_eq!(
             check(evidence(Some([0.85, 0.86]), Some(1.4))),
-            Err(CalibrationError::ScoresDisagree { start_edge: 1.5, result_edge: 1.4 })
+            Err(Refusal::ScoresDisagree { start_edge: 1.5, result_edge: 1.4 })
         );
         // No edge score at all leaves NID to decide.
         assert_eq!(check(evidence(Some([0.85, 0.86]), None)), Ok(()));
         // Nothing to judge by, at the result or at the start.
-        let unverifiable = Err(CalibrationError::Unverifiable { min_points: params.nid.min_points });
+        let unverifiable = Err(Refusal::Unverifiable { min_points: params.nid.min_points });
         assert_eq!(check(evidence(None, Some(1.8))), unverifiable);
         let blind_start = evidence(None, Some(1.5));
         assert_eq!(

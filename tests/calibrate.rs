@@ -1,7 +1,7 @@
 //! The calibration core end to end on synthetic scenes with exact ground truth,
 //! and every way it must refuse to answer.
 
-use lcec::calibrate::{CalibrateParams, CalibrationError, Calibrator, FrameInput};
+use lcec::calibrate::{CalibrateParams, CalibrationError, Calibrator, FrameInput, Refusal};
 use lcec::cloud::PointCloud;
 use lcec::geometry::{canonical_extrinsic, Extrinsic};
 use lcec::metrics::{extrinsic_errors, perturb_in_lidar_frame};
@@ -87,7 +87,12 @@ fn solves_several_frames_of_one_rig_jointly() {
 fn refuses_to_return_something_no_better_than_the_start() {
     let f = frame(1, LidarModel::Mid70, None);
     match Calibrator::default().calibrate(&[input(&f)], &f.truth) {
-        Err(CalibrationError::NoImprovement { start_nid, result_nid, .. }) => assert!(result_nid > start_nid - 0.002),
+        Err(CalibrationError::Refused { reason: Refusal::NoImprovement { start_nid, result_nid, .. }, candidate }) => {
+            assert!(result_nid > start_nid - 0.002);
+            // What was refused is still reported: here the search stayed by the truth.
+            let e = extrinsic_errors(&candidate, &f.truth);
+            assert!(e.geodesic_deg < 0.3 && e.e_t_m < 0.05, "{e:?}");
+        }
         other => panic!("starting at the truth must not claim an improvement: {:?}", other.map(|c| c.t_camera_lidar)),
     }
 }
@@ -103,7 +108,10 @@ fn refuses_a_result_it_cannot_verify() {
         .calibrate(&[FrameInput { cloud: &sparse, ..input(&f) }], &start)
         .map(|c| c.t_camera_lidar)
         .unwrap_err();
-    assert_eq!(err, CalibrationError::Unverifiable { min_points: 800 }, "{err}");
+    assert!(
+        matches!(err, CalibrationError::Refused { reason: Refusal::Unverifiable { min_points: 800 }, .. }),
+        "{err}"
+    );
     assert!(err.to_string().contains("accumulate"), "{err}");
 }
 
@@ -157,7 +165,7 @@ fn rejects_bad_input_with_a_reason() {
             err,
             CalibrationError::NoMasks { .. }
                 | CalibrationError::TooFewCorrespondences { .. }
-                | CalibrationError::NoImprovement { .. }
+                | CalibrationError::Refused { reason: Refusal::NoImprovement { .. }, .. }
         ),
         "{err}"
     );
