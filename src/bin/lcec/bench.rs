@@ -3,7 +3,7 @@
 
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
-use lcec::calibrate::{CalibrateParams, Calibrator, FrameInput};
+use lcec::calibrate::{CalibrateParams, CalibrationError, Calibrator, FrameInput};
 use lcec::geometry::{canonical_extrinsic, Extrinsic};
 use lcec::io::datasets::{self, LabelledFrame};
 use lcec::metrics::{
@@ -109,8 +109,21 @@ struct Row {
     name: String,
     start_geodesic: f64,
     start_e_t: f64,
-    outcome: Result<Answer, String>,
+    outcome: Result<Answer, Refused>,
     seconds: f64,
+}
+
+/// Why no result was returned, and what the search had found when the
+/// guard refused it.
+struct Refused {
+    message: String,
+    /// The refused candidate's geodesic error (°) and e_t (m).
+    candidate: Option<(f64, f64)>,
+}
+
+/// Within 1° and 0.1 m: the accuracy every table of this bench counts.
+fn is_within(geodesic_deg: f64, e_t_m: f64) -> bool {
+    geodesic_deg <= 1.0 && e_t_m <= 0.1
 }
 
 /// The errors of a returned result.
@@ -151,7 +164,16 @@ fn run_scene(group: &str, name: String, scene: &Scene<'_>, params: &CalibratePar
                 error_d2: error_mahalanobis_squared(&c.t_camera_lidar, truth, &c.covariance),
             }
         })
-        .map_err(|e| e.to_string());
+        .map_err(|e| Refused {
+            message: e.to_string(),
+            candidate: match e {
+                CalibrationError::Refused { candidate, .. } => {
+                    let e = extrinsic_errors(&candidate, truth);
+                    Some((e.geodesic_deg, e.e_t_m))
+                }
+                _ => None,
+            },
+        });
     Row { group: group.into(), name, start_geodesic: before.geodesic_deg, start_e_t: before.e_t_m, outcome, seconds }
 }
 
@@ -169,13 +191,14 @@ fn print_row(row: &Row) -> Result<()> {
             a.epsilon_px.map_or("–".into(), |e| format!("{e:.2}")),
             row.seconds
         ),
-        Err(e) => say!(
-            "| {} | {} | {:.2}° / {:.3} m | refused: {} | | | | {:.2} |",
+        Err(refused) => say!(
+            "| {} | {} | {:.2}° / {:.3} m | refused{}: {} | | | | {:.2} |",
             row.group,
             row.name,
             row.start_geodesic,
             row.start_e_t,
-            e.chars().take(90).collect::<String>(),
+            refused.candidate.map_or(String::new(), |(g, t)| format!(" (found {g:.2}° / {t:.3} m)")),
+            refused.message.chars().take(90).collect::<String>(),
             row.seconds
         ),
     }
@@ -230,7 +253,7 @@ fn summarise(rows: &[Row]) -> Result<()> {
     say!("|---|---|---|---|---|---|---|---|");
     for (group, of) in by_group(rows, |r| &r.group) {
         let solved: Vec<&Answer> = of.iter().filter_map(|r| r.outcome.as_ref().ok()).collect();
-        let within = solved.iter().filter(|a| a.geodesic_deg <= 1.0 && a.e_t_m <= 0.1).count();
+        let within = solved.iter().filter(|a| is_within(a.geodesic_deg, a.e_t_m)).count();
         // Refused scenes count as misses in the medians: the value is +∞.
         let with_misses = |f: fn(&Answer) -> f64| {
             median(of.iter().map(|r| r.outcome.as_ref().ok().map_or(f64::INFINITY, f)).collect())
@@ -248,7 +271,29 @@ fn summarise(rows: &[Row]) -> Result<()> {
             median(of.iter().map(|r| r.seconds).collect())
         );
     }
+    summarise_guard(rows)?;
     summarise_uncertainty(rows)
+}
+
+/// How well the guard tells good answers from bad: per group, the answers
+/// it let through that miss 1° / 0.1 m, and the candidates it refused that
+/// were within.
+fn summarise_guard(rows: &[Row]) -> Result<()> {
+    say!("");
+    say!("| group | returned: within / outside | refused with a candidate: within / outside | no candidate |");
+    say!("|---|---|---|---|");
+    for (group, of) in by_group(rows, |r| &r.group) {
+        let (mut returned, mut refused, mut none) = ([0; 2], [0; 2], 0);
+        for row in of {
+            match &row.outcome {
+                Ok(a) => returned[usize::from(!is_within(a.geodesic_deg, a.e_t_m))] += 1,
+                Err(Refused { candidate: Some((g, t)), .. }) => refused[usize::from(!is_within(*g, *t))] += 1,
+                Err(_) => none += 1,
+            }
+        }
+        say!("| {group} | {} / {} | {} / {} | {none} |", returned[0], returned[1], refused[0], refused[1]);
+    }
+    Ok(())
 }
 
 /// Does the reported covariance describe the error? Per group: how many
