@@ -157,11 +157,13 @@ fn calibrate_failures_exit_non_zero_and_write_nothing() {
     let out =
         lcec(&["calibrate", "frame", "--initial", "frame/extrinsic_gt.json", "--output", "result.json"], dir.path());
     assert!(!out.status.success());
-    assert!(
-        String::from_utf8_lossy(&out.stderr).contains("does not improve"),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("does not improve"), "{stderr}");
+    // The refused candidate is shown, as the four rows of a matrix, not written.
+    let after = stderr.split("the refused candidate, not written").nth(1).unwrap_or_default();
+    let rows: Vec<&str> = after.lines().filter(|l| l.trim_start().starts_with('[')).collect();
+    assert_eq!(rows.len(), 4, "{stderr}");
+    assert!(rows[3].contains("0.000000") && rows[3].contains("1.00000"), "{stderr}");
     assert!(!dir.path().join("result.json").exists());
     let out = lcec(&["calibrate", "frame", "--segmenter", "sam"], dir.path());
     assert!(String::from_utf8_lossy(&out.stderr).contains("MobileSAM"));

@@ -3,7 +3,7 @@
 use crate::segmenter::SegmenterArgs;
 use anyhow::{Context, Result};
 use clap::Args;
-use lcec::calibrate::{CalibrateParams, Calibrator, FrameInput};
+use lcec::calibrate::{CalibrateParams, CalibrationError, Calibrator, FrameInput};
 use lcec::geometry::{canonical_extrinsic, Extrinsic};
 use lcec::io::extrinsic::{matrix_rows, read_extrinsic_json, write_extrinsic_json};
 use lcec::io::image::write_rgb_image;
@@ -71,7 +71,18 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
         .zip(&from_primary)
         .map(|(f, rig)| FrameInput { from_primary: *rig, ..FrameInput::new(&f.cloud, &f.image, &f.camera) })
         .collect();
-    let calibration = calibrator.calibrate(&inputs, &initial).context("calibration failed; no result written")?;
+    let calibration = match calibrator.calibrate(&inputs, &initial) {
+        Ok(calibration) => calibration,
+        Err(error) => {
+            // What the guard kept out, for a person to look at (e.g. with
+            // `lcec eval --estimate`): printed, never written as a result.
+            if let CalibrationError::Refused { candidate, .. } = &error {
+                eprintln!("the refused candidate, not written (for inspection only):");
+                matrix_lines(candidate).iter().for_each(|line| eprintln!("{line}"));
+            }
+            return Err(anyhow::Error::new(error).context("calibration failed; no result written"));
+        }
+    };
 
     let t = calibration.t_camera_lidar;
     say!(
@@ -90,8 +101,8 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
         if calibration.refined { " (refined)" } else { "" }
     );
     say!("  1σ: rotation {:.3}° {:.3}° {:.3}°  translation {:.3} {:.3} {:.3} m", r[0], r[1], r[2], p[0], p[1], p[2]);
-    for row in matrix_rows(&t) {
-        say!("  [{:>10.6} {:>10.6} {:>10.6} {:>10.5}]", row[0], row[1], row[2], row[3]);
+    for line in matrix_lines(&t) {
+        say!("{line}");
     }
     for warning in &calibration.warnings {
         say!("  warning: {warning}");
@@ -100,8 +111,8 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
     for (input, dir) in inputs.iter().zip(&args.frames).filter(|(input, _)| input.from_primary.is_some()) {
         let pose = input.pose(&t);
         say!("  {}:", dir.display());
-        for row in matrix_rows(&pose) {
-            say!("  [{:>10.6} {:>10.6} {:>10.6} {:>10.5}]", row[0], row[1], row[2], row[3]);
+        for line in matrix_lines(&pose) {
+            say!("{line}");
         }
         cameras.push(serde_json::json!({ "frame": dir.display().to_string(), "T_camera_lidar": matrix_rows(&pose) }));
     }
@@ -127,6 +138,14 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
         say!("wrote debug images to {}", dir.display());
     }
     Ok(())
+}
+
+/// The rows of an extrinsic as the summary prints them.
+fn matrix_lines(t: &Extrinsic) -> Vec<String> {
+    matrix_rows(t)
+        .iter()
+        .map(|row| format!("  [{:>10.6} {:>10.6} {:>10.6} {:>10.5}]", row[0], row[1], row[2], row[3]))
+        .collect()
 }
 
 /// Per frame, its camera's pose relative to the first camera's (`None`: the
