@@ -68,6 +68,10 @@ pub struct Scene {
     /// Unit vector towards the sun.
     pub sun: Unit<Vector3<f64>>,
     pub ambient: f32,
+    /// How far the rig has driven forward (along LiDAR x, m) from where the
+    /// scene was laid out: every ray starts that much further on, so the
+    /// world, its textures with it, moves past both sensors as it would.
+    pub driven_m: f64,
 }
 
 const EPSILON: f64 = 1e-9;
@@ -183,8 +187,15 @@ impl Shape {
 }
 
 impl Scene {
-    /// The nearest hit of a ray with a unit `direction`, if any.
+    /// The same world with the rig `metres` further forward.
+    pub fn driven(&self, metres: f64) -> Self {
+        Self { driven_m: self.driven_m + metres, ..self.clone() }
+    }
+
+    /// The nearest hit of a ray from `origin` (in the rig's LiDAR frame)
+    /// with a unit `direction`, if any.
     pub fn intersect(&self, origin: &Point3<f64>, direction: &Vector3<f64>) -> Option<Hit> {
+        let origin = &(origin + Vector3::x() * self.driven_m);
         let mut nearest: Option<Hit> = None;
         for (index, object) in self.objects.iter().enumerate() {
             if let Some((distance, normal, uv)) = object.shape.intersect(origin, direction) {
@@ -341,7 +352,7 @@ impl Scene {
             rng.random_range(-0.8..0.8),
             rng.random_range(0.5..1.2),
         ));
-        Scene { objects, sun, ambient: rng.random_range(0.3..0.45) }
+        Scene { objects, sun, ambient: rng.random_range(0.3..0.45), driven_m: 0.0 }
     }
 }
 
@@ -373,7 +384,7 @@ mod tests {
     fn single(shape: Shape) -> Scene {
         let material =
             Material { texture: Texture::Uniform([0.5; 3]), reflectivity_gain: 1.0, reflectivity_offset: 0.0 };
-        Scene { objects: vec![Object { shape, material }], sun: Vector3::z_axis(), ambient: 0.3 }
+        Scene { objects: vec![Object { shape, material }], sun: Vector3::z_axis(), ambient: 0.3, driven_m: 0.0 }
     }
 
     #[test]
@@ -407,6 +418,24 @@ mod tests {
             10.0 - 2f64.sqrt(),
             epsilon = 1e-9
         );
+    }
+
+    #[test]
+    fn driving_forward_brings_the_world_nearer_textures_and_all() {
+        let cuboid = single(Shape::Cuboid {
+            base_centre: Point3::new(10.0, 0.0, -1.0),
+            half_extents: Vector3::new(1.0, 1.0, 1.0),
+            yaw: 0.0,
+        });
+        let driven = cuboid.driven(2.5).driven(0.5);
+        assert_relative_eq!(driven.intersect(&Point3::origin(), &Vector3::x()).unwrap().distance, 6.0, epsilon = 1e-12);
+        // The ground's texture is fixed to the world, not to the rig.
+        let ground = single(Shape::Ground { height: -1.0 });
+        let down = Vector3::new(1.0, 0.0, -1.0).normalize();
+        let (here, on) = (ground.intersect(&Point3::origin(), &down).unwrap(), ground.driven(3.0));
+        let there = on.intersect(&Point3::origin(), &down).unwrap();
+        assert_relative_eq!(there.distance, here.distance, epsilon = 1e-12);
+        assert_relative_eq!(there.uv[0] - here.uv[0], 3.0, epsilon = 1e-5);
     }
 
     #[test]
