@@ -35,6 +35,9 @@ pub enum BenchKind {
     Decode(DecodeArgs),
     /// Drift monitor: score cost, detection delay per perturbation, false alarms per hour.
     Drift(crate::bench_drift::DriftArgs),
+    /// Drift monitor's sightings: how far the rig must drive before a scene's
+    /// own offset is new again, against what the scene signature says.
+    Sightings(crate::bench_sightings::SightingsArgs),
     /// Score landscapes around the reference: where NID, the edge score, the
     /// segment consistency and the judge put their minimum when no search is involved.
     Landscape(crate::bench_landscape::LandscapeArgs),
@@ -81,6 +84,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         BenchKind::Speed(s) => speed(s),
         BenchKind::Decode(d) => decode(d),
         BenchKind::Drift(d) => crate::bench_drift::drift(d),
+        BenchKind::Sightings(s) => crate::bench_sightings::sightings(s),
         BenchKind::Landscape(l) => crate::bench_landscape::landscape(l),
         #[cfg(feature = "sam")]
         BenchKind::Sam(s) => crate::bench_sam::sam(s),

@@ -14,6 +14,7 @@ mod bench_drift;
 mod bench_landscape;
 #[cfg(feature = "sam")]
 mod bench_sam;
+mod bench_sightings;
 mod calibrate;
 mod camera;
 mod demo;

@@ -1,0 +1,266 @@
+//! `lcec bench sightings`: how far the rig must drive before a scene's own
+//! offset is new again, against what the monitor's scene signature says, and
+//! what that does to false alarms on a continuous drive.
+//!
+//! The drift monitor counts the frames of one scene as one *sighting*
+//! (`drift::SceneSignature`), because a scene's slopes at the true extrinsic
+//! are not zero but the scene's own offset, the same in every frame of it:
+//! counted per frame, a stop at a light adds up that offset into an alarm.
+//! The rule is right when the signature calls a frame new exactly when its
+//! slopes no longer correlate with the earlier frame's. Here each synthetic
+//! scene is driven through for 8 m (the world moving past both sensors,
+//! textures and all), a frame every metre, scored at the truth: per distance
+//! from the scene's first frame, the signatures' correlation and how often
+//! they call it the same scene, beside the correlation of the slopes across
+//! scenes ("0 m" is another LiDAR window of the first view, as standing at a
+//! light). Then the monitor drives an hour at each speed through the
+//! held-out scenes, each scene's frames in order, and its false alarms are
+//! counted beside those of the same frames drawn independently (as `bench
+//! drift` draws its driving hour).
+
+use anyhow::Result;
+use clap::Args;
+use lcec::drift::{
+    monitor_samples, score_pair, DriftMonitor, DriftParams, DriftState, FrameScore, MonitorImage, Skip, PROBE_AXES,
+};
+use lcec::sim::lidar::{scan, LidarNoise};
+use lcec::sim::render::render_camera;
+use lcec::sim::scene::Scene;
+use lcec::sim::{default_camera, random_mounting, LidarModel, RenderParams};
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+use rayon::prelude::*;
+
+#[derive(Args)]
+pub struct SightingsArgs {
+    /// Synthetic scenes; the first 60 (the monitor's learning frames) teach
+    /// the monitor its baseline, the others make the false-alarm hours.
+    #[arg(long, default_value_t = 100)]
+    pub scenes: u64,
+    /// Speeds of the false-alarm drives (m/s, multiples of 10: a frame every
+    /// metre at 10 Hz is 10 m/s).
+    #[arg(long, value_delimiter = ',', default_value = "10,20")]
+    pub speeds: Vec<u32>,
+    /// Seconds of points per frame, as the drift bench's.
+    #[arg(long, default_value_t = 0.1)]
+    pub seconds: f64,
+    /// LiDAR model of the rig.
+    #[arg(long, default_value = "mid70")]
+    pub lidar: LidarModel,
+    /// Seed of the rig's mounting.
+    #[arg(long, default_value_t = 7)]
+    pub rig: u64,
+}
+
+/// Distance between two rendered frames of a drive (m).
+const STEP_M: f64 = 1.0;
+/// Frames per scene's drive: 0 to 8 m.
+const DRIVE_FRAMES: usize = 9;
+/// Distances from a scene's first frame that the table reports (in steps).
+const TABLE_STEPS: [usize; 4] = [1, 2, 4, 8];
+const FRAMES_PER_HOUR: usize = 36_000;
+const FRAME_PERIOD_S: f64 = 0.1;
+
+type Score = Result<FrameScore, Skip>;
+
+/// One scene's frames: another LiDAR window of its first view, then its drive.
+struct Drive {
+    standing: Score,
+    frames: Vec<Score>,
+}
+
+impl Drive {
+    /// Every `stride`-th frame of the drive: the frames at `stride` × 10 m/s.
+    fn at_stride(&self, stride: usize) -> Vec<&Score> {
+        self.frames.iter().step_by(stride).collect()
+    }
+}
+
+pub fn sightings(args: &SightingsArgs) -> Result<()> {
+    let params = DriftParams::default();
+    let learn = params.learn_frames;
+    anyhow::ensure!(
+        args.scenes as usize >= learn + 3,
+        "--scenes must be at least {} (the monitor learns from {learn}, at least 3 held out), got {}",
+        learn + 3,
+        args.scenes
+    );
+    let strides: Vec<usize> = args
+        .speeds
+        .iter()
+        .map(|&v| {
+            anyhow::ensure!(v > 0 && v % 10 == 0, "--speeds must be positive multiples of 10 m/s, got {v}");
+            Ok(v as usize / 10)
+        })
+        .collect::<Result<_>>()?;
+    let (camera, mounting) = (default_camera(), random_mounting(args.rig));
+    // The frame of `scene` seen from `driven_m` on, its LiDAR window starting at `window_s`.
+    let score = |scene: &Scene, seed: u64, driven_m: f64, window_s: f64| {
+        let scene = scene.driven(driven_m);
+        let image = render_camera(&scene, &camera, &mounting, &RenderParams::default(), seed);
+        let cloud = scan(&scene, args.lidar, window_s, args.seconds, &LidarNoise::default(), seed);
+        let samples = monitor_samples(&cloud, &camera, &mounting, &params);
+        score_pair(&MonitorImage::new(&image, &camera, &params), &samples, &mounting, &params)
+    };
+    let drives: Vec<Drive> = (0..args.scenes)
+        .into_par_iter()
+        .map(|s| {
+            let seed = 1_000 + s;
+            let scene = Scene::generate(seed);
+            Drive {
+                standing: score(&scene, seed, 0.0, args.seconds),
+                frames: (0..DRIVE_FRAMES).map(|k| score(&scene, seed, k as f64 * STEP_M, 0.0)).collect(),
+            }
+        })
+        .collect();
+    say!(
+        "{} synthetic scenes, {} rig {}, {} s windows; the same scene from signature correlation {}",
+        args.scenes,
+        args.lidar,
+        args.rig,
+        args.seconds,
+        params.same_scene_correlation
+    );
+    say!("");
+    say!("| from the scene's first frame | pairs scored | signature correlation (median) | called the same scene | slope correlation across scenes (mean of 9 axes; lowest – highest) |");
+    say!("|---|---|---|---|---|");
+    let standing = ("0 m (another LiDAR window)".to_string(), drives.iter().map(|d| &d.standing).collect::<Vec<_>>());
+    let driven = TABLE_STEPS
+        .iter()
+        .map(|&k| (format!("{} m", k as f64 * STEP_M), drives.iter().map(|d| &d.frames[k]).collect::<Vec<_>>()));
+    for (label, later) in std::iter::once(standing).chain(driven) {
+        let pairs: Vec<(&FrameScore, &FrameScore)> = drives
+            .iter()
+            .zip(later)
+            .filter_map(|(d, later)| Some((d.frames[0].as_ref().ok()?, later.as_ref().ok()?)))
+            .collect();
+        say!("{}", correlation_row(&label, &pairs, &params));
+    }
+
+    let (learning, held_out) = drives.split_at(learn);
+    // As in `bench drift`: the baseline from the first frames of `learn` different scenes.
+    let from_scenes = learnt_from(params, &learning.iter().map(|d| &d.frames[0]).collect::<Vec<_>>());
+    say!("");
+    say!("False alarms per hour on the correct extrinsic, the held-out scenes driven through in turn (each");
+    say!("scene's frames in order), or the same frames drawn independently, as `bench drift` draws its hour");
+    // The check against `bench drift`: its hour, the scenes' first frames drawn independently.
+    let firsts: Vec<&Score> = held_out.iter().map(|d| &d.frames[0]).collect();
+    let mut rng = Pcg64Mcg::seed_from_u64(args.rig);
+    let firsts_alarms = from_scenes.as_ref().map(|m| false_alarms(m, || firsts[rng.random_range(0..firsts.len())]));
+    say!(
+        "(`bench drift`'s hour, the held-out scenes' first frames drawn independently: {} false alarms)",
+        firsts_alarms.map_or("baseline not learnt".to_string(), |a| a.to_string())
+    );
+    say!("");
+    say!("| speed | sightings per scene (8 m) | baseline learnt on the drive, as the daemon: driving on | baseline from {learn} scenes: driving on | baseline from {learn} scenes: frames drawn independently |");
+    say!("|---|---|---|---|---|");
+    for (&speed, &stride) in args.speeds.iter().zip(&strides) {
+        // The daemon learns on the road: its first `learn` sightings, of however few scenes.
+        let on_the_drive = learnt_from(params, &learning.iter().flat_map(|d| d.at_stride(stride)).collect::<Vec<_>>());
+        let held_out: Vec<Vec<&Score>> = held_out.iter().map(|d| d.at_stride(stride)).collect();
+        let sightings: usize = held_out.iter().map(|frames| sightings_in(frames, &params)).sum();
+        let driving_on = |learnt: &DriftMonitor| {
+            let mut rng = Pcg64Mcg::seed_from_u64(args.rig);
+            let (mut scene, mut frame) = (0, usize::MAX);
+            false_alarms(learnt, || {
+                if frame >= held_out[scene].len() {
+                    (scene, frame) = (rng.random_range(0..held_out.len()), 0);
+                }
+                frame += 1;
+                held_out[scene][frame - 1]
+            })
+        };
+        let every: Vec<&Score> = held_out.iter().flatten().copied().collect();
+        let mut rng = Pcg64Mcg::seed_from_u64(args.rig);
+        let shown = |alarms: Option<usize>| alarms.map_or("baseline not learnt".to_string(), |a| a.to_string());
+        say!(
+            "| {speed} m/s ({:.0} m a frame) | {:.1} | {} | {} | {} |",
+            speed as f64 * FRAME_PERIOD_S,
+            sightings as f64 / held_out.len() as f64,
+            shown(on_the_drive.as_ref().map(driving_on)),
+            shown(from_scenes.as_ref().map(driving_on)),
+            shown(from_scenes.as_ref().map(|m| false_alarms(m, || every[rng.random_range(0..every.len())]))),
+        );
+    }
+    Ok(())
+}
+
+/// A monitor that learnt its baseline from `frames` in order, seen over
+/// again at most four times, as `bench drift` learns; `None` if it did not.
+fn learnt_from(params: DriftParams, frames: &[&Score]) -> Option<DriftMonitor> {
+    let mut monitor = DriftMonitor::new(params);
+    for score in frames.iter().cycle().take(4 * frames.len()) {
+        if monitor.baseline().1 {
+            break;
+        }
+        monitor.observe(score.as_ref());
+    }
+    monitor.baseline().1.then_some(monitor)
+}
+
+/// Sightings among `frames` by the monitor's rule: a frame begins one unless
+/// it shows the scene of the current sighting's first frame.
+fn sightings_in(frames: &[&Score], params: &DriftParams) -> usize {
+    let mut first: Option<&FrameScore> = None;
+    frames.iter().filter_map(|s| s.as_ref().ok()).fold(0, |count, score| match first {
+        Some(f) if params.same_scene(&f.scene, &score.scene) => count,
+        _ => {
+            first = Some(score);
+            count + 1
+        }
+    })
+}
+
+/// One row of the correlation table over (first frame, later frame) pairs.
+fn correlation_row(label: &str, pairs: &[(&FrameScore, &FrameScore)], params: &DriftParams) -> String {
+    if pairs.len() < 3 {
+        return format!("| {label} | {} | — | — | — |", pairs.len());
+    }
+    let mut signatures: Vec<f64> = pairs.iter().map(|(a, b)| a.scene.correlation(&b.scene)).collect();
+    signatures.sort_by(f64::total_cmp);
+    let same = pairs.iter().filter(|(a, b)| params.same_scene(&a.scene, &b.scene)).count();
+    let slopes: Vec<f64> = (0..PROBE_AXES)
+        .map(|axis| {
+            let (x, y): (Vec<f64>, Vec<f64>) = pairs.iter().map(|(a, b)| (a.slopes[axis], b.slopes[axis])).unzip();
+            pearson(&x, &y)
+        })
+        .collect();
+    let (lowest, highest) = slopes.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &r| (l.min(r), h.max(r)));
+    format!(
+        "| {label} | {} | {:.3} | {:.0} % | {:.2} ({lowest:.2} – {highest:.2}) |",
+        pairs.len(),
+        signatures[signatures.len() / 2],
+        100.0 * same as f64 / pairs.len() as f64,
+        slopes.iter().sum::<f64>() / slopes.len() as f64,
+    )
+}
+
+/// Alarms over an hour of frames drawn by `next`; the monitor starts again
+/// from `learnt` after each alarm.
+fn false_alarms<'a>(learnt: &DriftMonitor, mut next: impl FnMut() -> &'a Score) -> usize {
+    let mut monitor = learnt.clone();
+    let mut alarms = 0;
+    for _ in 0..FRAMES_PER_HOUR {
+        if monitor.observe(next().as_ref()) == DriftState::Degraded {
+            alarms += 1;
+            monitor = learnt.clone();
+        }
+    }
+    alarms
+}
+
+/// Pearson correlation of two equally long samples (0 where either is constant).
+fn pearson(x: &[f64], y: &[f64]) -> f64 {
+    let n = x.len() as f64;
+    let (mx, my) = (x.iter().sum::<f64>() / n, y.iter().sum::<f64>() / n);
+    let (mut sxy, mut sxx, mut syy) = (0.0, 0.0, 0.0);
+    for (a, b) in x.iter().zip(y) {
+        sxy += (a - mx) * (b - my);
+        sxx += (a - mx).powi(2);
+        syy += (b - my).powi(2);
+    }
+    if sxx <= 0.0 || syy <= 0.0 {
+        return 0.0;
+    }
+    sxy / (sxx * syy).sqrt()
+}
