@@ -30,15 +30,8 @@ pub struct DriftArgs {
     /// the monitor's learning frames, learn the baseline).
     #[arg(long, default_value_t = 120)]
     pub frames: u64,
-    /// Seconds of points per frame (0.1 s ≈ 10 k Mid-70 returns).
-    #[arg(long, default_value_t = 0.1)]
-    pub seconds: f64,
-    /// LiDAR model of the rig.
-    #[arg(long, default_value = "mid70")]
-    pub lidar: LidarModel,
-    /// Seed of the rig's mounting.
-    #[arg(long, default_value_t = 7)]
-    pub rig: u64,
+    #[command(flatten)]
+    pub synthetic: SyntheticRig,
     /// CUSUM slack k in σ [default: the monitor's].
     #[arg(long)]
     pub slack: Option<f64>,
@@ -54,6 +47,20 @@ pub struct DriftArgs {
     pub same_scene_correlation: Option<f64>,
 }
 
+/// The synthetic rig the drift benches drive.
+#[derive(Args)]
+pub struct SyntheticRig {
+    /// Seconds of points per frame (0.1 s ≈ 10 k Mid-70 returns).
+    #[arg(long, default_value_t = 0.1)]
+    pub seconds: f64,
+    /// LiDAR model of the rig.
+    #[arg(long, default_value = "mid70")]
+    pub lidar: LidarModel,
+    /// Seed of the rig's mounting.
+    #[arg(long, default_value_t = 7)]
+    pub rig: u64,
+}
+
 const PERTURBATIONS: [(&str, [f64; 3], [f64; 3]); 7] = [
     ("0.25° yaw", [0.25, 0.0, 0.0], [0.0; 3]),
     ("0.5° pitch", [0.0, 0.5, 0.0], [0.0; 3]),
@@ -66,7 +73,7 @@ const PERTURBATIONS: [(&str, [f64; 3], [f64; 3]); 7] = [
 
 /// Frames after the jump within which a detection counts (3 s at 10 Hz).
 const HORIZON: usize = 30;
-const FRAMES_PER_HOUR: usize = 36_000;
+pub(crate) const FRAMES_PER_HOUR: usize = 36_000;
 /// LiDAR windows scored per held-out scene for the stops (0.1 s apart), cycled through a stop.
 const STOP_WINDOWS: usize = 10;
 
@@ -80,7 +87,7 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
     };
     let learn = params.learn_frames.min(args.frames as usize / 2);
     say!("CUSUM slack {} σ, degraded at {}", params.cusum_slack, params.degraded_at);
-    let mounting = random_mounting(args.rig);
+    let mounting = random_mounting(args.synthetic.rig);
     let drifted = PERTURBATIONS.map(|(_, ypr, shift)| perturb_in_lidar_frame(&mounting, ypr, shift));
     let single = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
     let mut truth_scores = Vec::new();
@@ -92,8 +99,8 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
     for scene in 0..args.frames {
         let frame = simulate(&SimParams {
             seed: 1_000 + scene,
-            lidar: args.lidar,
-            seconds: Some(args.seconds),
+            lidar: args.synthetic.lidar,
+            seconds: Some(args.synthetic.seconds),
             extrinsic: Some(mounting),
             ..SimParams::default()
         });
@@ -116,9 +123,15 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
                 // Per extrinsic in service (the truth, then each perturbation), its other windows.
                 let mut windows = vec![Vec::new(); 1 + PERTURBATIONS.len()];
                 for window in 1..STOP_WINDOWS {
-                    let start_s = window as f64 * args.seconds;
-                    let cloud =
-                        scan(&frame.scene, args.lidar, start_s, args.seconds, &LidarNoise::default(), 1_000 + scene);
+                    let start_s = window as f64 * args.synthetic.seconds;
+                    let cloud = scan(
+                        &frame.scene,
+                        args.synthetic.lidar,
+                        start_s,
+                        args.synthetic.seconds,
+                        &LidarNoise::default(),
+                        1_000 + scene,
+                    );
                     for (scores, in_service) in windows.iter_mut().zip(std::iter::once(&mounting).chain(&drifted)) {
                         let samples = monitor_samples(&cloud, &frame.camera, in_service, &params);
                         scores.push(score_pair(&image, &samples, in_service, &params));
@@ -145,16 +158,7 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
     // that many (the first `learn` frames, over again, at most four times).
     // Every trial and every restart after a false alarm starts from this
     // monitor: a sequential test is a function of the scores it has seen.
-    let learnt = {
-        let mut monitor = DriftMonitor::new(DriftParams { learn_frames: learn, ..params });
-        for score in truth_scores[..learn].iter().cycle().take(4 * learn) {
-            if monitor.baseline().1 {
-                break;
-            }
-            monitor.observe(score.as_ref());
-        }
-        monitor
-    };
+    let learnt = learn_baseline(DriftParams { learn_frames: learn, ..params }, truth_scores[..learn].iter());
     if !learnt.baseline().1 {
         say!("the rig's baseline was not learnt from {learn} frames seen four times: the prior's was used");
     }
@@ -199,9 +203,9 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
         );
     }
     let held_out = truth_scores.len() - learn;
-    let mut rng = Pcg64Mcg::seed_from_u64(args.rig);
+    let mut rng = Pcg64Mcg::seed_from_u64(args.synthetic.rig);
     let (driving, skipped) = false_alarms(&learnt, || &truth_scores[rng.random_range(learn..truth_scores.len())]);
-    let mut rng = Pcg64Mcg::seed_from_u64(args.rig);
+    let mut rng = Pcg64Mcg::seed_from_u64(args.synthetic.rig);
     let (mut scene, mut frame) = (0, 0);
     let (standing, _) = false_alarms(&learnt, || {
         if frame % args.dwell.max(1) == 0 {
@@ -218,9 +222,32 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
     Ok(())
 }
 
+/// A monitor that has learnt its baseline from `frames` in order, seen over
+/// again at most four times (with the prior's if that was not enough: see
+/// `baseline().1`). As in the daemon, frames that look drifted under the
+/// prior teach the baseline nothing, so learning may need more frames than
+/// the baseline takes.
+pub(crate) fn learn_baseline<'a>(
+    params: DriftParams,
+    frames: impl Iterator<Item = &'a Result<FrameScore, Skip>> + Clone,
+) -> DriftMonitor {
+    let mut monitor = DriftMonitor::new(params);
+    let seen = frames.clone().count();
+    for score in frames.cycle().take(4 * seen) {
+        if monitor.baseline().1 {
+            break;
+        }
+        monitor.observe(score.as_ref());
+    }
+    monitor
+}
+
 /// Alarms (and skipped frames) over an hour of frames drawn by `next`; the
 /// monitor starts again from `learnt` after each alarm.
-fn false_alarms<'a>(learnt: &DriftMonitor, mut next: impl FnMut() -> &'a Result<FrameScore, Skip>) -> (usize, usize) {
+pub(crate) fn false_alarms<'a>(
+    learnt: &DriftMonitor,
+    mut next: impl FnMut() -> &'a Result<FrameScore, Skip>,
+) -> (usize, usize) {
     let mut monitor = learnt.clone();
     let (mut alarms, mut skipped) = (0, 0);
     for _ in 0..FRAMES_PER_HOUR {

@@ -18,15 +18,14 @@
 //! counted beside those of the same frames drawn independently (as `bench
 //! drift` draws its driving hour).
 
+use crate::bench_drift::{false_alarms, learn_baseline, SyntheticRig};
 use anyhow::Result;
 use clap::Args;
-use lcec::drift::{
-    monitor_samples, score_pair, DriftMonitor, DriftParams, DriftState, FrameScore, MonitorImage, Skip, PROBE_AXES,
-};
+use lcec::drift::{monitor_samples, score_pair, DriftMonitor, DriftParams, FrameScore, MonitorImage, Skip, PROBE_AXES};
 use lcec::sim::lidar::{scan, LidarNoise};
 use lcec::sim::render::render_camera;
 use lcec::sim::scene::Scene;
-use lcec::sim::{default_camera, random_mounting, LidarModel, RenderParams};
+use lcec::sim::{default_camera, random_mounting, RenderParams};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use rayon::prelude::*;
@@ -41,15 +40,8 @@ pub struct SightingsArgs {
     /// metre at 10 Hz is 10 m/s).
     #[arg(long, value_delimiter = ',', default_value = "10,20")]
     pub speeds: Vec<u32>,
-    /// Seconds of points per frame, as the drift bench's.
-    #[arg(long, default_value_t = 0.1)]
-    pub seconds: f64,
-    /// LiDAR model of the rig.
-    #[arg(long, default_value = "mid70")]
-    pub lidar: LidarModel,
-    /// Seed of the rig's mounting.
-    #[arg(long, default_value_t = 7)]
-    pub rig: u64,
+    #[command(flatten)]
+    pub synthetic: SyntheticRig,
 }
 
 /// Distance between two rendered frames of a drive (m).
@@ -58,7 +50,6 @@ const STEP_M: f64 = 1.0;
 const DRIVE_FRAMES: usize = 9;
 /// Distances from a scene's first frame that the table reports (in steps).
 const TABLE_STEPS: [usize; 4] = [1, 2, 4, 8];
-const FRAMES_PER_HOUR: usize = 36_000;
 const FRAME_PERIOD_S: f64 = 0.1;
 
 type Score = Result<FrameScore, Skip>;
@@ -93,12 +84,12 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
             Ok(v as usize / 10)
         })
         .collect::<Result<_>>()?;
-    let (camera, mounting) = (default_camera(), random_mounting(args.rig));
+    let (camera, mounting) = (default_camera(), random_mounting(args.synthetic.rig));
     // The frame of `scene` seen from `driven_m` on, its LiDAR window starting at `window_s`.
     let score = |scene: &Scene, seed: u64, driven_m: f64, window_s: f64| {
         let scene = scene.driven(driven_m);
         let image = render_camera(&scene, &camera, &mounting, &RenderParams::default(), seed);
-        let cloud = scan(&scene, args.lidar, window_s, args.seconds, &LidarNoise::default(), seed);
+        let cloud = scan(&scene, args.synthetic.lidar, window_s, args.synthetic.seconds, &LidarNoise::default(), seed);
         let samples = monitor_samples(&cloud, &camera, &mounting, &params);
         score_pair(&MonitorImage::new(&image, &camera, &params), &samples, &mounting, &params)
     };
@@ -108,7 +99,7 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
             let seed = 1_000 + s;
             let scene = Scene::generate(seed);
             Drive {
-                standing: score(&scene, seed, 0.0, args.seconds),
+                standing: score(&scene, seed, 0.0, args.synthetic.seconds),
                 frames: (0..DRIVE_FRAMES).map(|k| score(&scene, seed, k as f64 * STEP_M, 0.0)).collect(),
             }
         })
@@ -116,9 +107,9 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
     say!(
         "{} synthetic scenes, {} rig {}, {} s windows; the same scene from signature correlation {}",
         args.scenes,
-        args.lidar,
-        args.rig,
-        args.seconds,
+        args.synthetic.lidar,
+        args.synthetic.rig,
+        args.synthetic.seconds,
         params.same_scene_correlation
     );
     say!("");
@@ -139,28 +130,30 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
 
     let (learning, held_out) = drives.split_at(learn);
     // As in `bench drift`: the baseline from the first frames of `learn` different scenes.
-    let from_scenes = learnt_from(params, &learning.iter().map(|d| &d.frames[0]).collect::<Vec<_>>());
+    let from_scenes = learnt(learn_baseline(params, learning.iter().map(|d| &d.frames[0])));
     say!("");
     say!("False alarms per hour on the correct extrinsic, the held-out scenes driven through in turn (each");
     say!("scene's frames in order), or the same frames drawn independently, as `bench drift` draws its hour");
+    // Alarms in an hour (`false_alarms` also counts skipped frames, not shown here).
+    let shown = |alarms: Option<(usize, usize)>| alarms.map_or("baseline not learnt".to_string(), |a| a.0.to_string());
     // The check against `bench drift`: its hour, the scenes' first frames drawn independently.
     let firsts: Vec<&Score> = held_out.iter().map(|d| &d.frames[0]).collect();
-    let mut rng = Pcg64Mcg::seed_from_u64(args.rig);
+    let mut rng = Pcg64Mcg::seed_from_u64(args.synthetic.rig);
     let firsts_alarms = from_scenes.as_ref().map(|m| false_alarms(m, || firsts[rng.random_range(0..firsts.len())]));
     say!(
         "(`bench drift`'s hour, the held-out scenes' first frames drawn independently: {} false alarms)",
-        firsts_alarms.map_or("baseline not learnt".to_string(), |a| a.to_string())
+        shown(firsts_alarms)
     );
     say!("");
     say!("| speed | sightings per scene (8 m) | baseline learnt on the drive, as the daemon: driving on | baseline from {learn} scenes: driving on | baseline from {learn} scenes: frames drawn independently |");
     say!("|---|---|---|---|---|");
     for (&speed, &stride) in args.speeds.iter().zip(&strides) {
         // The daemon learns on the road: its first `learn` sightings, of however few scenes.
-        let on_the_drive = learnt_from(params, &learning.iter().flat_map(|d| d.at_stride(stride)).collect::<Vec<_>>());
+        let on_the_drive = learnt(learn_baseline(params, learning.iter().flat_map(|d| d.at_stride(stride))));
         let held_out: Vec<Vec<&Score>> = held_out.iter().map(|d| d.at_stride(stride)).collect();
         let sightings: usize = held_out.iter().map(|frames| sightings_in(frames, &params)).sum();
         let driving_on = |learnt: &DriftMonitor| {
-            let mut rng = Pcg64Mcg::seed_from_u64(args.rig);
+            let mut rng = Pcg64Mcg::seed_from_u64(args.synthetic.rig);
             let (mut scene, mut frame) = (0, usize::MAX);
             false_alarms(learnt, || {
                 if frame >= held_out[scene].len() {
@@ -171,8 +164,7 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
             })
         };
         let every: Vec<&Score> = held_out.iter().flatten().copied().collect();
-        let mut rng = Pcg64Mcg::seed_from_u64(args.rig);
-        let shown = |alarms: Option<usize>| alarms.map_or("baseline not learnt".to_string(), |a| a.to_string());
+        let mut rng = Pcg64Mcg::seed_from_u64(args.synthetic.rig);
         say!(
             "| {speed} m/s ({:.0} m a frame) | {:.1} | {} | {} | {} |",
             speed as f64 * FRAME_PERIOD_S,
@@ -185,16 +177,8 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
     Ok(())
 }
 
-/// A monitor that learnt its baseline from `frames` in order, seen over
-/// again at most four times, as `bench drift` learns; `None` if it did not.
-fn learnt_from(params: DriftParams, frames: &[&Score]) -> Option<DriftMonitor> {
-    let mut monitor = DriftMonitor::new(params);
-    for score in frames.iter().cycle().take(4 * frames.len()) {
-        if monitor.baseline().1 {
-            break;
-        }
-        monitor.observe(score.as_ref());
-    }
+/// The monitor, if it learnt its own baseline (not the prior's).
+fn learnt(monitor: DriftMonitor) -> Option<DriftMonitor> {
     monitor.baseline().1.then_some(monitor)
 }
 
@@ -233,20 +217,6 @@ fn correlation_row(label: &str, pairs: &[(&FrameScore, &FrameScore)], params: &D
         100.0 * same as f64 / pairs.len() as f64,
         slopes.iter().sum::<f64>() / slopes.len() as f64,
     )
-}
-
-/// Alarms over an hour of frames drawn by `next`; the monitor starts again
-/// from `learnt` after each alarm.
-fn false_alarms<'a>(learnt: &DriftMonitor, mut next: impl FnMut() -> &'a Score) -> usize {
-    let mut monitor = learnt.clone();
-    let mut alarms = 0;
-    for _ in 0..FRAMES_PER_HOUR {
-        if monitor.observe(next().as_ref()) == DriftState::Degraded {
-            alarms += 1;
-            monitor = learnt.clone();
-        }
-    }
-    alarms
 }
 
 /// Pearson correlation of two equally long samples (0 where either is constant).
