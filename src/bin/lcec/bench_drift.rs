@@ -153,9 +153,6 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
         1 + 2 * PROBE_AXES,
         median(&mut score_ms)
     );
-    // As in the daemon, frames that look drifted under the prior teach the
-    // baseline nothing, so learning goes on past `learn` frames until it has
-    // that many (the first `learn` frames, over again, at most four times).
     // Every trial and every restart after a false alarm starts from this
     // monitor: a sequential test is a function of the scores it has seen.
     let learnt = learn_baseline(DriftParams { learn_frames: learn, ..params }, truth_scores[..learn].iter());
@@ -225,7 +222,7 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
 /// A monitor that has learnt its baseline from `frames` in order, seen over
 /// again at most four times (with the prior's if that was not enough: see
 /// `baseline().1`). As in the daemon, frames that look drifted under the
-/// prior teach the baseline nothing, so learning may need more frames than
+/// prior teach the baseline nothing, so learning may go on past the frames
 /// the baseline takes.
 pub(crate) fn learn_baseline<'a>(
     params: DriftParams,
