@@ -472,6 +472,9 @@ impl DriftState {
 pub struct MonitorCounts {
     pub scored: u64,
     pub skipped: u64,
+    /// Scenes come into view among the scored pairs, each one piece of
+    /// evidence (see the module's *One scene, one piece of evidence*).
+    pub sightings: u64,
 }
 
 /// The scene in view and the slopes scored of it so far.
@@ -564,6 +567,7 @@ impl DriftMonitor {
                     self.close_sighting(closed);
                 }
                 self.cusum_before = self.cusum;
+                self.counts.sightings += 1;
                 Sighting::new(score.scene)
             }
         };
@@ -793,7 +797,8 @@ mod tests {
             }
         }
         assert!(degraded_after.is_some_and(|n| n <= 3), "1° / 5 cm flagged after {degraded_after:?} frames");
-        assert_eq!(good.counts(), MonitorCounts { scored: 8, skipped: 0 });
+        // Four different rigs' scenes, each seen twice but not in a row: eight sightings.
+        assert_eq!(good.counts(), MonitorCounts { scored: 8, skipped: 0, sightings: 8 });
     }
 
     #[test]
@@ -815,7 +820,7 @@ mod tests {
         }
         assert_eq!(monitor.observe(Err(&skip)), DriftState::Unobservable);
         assert_eq!(monitor.observe(Ok(&tilted(YAW, 0.0))), DriftState::Ok, "a scored frame ends the outage");
-        assert_eq!(monitor.counts(), MonitorCounts { scored: 1, skipped: 3 });
+        assert_eq!(monitor.counts(), MonitorCounts { scored: 1, skipped: 3, sightings: 1 });
     }
 
     #[test]

@@ -415,6 +415,7 @@ fn a_mid360_is_configured_and_monitored() {
     assert!(value("lcecd_lidar_points_total") > 100_000.0, "{metrics}");
     assert!(value("lcecd_sync_pairs_total") > 10.0, "{metrics}");
     assert!(value("lcecd_monitor_frames_total{result=\"scored\"}") > 5.0, "{metrics}");
+    assert!(value("lcecd_monitor_sightings_total") >= 1.0, "{metrics}");
     assert_eq!(value("lcecd_lidar_drops_total{kind=\"udp_cnt_gap\"}"), 0.0, "{metrics}");
     assert!(rig.log().contains("configured"), "{}", rig.log());
 

@@ -389,6 +389,12 @@ impl Telemetry {
                     ("rate_limited", core.rate_limited as f64),
                 ],
             );
+            e.metric(
+                "monitor_sightings_total",
+                "counter",
+                "Scenes come into view among the scored pairs, each one piece of drift evidence.",
+                &[("", core.counts.sightings as f64)],
+            );
             let r = core.recalibrations;
             e.by(
                 "recalibrations_total",

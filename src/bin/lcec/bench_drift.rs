@@ -61,7 +61,8 @@ pub struct SyntheticRig {
     pub rig: u64,
 }
 
-const PERTURBATIONS: [(&str, [f64; 3], [f64; 3]); 7] = [
+/// The drifts both benches apply: name, yaw/pitch/roll (°), shift (m), in the LiDAR frame.
+pub(crate) const PERTURBATIONS: [(&str, [f64; 3], [f64; 3]); 7] = [
     ("0.25° yaw", [0.25, 0.0, 0.0], [0.0; 3]),
     ("0.5° pitch", [0.0, 0.5, 0.0], [0.0; 3]),
     ("1° roll", [0.0, 0.0, 1.0], [0.0; 3]),
@@ -72,7 +73,7 @@ const PERTURBATIONS: [(&str, [f64; 3], [f64; 3]); 7] = [
 ];
 
 /// Frames after the jump within which a detection counts (3 s at 10 Hz).
-const HORIZON: usize = 30;
+pub(crate) const HORIZON: usize = 30;
 pub(crate) const FRAMES_PER_HOUR: usize = 36_000;
 /// LiDAR windows scored per held-out scene for the stops (0.1 s apart), cycled through a stop.
 const STOP_WINDOWS: usize = 10;

@@ -16,12 +16,18 @@
 //! light). Then the monitor drives an hour at each speed through the
 //! held-out scenes, each scene's frames in order, and its false alarms are
 //! counted beside those of the same frames drawn independently (as `bench
-//! drift` draws its driving hour).
+//! drift` draws its driving hour); and it drives on through them under each
+//! of `bench drift`'s drifts, to count how soon it degrades. Every frame is
+//! scored once; the monitor then runs under each `--same-scene-correlation`.
 
-use crate::bench_drift::{false_alarms, learn_baseline, SyntheticRig};
+use crate::bench_drift::{false_alarms, learn_baseline, SyntheticRig, HORIZON, PERTURBATIONS};
 use anyhow::Result;
 use clap::Args;
-use lcec::drift::{monitor_samples, score_pair, DriftMonitor, DriftParams, FrameScore, MonitorImage, Skip, PROBE_AXES};
+use lcec::drift::{
+    monitor_samples, score_pair, DriftMonitor, DriftParams, DriftState, FrameScore, MonitorImage, Skip, PROBE_AXES,
+};
+use lcec::geometry::Extrinsic;
+use lcec::metrics::perturb_in_lidar_frame;
 use lcec::sim::lidar::{scan, LidarNoise};
 use lcec::sim::render::render_camera;
 use lcec::sim::scene::Scene;
@@ -33,13 +39,18 @@ use rayon::prelude::*;
 #[derive(Args)]
 pub struct SightingsArgs {
     /// Synthetic scenes; the first 60 (the monitor's learning frames) teach
-    /// the monitor its baseline, the others make the false-alarm hours.
+    /// the monitor its baseline, the others make the false-alarm hours and
+    /// the drifted drives.
     #[arg(long, default_value_t = 100)]
     pub scenes: u64,
-    /// Speeds of the false-alarm drives (m/s, multiples of 10: a frame every
-    /// metre at 10 Hz is 10 m/s).
+    /// Speeds of the drives (m/s, multiples of 10: a frame every metre at
+    /// 10 Hz is 10 m/s).
     #[arg(long, value_delimiter = ',', default_value = "10,20")]
     pub speeds: Vec<u32>,
+    /// Same-scene correlations to run the monitor under, one row each
+    /// [default: the monitor's].
+    #[arg(long, value_delimiter = ',')]
+    pub same_scene_correlation: Vec<f64>,
     #[command(flatten)]
     pub synthetic: SyntheticRig,
 }
@@ -54,17 +65,18 @@ const FRAME_PERIOD_S: f64 = 0.1;
 
 type Score = Result<FrameScore, Skip>;
 
-/// One scene's frames: another LiDAR window of its first view, then its drive.
+/// One scene's frames: another LiDAR window of its first view, then its
+/// drive at the truth and, for the held-out scenes, under each drift.
 struct Drive {
     standing: Score,
     frames: Vec<Score>,
+    /// Per drift of [`PERTURBATIONS`], the drive's frames under it (empty for learning scenes).
+    drifted: Vec<Vec<Score>>,
 }
 
-impl Drive {
-    /// Every `stride`-th frame of the drive: the frames at `stride` × 10 m/s.
-    fn at_stride(&self, stride: usize) -> Vec<&Score> {
-        self.frames.iter().step_by(stride).collect()
-    }
+/// Every `stride`-th frame of a drive: its frames at `stride` × 10 m/s.
+fn at_stride(frames: &[Score], stride: usize) -> Vec<&Score> {
+    frames.iter().step_by(stride).collect()
 }
 
 pub fn sightings(args: &SightingsArgs) -> Result<()> {
@@ -84,97 +96,180 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
             Ok(v as usize / 10)
         })
         .collect::<Result<_>>()?;
+    let correlations = if args.same_scene_correlation.is_empty() {
+        vec![params.same_scene_correlation]
+    } else {
+        args.same_scene_correlation.clone()
+    };
     let (camera, mounting) = (default_camera(), random_mounting(args.synthetic.rig));
-    // The frame of `scene` seen from `driven_m` on, its LiDAR window starting at `window_s`.
-    let score = |scene: &Scene, seed: u64, driven_m: f64, window_s: f64| {
+    let drifted = PERTURBATIONS.map(|(_, ypr, shift)| perturb_in_lidar_frame(&mounting, ypr, shift));
+    // The frame of `scene` seen from `driven_m` on, its LiDAR window starting at `window_s`, scored
+    // under each extrinsic in service (the monitor takes its samples around it).
+    let score = |scene: &Scene, seed: u64, driven_m: f64, window_s: f64, in_service: &[Extrinsic]| {
         let scene = scene.driven(driven_m);
         let image = render_camera(&scene, &camera, &mounting, &RenderParams::default(), seed);
         let cloud = scan(&scene, args.synthetic.lidar, window_s, args.synthetic.seconds, &LidarNoise::default(), seed);
-        let samples = monitor_samples(&cloud, &camera, &mounting, &params);
-        score_pair(&MonitorImage::new(&image, &camera, &params), &samples, &mounting, &params)
+        let image = MonitorImage::new(&image, &camera, &params);
+        in_service
+            .iter()
+            .map(|extrinsic| {
+                score_pair(&image, &monitor_samples(&cloud, &camera, extrinsic, &params), extrinsic, &params)
+            })
+            .collect::<Vec<Score>>()
     };
+    let held_out_extrinsics: Vec<Extrinsic> = std::iter::once(mounting).chain(drifted).collect();
     let drives: Vec<Drive> = (0..args.scenes)
         .into_par_iter()
         .map(|s| {
             let seed = 1_000 + s;
             let scene = Scene::generate(seed);
-            Drive {
-                standing: score(&scene, seed, 0.0, args.synthetic.seconds),
-                frames: (0..DRIVE_FRAMES).map(|k| score(&scene, seed, k as f64 * STEP_M, 0.0)).collect(),
-            }
+            let in_service = if (s as usize) < learn { &held_out_extrinsics[..1] } else { &held_out_extrinsics[..] };
+            let mut per_frame: Vec<Vec<Score>> =
+                (0..DRIVE_FRAMES).map(|k| score(&scene, seed, k as f64 * STEP_M, 0.0, in_service)).collect();
+            let mut frames_under = |k: usize| {
+                per_frame
+                    .iter_mut()
+                    .map(|f| std::mem::replace(&mut f[k], Err(Skip::TooFewPoints { points: 0 })))
+                    .collect::<Vec<_>>()
+            };
+            let frames = frames_under(0);
+            let drifted = (1..in_service.len()).map(&mut frames_under).collect();
+            let standing = score(&scene, seed, 0.0, args.synthetic.seconds, &in_service[..1]).remove(0);
+            Drive { standing, frames, drifted }
         })
         .collect();
     say!(
-        "{} synthetic scenes, {} rig {}, {} s windows; the same scene from signature correlation {}",
+        "{} synthetic scenes, {} rig {}, {} s windows",
         args.scenes,
         args.synthetic.lidar,
         args.synthetic.rig,
         args.synthetic.seconds,
-        params.same_scene_correlation
     );
     say!("");
-    say!("| from the scene's first frame | pairs scored | signature correlation (median) | called the same scene | slope correlation across scenes (mean of 9 axes; lowest – highest) |");
+    let thresholds = correlations.iter().map(|c| format!("{c}")).collect::<Vec<_>>().join(" / ");
+    say!("| from the scene's first frame | pairs scored | signature correlation (median) | called the same scene at {thresholds} | slope correlation (mean of 9 axes; lowest – highest) |");
     say!("|---|---|---|---|---|");
     let standing = ("0 m (another LiDAR window)".to_string(), drives.iter().map(|d| &d.standing).collect::<Vec<_>>());
     let driven = TABLE_STEPS
         .iter()
         .map(|&k| (format!("{} m", k as f64 * STEP_M), drives.iter().map(|d| &d.frames[k]).collect::<Vec<_>>()));
-    for (label, later) in std::iter::once(standing).chain(driven) {
+    // The next scene's first frame: what the signature must tell apart.
+    let other = ("another scene".to_string(), drives.iter().cycle().skip(1).take(drives.len()).map(|d| &d.frames[0]).collect());
+    for (label, later) in std::iter::once(standing).chain(driven).chain(std::iter::once(other)) {
         let pairs: Vec<(&FrameScore, &FrameScore)> = drives
             .iter()
             .zip(later)
             .filter_map(|(d, later)| Some((d.frames[0].as_ref().ok()?, later.as_ref().ok()?)))
             .collect();
-        say!("{}", correlation_row(&label, &pairs, &params));
+        say!("{}", correlation_row(&label, &pairs, &correlations));
     }
 
     let (learning, held_out) = drives.split_at(learn);
-    // As in `bench drift`: the baseline from the first frames of `learn` different scenes.
-    let from_scenes = learnt(learn_baseline(params, learning.iter().map(|d| &d.frames[0])));
     say!("");
     say!("False alarms per hour on the correct extrinsic, the held-out scenes driven through in turn (each");
     say!("scene's frames in order), or the same frames drawn independently, as `bench drift` draws its hour");
+    say!("");
+    say!("| same scene from | speed | sightings per scene (8 m) | baseline learnt on the drive, as the daemon: driving on | baseline from {learn} scenes: driving on | baseline from {learn} scenes: frames drawn independently | `bench drift`'s hour: first frames drawn independently |");
+    say!("|---|---|---|---|---|---|---|");
     // Alarms in an hour (`false_alarms` also counts skipped frames, not shown here).
     let shown = |alarms: Option<(usize, usize)>| alarms.map_or("baseline not learnt".to_string(), |a| a.0.to_string());
-    // The check against `bench drift`: its hour, the scenes' first frames drawn independently.
-    let firsts: Vec<&Score> = held_out.iter().map(|d| &d.frames[0]).collect();
-    let mut rng = Pcg64Mcg::seed_from_u64(args.synthetic.rig);
-    let firsts_alarms = from_scenes.as_ref().map(|m| false_alarms(m, || firsts[rng.random_range(0..firsts.len())]));
-    say!(
-        "(`bench drift`'s hour, the held-out scenes' first frames drawn independently: {} false alarms)",
-        shown(firsts_alarms)
-    );
-    say!("");
-    say!("| speed | sightings per scene (8 m) | baseline learnt on the drive, as the daemon: driving on | baseline from {learn} scenes: driving on | baseline from {learn} scenes: frames drawn independently |");
-    say!("|---|---|---|---|---|");
-    for (&speed, &stride) in args.speeds.iter().zip(&strides) {
-        // The daemon learns on the road: its first `learn` sightings, of however few scenes.
-        let on_the_drive = learnt(learn_baseline(params, learning.iter().flat_map(|d| d.at_stride(stride))));
-        let held_out: Vec<Vec<&Score>> = held_out.iter().map(|d| d.at_stride(stride)).collect();
-        let sightings: usize = held_out.iter().map(|frames| sightings_in(frames, &params)).sum();
-        let driving_on = |learnt: &DriftMonitor| {
+    let mut detections = Vec::new();
+    for &correlation in &correlations {
+        let params = DriftParams { same_scene_correlation: correlation, ..params };
+        // As in `bench drift`: the baseline from the first frames of `learn` different scenes.
+        let from_scenes = learnt(learn_baseline(params, learning.iter().map(|d| &d.frames[0])));
+        for (&speed, &stride) in args.speeds.iter().zip(&strides) {
+            // The daemon learns on the road: its first `learn` sightings, of however few scenes.
+            let on_the_drive =
+                learnt(learn_baseline(params, learning.iter().flat_map(|d| at_stride(&d.frames, stride))));
+            let truth: Vec<Vec<&Score>> = held_out.iter().map(|d| at_stride(&d.frames, stride)).collect();
+            let sightings: u64 = truth
+                .iter()
+                .map(|frames| {
+                    let mut monitor = DriftMonitor::new(params);
+                    frames.iter().for_each(|s| _ = monitor.observe(s.as_ref()));
+                    monitor.counts().sightings
+                })
+                .sum();
+            let driving_on = |learnt: &DriftMonitor| {
+                let mut rng = Pcg64Mcg::seed_from_u64(args.synthetic.rig);
+                let (mut scene, mut frame) = (0, usize::MAX);
+                false_alarms(learnt, || {
+                    if frame >= truth[scene].len() {
+                        (scene, frame) = (rng.random_range(0..truth.len()), 0);
+                    }
+                    frame += 1;
+                    truth[scene][frame - 1]
+                })
+            };
+            let every: Vec<&Score> = truth.iter().flatten().copied().collect();
             let mut rng = Pcg64Mcg::seed_from_u64(args.synthetic.rig);
-            let (mut scene, mut frame) = (0, usize::MAX);
-            false_alarms(learnt, || {
-                if frame >= held_out[scene].len() {
-                    (scene, frame) = (rng.random_range(0..held_out.len()), 0);
-                }
-                frame += 1;
-                held_out[scene][frame - 1]
-            })
-        };
-        let every: Vec<&Score> = held_out.iter().flatten().copied().collect();
-        let mut rng = Pcg64Mcg::seed_from_u64(args.synthetic.rig);
-        say!(
-            "| {speed} m/s ({:.0} m a frame) | {:.1} | {} | {} | {} |",
-            speed as f64 * FRAME_PERIOD_S,
-            sightings as f64 / held_out.len() as f64,
-            shown(on_the_drive.as_ref().map(driving_on)),
-            shown(from_scenes.as_ref().map(driving_on)),
-            shown(from_scenes.as_ref().map(|m| false_alarms(m, || every[rng.random_range(0..every.len())]))),
-        );
+            let independent = from_scenes.as_ref().map(|m| false_alarms(m, || every[rng.random_range(0..every.len())]));
+            let firsts: Vec<&Score> = held_out.iter().map(|d| &d.frames[0]).collect();
+            let mut rng = Pcg64Mcg::seed_from_u64(args.synthetic.rig);
+            let firsts = from_scenes.as_ref().map(|m| false_alarms(m, || firsts[rng.random_range(0..firsts.len())]));
+            say!(
+                "| {correlation} | {speed} m/s ({:.0} m a frame) | {:.1} | {} | {} | {} | {} |",
+                speed as f64 * FRAME_PERIOD_S,
+                sightings as f64 / held_out.len() as f64,
+                shown(on_the_drive.as_ref().map(driving_on)),
+                shown(from_scenes.as_ref().map(driving_on)),
+                shown(independent),
+                shown(firsts),
+            );
+            let row = on_the_drive
+                .as_ref()
+                .map(|learnt| held_out_delays(learnt, held_out, stride).map(|delays| cell(delays, held_out.len())));
+            detections.push((correlation, speed, row));
+        }
+    }
+    say!("");
+    say!("Drifts on the drive: from each held-out scene's first frame on, the drifted frames of it and the");
+    say!("scenes after it; median delay (ms at 10 Hz) / share degraded within 3 s, baseline learnt on the drive");
+    say!("");
+    let names: Vec<&str> = PERTURBATIONS.iter().map(|p| p.0).collect();
+    say!("| same scene from | speed | {} |", names.join(" | "));
+    say!("|---|---|{}", "---|".repeat(names.len()));
+    for (correlation, speed, row) in detections {
+        let cells = row.map_or_else(|| vec!["baseline not learnt".to_string(); names.len()], |r| r.to_vec());
+        say!("| {correlation} | {speed} m/s | {} |", cells.join(" | "));
     }
     Ok(())
+}
+
+/// Per drift, the frames to `Degraded` of the trials that start at each held-out
+/// scene's first frame and drive on through the scenes after it (`None`: not within
+/// [`HORIZON`]).
+fn held_out_delays(
+    learnt: &DriftMonitor,
+    held_out: &[Drive],
+    stride: usize,
+) -> [Vec<Option<usize>>; PERTURBATIONS.len()] {
+    std::array::from_fn(|k| {
+        (0..held_out.len())
+            .map(|start| {
+                let mut monitor = learnt.clone();
+                held_out
+                    .iter()
+                    .cycle()
+                    .skip(start)
+                    .flat_map(|d| at_stride(&d.drifted[k], stride))
+                    .take(HORIZON)
+                    .position(|score| monitor.observe(score.as_ref()) == DriftState::Degraded)
+            })
+            .collect()
+    })
+}
+
+/// "median delay / share within 3 s" of one drift's trials.
+fn cell(delays: Vec<Option<usize>>, trials: usize) -> String {
+    let mut found: Vec<usize> = delays.into_iter().flatten().collect();
+    if found.is_empty() {
+        return "— / 0 %".to_string();
+    }
+    found.sort_unstable();
+    let median_ms = (found[found.len() / 2] + 1) as f64 * FRAME_PERIOD_S * 1e3;
+    format!("{median_ms:.0} / {:.0} %", 100.0 * found.len() as f64 / trials as f64)
 }
 
 /// The monitor, if it learnt its own baseline (not the prior's).
@@ -182,27 +277,21 @@ fn learnt(monitor: DriftMonitor) -> Option<DriftMonitor> {
     monitor.baseline().1.then_some(monitor)
 }
 
-/// Sightings among `frames` by the monitor's rule: a frame begins one unless
-/// it shows the scene of the current sighting's first frame.
-fn sightings_in(frames: &[&Score], params: &DriftParams) -> usize {
-    let mut first: Option<&FrameScore> = None;
-    frames.iter().filter_map(|s| s.as_ref().ok()).fold(0, |count, score| match first {
-        Some(f) if params.same_scene(&f.scene, &score.scene) => count,
-        _ => {
-            first = Some(score);
-            count + 1
-        }
-    })
-}
-
 /// One row of the correlation table over (first frame, later frame) pairs.
-fn correlation_row(label: &str, pairs: &[(&FrameScore, &FrameScore)], params: &DriftParams) -> String {
+fn correlation_row(label: &str, pairs: &[(&FrameScore, &FrameScore)], correlations: &[f64]) -> String {
     if pairs.len() < 3 {
         return format!("| {label} | {} | — | — | — |", pairs.len());
     }
     let mut signatures: Vec<f64> = pairs.iter().map(|(a, b)| a.scene.correlation(&b.scene)).collect();
     signatures.sort_by(f64::total_cmp);
-    let same = pairs.iter().filter(|(a, b)| params.same_scene(&a.scene, &b.scene)).count();
+    let same: Vec<String> = correlations
+        .iter()
+        .map(|&c| {
+            let params = DriftParams { same_scene_correlation: c, ..DriftParams::default() };
+            let same = pairs.iter().filter(|(a, b)| params.same_scene(&a.scene, &b.scene)).count();
+            format!("{:.0} %", 100.0 * same as f64 / pairs.len() as f64)
+        })
+        .collect();
     let slopes: Vec<f64> = (0..PROBE_AXES)
         .map(|axis| {
             let (x, y): (Vec<f64>, Vec<f64>) = pairs.iter().map(|(a, b)| (a.slopes[axis], b.slopes[axis])).unzip();
@@ -211,10 +300,10 @@ fn correlation_row(label: &str, pairs: &[(&FrameScore, &FrameScore)], params: &D
         .collect();
     let (lowest, highest) = slopes.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &r| (l.min(r), h.max(r)));
     format!(
-        "| {label} | {} | {:.3} | {:.0} % | {:.2} ({lowest:.2} – {highest:.2}) |",
+        "| {label} | {} | {:.3} | {} | {:.2} ({lowest:.2} – {highest:.2}) |",
         pairs.len(),
         signatures[signatures.len() / 2],
-        100.0 * same as f64 / pairs.len() as f64,
+        same.join(" / "),
         slopes.iter().sum::<f64>() / slopes.len() as f64,
     )
 }
