@@ -38,9 +38,9 @@ use rayon::prelude::*;
 
 #[derive(Args)]
 pub struct SightingsArgs {
-    /// Synthetic scenes; the first 60 (the monitor's learning frames) teach
-    /// the monitor its baseline, the others make the false-alarm hours and
-    /// the drifted drives.
+    /// Synthetic scenes; the drives through the first 60 teach the monitor
+    /// its baseline, the others make the false-alarm hours and the drifted
+    /// drives.
     #[arg(long, default_value_t = 100)]
     pub scenes: u64,
     /// Speeds of the drives (m/s, multiples of 10: a frame every metre at
@@ -55,6 +55,8 @@ pub struct SightingsArgs {
     pub synthetic: SyntheticRig,
 }
 
+/// Scenes whose drives teach the baseline: as many as `bench drift`'s frames learn from.
+const LEARNING_SCENES: usize = 60;
 /// Distance between two rendered frames of a drive (m).
 const STEP_M: f64 = 1.0;
 /// Frames per scene's drive: 0 to 8 m.
@@ -81,10 +83,10 @@ fn at_stride(frames: &[Score], stride: usize) -> Vec<&Score> {
 
 pub fn sightings(args: &SightingsArgs) -> Result<()> {
     let params = DriftParams::default();
-    let learn = params.learn_frames;
+    let learn = LEARNING_SCENES;
     anyhow::ensure!(
         args.scenes as usize >= learn + 3,
-        "--scenes must be at least {} (the monitor learns from {learn}, at least 3 held out), got {}",
+        "--scenes must be at least {} (the drives through {learn} teach the baseline, at least 3 held out), got {}",
         learn + 3,
         args.scenes
     );
@@ -154,7 +156,8 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
         .iter()
         .map(|&k| (format!("{} m", k as f64 * STEP_M), drives.iter().map(|d| &d.frames[k]).collect::<Vec<_>>()));
     // The next scene's first frame: what the signature must tell apart.
-    let other = ("another scene".to_string(), drives.iter().cycle().skip(1).take(drives.len()).map(|d| &d.frames[0]).collect());
+    let other =
+        ("another scene".to_string(), drives.iter().cycle().skip(1).take(drives.len()).map(|d| &d.frames[0]).collect());
     for (label, later) in std::iter::once(standing).chain(driven).chain(std::iter::once(other)) {
         let pairs: Vec<(&FrameScore, &FrameScore)> = drives
             .iter()
@@ -169,17 +172,20 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
     say!("False alarms per hour on the correct extrinsic, the held-out scenes driven through in turn (each");
     say!("scene's frames in order), or the same frames drawn independently, as `bench drift` draws its hour");
     say!("");
-    say!("| same scene from | speed | sightings per scene (8 m) | baseline learnt on the drive, as the daemon: driving on | baseline from {learn} scenes: driving on | baseline from {learn} scenes: frames drawn independently | `bench drift`'s hour: first frames drawn independently |");
-    say!("|---|---|---|---|---|---|---|");
+    say!("| same scene from | speed | sightings per scene (8 m) | σ learnt on the drive (lowest – highest axis) | baseline learnt on the drive, as the daemon: driving on | baseline from {learn} scenes: driving on | baseline from {learn} scenes: frames drawn independently | `bench drift`'s hour: first frames drawn independently |");
+    say!("|---|---|---|---|---|---|---|---|");
     // Alarms in an hour (`false_alarms` also counts skipped frames, not shown here).
     let shown = |alarms: Option<(usize, usize)>| alarms.map_or("baseline not learnt".to_string(), |a| a.0.to_string());
     let mut detections = Vec::new();
     for &correlation in &correlations {
         let params = DriftParams { same_scene_correlation: correlation, ..params };
         // As in `bench drift`: the baseline from the first frames of `learn` different scenes.
-        let from_scenes = learnt(learn_baseline(params, learning.iter().map(|d| &d.frames[0])));
+        let from_scenes = learnt(learn_baseline(
+            DriftParams { learn_frames: learn, ..params },
+            learning.iter().map(|d| &d.frames[0]),
+        ));
         for (&speed, &stride) in args.speeds.iter().zip(&strides) {
-            // The daemon learns on the road: its first `learn` sightings, of however few scenes.
+            // The daemon learns on the road: its first `learn_frames` sightings, of however few scenes.
             let on_the_drive =
                 learnt(learn_baseline(params, learning.iter().flat_map(|d| at_stride(&d.frames, stride))));
             let truth: Vec<Vec<&Score>> = held_out.iter().map(|d| at_stride(&d.frames, stride)).collect();
@@ -208,8 +214,13 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
             let firsts: Vec<&Score> = held_out.iter().map(|d| &d.frames[0]).collect();
             let mut rng = Pcg64Mcg::seed_from_u64(args.synthetic.rig);
             let firsts = from_scenes.as_ref().map(|m| false_alarms(m, || firsts[rng.random_range(0..firsts.len())]));
+            let sigmas = on_the_drive.as_ref().map_or("—".to_string(), |m| {
+                let sigma = m.baseline().0.sigma;
+                let (lowest, highest) = sigma.iter().fold((f64::INFINITY, 0f64), |(l, h), &s| (l.min(s), h.max(s)));
+                format!("{lowest:.4} – {highest:.4}")
+            });
             say!(
-                "| {correlation} | {speed} m/s ({:.0} m a frame) | {:.1} | {} | {} | {} | {} |",
+                "| {correlation} | {speed} m/s ({:.0} m a frame) | {:.1} | {sigmas} | {} | {} | {} | {} |",
                 speed as f64 * FRAME_PERIOD_S,
                 sightings as f64 / held_out.len() as f64,
                 shown(on_the_drive.as_ref().map(driving_on)),
