@@ -53,7 +53,12 @@
 //! **Baseline.** Until `learn_frames` scenes have been scored, a prior baseline
 //! measured on synthetic rigs is used (`DriftParams::default`, see the README's
 //! drift table); scenes scored while the evidence stays below `suspect_at`
-//! then replace it with the rig's own. [`DriftMonitor::rebaseline`] starts
+//! then replace it with the rig's own. On a road a sighting lasts about a
+//! metre while a scene's offset persists for several (`lcec bench
+//! sightings`), so consecutive sightings correlate and their evidence adds up
+//! faster than independent evidence would: the learnt spread is the long-run
+//! one, from the means of `baseline_batch` consecutive sightings, wherever that
+//! is the larger. [`DriftMonitor::rebaseline`] starts
 //! learning again — the daemon calls it after it accepts a recalibration.
 
 use image::RgbImage;
@@ -95,6 +100,10 @@ pub struct DriftParams {
     /// Scenes scored to learn the rig's baseline (frames, where every frame
     /// is a new scene).
     pub learn_frames: usize,
+    /// Consecutive sightings averaged to learn the baseline's long-run
+    /// spread (see `long_run_spread`): the learnt σ is the larger of the
+    /// sightings' own spread and that.
+    pub baseline_batch: usize,
     /// Floor on the learnt spread, so a very regular scene cannot make the test hair-trigger.
     pub min_sigma: f64,
     /// CUSUM slack k (in σ): the per-frame evidence that is forgiven.
@@ -113,7 +122,12 @@ pub struct DriftParams {
     /// Frames whose [`SceneSignature`] correlates at least this well with the
     /// first frame of the scene in view are that scene seen again. Between
     /// different synthetic scenes the correlation was at most 0.92 (1 770
-    /// pairs), and a view shifted by 6 px kept at least 0.987.
+    /// pairs), and a view shifted by 6 px kept at least 0.987. On a synthetic
+    /// drive a sighting so lasts about a metre while a scene's slope offset
+    /// is half gone only about 4 m on (`lcec bench sightings`); from 0.6 the
+    /// sightings would last about 3 m and the monitor false-alarm less, but a
+    /// third of different scenes would be called the same (README, *On a
+    /// continuous drive*).
     pub same_scene_correlation: f64,
 }
 
@@ -134,10 +148,14 @@ impl Default for DriftParams {
                 mean: [0.0; PROBE_AXES],
                 sigma: [0.005, 0.005, 0.005, 0.005, 0.005, 0.005, 0.004, 0.004, 0.004],
             },
-            // 6 s at 10 Hz: on three Mid-360 rigs a baseline from 60 frames
-            // rather than 30 took false alarms from 5 to 0 an hour and the
-            // 2 cm lateral shift from 14–96 % to 88–100 % within 3 s.
-            learn_frames: 60,
+            // On a continuous drive (`lcec bench sightings`, Mid-70 rig 7) a
+            // baseline from 150 sightings rather than 60, its spread the long-run
+            // one of 4-sighting batches, took false alarms from 1 176 / 301 an hour
+            // at 10 / 20 m/s to 179 / 66: 60 sightings of a road are about eight
+            // scenes. On three Mid-360 rigs, every frame a new scene, 60 frames
+            // rather than 30 had taken false alarms from 5 to 0 an hour.
+            learn_frames: 150,
+            baseline_batch: 4,
             min_sigma: 0.001,
             cusum_slack: 1.0,
             suspect_at: 5.0,
@@ -504,6 +522,29 @@ impl Sighting {
     }
 }
 
+/// The spread of one axis's sighting slopes that a sum over consecutive
+/// sightings sees, where the sightings show it to be wider than their own:
+/// `√b ×` the spread of the means of `b` consecutive ones (batch means),
+/// lowered by one standard error of that estimate (0 with fewer than two
+/// batches). Consecutive sightings on a road show overlapping views, so
+/// their offsets correlate and a CUSUM sums them faster than independent
+/// ones. Why the lowering: for independent sightings the batch estimate is
+/// the plain spread give or take its noise, and taking the larger of the two
+/// unlowered widened the spread of 60 independent Mid-360 frames enough to
+/// miss a 2 cm shift in a third of the trials (`lcec bench drift`).
+fn long_run_spread(sightings: &[[f64; PROBE_AXES]], axis: usize, mean: f64, batch: usize) -> f64 {
+    let batch = batch.max(1);
+    let means: Vec<f64> =
+        sightings.chunks_exact(batch).map(|b| b.iter().map(|s| s[axis]).sum::<f64>() / batch as f64).collect();
+    if means.len() < 2 {
+        return 0.0;
+    }
+    let dof = (means.len() - 1) as f64;
+    let variance = means.iter().map(|m| (m - mean).powi(2)).sum::<f64>() / dof;
+    // A spread estimated with `dof` degrees of freedom is uncertain by about 1/√(2·dof) of itself.
+    (variance * batch as f64).sqrt() * (1.0 - (0.5 / dof).sqrt()).max(0.0)
+}
+
 /// The sequential test over frame scores.
 #[derive(Debug, Clone)]
 pub struct DriftMonitor {
@@ -619,7 +660,8 @@ impl DriftMonitor {
             let mean = scenes.iter().map(|s| s[axis]).sum::<f64>() / n;
             let variance = scenes.iter().map(|s| (s[axis] - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
             baseline.mean[axis] = mean;
-            baseline.sigma[axis] = variance.sqrt().max(self.params.min_sigma);
+            let sigma = variance.sqrt().max(long_run_spread(&scenes, axis, mean, self.params.baseline_batch));
+            baseline.sigma[axis] = sigma.max(self.params.min_sigma);
         }
         self.baseline = baseline;
         self.learnt = true;
@@ -913,6 +955,30 @@ mod tests {
             monitor.observe(Ok(&tilted_scene(1, YAW, 0.0001 * f64::from(i % 2))));
         }
         assert!(monitor.baseline().1);
+    }
+
+    #[test]
+    fn sightings_whose_offsets_run_on_learn_their_long_run_spread() {
+        let params = DriftParams { learn_frames: 40, baseline_batch: 4, ..DriftParams::default() };
+        let learnt_sigma = |slope: &dyn Fn(u64) -> f64| {
+            let mut monitor = DriftMonitor::new(params);
+            for k in 0..40 {
+                monitor.observe(Ok(&tilted_scene(k, CAMERA_X, slope(k))));
+            }
+            let (baseline, learnt) = monitor.baseline();
+            assert!(learnt);
+            baseline.sigma[CAMERA_X]
+        };
+        // Forty scenes at ±0.003: one sign per run of four, as on a road where a
+        // scene's offset lasts several sightings, or a new sign every scene.
+        let in_runs = learnt_sigma(&|k| if k / 4 % 2 == 0 { 0.003 } else { -0.003 });
+        let alternating = learnt_sigma(&|k| if k % 2 == 0 { 0.003 } else { -0.003 });
+        // Plain spread 0.003·√(40/39); runs of four sum like a quarter as many
+        // independent sightings of twice the spread (less one standard error
+        // of a spread from ten batches).
+        assert!((alternating - 0.003 * (40.0f64 / 39.0).sqrt()).abs() < 1e-9, "{alternating}");
+        let long_run = 0.006 * (10.0f64 / 9.0).sqrt() * (1.0 - (1.0f64 / 18.0).sqrt());
+        assert!((in_runs - long_run).abs() < 1e-9, "{in_runs} vs {long_run}");
     }
 
     #[test]
