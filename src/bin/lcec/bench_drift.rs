@@ -4,7 +4,8 @@
 //! synthetic scenes. Every frame is scored once at the true extrinsic and at each
 //! perturbation; the sequential test then runs on those scores: the baseline is
 //! learnt on the first `learn_frames` frames at the truth (at most half of them),
-//! jumps by the perturbation and the frames until `degraded` are counted (10 Hz).
+//! then the extrinsic jumps by the perturbation and the frames until
+//! `degraded` are counted (10 Hz).
 //! False alarms: the test runs over an hour of frames (36 000) resampled from the
 //! truth scores of the frames after the learning window, which the baseline
 //! never saw (resampling the learning frames too would test the baseline on
