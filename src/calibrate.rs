@@ -532,7 +532,12 @@ impl Calibrator {
             // one, so the first LIP already resembles the image and C3M's strict
             // stage 1 finds references even from a start several degrees off.
             let (hypotheses, judge) = match params.coarse_search {
-                Some(search) => coarse_align(scorer, start, &search, &params.nid, primary.len() < frames.len()),
+                Some(search) => {
+                    // Frames beyond the primary camera's make a rig, whose grid searches roll too.
+                    let roll_half_range_deg =
+                        if primary.len() < frames.len() { search.rig_roll_half_range_deg } else { 0.0 };
+                    coarse_align(scorer, start, &search, &params.nid, roll_half_range_deg)
+                }
                 None => (Vec::new(), Judge::typical(JudgeWeights::default())),
             };
             (start_nid, hypotheses, judge, t.elapsed())
@@ -861,20 +866,20 @@ struct LoopOutcome {
 }
 
 /// Start hypotheses from a yaw × pitch grid around `initial` on a coarse
-/// pyramid level (× roll for a `rig` of cameras): the distinct minima of the
-/// [`Judge`]'s cost, each polished by the pattern search on that level, best
-/// first; and the judge, its scales taken from the grid. No hypotheses when
-/// the grid cannot be scored.
+/// pyramid level (× roll within ±`roll_half_range_deg`, 0 to keep the start's
+/// roll): the distinct minima of the [`Judge`]'s cost, each polished by the
+/// pattern search on that level, best first; and the judge, its scales taken
+/// from the grid. No hypotheses when the grid cannot be scored.
 fn coarse_align(
     scorer: &Scorer<'_>,
     initial: &Extrinsic,
     search: &CoarseSearch,
     nid: &NidParams,
-    rig: bool,
+    roll_half_range_deg: f64,
 ) -> (Vec<Extrinsic>, Judge) {
     let level = search.level.min(nid.pyramid_levels.saturating_sub(1));
     let steps = (search.half_range_deg / search.step_deg).round() as i64;
-    let roll_steps = if rig { (search.rig_roll_half_range_deg / search.step_deg).round() as i64 } else { 0 };
+    let roll_steps = (roll_half_range_deg / search.step_deg).round() as i64;
     let step = search.step_deg;
     let offsets: Vec<[f64; 3]> = (-steps..=steps)
         .flat_map(|i| (-steps..=steps).flat_map(move |j| (-roll_steps..=roll_steps).map(move |k| [i, j, k])))
