@@ -126,18 +126,13 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
             let seed = 1_000 + s;
             let scene = Scene::generate(seed);
             let in_service = if (s as usize) < learn { &held_out_extrinsics[..1] } else { &held_out_extrinsics[..] };
-            let mut per_frame: Vec<Vec<Score>> =
+            let per_frame: Vec<Vec<Score>> =
                 (0..DRIVE_FRAMES).map(|k| score(&scene, seed, k as f64 * STEP_M, 0.0, in_service)).collect();
-            let mut frames_under = |k: usize| {
-                per_frame
-                    .iter_mut()
-                    .map(|f| std::mem::replace(&mut f[k], Err(Skip::TooFewPoints { points: 0 })))
-                    .collect::<Vec<_>>()
-            };
-            let frames = frames_under(0);
-            let drifted = (1..in_service.len()).map(&mut frames_under).collect();
-            let standing = score(&scene, seed, 0.0, args.synthetic.seconds, &in_service[..1]).remove(0);
-            Drive { standing, frames, drifted }
+            // Per extrinsic in service, the drive's frames under it: the truth first, then each drift.
+            let mut drives_under = (0..in_service.len()).map(|k| per_frame.iter().map(|f| f[k]).collect());
+            let frames = drives_under.next().unwrap_or_default();
+            let standing = score(&scene, seed, 0.0, args.synthetic.seconds, &in_service[..1])[0];
+            Drive { standing, frames, drifted: drives_under.collect() }
         })
         .collect();
     say!(
@@ -184,6 +179,9 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
             DriftParams { learn_frames: learn, ..params },
             learning.iter().map(|d| &d.frames[0]),
         ));
+        // The check against `bench drift`: its hour, the held-out scenes' first frames drawn independently.
+        let firsts: Vec<&Score> = held_out.iter().map(|d| &d.frames[0]).collect();
+        let firsts = from_scenes.as_ref().map(|m| drawn_independently(m, &firsts, args.synthetic.rig));
         for (&speed, &stride) in args.speeds.iter().zip(&strides) {
             // The daemon learns on the road: its first `learn_frames` sightings, of however few scenes.
             let on_the_drive =
@@ -209,11 +207,7 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
                 })
             };
             let every: Vec<&Score> = truth.iter().flatten().copied().collect();
-            let mut rng = Pcg64Mcg::seed_from_u64(args.synthetic.rig);
-            let independent = from_scenes.as_ref().map(|m| false_alarms(m, || every[rng.random_range(0..every.len())]));
-            let firsts: Vec<&Score> = held_out.iter().map(|d| &d.frames[0]).collect();
-            let mut rng = Pcg64Mcg::seed_from_u64(args.synthetic.rig);
-            let firsts = from_scenes.as_ref().map(|m| false_alarms(m, || firsts[rng.random_range(0..firsts.len())]));
+            let independent = from_scenes.as_ref().map(|m| drawn_independently(m, &every, args.synthetic.rig));
             let sigmas = on_the_drive.as_ref().map_or("—".to_string(), |m| {
                 let sigma = m.baseline().0.sigma;
                 let (lowest, highest) = sigma.iter().fold((f64::INFINITY, 0f64), |(l, h), &s| (l.min(s), h.max(s)));
@@ -281,6 +275,12 @@ fn cell(delays: Vec<Option<usize>>, trials: usize) -> String {
     found.sort_unstable();
     let median_ms = (found[found.len() / 2] + 1) as f64 * FRAME_PERIOD_S * 1e3;
     format!("{median_ms:.0} / {:.0} %", 100.0 * found.len() as f64 / trials as f64)
+}
+
+/// [`false_alarms`] over an hour of `frames` drawn independently (with `seed`).
+fn drawn_independently(learnt: &DriftMonitor, frames: &[&Score], seed: u64) -> (usize, usize) {
+    let mut rng = Pcg64Mcg::seed_from_u64(seed);
+    false_alarms(learnt, || frames[rng.random_range(0..frames.len())])
 }
 
 /// The monitor, if it learnt its own baseline (not the prior's).
