@@ -53,7 +53,11 @@
 //! **Baseline.** Until `learn_frames` scenes have been scored, a prior baseline
 //! measured on synthetic rigs is used (`DriftParams::default`, see the README's
 //! drift table); scenes scored while the evidence stays below `suspect_at`
-//! then replace it with the rig's own. On a road a sighting lasts about a
+//! then replace it with the rig's own. Each sighting teaches its *first
+//! frame's* slopes, not its mean: the evidence is tested at every frame, and
+//! at a sighting's first the mean is that one frame, its widest; a baseline
+//! of finished means would be narrower wherever sightings last several
+//! frames, and alarm on new scenes. On a road a sighting lasts about a
 //! metre while a scene's offset persists for several (`lcec bench
 //! sightings`), so consecutive sightings correlate and their evidence adds up
 //! faster than independent evidence would: the learnt spread is the long-run
@@ -151,8 +155,8 @@ impl Default for DriftParams {
             // On a continuous drive (`lcec bench sightings`, Mid-70 rig 7) a
             // baseline from 150 sightings rather than 60, its spread the long-run
             // one of 4-sighting batches, took false alarms from 1 176 / 301 an hour
-            // at 10 / 20 m/s to 179 / 66: 60 sightings of a road are about eight
-            // scenes. On three Mid-360 rigs, every frame a new scene, 60 frames
+            // at 10 / 20 m/s to 179 / 66 (183 / 66 since sightings teach their
+            // first frames): 60 sightings of a road are about eight scenes. On three Mid-360 rigs, every frame a new scene, 60 frames
             // rather than 30 had taken false alarms from 5 to 0 an hour.
             learn_frames: 150,
             baseline_batch: 4,
@@ -501,6 +505,8 @@ struct Sighting {
     /// The signature of its first frame: later frames are compared with this,
     /// not with the frame before, so a slow pan ends the sighting too.
     reference: SceneSignature,
+    /// The slopes of its first frame: what the baseline learns from it.
+    first_slopes: [f64; PROBE_AXES],
     slope_sums: [f64; PROBE_AXES],
     frames: usize,
     /// Whether the evidence stood at `suspect_at` or above after its last frame.
@@ -509,10 +515,13 @@ struct Sighting {
 
 impl Sighting {
     fn new(reference: SceneSignature) -> Self {
-        Self { reference, slope_sums: [0.0; PROBE_AXES], frames: 0, suspected: false }
+        Self { reference, first_slopes: [0.0; PROBE_AXES], slope_sums: [0.0; PROBE_AXES], frames: 0, suspected: false }
     }
 
     fn add(&mut self, slopes: &[f64; PROBE_AXES]) {
+        if self.frames == 0 {
+            self.first_slopes = *slopes;
+        }
         self.slope_sums.iter_mut().zip(slopes).for_each(|(sum, slope)| *sum += slope);
         self.frames += 1;
     }
@@ -551,7 +560,7 @@ pub struct DriftMonitor {
     params: DriftParams,
     baseline: Baseline,
     learnt: bool,
-    /// The mean slopes of the scenes that have left the view while learning.
+    /// The first frames' slopes of the scenes that have left the view while learning.
     learning: Vec<[f64; PROBE_AXES]>,
     /// Frames seen while learning, and how many of them had a better neighbour.
     seen_while_learning: usize,
@@ -634,10 +643,10 @@ impl DriftMonitor {
     }
 
     /// A scene has left the view: while learning, it teaches the baseline its
-    /// mean slopes, unless they looked drifted.
+    /// first frame's slopes, unless it looked drifted.
     fn close_sighting(&mut self, closed: Sighting) {
         if !self.learnt && !closed.suspected {
-            self.learning.push(closed.mean_slopes());
+            self.learning.push(closed.first_slopes);
         }
     }
 
@@ -647,7 +656,7 @@ impl DriftMonitor {
             self.not_optimal_while_learning += 1;
         }
         // Scenes already suspected of drift do not teach the baseline what "good" looks like.
-        let in_view = self.sighting.as_ref().filter(|seen| !seen.suspected).map(Sighting::mean_slopes);
+        let in_view = self.sighting.as_ref().filter(|seen| !seen.suspected).map(|seen| seen.first_slopes);
         if self.learning.len() + usize::from(in_view.is_some()) < self.params.learn_frames {
             return;
         }
@@ -979,6 +988,28 @@ mod tests {
         assert!((alternating - 0.003 * (40.0f64 / 39.0).sqrt()).abs() < 1e-9, "{alternating}");
         let long_run = 0.006 * (10.0f64 / 9.0).sqrt() * (1.0 - (1.0f64 / 18.0).sqrt());
         assert!((in_runs - long_run).abs() < 1e-9, "{in_runs} vs {long_run}");
+    }
+
+    #[test]
+    fn the_baseline_learns_the_spread_of_a_sightings_first_frame() {
+        let params = DriftParams { learn_frames: 10, baseline_batch: 1, ..DriftParams::default() };
+        let mut monitor = DriftMonitor::new(params);
+        // Ten scenes of four frames each: the first at ±0.004, the rest at 0,
+        // so each sighting's mean ends at ±0.001.
+        for k in 0..10 {
+            let first = if k % 2 == 0 { 0.004 } else { -0.004 };
+            for frame in 0..4 {
+                monitor.observe(Ok(&tilted_scene(k, CAMERA_X, if frame == 0 { first } else { 0.0 })));
+            }
+        }
+        let (baseline, learnt) = monitor.baseline();
+        assert!(learnt);
+        // The mean is tested at every frame, its first included, where it is
+        // that frame alone: the baseline's spread is the first frames' one, not
+        // the finished means' (0.001·√(10/9)), which would make every new scene
+        // a 4σ alarm.
+        let first_frames = 0.004 * (10.0f64 / 9.0).sqrt();
+        assert!((baseline.sigma[CAMERA_X] - first_frames).abs() < 1e-9, "{baseline:?}");
     }
 
     #[test]
