@@ -18,7 +18,8 @@
 //! counted beside those of the same frames drawn independently (as `bench
 //! drift` draws its driving hour); and it drives on through them under each
 //! of `bench drift`'s drifts, to count how soon it degrades. Every frame is
-//! scored once; the monitor then runs under each `--same-scene-correlation`.
+//! scored once; the monitor then runs under each `--same-scene-correlation`
+//! and each `--learn-frames`.
 
 use crate::bench_drift::{false_alarms, learn_baseline, SyntheticRig, HORIZON, PERTURBATIONS};
 use anyhow::Result;
@@ -38,11 +39,18 @@ use rayon::prelude::*;
 
 #[derive(Args)]
 pub struct SightingsArgs {
-    /// Synthetic scenes; the drives through the first 60 teach the monitor
-    /// its baseline, the others make the false-alarm hours and the drifted
-    /// drives.
+    /// Synthetic scenes; the drives through the first `--learning-scenes`
+    /// teach the monitor its baseline, the others make the false-alarm hours
+    /// and the drifted drives.
     #[arg(long, default_value_t = 100)]
     pub scenes: u64,
+    /// Scenes whose drives teach the baseline (the first ones).
+    #[arg(long, default_value_t = 60)]
+    pub learning_scenes: usize,
+    /// Sightings the baseline is learnt from on the drive, one row each
+    /// [default: the monitor's].
+    #[arg(long, value_delimiter = ',')]
+    pub learn_frames: Vec<usize>,
     /// Speeds of the drives (m/s, multiples of 10: a frame every metre at
     /// 10 Hz is 10 m/s).
     #[arg(long, value_delimiter = ',', default_value = "10,20")]
@@ -55,8 +63,6 @@ pub struct SightingsArgs {
     pub synthetic: SyntheticRig,
 }
 
-/// Scenes whose drives teach the baseline: as many as `bench drift`'s frames learn from.
-const LEARNING_SCENES: usize = 60;
 /// Distance between two rendered frames of a drive (m).
 const STEP_M: f64 = 1.0;
 /// Frames per scene's drive: 0 to 8 m.
@@ -83,7 +89,7 @@ fn at_stride(frames: &[Score], stride: usize) -> Vec<&Score> {
 
 pub fn sightings(args: &SightingsArgs) -> Result<()> {
     let params = DriftParams::default();
-    let learn = LEARNING_SCENES;
+    let learn = args.learning_scenes;
     anyhow::ensure!(
         args.scenes as usize >= learn + 3,
         "--scenes must be at least {} (the drives through {learn} teach the baseline, at least 3 held out), got {}",
@@ -103,6 +109,20 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
     } else {
         args.same_scene_correlation.clone()
     };
+    let learn_frames = if args.learn_frames.is_empty() { vec![params.learn_frames] } else { args.learn_frames.clone() };
+    // Each row's monitor: a same-scene correlation and the sightings it learns from, and its label.
+    let monitors: Vec<(String, DriftParams)> = correlations
+        .iter()
+        .flat_map(|&correlation| learn_frames.iter().map(move |&learn_frames| (correlation, learn_frames)))
+        .map(|(correlation, learn_frames)| {
+            let label = if args.learn_frames.is_empty() {
+                format!("{correlation}")
+            } else {
+                format!("{correlation}, {learn_frames} sightings")
+            };
+            (label, DriftParams { same_scene_correlation: correlation, learn_frames, ..params })
+        })
+        .collect();
     let (camera, mounting) = (default_camera(), random_mounting(args.synthetic.rig));
     let drifted = PERTURBATIONS.map(|(_, ypr, shift)| perturb_in_lidar_frame(&mounting, ypr, shift));
     // The frame of `scene` seen from `driven_m` on, its LiDAR window starting at `window_s`, scored
@@ -172,8 +192,8 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
     // Alarms in an hour (`false_alarms` also counts skipped frames, not shown here).
     let shown = |alarms: Option<(usize, usize)>| alarms.map_or("baseline not learnt".to_string(), |a| a.0.to_string());
     let mut detections = Vec::new();
-    for &correlation in &correlations {
-        let params = DriftParams { same_scene_correlation: correlation, ..params };
+    for (label, params) in &monitors {
+        let params = *params;
         // As in `bench drift`: the baseline from the first frames of `learn` different scenes.
         let from_scenes = learnt(learn_baseline(
             DriftParams { learn_frames: learn, ..params },
@@ -214,7 +234,7 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
                 format!("{lowest:.4} – {highest:.4}")
             });
             say!(
-                "| {correlation} | {speed} m/s ({:.0} m a frame) | {:.1} | {sigmas} | {} | {} | {} | {} |",
+                "| {label} | {speed} m/s ({:.0} m a frame) | {:.1} | {sigmas} | {} | {} | {} | {} |",
                 speed as f64 * FRAME_PERIOD_S,
                 sightings as f64 / held_out.len() as f64,
                 shown(on_the_drive.as_ref().map(driving_on)),
@@ -225,7 +245,7 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
             let row = on_the_drive
                 .as_ref()
                 .map(|learnt| held_out_delays(learnt, held_out, stride).map(|delays| cell(delays, held_out.len())));
-            detections.push((correlation, speed, row));
+            detections.push((label, speed, row));
         }
     }
     say!("");
@@ -235,9 +255,9 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
     let names: Vec<&str> = PERTURBATIONS.iter().map(|p| p.0).collect();
     say!("| same scene from | speed | {} |", names.join(" | "));
     say!("|---|---|{}", "---|".repeat(names.len()));
-    for (correlation, speed, row) in detections {
+    for (label, speed, row) in detections {
         let cells = row.map_or_else(|| vec!["baseline not learnt".to_string(); names.len()], |r| r.to_vec());
-        say!("| {correlation} | {speed} m/s | {} |", cells.join(" | "));
+        say!("| {label} | {speed} m/s | {} |", cells.join(" | "));
     }
     Ok(())
 }
