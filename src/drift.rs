@@ -62,7 +62,7 @@
 //! sightings`), so consecutive sightings correlate and their evidence adds up
 //! faster than independent evidence would: the learnt spread is the long-run
 //! one, from the means of `baseline_batch` consecutive sightings, wherever that
-//! is the larger. [`DriftMonitor::rebaseline`] starts
+//! is clearly the larger (by more than its own uncertainty). [`DriftMonitor::rebaseline`] starts
 //! learning again — the daemon calls it after it accepts a recalibration.
 
 use image::RgbImage;
@@ -105,8 +105,8 @@ pub struct DriftParams {
     /// is a new scene).
     pub learn_frames: usize,
     /// Consecutive sightings averaged to learn the baseline's long-run
-    /// spread (see `long_run_spread`): the learnt σ is the larger of the
-    /// sightings' own spread and that.
+    /// spread (see `long_run_spread`): the learnt σ is that where it is
+    /// clearly wider than the sightings' own spread.
     pub baseline_batch: usize,
     /// Floor on the learnt spread, so a very regular scene cannot make the test hair-trigger.
     pub min_sigma: f64,
@@ -155,8 +155,9 @@ impl Default for DriftParams {
             // On a continuous drive (`lcec bench sightings`, Mid-70 rig 7) a
             // baseline from 150 sightings rather than 60, its spread the long-run
             // one of 4-sighting batches, took false alarms from 1 176 / 301 an hour
-            // at 10 / 20 m/s to 179 / 66 (183 / 66 since sightings teach their
-            // first frames): 60 sightings of a road are about eight scenes. On three Mid-360 rigs, every frame a new scene, 60 frames
+            // at 10 / 20 m/s to 179 / 66 (158 / 11 with the whole long-run
+            // spread where it is clearly the larger): 60 sightings of a road
+            // are about eight scenes. On three Mid-360 rigs, every frame a new scene, 60 frames
             // rather than 30 had taken false alarms from 5 to 0 an hour.
             learn_frames: 150,
             baseline_batch: 4,
@@ -532,26 +533,34 @@ impl Sighting {
 }
 
 /// The spread of one axis's sighting slopes that a sum over consecutive
-/// sightings sees, where the sightings show it to be wider than their own:
-/// `√b ×` the spread of the means of `b` consecutive ones (batch means),
-/// lowered by one standard error of that estimate (0 with fewer than two
-/// batches). Consecutive sightings on a road show overlapping views, so
-/// their offsets correlate and a CUSUM sums them faster than independent
-/// ones. Why the lowering: for independent sightings the batch estimate is
-/// the plain spread give or take its noise, and taking the larger of the two
-/// unlowered widened the spread of 60 independent Mid-360 frames enough to
-/// miss a 2 cm shift in a third of the trials (`lcec bench drift`).
-fn long_run_spread(sightings: &[[f64; PROBE_AXES]], axis: usize, mean: f64, batch: usize) -> f64 {
+/// sightings sees: `√b ×` the spread of the means of `b` consecutive ones
+/// (batch means) where that is wider than their own spread `plain` by more
+/// than one standard error of the batch estimate, else `plain`. Consecutive
+/// sightings on a road show overlapping views, so their offsets correlate
+/// and a CUSUM sums them faster than it would independent ones. Why the
+/// test: for independent sightings the batch estimate is the plain spread
+/// give or take its noise, and taking the larger of the two widened the
+/// spread of 60 independent Mid-360 frames enough to miss a 2 cm shift in a
+/// third of the trials (`lcec bench drift`); why the batch estimate is then
+/// taken whole, not lowered by its error: on the drive the lowered one
+/// understated the long-run spread that the CUSUM sums under (`lcec bench
+/// sightings`, 20 m/s: 66 false alarms an hour, against 11 taken whole).
+fn long_run_spread(sightings: &[[f64; PROBE_AXES]], axis: usize, mean: f64, batch: usize, plain: f64) -> f64 {
     let batch = batch.max(1);
     let means: Vec<f64> =
         sightings.chunks_exact(batch).map(|b| b.iter().map(|s| s[axis]).sum::<f64>() / batch as f64).collect();
     if means.len() < 2 {
-        return 0.0;
+        return plain;
     }
     let dof = (means.len() - 1) as f64;
     let variance = means.iter().map(|m| (m - mean).powi(2)).sum::<f64>() / dof;
+    let long_run = (variance * batch as f64).sqrt();
     // A spread estimated with `dof` degrees of freedom is uncertain by about 1/√(2·dof) of itself.
-    (variance * batch as f64).sqrt() * (1.0 - (0.5 / dof).sqrt()).max(0.0)
+    if long_run * (1.0 - (0.5 / dof).sqrt()) > plain {
+        long_run
+    } else {
+        plain
+    }
 }
 
 /// The sequential test over frame scores.
@@ -669,7 +678,7 @@ impl DriftMonitor {
             let mean = scenes.iter().map(|s| s[axis]).sum::<f64>() / n;
             let variance = scenes.iter().map(|s| (s[axis] - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
             baseline.mean[axis] = mean;
-            let sigma = variance.sqrt().max(long_run_spread(&scenes, axis, mean, self.params.baseline_batch));
+            let sigma = long_run_spread(&scenes, axis, mean, self.params.baseline_batch, variance.sqrt());
             baseline.sigma[axis] = sigma.max(self.params.min_sigma);
         }
         self.baseline = baseline;
@@ -983,11 +992,15 @@ mod tests {
         let in_runs = learnt_sigma(&|k| if k / 4 % 2 == 0 { 0.003 } else { -0.003 });
         let alternating = learnt_sigma(&|k| if k % 2 == 0 { 0.003 } else { -0.003 });
         // Plain spread 0.003·√(40/39); runs of four sum like a quarter as many
-        // independent sightings of twice the spread (less one standard error
-        // of a spread from ten batches).
+        // independent sightings of twice the spread, clearly wider than the
+        // plain one even less one standard error of a spread from ten batches.
         assert!((alternating - 0.003 * (40.0f64 / 39.0).sqrt()).abs() < 1e-9, "{alternating}");
-        let long_run = 0.006 * (10.0f64 / 9.0).sqrt() * (1.0 - (1.0f64 / 18.0).sqrt());
+        let long_run = 0.006 * (10.0f64 / 9.0).sqrt();
         assert!((in_runs - long_run).abs() < 1e-9, "{in_runs} vs {long_run}");
+        // Runs of two: batches of four then hold one of each sign, so their
+        // means are 0 and the plain spread stands.
+        let in_pairs = learnt_sigma(&|k| if k / 2 % 2 == 0 { 0.003 } else { -0.003 });
+        assert!((in_pairs - 0.003 * (40.0f64 / 39.0).sqrt()).abs() < 1e-9, "{in_pairs}");
     }
 
     #[test]
