@@ -109,7 +109,11 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
     } else {
         args.same_scene_correlation.clone()
     };
+    anyhow::ensure!(learn >= 5, "--learning-scenes must be at least 5 (a spread needs scenes), got {learn}");
     let learn_frames = if args.learn_frames.is_empty() { vec![params.learn_frames] } else { args.learn_frames.clone() };
+    if let Some(few) = learn_frames.iter().find(|&&n| n < 5) {
+        anyhow::bail!("--learn-frames must each be at least 5 (a spread needs sightings), got {few}");
+    }
     // Each row's monitor: a same-scene correlation and the sightings it learns from, and its label.
     let monitors: Vec<(String, DriftParams)> = correlations
         .iter()
