@@ -515,20 +515,18 @@ struct Sighting {
 }
 
 impl Sighting {
-    fn new(reference: SceneSignature) -> Self {
-        Self { reference, first_slopes: [0.0; PROBE_AXES], slope_sums: [0.0; PROBE_AXES], frames: 0, suspected: false }
+    /// A sighting that starts on a frame with this signature and these slopes.
+    fn new(reference: SceneSignature, slopes: [f64; PROBE_AXES]) -> Self {
+        Self { reference, first_slopes: slopes, slope_sums: slopes, frames: 1, suspected: false }
     }
 
     fn add(&mut self, slopes: &[f64; PROBE_AXES]) {
-        if self.frames == 0 {
-            self.first_slopes = *slopes;
-        }
         self.slope_sums.iter_mut().zip(slopes).for_each(|(sum, slope)| *sum += slope);
         self.frames += 1;
     }
 
     fn mean_slopes(&self) -> [f64; PROBE_AXES] {
-        self.slope_sums.map(|sum| sum / self.frames.max(1) as f64)
+        self.slope_sums.map(|sum| sum / self.frames as f64)
     }
 }
 
@@ -620,17 +618,19 @@ impl DriftMonitor {
         self.counts.scored += 1;
         self.skipped_in_a_row = 0;
         let mut sighting = match self.sighting.take() {
-            Some(seen) if self.params.same_scene(&seen.reference, &score.scene) => seen,
+            Some(mut seen) if self.params.same_scene(&seen.reference, &score.scene) => {
+                seen.add(&score.slopes);
+                seen
+            }
             previous => {
                 if let Some(closed) = previous {
                     self.close_sighting(closed);
                 }
                 self.cusum_before = self.cusum;
                 self.counts.sightings += 1;
-                Sighting::new(score.scene)
+                Sighting::new(score.scene, score.slopes)
             }
         };
-        sighting.add(&score.slopes);
         let slopes = sighting.mean_slopes();
         // One scene is one piece of evidence however long it stays in view:
         // its frames' mean slope, on top of the evidence of the scenes before.

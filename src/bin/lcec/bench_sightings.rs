@@ -82,6 +82,15 @@ struct Drive {
     drifted: Vec<Vec<Score>>,
 }
 
+/// The values given for a list flag, or the monitor's default alone.
+fn given_or<T: Copy>(given: &[T], default: T) -> Vec<T> {
+    if given.is_empty() {
+        vec![default]
+    } else {
+        given.to_vec()
+    }
+}
+
 /// Every `stride`-th frame of a drive: its frames at `stride` × 10 m/s.
 fn at_stride(frames: &[Score], stride: usize) -> Vec<&Score> {
     frames.iter().step_by(stride).collect()
@@ -90,6 +99,7 @@ fn at_stride(frames: &[Score], stride: usize) -> Vec<&Score> {
 pub fn sightings(args: &SightingsArgs) -> Result<()> {
     let params = DriftParams::default();
     let learn = args.learning_scenes;
+    anyhow::ensure!(learn >= 5, "--learning-scenes must be at least 5 (a spread needs scenes), got {learn}");
     anyhow::ensure!(
         args.scenes as usize >= learn + 3,
         "--scenes must be at least {} (the drives through {learn} teach the baseline, at least 3 held out), got {}",
@@ -104,13 +114,8 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
             Ok(v as usize / 10)
         })
         .collect::<Result<_>>()?;
-    let correlations = if args.same_scene_correlation.is_empty() {
-        vec![params.same_scene_correlation]
-    } else {
-        args.same_scene_correlation.clone()
-    };
-    anyhow::ensure!(learn >= 5, "--learning-scenes must be at least 5 (a spread needs scenes), got {learn}");
-    let learn_frames = if args.learn_frames.is_empty() { vec![params.learn_frames] } else { args.learn_frames.clone() };
+    let correlations = given_or(&args.same_scene_correlation, params.same_scene_correlation);
+    let learn_frames = given_or(&args.learn_frames, params.learn_frames);
     if let Some(few) = learn_frames.iter().find(|&&n| n < 5) {
         anyhow::bail!("--learn-frames must each be at least 5 (a spread needs sightings), got {few}");
     }
