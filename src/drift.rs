@@ -219,6 +219,29 @@ pub const EVERY_FRAME_A_NEW_SCENE: f64 = f64::INFINITY;
 /// probe, then shifts along the camera's x, y and optical axis.
 pub const PROBE_AXES: usize = 9;
 
+/// The probe axes' names, in the order of [`FrameScore::slopes`]: the
+/// rotations are about the LiDAR's axes, the shifts along the camera's.
+pub const PROBE_AXIS_NAMES: [&str; PROBE_AXES] =
+    ["yaw", "pitch", "roll", "wide yaw", "wide pitch", "wide roll", "camera x", "camera y", "optical axis"];
+
+/// Where the monitor's evidence lies: the probe axis whose CUSUM is the
+/// largest, and the side of the extrinsic in service that the scores
+/// prefer — where the extrinsic has drifted *from*, so the direction a
+/// correction would move it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Leading {
+    /// Index into [`PROBE_AXIS_NAMES`] and [`FrameScore::slopes`].
+    pub axis: usize,
+    /// `true`: the scores prefer the probe's + side (NID lower at + than at −).
+    pub towards_plus: bool,
+}
+
+impl std::fmt::Display for Leading {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} {}", PROBE_AXIS_NAMES[self.axis], if self.towards_plus { '+' } else { '−' })
+    }
+}
+
 /// Mean and spread of each probe axis's slope at a good extrinsic.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Baseline {
@@ -706,6 +729,18 @@ impl DriftMonitor {
         self.cusum.iter().flatten().copied().fold(0.0, f64::max)
     }
 
+    /// The axis and side that carry the evidence ([`Self::evidence`]), `None`
+    /// while there is none: what an operator looks at first after an alarm.
+    pub fn leading(&self) -> Option<Leading> {
+        let (index, largest) =
+            self.cusum
+                .iter()
+                .flatten()
+                .enumerate()
+                .fold((0, 0.0), |best, (i, &s)| if s > best.1 { (i, s) } else { best });
+        (largest > 0.0).then_some(Leading { axis: index / 2, towards_plus: index % 2 == 0 })
+    }
+
     pub fn baseline(&self) -> (Baseline, bool) {
         (self.baseline, self.learnt)
     }
@@ -904,12 +939,17 @@ mod tests {
         // to either side of an axis.
         for side in [1.0, -1.0] {
             monitor.clear_evidence();
+            assert_eq!(monitor.leading(), None);
             let mut states = Vec::new();
             for z in [3.0, 3.0, -1.0, 3.0, 3.0, 3.0, 3.0] {
                 states.push(monitor.observe(Ok(&tilted(OPTICAL_AXIS, side * z * sigma))));
             }
             assert_eq!(states.last(), Some(&DriftState::Degraded), "{side}: {states:?}");
+            // A positive slope is a lower NID on the probe's + side: the scores prefer it.
+            let leading = Leading { axis: OPTICAL_AXIS, towards_plus: side > 0.0 };
+            assert_eq!(monitor.leading(), Some(leading));
         }
+        assert_eq!(Leading { axis: OPTICAL_AXIS, towards_plus: false }.to_string(), "optical axis −");
         // Degraded is latched until a recalibration is accepted.
         monitor.observe(Ok(&tilted(OPTICAL_AXIS, 0.0)));
         assert_eq!(monitor.state(), DriftState::Degraded);

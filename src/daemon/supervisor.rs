@@ -343,7 +343,12 @@ impl Supervisor {
                 outputs.push(Output::Event {
                     kind: EventKind::DriftDetected,
                     value: self.monitor.evidence(),
-                    detail: format!("drift evidence {:.1} reached {:.1}", self.monitor.evidence(), drift.degraded_at),
+                    detail: format!(
+                        "drift evidence {:.1} reached {:.1}{}",
+                        self.monitor.evidence(),
+                        drift.degraded_at,
+                        self.monitor.leading().map_or(String::new(), |l| format!(", most on {l}"))
+                    ),
                 });
             }
         }
@@ -671,7 +676,7 @@ mod tests {
         for (i, pair) in pairs().take(40).enumerate() {
             for output in supervisor.on_pair(start + Duration::from_millis(100 * i as u64), pair) {
                 match output {
-                    Output::Event { kind, .. } => events.push(kind),
+                    Output::Event { kind, detail, .. } => events.push((kind, detail)),
                     Output::Calibrate(j) => job = Some((i, j)),
                     _ => {}
                 }
@@ -680,7 +685,10 @@ mod tests {
                 break;
             }
         }
-        assert_eq!(events, [EventKind::DriftDetected, EventKind::RecalibrationStarted]);
+        let kinds: Vec<EventKind> = events.iter().map(|e| e.0).collect();
+        assert_eq!(kinds, [EventKind::DriftDetected, EventKind::RecalibrationStarted]);
+        // The alarm names the probe axis and side that carry the evidence.
+        assert!(events[0].1.contains(", most on "), "{}", events[0].1);
         let (at, job) = job.expect("no calibration requested");
         assert!(at < 20, "calibration requested only after {at} pairs");
         assert_eq!(job.frames.len(), 2);
