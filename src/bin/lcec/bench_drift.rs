@@ -16,7 +16,8 @@
 use anyhow::Result;
 use clap::Args;
 use lcec::drift::{
-    monitor_samples, score_pair, DriftMonitor, DriftParams, DriftState, FrameScore, MonitorImage, Skip, PROBE_AXES,
+    monitor_samples, score_pair, DriftMonitor, DriftParams, DriftState, FrameScore, Leading, MonitorImage, Skip,
+    PROBE_AXES,
 };
 use lcec::metrics::perturb_in_lidar_frame;
 use lcec::sim::lidar::{scan, LidarNoise};
@@ -157,9 +158,13 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
     );
     // Every trial and every restart after a false alarm starts from this
     // monitor: a sequential test is a function of the scores it has seen.
-    let learnt = learn_baseline(DriftParams { learn_frames: learn, ..params }, truth_scores[..learn].iter());
+    let (learnt, learning_alarms) =
+        learn_baseline(DriftParams { learn_frames: learn, ..params }, truth_scores[..learn].iter());
     if !learnt.baseline().1 {
         say!("the rig's baseline was not learnt from {learn} frames seen four times: the prior's was used");
+    }
+    if learning_alarms > 0 {
+        say!("{learning_alarms} false alarms while learning the baseline (each cleared the evidence, as in `lcecd`)");
     }
     say!("");
     say!("| drift (after {learn} frames learning the baseline) | detected in 1 frame | median delay | detected within 3 s | standing: within 3 s |");
@@ -203,10 +208,10 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
     }
     let held_out = truth_scores.len() - learn;
     let mut rng = Pcg64Mcg::seed_from_u64(args.synthetic.rig);
-    let (driving, skipped) = false_alarms(&learnt, || &truth_scores[rng.random_range(learn..truth_scores.len())]);
+    let driving = false_alarms(&learnt, || &truth_scores[rng.random_range(learn..truth_scores.len())]);
     let mut rng = Pcg64Mcg::seed_from_u64(args.synthetic.rig);
     let (mut scene, mut frame) = (0, 0);
-    let (standing, _) = false_alarms(&learnt, || {
+    let standing = false_alarms(&learnt, || {
         if frame % args.dwell.max(1) == 0 {
             scene = rng.random_range(0..held_out);
         }
@@ -215,47 +220,80 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
     });
     say!("");
     say!(
-        "false alarms on the correct extrinsic: {driving} per hour at 10 Hz driving ({FRAMES_PER_HOUR} frames resampled from the {held_out} not learnt from; {skipped} skipped as uninformative), {standing} standing ({}-frame stops on one of them, {STOP_WINDOWS} LiDAR windows each)",
+        "false alarms on the correct extrinsic: {} per hour at 10 Hz driving ({FRAMES_PER_HOUR} frames resampled from the {held_out} not learnt from; {} skipped as uninformative; {}), {} standing ({}-frame stops on one of them, {STOP_WINDOWS} LiDAR windows each)",
+        driving.alarms.len(),
+        driving.skipped,
+        by_axis(&driving.alarms),
+        standing.alarms.len(),
         args.dwell
     );
     Ok(())
 }
 
+/// Which probe axes and sides led at the alarms, most often first: "yaw + 3,
+/// camera y − 1", or "none".
+pub(crate) fn by_axis(alarms: &[Leading]) -> String {
+    let mut counts: Vec<(Leading, usize)> = Vec::new();
+    for leading in alarms {
+        match counts.iter_mut().find(|(l, _)| l == leading) {
+            Some((_, n)) => *n += 1,
+            None => counts.push((*leading, 1)),
+        }
+    }
+    if counts.is_empty() {
+        return "none".to_string();
+    }
+    counts.sort_by_key(|&(l, n)| (std::cmp::Reverse(n), l.axis, !l.towards_plus));
+    counts.iter().map(|(l, n)| format!("{l} {n}")).collect::<Vec<_>>().join(", ")
+}
+
 /// A monitor that has learnt its baseline from `frames` in order, seen over
 /// again at most four times (with the prior's if that was not enough: see
-/// `baseline().1`). As in the daemon, frames that look drifted under the
-/// prior teach the baseline nothing, so learning may go on past the frames
-/// the baseline takes.
+/// `baseline().1`), and the alarms it raised while learning. As in the
+/// daemon, frames that look drifted under the prior teach the baseline
+/// nothing, so learning may go on past the frames the baseline takes, and
+/// an alarm clears the evidence and learning goes on (the daemon's gate
+/// rejects a recalibration at the truth, and `lcecd` clears the evidence).
 pub(crate) fn learn_baseline<'a>(
     params: DriftParams,
     frames: impl Iterator<Item = &'a Result<FrameScore, Skip>> + Clone,
-) -> DriftMonitor {
+) -> (DriftMonitor, usize) {
     let mut monitor = DriftMonitor::new(params);
     let seen = frames.clone().count();
+    let mut alarms = 0;
     for score in frames.cycle().take(4 * seen) {
         if monitor.baseline().1 {
             break;
         }
-        monitor.observe(score.as_ref());
+        if monitor.observe(score.as_ref()) == DriftState::Degraded {
+            alarms += 1;
+            monitor.clear_evidence();
+        }
     }
-    monitor
+    (monitor, alarms)
+}
+
+/// An hour of frames through a monitor.
+pub(crate) struct Hour {
+    /// Where the evidence lay at each alarm ([`DriftMonitor::leading`]).
+    pub alarms: Vec<Leading>,
+    /// Frames skipped as uninformative.
+    pub skipped: usize,
 }
 
 /// Alarms (and skipped frames) over an hour of frames drawn by `next`; the
 /// monitor starts again from `learnt` after each alarm.
-pub(crate) fn false_alarms<'a>(
-    learnt: &DriftMonitor,
-    mut next: impl FnMut() -> &'a Result<FrameScore, Skip>,
-) -> (usize, usize) {
+pub(crate) fn false_alarms<'a>(learnt: &DriftMonitor, mut next: impl FnMut() -> &'a Result<FrameScore, Skip>) -> Hour {
     let mut monitor = learnt.clone();
-    let (mut alarms, mut skipped) = (0, 0);
+    let mut hour = Hour { alarms: Vec::new(), skipped: 0 };
     for _ in 0..FRAMES_PER_HOUR {
         let score = next();
-        skipped += usize::from(score.is_err());
+        hour.skipped += usize::from(score.is_err());
         if monitor.observe(score.as_ref()) == DriftState::Degraded {
-            alarms += 1;
+            // Degraded means evidence, so an axis leads.
+            hour.alarms.extend(monitor.leading());
             monitor = learnt.clone();
         }
     }
-    (alarms, skipped)
+    hour
 }

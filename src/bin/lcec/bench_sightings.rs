@@ -21,7 +21,7 @@
 //! scored once; the monitor then runs under each `--same-scene-correlation`
 //! and each `--learn-frames`.
 
-use crate::bench_drift::{false_alarms, learn_baseline, SyntheticRig, HORIZON, PERTURBATIONS};
+use crate::bench_drift::{by_axis, false_alarms, learn_baseline, Hour, SyntheticRig, HORIZON, PERTURBATIONS};
 use anyhow::Result;
 use clap::Args;
 use lcec::drift::{
@@ -51,6 +51,10 @@ pub struct SightingsArgs {
     /// [default: the monitor's].
     #[arg(long, value_delimiter = ',')]
     pub learn_frames: Vec<usize>,
+    /// Consecutive sightings averaged for the baseline's long-run spread,
+    /// one row each [default: the monitor's].
+    #[arg(long, value_delimiter = ',')]
+    pub baseline_batch: Vec<usize>,
     /// Speeds of the drives (m/s, multiples of 10: a frame every metre at
     /// 10 Hz is 10 m/s).
     #[arg(long, value_delimiter = ',', default_value = "10,20")]
@@ -119,17 +123,25 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
     if let Some(few) = learn_frames.iter().find(|&&n| n < 5) {
         anyhow::bail!("--learn-frames must each be at least 5 (a spread needs sightings), got {few}");
     }
-    // Each row's monitor: a same-scene correlation and the sightings it learns from, and its label.
+    let batches = given_or(&args.baseline_batch, params.baseline_batch);
+    if let Some(few) = batches.iter().find(|&&b| b < 1) {
+        anyhow::bail!("--baseline-batch must each be at least 1 (sightings), got {few}");
+    }
+    // Each row's monitor: a same-scene correlation, the sightings it learns from and their
+    // batches, and its label (naming what was varied).
     let monitors: Vec<(String, DriftParams)> = correlations
         .iter()
         .flat_map(|&correlation| learn_frames.iter().map(move |&learn_frames| (correlation, learn_frames)))
-        .map(|(correlation, learn_frames)| {
-            let label = if args.learn_frames.is_empty() {
-                format!("{correlation}")
-            } else {
-                format!("{correlation}, {learn_frames} sightings")
-            };
-            (label, DriftParams { same_scene_correlation: correlation, learn_frames, ..params })
+        .flat_map(|(correlation, learn_frames)| batches.iter().map(move |&batch| (correlation, learn_frames, batch)))
+        .map(|(correlation, learn_frames, baseline_batch)| {
+            let mut label = format!("{correlation}");
+            if !args.learn_frames.is_empty() {
+                label += &format!(", {learn_frames} sightings");
+            }
+            if !args.baseline_batch.is_empty() {
+                label += &format!(", batches of {baseline_batch}");
+            }
+            (label, DriftParams { same_scene_correlation: correlation, learn_frames, baseline_batch, ..params })
         })
         .collect();
     let (camera, mounting) = (default_camera(), random_mounting(args.synthetic.rig));
@@ -196,25 +208,25 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
     say!("False alarms per hour on the correct extrinsic, the held-out scenes driven through in turn (each");
     say!("scene's frames in order), or the same frames drawn independently, as `bench drift` draws its hour");
     say!("");
-    say!("| same scene from | speed | sightings per scene (8 m) | σ learnt on the drive (lowest – highest axis) | baseline learnt on the drive, as the daemon: driving on | baseline from {learn} scenes: driving on | baseline from {learn} scenes: frames drawn independently | `bench drift`'s hour: first frames drawn independently |");
-    say!("|---|---|---|---|---|---|---|---|");
+    say!("| same scene from | speed | sightings per scene (8 m) | σ learnt on the drive (lowest – highest axis) | alarms while learning on the drive | baseline learnt on the drive, as the daemon: driving on | its alarms by leading axis | baseline from {learn} scenes: driving on | baseline from {learn} scenes: frames drawn independently | `bench drift`'s hour: first frames drawn independently |");
+    say!("|---|---|---|---|---|---|---|---|---|---|");
     // Alarms in an hour (`false_alarms` also counts skipped frames, not shown here).
-    let shown = |alarms: Option<(usize, usize)>| alarms.map_or("baseline not learnt".to_string(), |a| a.0.to_string());
+    let shown = |hour: Option<&Hour>| hour.map_or("baseline not learnt".to_string(), |h| h.alarms.len().to_string());
     let mut detections = Vec::new();
     for (label, params) in &monitors {
         let params = *params;
         // As in `bench drift`: the baseline from the first frames of `learn` different scenes.
-        let from_scenes = learnt(learn_baseline(
-            DriftParams { learn_frames: learn, ..params },
-            learning.iter().map(|d| &d.frames[0]),
-        ));
+        let from_scenes = learnt(
+            learn_baseline(DriftParams { learn_frames: learn, ..params }, learning.iter().map(|d| &d.frames[0])).0,
+        );
         // The check against `bench drift`: its hour, the held-out scenes' first frames drawn independently.
         let firsts: Vec<&Score> = held_out.iter().map(|d| &d.frames[0]).collect();
         let firsts = from_scenes.as_ref().map(|m| drawn_independently(m, &firsts, args.synthetic.rig));
         for (&speed, &stride) in args.speeds.iter().zip(&strides) {
             // The daemon learns on the road: its first `learn_frames` sightings, of however few scenes.
-            let on_the_drive =
-                learnt(learn_baseline(params, learning.iter().flat_map(|d| at_stride(&d.frames, stride))));
+            let (on_the_drive, learning_alarms) =
+                learn_baseline(params, learning.iter().flat_map(|d| at_stride(&d.frames, stride)));
+            let on_the_drive = learnt(on_the_drive);
             let truth: Vec<Vec<&Score>> = held_out.iter().map(|d| at_stride(&d.frames, stride)).collect();
             let sightings: u64 = truth
                 .iter()
@@ -242,14 +254,16 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
                 let (lowest, highest) = sigma.iter().fold((f64::INFINITY, 0f64), |(l, h), &s| (l.min(s), h.max(s)));
                 format!("{lowest:.4} – {highest:.4}")
             });
+            let hour = on_the_drive.as_ref().map(driving_on);
             say!(
-                "| {label} | {speed} m/s ({:.0} m a frame) | {:.1} | {sigmas} | {} | {} | {} | {} |",
+                "| {label} | {speed} m/s ({:.0} m a frame) | {:.1} | {sigmas} | {learning_alarms} | {} | {} | {} | {} | {} |",
                 speed as f64 * FRAME_PERIOD_S,
                 sightings as f64 / held_out.len() as f64,
-                shown(on_the_drive.as_ref().map(driving_on)),
-                shown(from_scenes.as_ref().map(driving_on)),
-                shown(independent),
-                shown(firsts),
+                shown(hour.as_ref()),
+                hour.as_ref().map_or("—".to_string(), |h| by_axis(&h.alarms)),
+                shown(from_scenes.as_ref().map(driving_on).as_ref()),
+                shown(independent.as_ref()),
+                shown(firsts.as_ref()),
             );
             let row = on_the_drive
                 .as_ref()
@@ -307,7 +321,7 @@ fn cell(delays: Vec<Option<usize>>, trials: usize) -> String {
 }
 
 /// [`false_alarms`] over an hour of `frames` drawn independently (with `seed`).
-fn drawn_independently(learnt: &DriftMonitor, frames: &[&Score], seed: u64) -> (usize, usize) {
+fn drawn_independently(learnt: &DriftMonitor, frames: &[&Score], seed: u64) -> Hour {
     let mut rng = Pcg64Mcg::seed_from_u64(seed);
     false_alarms(learnt, || frames[rng.random_range(0..frames.len())])
 }
