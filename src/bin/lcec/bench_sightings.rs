@@ -18,8 +18,8 @@
 //! counted beside those of the same frames drawn independently (as `bench
 //! drift` draws its driving hour); and it drives on through them under each
 //! of `bench drift`'s drifts, to count how soon it degrades. Every frame is
-//! scored once; the monitor then runs under each `--same-scene-correlation`
-//! and each `--learn-frames`.
+//! scored once; the monitor then runs under each `--same-scene-correlation`,
+//! each `--learn-frames` and each `--baseline-batch`.
 
 use crate::bench_drift::{by_axis, false_alarms, learn_baseline, Hour, SyntheticRig, HORIZON, PERTURBATIONS};
 use anyhow::Result;
