@@ -95,6 +95,14 @@ fn given_or<T: Copy>(given: &[T], default: T) -> Vec<T> {
     }
 }
 
+/// Refuses a list flag with a value below `least`, naming the flag and why.
+fn each_at_least(flag: &str, values: &[usize], least: usize, why: &str) -> Result<()> {
+    match values.iter().find(|&&v| v < least) {
+        Some(few) => anyhow::bail!("{flag} must each be at least {least} ({why}), got {few}"),
+        None => Ok(()),
+    }
+}
+
 /// Every `stride`-th frame of a drive: its frames at `stride` × 10 m/s.
 fn at_stride(frames: &[Score], stride: usize) -> Vec<&Score> {
     frames.iter().step_by(stride).collect()
@@ -120,13 +128,9 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
         .collect::<Result<_>>()?;
     let correlations = given_or(&args.same_scene_correlation, params.same_scene_correlation);
     let learn_frames = given_or(&args.learn_frames, params.learn_frames);
-    if let Some(few) = learn_frames.iter().find(|&&n| n < 5) {
-        anyhow::bail!("--learn-frames must each be at least 5 (a spread needs sightings), got {few}");
-    }
+    each_at_least("--learn-frames", &learn_frames, 5, "a spread needs sightings")?;
     let batches = given_or(&args.baseline_batch, params.baseline_batch);
-    if let Some(few) = batches.iter().find(|&&b| b < 1) {
-        anyhow::bail!("--baseline-batch must each be at least 1 (sightings), got {few}");
-    }
+    each_at_least("--baseline-batch", &batches, 1, "a batch holds sightings")?;
     // Each row's monitor: a same-scene correlation, the sightings it learns from and their
     // batches, and its label (naming what was varied).
     let monitors: Vec<(String, DriftParams)> = correlations
