@@ -3,6 +3,12 @@
 //! the Mid-70's 100 k points/s — so session tests run the real protocol over
 //! real sockets. The broadcast address is configuration: tests send it to
 //! 127.0.0.1, never to 255.255.255.255 on real interfaces.
+//!
+//! Like a LiDAR, it forgets a host that stops talking: the protocol requires a
+//! heartbeat at least once a second (LIVOX.md A.2), so a host silent for
+//! [`HOST_LOSS`] is dropped and broadcasting resumes. Without this, a host whose
+//! handshake timed out before the ACK came (a loaded machine) would wait for a
+//! broadcast that never comes again.
 
 use crate::net::bind_udp;
 use crate::sdk1::{self, decode_frame, encode_frame, Command, Frame, FrameKind, HeartbeatAck, RawReturn};
@@ -10,6 +16,11 @@ use std::io;
 use std::net::{Ipv4Addr, SocketAddrV4};
 use std::time::Duration;
 use tokio::sync::watch;
+use tokio::time::Instant;
+
+/// How long a connected host may send nothing before the emulator drops it —
+/// the host side's loss timeout (SDK: 3 s), mirrored.
+pub const HOST_LOSS: Duration = Duration::from_secs(3);
 
 /// The emulated sensor's clock (no time sync: nanoseconds since power-on). Packets
 /// are stamped on it one packet span apart, as a real LiDAR's are, and sent when
@@ -76,15 +87,19 @@ pub async fn run_sdk1_emulator(
     let burst = Duration::from_millis(10);
     let mut stream_timer = tokio::time::interval(burst);
     let mut host_data: Option<SocketAddrV4> = None;
-    let mut sampling = false;
+    let (mut sampling, mut last_heard) = (false, Instant::now());
     let (mut buf, mut out, mut frame_out) = (vec![0u8; 2048], Vec::new(), Vec::new());
     let mut cursor = 0usize;
     let packet_span_ns = 96 * 1_000_000_000 / u64::from(config.points_per_second.max(1));
-    let (mut clock, started) = (SensorClock::default(), tokio::time::Instant::now());
+    let (mut clock, started) = (SensorClock::default(), Instant::now());
     let mut seq = 0u16;
     loop {
         tokio::select! {
             _ = broadcast_timer.tick() => {
+                if host_data.is_some() && last_heard.elapsed() > HOST_LOSS {
+                    host_data = None;
+                    sampling = false;
+                }
                 if host_data.is_none() {
                     seq = seq.wrapping_add(1);
                     Command::Broadcast { broadcast_code: config.broadcast_code, device_type: config.device_type }.encode(seq, &mut frame_out);
@@ -97,6 +112,7 @@ pub async fn run_sdk1_emulator(
                 if frame.kind != FrameKind::Command {
                     continue;
                 }
+                last_heard = Instant::now();
                 let reply: Vec<u8> = match Command::parse(&frame) {
                     Ok(Command::Handshake { host_ip, data_port, .. }) => {
                         host_data = Some(SocketAddrV4::new(Ipv4Addr::from(host_ip), data_port));
@@ -155,7 +171,7 @@ pub async fn run_sdk2_emulator(
     let (mut cursor, mut udp_cnt) = (0usize, 0u16);
     // 96 points per 480 µs: 200 k points/s.
     let (packet_span_ns, mut clock) = (480_000u64, SensorClock::default());
-    let started = tokio::time::Instant::now();
+    let started = Instant::now();
     loop {
         tokio::select! {
             r = socket.recv_from(&mut buf) => {

@@ -1,6 +1,7 @@
 //! The SDK1 session end to end over real UDP sockets on 127.0.0.1, against
 //! the emulator: connect and stream, LiDAR stops (silent, then lost), LiDAR
-//! restarts (reconnect within 3 s). Bounded in time; loopback only.
+//! restarts (reconnect within 3 s), a host that goes quiet after its handshake
+//! is dropped. Bounded in time; loopback only.
 
 use lcec_livox::emulator::{run_sdk1_emulator, EmulatorConfig};
 use lcec_livox::net::{run_sdk1, Counters, DriverMessage, Sdk1Sockets};
@@ -104,6 +105,42 @@ async fn connects_streams_notices_loss_and_reconnects() {
     driver_stop.send(true).unwrap();
     emulator_stop.send(true).unwrap();
     timeout(Duration::from_secs(2), driver).await.expect("driver stops").unwrap().unwrap();
+}
+
+/// A host whose handshake timed out before the ACK came goes back to waiting for
+/// a broadcast; the LiDAR, handshaken, has stopped broadcasting. It must drop the
+/// silent host and broadcast again, or the two wait for each other for ever.
+#[tokio::test(flavor = "current_thread")]
+async fn a_host_silent_after_its_handshake_is_dropped_and_broadcasts_resume() {
+    use lcec_livox::emulator::HOST_LOSS;
+    use lcec_livox::sdk1::{decode_frame, Command, FrameKind};
+    let bind = || tokio::net::UdpSocket::bind((Ipv4Addr::LOCALHOST, 0));
+    let (listener, host_command) = (bind().await.unwrap(), bind().await.unwrap());
+    let (_stop, lidar_port) = start_emulator(listener.local_addr().unwrap().port(), 0).await;
+    let mut buf = [0u8; 2048];
+    timeout(Duration::from_secs(2), listener.recv_from(&mut buf)).await.expect("a first broadcast").unwrap();
+    let mut handshake = Vec::new();
+    Command::Handshake { host_ip: [127, 0, 0, 1], data_port: 1, cmd_port: 1, imu_port: 1 }.encode(1, &mut handshake);
+    host_command.send_to(&handshake, (Ipv4Addr::LOCALHOST, lidar_port)).await.unwrap();
+    let (n, _) = timeout(Duration::from_secs(2), host_command.recv_from(&mut buf)).await.expect("ACK").unwrap();
+    let ack = decode_frame(&buf[..n]).unwrap();
+    assert_eq!((ack.kind, ack.cmd_id, ack.data), (FrameKind::Ack, 0x01, &[0u8][..]));
+
+    // Handshaken: no broadcast while the host could still be alive …
+    let started = tokio::time::Instant::now();
+    let quiet = timeout(HOST_LOSS - Duration::from_millis(500), async {
+        loop {
+            let (n, _) = listener.recv_from(&mut buf).await.unwrap();
+            if decode_frame(&buf[..n]).is_ok_and(|f| f.kind == FrameKind::Message) {
+                return;
+            }
+        }
+    })
+    .await;
+    assert!(quiet.is_err(), "broadcast {:?} after a handshake", started.elapsed());
+    // … then, the host having sent nothing, broadcasts again.
+    let resumed = timeout(Duration::from_secs(3), listener.recv_from(&mut buf)).await;
+    assert!(resumed.is_ok(), "no broadcast {:?} after the host fell silent", started.elapsed());
 }
 
 #[tokio::test(flavor = "current_thread")]
