@@ -6,7 +6,8 @@
 //!
 //! The scenarios share two cores, so they run one at a time.
 
-use std::io::Read;
+use std::cell::{Cell, RefCell};
+use std::io::{BufRead, BufReader, Read};
 use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -32,11 +33,15 @@ struct Rig {
     truth: Extrinsic,
     model: &'static str,
     broadcast_port: u16,
-    lidar_port: u16,
+    /// The emulated LiDAR's command port: 0 until its first start announces the
+    /// port it bound, the same port on a restart.
+    lidar_port: Cell<u16>,
     data_port: u16,
     health_port: u16,
     service: String,
-    recalibrate: std::cell::Cell<bool>,
+    recalibrate: Cell<bool>,
+    /// The `[monitor]` lines of the last [`Rig::write_config`].
+    extra: RefCell<String>,
 }
 
 impl Rig {
@@ -59,11 +64,12 @@ impl Rig {
             truth,
             model,
             broadcast_port: free_udp_port(),
-            lidar_port: free_udp_port(),
+            lidar_port: Cell::new(0),
             data_port: free_udp_port(),
             health_port: free_tcp_port(),
             service,
-            recalibrate: std::cell::Cell::new(true),
+            recalibrate: Cell::new(true),
+            extra: RefCell::new(String::new()),
         };
         rig.write_config("");
         rig
@@ -75,9 +81,11 @@ impl Rig {
 
     /// Writes `lcecd.toml`; `extra` lines land in its last table, `[monitor]`.
     fn write_config(&self, extra: &str) {
+        extra.clone_into(&mut self.extra.borrow_mut());
+        let lidar_port = self.lidar_port.get();
         let lidar = match self.model {
-            "mid70" => format!("broadcast_port = {}\nlidar_command_port = {}", self.broadcast_port, self.lidar_port),
-            _ => format!("data_port = {}\nlidar_command_port = {}", self.data_port, self.lidar_port),
+            "mid70" => format!("broadcast_port = {}\nlidar_command_port = {lidar_port}", self.broadcast_port),
+            _ => format!("data_port = {}\nlidar_command_port = {lidar_port}", self.data_port),
         };
         let config = format!(
             r#"
@@ -127,18 +135,51 @@ fixed_scene = true
         std::fs::write(self.path("lcecd.toml"), config).unwrap();
     }
 
+    /// Starts the emulated LiDAR and returns once it is on the network: its first
+    /// start binds a free port and the configuration is written with the port it
+    /// announces (no port is reserved and released for it); a restart binds that
+    /// port again. Its stderr goes to `emulator.log`, which failures show.
     fn emulator(&self) -> Process {
         // A Mid-360's "broadcast" is its stored destination, which the daemon re-points.
         let destination = if self.model == "mid70" { self.broadcast_port } else { free_udp_port() };
-        let child = Command::new(env!("CARGO_BIN_EXE_lcec"))
+        let log = std::fs::OpenOptions::new().create(true).append(true).open(self.path("emulator.log")).unwrap();
+        let mut child = Command::new(env!("CARGO_BIN_EXE_lcec"))
             .args(["livox", "emulate", "--model", self.model, "--scene", &SEED.to_string()])
-            .args(["--bind", &format!("127.0.0.1:{}", self.lidar_port)])
+            .args(["--bind", &format!("127.0.0.1:{}", self.lidar_port.get())])
             .args(["--broadcast", &format!("127.0.0.1:{destination}")])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(log)
             .spawn()
             .unwrap();
-        Process(child)
+        // Its one line, "emulating … on 127.0.0.1:PORT, …", is read on a thread of its
+        // own that then drains the pipe, so a silent emulator cannot hang the test.
+        let stdout = BufReader::new(child.stdout.take().unwrap());
+        let (line_tx, line_rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for line in stdout.lines().map_while(Result::ok) {
+                let _ = line_tx.send(line);
+            }
+        });
+        let emulator = Process(child);
+        let announced = line_rx.recv_timeout(Duration::from_secs(30)).unwrap_or_else(|_| {
+            panic!("the emulator did not announce itself\n{}", self.emulator_log());
+        });
+        let port: u16 = announced
+            .split_once(" on 127.0.0.1:")
+            .and_then(|(_, rest)| rest.split(',').next()?.parse().ok())
+            .unwrap_or_else(|| panic!("no port in the emulator's announcement {announced:?}"));
+        match self.lidar_port.replace(port) {
+            0 => {
+                let extra = self.extra.borrow().clone();
+                self.write_config(&extra);
+            }
+            before => assert_eq!(before, port, "the restarted emulator bound another port"),
+        }
+        emulator
+    }
+
+    fn emulator_log(&self) -> String {
+        std::fs::read_to_string(self.path("emulator.log")).unwrap_or_default()
     }
 
     /// Starts the daemon with a notify socket of its own; returns it and the socket.
@@ -159,8 +200,10 @@ fixed_scene = true
         (Process(child), notify)
     }
 
+    /// The daemon's log, then the emulator's.
     fn log(&self) -> String {
-        std::fs::read_to_string(self.path("lcecd.log")).unwrap_or_default()
+        let daemon = std::fs::read_to_string(self.path("lcecd.log")).unwrap_or_default();
+        format!("{daemon}\n-- emulator --\n{}", self.emulator_log())
     }
 
     fn health(&self) -> (u16, serde_json::Value) {
