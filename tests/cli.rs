@@ -470,18 +470,15 @@ fn watch_prints_the_latest_extrinsic_as_json_to_a_late_subscriber() {
 #[test]
 fn livox_record_captures_a_live_mid70_session_that_info_and_decode_read() {
     let dir = tempfile::tempdir().unwrap();
-    let port = || std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port().to_string();
-    let (broadcast, lidar) = (port(), port());
+    let broadcast = common::free_udp_port().to_string();
     let mut emulator = Command::new(env!("CARGO_BIN_EXE_lcec"))
         .args(["livox", "emulate", "--scene", "1", "--duration", "60"])
-        .args(["--bind", &format!("127.0.0.1:{lidar}"), "--broadcast", &format!("127.0.0.1:{broadcast}")])
+        .args(["--bind", "127.0.0.1:0", "--broadcast", &format!("127.0.0.1:{broadcast}")])
         .stdout(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    // It prints once it is bound and broadcasting (after scanning its scene).
-    let mut line = String::new();
-    std::io::BufRead::read_line(&mut std::io::BufReader::new(emulator.stdout.take().unwrap()), &mut line).unwrap();
-    assert!(line.starts_with("emulating"), "{line}");
+    // Bound and broadcasting (after scanning its scene) once it names its port.
+    let lidar = common::emulator_port(&mut emulator, std::time::Duration::from_secs(30)).unwrap().to_string();
     let record = Command::new(env!("CARGO_BIN_EXE_lcec"))
         .args(["livox", "record", "--host-ip", "127.0.0.1", "--lidar-ip", "127.0.0.1"])
         .args(["--broadcast-port", &broadcast, "--lidar-command-port", &lidar, "--out", "live.pcap", "--seconds", "4"])

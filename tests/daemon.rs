@@ -7,7 +7,7 @@
 //! The scenarios share two cores, so they run one at a time.
 
 use std::cell::{Cell, RefCell};
-use std::io::{BufRead, BufReader, Read};
+use std::io::Read;
 use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -20,7 +20,7 @@ use lcec::metrics::{extrinsic_errors, perturb_in_lidar_frame};
 use lcec::publish::{EventKind, ExtrinsicMessage, ExtrinsicSubscriber, Origin};
 
 mod common;
-use common::{free_tcp_port, free_udp_port, http, Process};
+use common::{emulator_port, free_tcp_port, free_udp_port, http, Process};
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
@@ -143,7 +143,7 @@ fixed_scene = true
         // A Mid-360's "broadcast" is its stored destination, which the daemon re-points.
         let destination = if self.model == "mid70" { self.broadcast_port } else { free_udp_port() };
         let log = std::fs::OpenOptions::new().create(true).append(true).open(self.path("emulator.log")).unwrap();
-        let mut child = Command::new(env!("CARGO_BIN_EXE_lcec"))
+        let child = Command::new(env!("CARGO_BIN_EXE_lcec"))
             .args(["livox", "emulate", "--model", self.model, "--scene", &SEED.to_string()])
             .args(["--bind", &format!("127.0.0.1:{}", self.lidar_port.get())])
             .args(["--broadcast", &format!("127.0.0.1:{destination}")])
@@ -151,23 +151,9 @@ fixed_scene = true
             .stderr(log)
             .spawn()
             .unwrap();
-        // Its one line, "emulating … on 127.0.0.1:PORT, …", is read on a thread of its
-        // own that then drains the pipe, so a silent emulator cannot hang the test.
-        let stdout = BufReader::new(child.stdout.take().unwrap());
-        let (line_tx, line_rx) = std::sync::mpsc::channel();
-        std::thread::spawn(move || {
-            for line in stdout.lines().map_while(Result::ok) {
-                let _ = line_tx.send(line);
-            }
-        });
-        let emulator = Process(child);
-        let announced = line_rx.recv_timeout(Duration::from_secs(30)).unwrap_or_else(|_| {
-            panic!("the emulator did not announce itself\n{}", self.emulator_log());
-        });
-        let port: u16 = announced
-            .split_once(" on 127.0.0.1:")
-            .and_then(|(_, rest)| rest.split(',').next()?.parse().ok())
-            .unwrap_or_else(|| panic!("no port in the emulator's announcement {announced:?}"));
+        let mut emulator = Process(child);
+        let port = emulator_port(&mut emulator.0, Duration::from_secs(30))
+            .unwrap_or_else(|why| panic!("{why}\n{}", self.emulator_log()));
         match self.lidar_port.replace(port) {
             0 => {
                 let extra = self.extra.borrow().clone();

@@ -32,6 +32,27 @@ pub fn wait_for_port(port: u16, within: Duration, what: &str) {
     }
 }
 
+/// Waits for `lcec livox emulate`'s one line, "emulating … on 127.0.0.1:PORT, …",
+/// which it prints once bound and sending, and returns PORT. The line is read on
+/// a thread of its own that then drains the pipe, so a silent emulator cannot
+/// hang the test; `Err` says why there is no port (the child needs `Stdio::piped`
+/// stdout).
+pub fn emulator_port(emulator: &mut Child, within: Duration) -> Result<u16, String> {
+    use std::io::BufRead;
+    let stdout = std::io::BufReader::new(emulator.stdout.take().ok_or("the emulator's stdout is not piped")?);
+    let (line_tx, line_rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in stdout.lines().map_while(Result::ok) {
+            let _ = line_tx.send(line);
+        }
+    });
+    let line =
+        line_rx.recv_timeout(within).map_err(|_| format!("the emulator did not announce itself within {within:?}"))?;
+    line.split_once(" on 127.0.0.1:")
+        .and_then(|(_, rest)| rest.split(',').next()?.parse().ok())
+        .ok_or_else(|| format!("no port in the emulator's announcement {line:?}"))
+}
+
 /// A loopback UDP port free at the time of asking.
 pub fn free_udp_port() -> u16 {
     std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
