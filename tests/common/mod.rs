@@ -46,8 +46,10 @@ pub fn emulator_port(emulator: &mut Child, within: Duration) -> Result<u16, Stri
             let _ = line_tx.send(line);
         }
     });
-    let line =
-        line_rx.recv_timeout(within).map_err(|_| format!("the emulator did not announce itself within {within:?}"))?;
+    let line = line_rx.recv_timeout(within).map_err(|why| match why {
+        std::sync::mpsc::RecvTimeoutError::Timeout => format!("the emulator did not announce itself within {within:?}"),
+        std::sync::mpsc::RecvTimeoutError::Disconnected => "the emulator exited without announcing itself".to_string(),
+    })?;
     line.split_once(" on 127.0.0.1:")
         .and_then(|(_, rest)| rest.split(',').next()?.parse().ok())
         .ok_or_else(|| format!("no port in the emulator's announcement {line:?}"))
