@@ -82,7 +82,12 @@ impl Rig {
     /// Writes `lcecd.toml`; `extra` lines land in its last table, `[monitor]`.
     fn write_config(&self, extra: &str) {
         extra.clone_into(&mut self.extra.borrow_mut());
-        let lidar_port = self.lidar_port.get();
+        self.save_config();
+    }
+
+    /// Writes `lcecd.toml` from the rig's current settings.
+    fn save_config(&self) {
+        let (lidar_port, extra) = (self.lidar_port.get(), self.extra.borrow());
         let lidar = match self.model {
             "mid70" => format!("broadcast_port = {}\nlidar_command_port = {lidar_port}", self.broadcast_port),
             _ => format!("data_port = {}\nlidar_command_port = {lidar_port}", self.data_port),
@@ -155,10 +160,7 @@ fixed_scene = true
         let port = emulator_port(&mut emulator.0, Duration::from_secs(30))
             .unwrap_or_else(|why| panic!("{why}\n{}", self.emulator_log()));
         match self.lidar_port.replace(port) {
-            0 => {
-                let extra = self.extra.borrow().clone();
-                self.write_config(&extra);
-            }
+            0 => self.save_config(),
             before => assert_eq!(before, port, "the restarted emulator bound another port"),
         }
         emulator
