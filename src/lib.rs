@@ -19,6 +19,7 @@ pub mod io;
 pub mod judge;
 pub mod lip;
 pub mod metrics;
+pub mod odometry;
 pub mod overlay;
 pub mod pnp;
 pub mod publish;

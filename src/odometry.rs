@@ -1,0 +1,411 @@
+//! LiDAR odometry: how far the rig has moved, from its own point windows.
+//!
+//! The drift monitor needs to know when the view in front of the camera is
+//! new ground (README, *On a continuous drive*): a scene's slope offset
+//! persists for metres of travel, while the image signature calls a frame new
+//! after about one, so a road's correlated offsets count many times over.
+//! `lcecd` has no wheel odometry or vehicle bus, so it measures travel from
+//! the LiDAR windows it receives anyway.
+//!
+//! The method is KISS-ICP's (Vizzo et al., "KISS-ICP: In Defense of
+//! Point-to-Point ICP", RA-L 2023) with one change: each window is
+//! downsampled on a voxel grid, predicted by constant velocity, and
+//! registered to a local voxel map of the windows before it by Gauss–Newton
+//! with a Geman–McClure kernel, within a correspondence distance that adapts
+//! to how far the motions stray from their predictions; the map keeps at most
+//! `max_points_per_voxel` points per voxel and forgets voxels beyond
+//! `max_range_m`. The change: residuals are point-to-*plane* (the plane of the
+//! map points around the nearest one), see [`LidarOdometry::align`]'s note.
+//! There is no deskewing: a window taken while moving is smeared along the
+//! motion (1 m in 0.1 s at 10 m/s), but consecutive windows are smeared
+//! alike, and the monitor reads only how far apart they are.
+//!
+//! Why it is written here: the one Rust port (`simple-icp` 0.2) panics when
+//! its normal equations are singular (a window with no correspondences) and
+//! prints to stdout, neither of which a daemon can have; the algorithm is a
+//! page long and reuses nalgebra.
+
+use std::collections::HashMap;
+
+use nalgebra::{Isometry3, Matrix3, Matrix6, Point3, Vector3, Vector6};
+use thiserror::Error;
+
+use crate::cloud::PointCloud;
+
+/// Parameters of the registration (KISS-ICP's, scaled for a 100 m LiDAR).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OdometryParams {
+    /// Edge of the map's voxels (m); windows are downsampled at half and
+    /// one and a half of it for the map and the registration.
+    pub voxel_m: f64,
+    /// Points nearer than this are the vehicle itself; farther than
+    /// `max_range_m` too sparse to register.
+    pub min_range_m: f64,
+    pub max_range_m: f64,
+    pub max_points_per_voxel: usize,
+    /// Correspondence distance scale (m) until a motion has been seen.
+    pub initial_threshold_m: f64,
+    /// Deviations from the prediction below this (m) do not teach the threshold.
+    pub min_motion_m: f64,
+    pub max_iterations: usize,
+    /// Gauss–Newton stops when the update's norm falls below this.
+    pub convergence: f64,
+    /// Registration needs at least this many downsampled points.
+    pub min_points: usize,
+}
+
+impl Default for OdometryParams {
+    fn default() -> Self {
+        Self {
+            voxel_m: 1.0,
+            min_range_m: 1.0,
+            max_range_m: 100.0,
+            max_points_per_voxel: 20,
+            initial_threshold_m: 2.0,
+            min_motion_m: 0.1,
+            max_iterations: 50,
+            convergence: 1e-4,
+            min_points: 50,
+        }
+    }
+}
+
+/// Why a window was not registered.
+#[derive(Debug, Clone, Copy, PartialEq, Error)]
+pub enum OdometryError {
+    #[error("{points} points left after downsampling, registration needs {needed}")]
+    TooFewPoints { points: usize, needed: usize },
+    #[error("{correspondences} of {points} points found a map point within {distance_m:.2} m: the motion is not constrained")]
+    Unconstrained { correspondences: usize, points: usize, distance_m: f64 },
+}
+
+/// One registered window.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Motion {
+    /// The rig's pose at this window in the frame of the window before.
+    pub delta: Isometry3<f64>,
+    /// The rig's pose at this window in the odometry frame (see [`LidarOdometry::pose`]).
+    pub pose: Isometry3<f64>,
+}
+
+/// The estimator: feed it consecutive windows.
+#[derive(Debug, Clone)]
+pub struct LidarOdometry {
+    params: OdometryParams,
+    map: VoxelMap,
+    /// The latest registered window's pose in the odometry frame.
+    pose: Isometry3<f64>,
+    /// The last motion between windows: the constant-velocity prediction.
+    velocity: Isometry3<f64>,
+    threshold: AdaptiveThreshold,
+}
+
+impl LidarOdometry {
+    pub fn new(params: OdometryParams) -> Self {
+        Self {
+            params,
+            map: VoxelMap::default(),
+            pose: Isometry3::identity(),
+            velocity: Isometry3::identity(),
+            threshold: AdaptiveThreshold::default(),
+        }
+    }
+
+    /// The rig's pose at the latest registered window, in the frame of the
+    /// first window. Windows that fail to register leave it where it was, and
+    /// the map starts again around it, so positions stay comparable across a
+    /// gap (the gap's own motion is lost); distances are what it is for.
+    pub fn pose(&self) -> Isometry3<f64> {
+        self.pose
+    }
+
+    /// Registers the next window. On an error the map starts again, from
+    /// this window or, if it was too sparse, from the next (the earlier
+    /// windows' map no longer follows from them); points that are not finite
+    /// or out of range are left out.
+    pub fn register(&mut self, cloud: &PointCloud) -> Result<Motion, OdometryError> {
+        let p = self.params;
+        let (min2, max2) = (p.min_range_m.powi(2), p.max_range_m.powi(2));
+        let in_range: Vec<Point3<f64>> = cloud
+            .points
+            .iter()
+            .map(|q| q.cast::<f64>())
+            .filter(|q| (min2..=max2).contains(&q.coords.norm_squared()))
+            .collect();
+        let for_map = voxel_downsample(&in_range, 0.5 * p.voxel_m);
+        let source = voxel_downsample(&for_map, 1.5 * p.voxel_m);
+        if source.len() < p.min_points {
+            self.restart();
+            return Err(OdometryError::TooFewPoints { points: source.len(), needed: p.min_points });
+        }
+        if self.map.is_empty() {
+            self.map.add(&for_map, &self.pose, &p);
+            return Ok(Motion { delta: Isometry3::identity(), pose: self.pose });
+        }
+        let sigma = self.threshold.value(&p);
+        let prediction = self.pose * self.velocity;
+        let pose = match self.align(&source, &prediction, sigma) {
+            Ok(pose) => pose,
+            Err(error) => {
+                self.restart();
+                self.map.add(&for_map, &self.pose, &self.params);
+                return Err(error);
+            }
+        };
+        self.threshold.learn(&(prediction.inverse() * pose), &self.params);
+        let delta = self.pose.inverse() * pose;
+        self.pose = pose;
+        self.velocity = delta;
+        self.map.add(&for_map, &pose, &self.params);
+        self.map.forget_beyond(&pose.translation.vector.into(), self.params.max_range_m);
+        Ok(Motion { delta, pose })
+    }
+
+    /// Forgets the map and the motion, keeping the pose.
+    fn restart(&mut self) {
+        self.map = VoxelMap::default();
+        self.velocity = Isometry3::identity();
+        self.threshold = AdaptiveThreshold::default();
+    }
+
+    /// Point-to-plane Gauss–Newton from `initial`: correspondences within
+    /// 3σ, Geman–McClure weights of scale σ/3 (KISS-ICP's choices). Why
+    /// planes, not KISS-ICP's points: a LiDAR whose rays repeat from window
+    /// to window hits the ground and any wall along the motion at the same
+    /// sensor coordinates wherever the rig is, so point-to-point pairs them
+    /// with themselves and holds the rig still (on a synthetic Mid-360 drive
+    /// at 10 m/s it measured 0.3 m for 11 m); a point's distance to the
+    /// plane there does not change as the rig slides along it.
+    fn align(
+        &self,
+        source: &[Point3<f64>],
+        initial: &Isometry3<f64>,
+        sigma: f64,
+    ) -> Result<Isometry3<f64>, OdometryError> {
+        let (max_distance, kernel) = (3.0 * sigma, sigma / 3.0);
+        let mut planes = HashMap::new();
+        let mut pose = *initial;
+        for _ in 0..self.params.max_iterations {
+            let (mut jtj, mut jtr, mut correspondences) = (Matrix6::zeros(), Vector6::zeros(), 0);
+            for point in source {
+                let moved = pose * point;
+                let Some(target) = self.map.nearest(&moved, self.params.voxel_m, max_distance) else {
+                    continue;
+                };
+                let voxel = voxel_of(&target, self.params.voxel_m);
+                let Some((centre, normal)) = *planes.entry(voxel).or_insert_with(|| self.map.plane_around(voxel))
+                else {
+                    continue;
+                };
+                correspondences += 1;
+                let residual = normal.dot(&(moved - centre));
+                let weight = kernel.powi(2) / (kernel + residual * residual).powi(2);
+                // d(residual)/d(translation, rotation) of a left perturbation.
+                let j =
+                    Vector6::from_iterator(normal.iter().copied().chain(moved.coords.cross(&normal).iter().copied()));
+                jtj += j * j.transpose() * weight;
+                jtr += j * residual * weight;
+            }
+            let unconstrained =
+                || OdometryError::Unconstrained { correspondences, points: source.len(), distance_m: max_distance };
+            if correspondences < self.params.min_points {
+                return Err(unconstrained());
+            }
+            let step = jtj.cholesky().ok_or_else(unconstrained)?.solve(&-jtr);
+            let update = Isometry3::new(step.fixed_rows::<3>(0).into(), step.fixed_rows::<3>(3).into());
+            pose = update * pose;
+            if step.norm() < self.params.convergence {
+                break;
+            }
+        }
+        Ok(pose)
+    }
+}
+
+/// The correspondence distance scale: the RMS of the motions' deviations
+/// from their constant-velocity predictions (KISS-ICP eq. 4–6).
+#[derive(Debug, Clone, Copy, Default)]
+struct AdaptiveThreshold {
+    sum_squares: f64,
+    samples: usize,
+}
+
+impl AdaptiveThreshold {
+    fn value(&self, params: &OdometryParams) -> f64 {
+        if self.samples == 0 {
+            params.initial_threshold_m
+        } else {
+            (self.sum_squares / self.samples as f64).sqrt()
+        }
+    }
+
+    fn learn(&mut self, deviation: &Isometry3<f64>, params: &OdometryParams) {
+        // A rotation by θ moves a point at the maximum range by 2·r·sin(θ/2).
+        let turned = 2.0 * params.max_range_m * (deviation.rotation.angle() / 2.0).sin();
+        let error = turned + deviation.translation.vector.norm();
+        if error > params.min_motion_m {
+            self.sum_squares += error * error;
+            self.samples += 1;
+        }
+    }
+}
+
+type Voxel = [i32; 3];
+
+/// Map points a plane is fitted to at least.
+const MIN_PLANE_POINTS: usize = 6;
+
+fn voxel_of(point: &Point3<f64>, size: f64) -> Voxel {
+    [0, 1, 2].map(|axis| (point[axis] / size).floor() as i32)
+}
+
+/// The first point of each voxel of edge `size`.
+fn voxel_downsample(points: &[Point3<f64>], size: f64) -> Vec<Point3<f64>> {
+    let mut seen = std::collections::HashSet::with_capacity(points.len());
+    points.iter().filter(|p| seen.insert(voxel_of(p, size))).copied().collect()
+}
+
+/// The local map: points in the first window's frame, hashed by voxel.
+#[derive(Debug, Clone, Default)]
+struct VoxelMap {
+    voxels: HashMap<Voxel, Vec<Point3<f64>>>,
+}
+
+impl VoxelMap {
+    fn is_empty(&self) -> bool {
+        self.voxels.is_empty()
+    }
+
+    fn add(&mut self, points: &[Point3<f64>], pose: &Isometry3<f64>, params: &OdometryParams) {
+        for point in points {
+            let point = pose * point;
+            let voxel = self.voxels.entry(voxel_of(&point, params.voxel_m)).or_default();
+            if voxel.len() < params.max_points_per_voxel {
+                voxel.push(point);
+            }
+        }
+    }
+
+    /// Drops the voxels whose first point lies beyond `range` of `centre`.
+    fn forget_beyond(&mut self, centre: &Point3<f64>, range: f64) {
+        self.voxels.retain(|_, points| points.first().is_some_and(|p| (p - centre).norm() <= range));
+    }
+
+    /// The plane through the map points in the 27 voxels around `voxel`:
+    /// their centroid and the normal of least spread, if there are enough
+    /// of them and they are flat (least spread a tenth of the middle one).
+    fn plane_around(&self, voxel: Voxel) -> Option<(Point3<f64>, Vector3<f64>)> {
+        let [x, y, z] = voxel;
+        let mut points: Vec<Point3<f64>> = Vec::new();
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    points.extend(self.voxels.get(&[x + dx, y + dy, z + dz]).into_iter().flatten().copied());
+                }
+            }
+        }
+        if points.len() < MIN_PLANE_POINTS {
+            return None;
+        }
+        let n = points.len() as f64;
+        let centre = Point3::from(points.iter().map(|p| p.coords).sum::<Vector3<f64>>() / n);
+        let covariance = points.iter().map(|p| (p - centre) * (p - centre).transpose()).sum::<Matrix3<f64>>() / n;
+        let eigen = covariance.symmetric_eigen();
+        let mut order = [0, 1, 2];
+        order.sort_by(|&a, &b| eigen.eigenvalues[a].total_cmp(&eigen.eigenvalues[b]));
+        let (least, middle) = (eigen.eigenvalues[order[0]], eigen.eigenvalues[order[1]]);
+        (least <= 0.1 * middle).then(|| (centre, eigen.eigenvectors.column(order[0]).into_owned()))
+    }
+
+    /// The nearest map point within `max_distance`, searched in the 27 voxels around `point`.
+    fn nearest(&self, point: &Point3<f64>, size: f64, max_distance: f64) -> Option<Point3<f64>> {
+        let [x, y, z] = voxel_of(point, size);
+        let mut best: Option<(f64, Point3<f64>)> = None;
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    for candidate in self.voxels.get(&[x + dx, y + dy, z + dz]).into_iter().flatten() {
+                        let d2 = (candidate - point).norm_squared();
+                        if best.is_none_or(|(b, _)| d2 < b) {
+                            best = Some((d2, *candidate));
+                        }
+                    }
+                }
+            }
+        }
+        best.filter(|(d2, _)| *d2 < max_distance * max_distance).map(|(_, p)| p)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::lidar::{scan, LidarNoise};
+    use crate::sim::scene::Scene;
+    use crate::sim::LidarModel;
+
+    /// 0.1 s LiDAR windows of a synthetic scene, the rig `at_m[k]` metres forward for the k-th.
+    fn windows(lidar: LidarModel, seed: u64, at_m: &[f64]) -> Vec<PointCloud> {
+        let scene = Scene::generate(seed);
+        let noise = LidarNoise::default();
+        at_m.iter()
+            .enumerate()
+            .map(|(k, &m)| scan(&scene.driven(m), lidar, k as f64 * 0.1, 0.1, &noise, seed))
+            .collect()
+    }
+
+    /// Registers every window, each one required to register; the rig's final position.
+    fn position(windows: &[PointCloud], what: &str) -> Vector3<f64> {
+        let mut odometry = LidarOdometry::new(OdometryParams::default());
+        for (k, cloud) in windows.iter().enumerate() {
+            odometry.register(cloud).unwrap_or_else(|e| panic!("{what}, window {k}: {e}"));
+        }
+        odometry.pose().translation.vector
+    }
+
+    #[test]
+    fn measures_the_distance_driven_at_ten_metres_a_second_from_a_standing_start() {
+        // 11 windows 1 m apart along the LiDAR's x axis: the first motion is predicted as none.
+        let at_m: Vec<f64> = (0..12).map(f64::from).collect();
+        for lidar in [LidarModel::Mid70, LidarModel::Mid360, LidarModel::Spin64] {
+            let at = position(&windows(lidar, 3, &at_m), &lidar.to_string());
+            assert!((at - Vector3::new(11.0, 0.0, 0.0)).norm() < 0.4, "{lidar}: at {at:?} after 11 m driven");
+        }
+    }
+
+    #[test]
+    fn a_rig_that_stands_still_stays_where_it_is() {
+        // A Livox pattern never repeats: every window samples the scene afresh.
+        for lidar in [LidarModel::Mid70, LidarModel::Mid360] {
+            let at = position(&windows(lidar, 5, &[0.0; 20]), &lidar.to_string());
+            assert!(at.norm() < 0.1, "{lidar}: {:.3} m from where it stood", at.norm());
+        }
+    }
+
+    #[test]
+    fn a_window_too_sparse_to_register_is_an_error_and_the_next_ones_register_again() {
+        let drive = windows(LidarModel::Mid70, 3, &[0.0, 0.5, 1.0, 1.5, 2.0]);
+        let mut odometry = LidarOdometry::new(OdometryParams::default());
+        odometry.register(&drive[0]).unwrap();
+        odometry.register(&drive[1]).unwrap();
+        let sparse = PointCloud { points: drive[2].points[..20].to_vec(), ..PointCloud::default() };
+        let error = odometry.register(&sparse).unwrap_err();
+        assert!(matches!(error, OdometryError::TooFewPoints { needed: 50, .. }), "{error}");
+        assert!(error.to_string().contains("registration needs 50"), "{error}");
+        let before = odometry.pose().translation.x;
+        assert!((before - 0.5).abs() < 0.1, "{before:.3} m before the gap");
+        // The map starts again from the window after the gap, where the rig stood before it.
+        assert_eq!(odometry.register(&drive[3]).unwrap().pose.translation.x, before);
+        let motion = odometry.register(&drive[4]).unwrap();
+        assert!((motion.delta.translation.x - 0.5).abs() < 0.1, "{motion:?}");
+        assert!((motion.pose.translation.x - before - 0.5).abs() < 0.1, "{motion:?}");
+    }
+
+    #[test]
+    fn an_empty_window_is_an_error_not_a_panic() {
+        let mut odometry = LidarOdometry::new(OdometryParams::default());
+        assert!(odometry.register(&PointCloud::default()).is_err());
+        assert!(odometry.register(&PointCloud::default()).is_err());
+        assert_eq!(odometry.pose(), Isometry3::identity());
+    }
+}
