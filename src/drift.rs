@@ -43,6 +43,16 @@
 //! `learn_frames` different scenes. A fixed installation, which always sees
 //! one view, counts every frame instead ([`EVERY_FRAME_A_NEW_SCENE`]).
 //!
+//! **Sightings by distance.** On a road the signature calls a frame new
+//! after about a metre, while a scene's offset persists for several: one
+//! stretch of road then counts as several sightings and their correlated
+//! offsets add up to false alarms. Where the rig's position is known
+//! ([`DriftMonitor::observe_at`], from [`crate::odometry`]), a sighting
+//! instead lasts until the rig is `sighting_distance_m` from where it began,
+//! whatever the picture does, and its evidence is forgiven
+//! `cusum_slack_by_distance`; frames whose position is not known fall back
+//! on the signature.
+//!
 //! **What is not scored.** Frames with too few points in the image or a
 //! featureless image are skipped and counted; many in a row make the monitor
 //! `Unobservable`. While the baseline is learnt, an extrinsic that is *not* at
@@ -73,7 +83,7 @@ use crate::geometry::{CameraModel, Extrinsic};
 use crate::imgproc::gaussian_blur;
 use crate::metrics::perturb_in_lidar_frame;
 use crate::refine::{nid_and_count, points_in_reach, GreyImage, LidarSamples, NidParams};
-use nalgebra::Vector3;
+use nalgebra::{Point3, Vector3};
 
 /// Parameters of the drift score and the sequential test.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -110,8 +120,15 @@ pub struct DriftParams {
     pub baseline_batch: usize,
     /// Floor on the learnt spread, so a very regular scene cannot make the test hair-trigger.
     pub min_sigma: f64,
-    /// CUSUM slack k (in σ): the per-frame evidence that is forgiven.
+    /// CUSUM slack k (in σ): the evidence per sighting that is forgiven.
     pub cusum_slack: f64,
+    /// The slack of a sighting that ends by distance: lower, because such
+    /// sightings are fewer and nearer independent (a scene's offset half gone
+    /// 4 m on), so each carries more of the road's evidence. On a simulated
+    /// drive, 4 m sightings with 0.75 found the bench's drifts within 3 s
+    /// in 82–100 % of trials at 10–30 m/s, against 51–100 % with 1 (README,
+    /// *On a continuous drive*).
+    pub cusum_slack_by_distance: f64,
     pub suspect_at: f64,
     pub degraded_at: f64,
     /// Skipped frames in a row after which the monitor reports `Unobservable`.
@@ -133,6 +150,13 @@ pub struct DriftParams {
     /// third of different scenes would be called the same (README, *On a
     /// continuous drive*).
     pub same_scene_correlation: f64,
+    /// Where the rig's position is known ([`DriftMonitor::observe_at`], from
+    /// [`crate::odometry`]), a sighting lasts until the rig is this far (m)
+    /// from where it began, and the signature is not asked: a scene's offset
+    /// is half gone about 4 m on, and sightings that end by distance do not
+    /// count one stretch of road several times (README, *On a continuous
+    /// drive*).
+    pub sighting_distance_m: f64,
 }
 
 impl Default for DriftParams {
@@ -163,12 +187,14 @@ impl Default for DriftParams {
             baseline_batch: 4,
             min_sigma: 0.001,
             cusum_slack: 1.0,
+            cusum_slack_by_distance: 0.75,
             suspect_at: 5.0,
             degraded_at: 10.0,
             unobservable_after: 20,
             max_not_optimal_share: 0.6,
             not_optimal_margin: 0.002,
             same_scene_correlation: 0.95,
+            sighting_distance_m: 4.0,
         }
     }
 }
@@ -529,6 +555,8 @@ struct Sighting {
     /// The signature of its first frame: later frames are compared with this,
     /// not with the frame before, so a slow pan ends the sighting too.
     reference: SceneSignature,
+    /// The rig's position at its first frame with a known one.
+    start: Option<Point3<f64>>,
     /// The slopes of its first frame: what the baseline learns from it.
     first_slopes: [f64; PROBE_AXES],
     slope_sums: [f64; PROBE_AXES],
@@ -538,14 +566,27 @@ struct Sighting {
 }
 
 impl Sighting {
-    /// A sighting that starts on a frame with this signature and these slopes.
-    fn new(reference: SceneSignature, slopes: [f64; PROBE_AXES]) -> Self {
-        Self { reference, first_slopes: slopes, slope_sums: slopes, frames: 1, suspected: false }
+    /// A sighting that starts on a frame with this signature, position and slopes.
+    fn new(reference: SceneSignature, start: Option<Point3<f64>>, slopes: [f64; PROBE_AXES]) -> Self {
+        Self { reference, start, first_slopes: slopes, slope_sums: slopes, frames: 1, suspected: false }
     }
 
-    fn add(&mut self, slopes: &[f64; PROBE_AXES]) {
+    /// Whether a frame with this signature, taken at `position`, still shows
+    /// the scene: by distance where both positions are known, else by signature.
+    fn shows(&self, scene: &SceneSignature, position: Option<&Point3<f64>>, params: &DriftParams) -> bool {
+        if params.same_scene_correlation >= EVERY_FRAME_A_NEW_SCENE {
+            return false;
+        }
+        match (self.start, position) {
+            (Some(start), Some(position)) => (position - start).norm() < params.sighting_distance_m,
+            _ => params.same_scene(&self.reference, scene),
+        }
+    }
+
+    fn add(&mut self, slopes: &[f64; PROBE_AXES], position: Option<Point3<f64>>) {
         self.slope_sums.iter_mut().zip(slopes).for_each(|(sum, slope)| *sum += slope);
         self.frames += 1;
+        self.start = self.start.or(position);
     }
 
     fn mean_slopes(&self) -> [f64; PROBE_AXES] {
@@ -628,8 +669,17 @@ impl DriftMonitor {
         }
     }
 
-    /// Folds in one pair's score (or why it was skipped) and returns the new state.
+    /// Folds in one pair's score (or why it was skipped) and returns the new
+    /// state; sightings end by [`SceneSignature`].
     pub fn observe(&mut self, score: Result<&FrameScore, &Skip>) -> DriftState {
+        self.observe_at(score, None)
+    }
+
+    /// [`Self::observe`] for a pair taken with the rig at `position` (m, in
+    /// any fixed frame: [`crate::odometry::LidarOdometry::pose`]), where that
+    /// is known: sightings then end by distance
+    /// ([`DriftParams::sighting_distance_m`]).
+    pub fn observe_at(&mut self, score: Result<&FrameScore, &Skip>, position: Option<Point3<f64>>) -> DriftState {
         let score = match score {
             Ok(score) => score,
             Err(_) => {
@@ -641,8 +691,8 @@ impl DriftMonitor {
         self.counts.scored += 1;
         self.skipped_in_a_row = 0;
         let mut sighting = match self.sighting.take() {
-            Some(mut seen) if self.params.same_scene(&seen.reference, &score.scene) => {
-                seen.add(&score.slopes);
+            Some(mut seen) if seen.shows(&score.scene, position.as_ref(), &self.params) => {
+                seen.add(&score.slopes, position);
                 seen
             }
             previous => {
@@ -651,13 +701,17 @@ impl DriftMonitor {
                 }
                 self.cusum_before = self.cusum;
                 self.counts.sightings += 1;
-                Sighting::new(score.scene, score.slopes)
+                Sighting::new(score.scene, position, score.slopes)
             }
         };
         let slopes = sighting.mean_slopes();
         // One scene is one piece of evidence however long it stays in view:
         // its frames' mean slope, on top of the evidence of the scenes before.
-        let slack = self.params.cusum_slack;
+        let slack = if sighting.start.is_some() && position.is_some() {
+            self.params.cusum_slack_by_distance
+        } else {
+            self.params.cusum_slack
+        };
         for (axis, (sides, before)) in self.cusum.iter_mut().zip(&self.cusum_before).enumerate() {
             let z = (slopes[axis] - self.baseline.mean[axis]) / self.baseline.sigma[axis].max(self.params.min_sigma);
             sides[0] = (before[0] + z - slack).max(0.0);
@@ -1013,6 +1067,47 @@ mod tests {
             monitor.observe(Ok(&tilted_scene(1, YAW, 0.0001 * f64::from(i % 2))));
         }
         assert!(monitor.baseline().1);
+    }
+
+    #[test]
+    fn where_the_position_is_known_a_sighting_lasts_its_distance_whatever_the_view() {
+        let sigma = 0.004;
+        let prior = Baseline { mean: [0.0; PROBE_AXES], sigma: [sigma; PROBE_AXES] };
+        let vehicle = DriftParams { prior, learn_frames: 10, sighting_distance_m: 4.0, ..DriftParams::default() };
+        let at = |x: f64| Some(Point3::new(x, 0.0, 0.0));
+        // Driving at 1 m a frame, a new view every frame, each 3σ out: one sighting per 4 m.
+        let mut monitor = DriftMonitor::new(vehicle);
+        for k in 0..12 {
+            monitor.observe_at(Ok(&tilted_scene(k, CAMERA_X, 3.0 * sigma)), at(k as f64));
+        }
+        assert_eq!(monitor.counts().sightings, 3);
+        // Each with the slack of a sighting that ends by distance.
+        let each = 3.0 - vehicle.cusum_slack_by_distance;
+        assert!((monitor.evidence() - 3.0 * each).abs() < 1e-9, "{}", monitor.evidence());
+        // Standing, one view or many: one sighting, however long.
+        let mut monitor = DriftMonitor::new(vehicle);
+        for k in 0..200 {
+            monitor.observe_at(Ok(&tilted_scene(k % 7, CAMERA_X, 3.0 * sigma)), at(0.001 * (k % 3) as f64));
+        }
+        assert_eq!(monitor.counts().sightings, 1);
+        // Where the odometry lost a frame, the signature decides: a new view is a new sighting.
+        monitor.observe_at(Ok(&tilted_scene(100, CAMERA_X, 0.0)), None);
+        assert_eq!(monitor.counts().sightings, 2);
+        monitor.observe_at(Ok(&tilted_scene(100, CAMERA_X, 0.0)), None);
+        assert_eq!(monitor.counts().sightings, 2, "the same view again");
+        // Its first known position (the same view, by signature) starts the distance.
+        monitor.observe_at(Ok(&tilted_scene(100, CAMERA_X, 0.0)), at(10.0));
+        monitor.observe_at(Ok(&tilted_scene(102, CAMERA_X, 0.0)), at(13.9));
+        assert_eq!(monitor.counts().sightings, 2);
+        monitor.observe_at(Ok(&tilted_scene(102, CAMERA_X, 0.0)), at(14.0));
+        assert_eq!(monitor.counts().sightings, 3);
+        // A fixed installation counts every frame, positions or not.
+        let fixed = DriftParams { same_scene_correlation: EVERY_FRAME_A_NEW_SCENE, ..vehicle };
+        let mut monitor = DriftMonitor::new(fixed);
+        for _ in 0..5 {
+            monitor.observe_at(Ok(&tilted_scene(1, CAMERA_X, 0.0)), at(0.0));
+        }
+        assert_eq!(monitor.counts().sightings, 5);
     }
 
     #[test]
