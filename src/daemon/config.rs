@@ -181,6 +181,8 @@ pub struct MonitorConfig {
     /// Scenes that learn the rig's baseline after start or an accepted recalibration.
     pub learn_frames: usize,
     pub cusum_slack: f64,
+    /// The slack of sightings that end by distance (`odometry = true`).
+    pub cusum_slack_by_distance: f64,
     pub suspect_at: f64,
     pub degraded_at: f64,
     /// A rig that always sees the same scene (a fixed installation): every
@@ -189,6 +191,12 @@ pub struct MonitorConfig {
     /// pairs of a scene seen again count as one, and each window of a
     /// recalibration or manual check waits for a scene of its own.
     pub fixed_scene: bool,
+    /// On a vehicle: measure the rig's travel from the LiDAR windows
+    /// (`lcec::odometry`), so that the pairs of one stretch of road,
+    /// `sighting_distance_m` long, count as one sighting. False: sightings
+    /// end by scene signature alone (on a drive, several to a scene).
+    pub odometry: bool,
+    pub sighting_distance_m: f64,
 }
 
 impl Default for MonitorConfig {
@@ -202,9 +210,12 @@ impl Default for MonitorConfig {
             axial_probe_m: d.axial_probe_m,
             learn_frames: d.learn_frames,
             cusum_slack: d.cusum_slack,
+            cusum_slack_by_distance: d.cusum_slack_by_distance,
             suspect_at: d.suspect_at,
             degraded_at: d.degraded_at,
             fixed_scene: false,
+            odometry: true,
+            sighting_distance_m: d.sighting_distance_m,
         }
     }
 }
@@ -447,7 +458,9 @@ impl Config {
         positive("monitor.translation_probe_m", m.translation_probe_m)?;
         positive("monitor.axial_probe_m", m.axial_probe_m)?;
         positive("monitor.cusum_slack", m.cusum_slack)?;
+        positive("monitor.cusum_slack_by_distance", m.cusum_slack_by_distance)?;
         positive("monitor.suspect_at", m.suspect_at)?;
+        positive("monitor.sighting_distance_m", m.sighting_distance_m)?;
         if m.degraded_at.partial_cmp(&m.suspect_at) != Some(std::cmp::Ordering::Greater) {
             return bad("monitor.degraded_at", format!("must be above suspect_at ({})", m.suspect_at));
         }
@@ -520,6 +533,12 @@ impl Config {
         })
     }
 
+    /// The LiDAR odometry's parameters, where `[monitor]` wants travel measured
+    /// (a vehicle with `odometry = true`).
+    pub fn odometry_params(&self) -> Option<crate::odometry::OdometryParams> {
+        (self.monitor.odometry && !self.monitor.fixed_scene).then(crate::odometry::OdometryParams::default)
+    }
+
     /// The drift monitor's parameters from `[monitor]`.
     pub fn drift_params(&self) -> crate::drift::DriftParams {
         let m = &self.monitor;
@@ -530,8 +549,10 @@ impl Config {
             axial_probe_m: m.axial_probe_m,
             learn_frames: m.learn_frames,
             cusum_slack: m.cusum_slack,
+            cusum_slack_by_distance: m.cusum_slack_by_distance,
             suspect_at: m.suspect_at,
             degraded_at: m.degraded_at,
+            sighting_distance_m: m.sighting_distance_m,
             same_scene_correlation: if m.fixed_scene {
                 crate::drift::EVERY_FRAME_A_NEW_SCENE
             } else {

@@ -229,6 +229,7 @@ impl Telemetry {
         body["decisions"] = serde_json::json!(*self.decisions.lock().unwrap_or_else(|p| p.into_inner()));
         if let Some(core) = self.core() {
             body["recalibrations"] = serde_json::json!(core.recalibrations);
+            body["odometry"] = serde_json::json!(core.odometry);
         }
         body
     }
@@ -395,6 +396,15 @@ impl Telemetry {
                 "Scenes come into view among the scored pairs, each one piece of drift evidence.",
                 &[("", core.counts.sightings as f64)],
             );
+            if let Some(odometry) = core.odometry {
+                e.by(
+                    "odometry_windows_total",
+                    "counter",
+                    "LiDAR windows the odometry registered, or could not (their sightings end by signature).",
+                    "result",
+                    &[("registered", odometry.registered as f64), ("failed", odometry.failed as f64)],
+                );
+            }
             let r = core.recalibrations;
             e.by(
                 "recalibrations_total",

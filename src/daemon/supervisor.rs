@@ -33,6 +33,7 @@
 use std::time::{Duration, Instant};
 
 use image::RgbImage;
+use serde::Serialize;
 use serde_json::json;
 
 use crate::calibrate::Calibration;
@@ -44,7 +45,9 @@ use crate::drift::{
     MonitorImage, SceneSignature,
 };
 use crate::geometry::{CameraModel, Extrinsic};
+use crate::odometry::{LidarOdometry, OdometryParams};
 use crate::publish::{EventKind, Origin};
+use nalgebra::Point3;
 
 /// Parameters of the supervisor (from `[monitor]` and `[recalibration]`).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -61,6 +64,10 @@ pub struct SupervisorParams {
     pub time_budget: Duration,
     pub retry_after: Duration,
     pub gate: GateParams,
+    /// LiDAR odometry over every pair, so that the monitor's sightings end by
+    /// distance travelled ([`DriftParams::sighting_distance_m`]); `None`
+    /// ends them by scene signature alone (and a fixed installation needs none).
+    pub odometry: Option<OdometryParams>,
 }
 
 impl Default for SupervisorParams {
@@ -75,6 +82,7 @@ impl Default for SupervisorParams {
             time_budget: Duration::from_secs(60),
             retry_after: Duration::from_secs(30),
             gate: GateParams::default(),
+            odometry: Some(OdometryParams::default()),
         }
     }
 }
@@ -136,11 +144,22 @@ pub struct Snapshot {
     pub baseline: Baseline,
     pub baseline_learnt: bool,
     pub counts: MonitorCounts,
+    /// `None` without odometry (sightings end by signature alone).
+    pub odometry: Option<OdometryCounts>,
     pub rate_limited: u64,
     pub recalibrations: RecalibrationCounts,
     /// Why the last candidate was accepted or rejected.
     pub last_verdict: Option<String>,
     pub sensor_time_ns: u64,
+}
+
+/// How the LiDAR odometry fared, for the health endpoint.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct OdometryCounts {
+    pub registered: u64,
+    /// Windows it could not register (too sparse, or nothing to match): the
+    /// monitor falls back on the scene signature for those.
+    pub failed: u64,
 }
 
 /// Why windows are being collected.
@@ -233,6 +252,9 @@ pub struct Supervisor {
     service: Persisted,
     covariance: Option<nalgebra::Matrix6<f64>>,
     monitor: DriftMonitor,
+    odometry: Option<LidarOdometry>,
+    /// Pairs the odometry registered, and those it could not.
+    odometry_counts: OdometryCounts,
     phase: Phase,
     next_score_at: Option<Instant>,
     retry_at: Option<Instant>,
@@ -262,6 +284,8 @@ impl Supervisor {
     pub fn new(params: SupervisorParams, camera: CameraModel, service: Persisted) -> Self {
         Self {
             monitor: DriftMonitor::new(params.drift),
+            odometry: params.odometry.map(LidarOdometry::new),
+            odometry_counts: OdometryCounts::default(),
             params,
             camera,
             service,
@@ -293,6 +317,7 @@ impl Supervisor {
             baseline,
             baseline_learnt,
             counts: self.monitor.counts(),
+            odometry: self.odometry.is_some().then_some(self.odometry_counts),
             rate_limited: self.rate_limited,
             recalibrations: self.recalibrations,
             last_verdict: self.last_verdict.clone(),
@@ -303,8 +328,19 @@ impl Supervisor {
     /// Folds in one synchronised pair.
     pub fn on_pair(&mut self, now: Instant, pair: Pair) -> Vec<Output> {
         self.sensor_time_ns = pair.sensor_time_ns;
+        // Every pair, in every phase: the odometry's map follows the rig only window by window.
+        let position = self.odometry.as_mut().and_then(|odometry| match odometry.register(&pair.cloud) {
+            Ok(motion) => {
+                self.odometry_counts.registered += 1;
+                Some(Point3::from(motion.pose.translation.vector))
+            }
+            Err(_) => {
+                self.odometry_counts.failed += 1;
+                None
+            }
+        });
         match &mut self.phase {
-            Phase::Monitoring => self.monitor_pair(now, &pair),
+            Phase::Monitoring => self.monitor_pair(now, &pair, position),
             Phase::Collecting(collection) => {
                 if collection.add(pair, &self.params) {
                     return self.windows_collected(now);
@@ -315,7 +351,8 @@ impl Supervisor {
         }
     }
 
-    fn monitor_pair(&mut self, now: Instant, pair: &Pair) -> Vec<Output> {
+    /// Scores `pair` (taken with the rig at `position`, where the odometry knows it).
+    fn monitor_pair(&mut self, now: Instant, pair: &Pair, position: Option<Point3<f64>>) -> Vec<Output> {
         // At most rate_hz on average: the next slot is one interval after the previous
         // *slot*, not after the previous pair, so pairs arriving at the rate with jitter
         // are all scored, while a faster stream is thinned.
@@ -335,7 +372,7 @@ impl Supervisor {
             self.last_score = Some(*score);
         }
         let before = self.monitor.state();
-        let after = self.monitor.observe(score.as_ref());
+        let after = self.monitor.observe_at(score.as_ref(), position);
         let mut outputs = Vec::new();
         if after != before {
             outputs.push(Output::Publish);
@@ -627,6 +664,7 @@ mod tests {
     fn params() -> SupervisorParams {
         SupervisorParams {
             drift: DriftParams { same_scene_correlation: EVERY_FRAME_A_NEW_SCENE, ..DriftParams::default() },
+            odometry: None,
             pairs_per_window: 2,
             calibration_frames: 2,
             validation_frames: 1,
@@ -654,7 +692,9 @@ mod tests {
     fn a_vehicle_standing_before_one_scene_learns_and_raises_nothing() {
         let (frame, _) = rig();
         let drifted = perturb_in_lidar_frame(&frame.truth, [0.0, 0.0, 0.5], [0.0; 3]);
-        let params = SupervisorParams { drift: DriftParams::default(), ..params() };
+        // As `lcecd` runs on a vehicle: the odometry measures the rig's travel (none).
+        let params =
+            SupervisorParams { drift: DriftParams::default(), odometry: Some(OdometryParams::default()), ..params() };
         let mut supervisor = Supervisor::new(params, frame.camera, service(drifted));
         let start = Instant::now();
         for (i, pair) in pairs().take(600).enumerate() {
@@ -663,6 +703,8 @@ mod tests {
         }
         let s = supervisor.snapshot();
         assert_eq!((s.state, s.baseline_learnt, s.counts.scored), (DriftState::Ok, false, 600));
+        assert_eq!(s.counts.sightings, 1, "standing: one sighting");
+        assert_eq!(s.odometry, Some(OdometryCounts { registered: 600, failed: 0 }));
     }
 
     #[test]

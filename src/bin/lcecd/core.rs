@@ -107,6 +107,7 @@ fn supervisor_params(config: &Config) -> SupervisorParams {
             max_translation_sigma_m: r.max_translation_sigma_m,
             ..GateParams::default()
         },
+        odometry: config.odometry_params(),
     }
 }
 
