@@ -92,7 +92,13 @@ fn bad_inputs_fail_with_a_message_naming_the_file() {
     let out = lcec(&["sim", "x", "--seconds", "0"], dir.path());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--seconds"));
     // Benches refuse settings that cannot learn a baseline before scoring anything.
-    for (flag, value) in [("--learning-scenes", "2"), ("--learn-frames", "150,3"), ("--baseline-batch", "4,0")] {
+    for (flag, value) in [
+        ("--learning-scenes", "2"),
+        ("--learn-frames", "150,3"),
+        ("--baseline-batch", "4,0"),
+        ("--sighting-distance", "0,nan"),
+        ("--slack-by-distance", "0"),
+    ] {
         let out = lcec(&["bench", "sightings", flag, value], dir.path());
         assert!(!out.status.success());
         assert!(String::from_utf8_lossy(&out.stderr).contains(flag), "{flag}");

@@ -22,6 +22,7 @@ use lcec::drift::{
 use lcec::metrics::perturb_in_lidar_frame;
 use lcec::sim::lidar::{scan, LidarNoise};
 use lcec::sim::{random_mounting, simulate, LidarModel, SimParams};
+use nalgebra::Point3;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use std::time::Instant;
@@ -159,7 +160,7 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
     // Every trial and every restart after a false alarm starts from this
     // monitor: a sequential test is a function of the scores it has seen.
     let (learnt, learning_alarms) =
-        learn_baseline(DriftParams { learn_frames: learn, ..params }, truth_scores[..learn].iter());
+        learn_baseline(DriftParams { learn_frames: learn, ..params }, truth_scores[..learn].iter().map(unplaced));
     if !learnt.baseline().1 {
         say!("the rig's baseline was not learnt from {learn} frames seen four times: the prior's was used");
     }
@@ -208,7 +209,7 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
     }
     let held_out = truth_scores.len() - learn;
     let mut rng = Pcg64Mcg::seed_from_u64(args.synthetic.rig);
-    let driving = false_alarms(&learnt, || &truth_scores[rng.random_range(learn..truth_scores.len())]);
+    let driving = false_alarms(&learnt, || unplaced(&truth_scores[rng.random_range(learn..truth_scores.len())]));
     let mut rng = Pcg64Mcg::seed_from_u64(args.synthetic.rig);
     let (mut scene, mut frame) = (0, 0);
     let standing = false_alarms(&learnt, || {
@@ -216,7 +217,7 @@ pub fn drift(args: &DriftArgs) -> Result<()> {
             scene = rng.random_range(0..held_out);
         }
         frame += 1;
-        stop_score(0, scene, frame)
+        unplaced(stop_score(0, scene, frame))
     });
     say!("");
     say!(
@@ -256,21 +257,30 @@ pub(crate) fn by_axis(alarms: &[Leading]) -> String {
 /// rejects a recalibration at the truth, and `lcecd` clears the evidence).
 pub(crate) fn learn_baseline<'a>(
     params: DriftParams,
-    frames: impl Iterator<Item = &'a Result<FrameScore, Skip>> + Clone,
+    frames: impl Iterator<Item = Observed<'a>> + Clone,
 ) -> (DriftMonitor, usize) {
     let mut monitor = DriftMonitor::new(params);
     let seen = frames.clone().count();
     let mut alarms = 0;
-    for score in frames.cycle().take(4 * seen) {
+    for (score, position) in frames.cycle().take(4 * seen) {
         if monitor.baseline().1 {
             break;
         }
-        if monitor.observe(score.as_ref()) == DriftState::Degraded {
+        if monitor.observe_at(score.as_ref(), position) == DriftState::Degraded {
             alarms += 1;
             monitor.clear_evidence();
         }
     }
     (monitor, alarms)
+}
+
+/// A frame's score and the rig's position when it was taken, where
+/// odometry measured it (`DriftMonitor::observe_at`).
+pub(crate) type Observed<'a> = (&'a Result<FrameScore, Skip>, Option<Point3<f64>>);
+
+/// A frame whose position is not known: its sighting ends by signature.
+pub(crate) fn unplaced(score: &Result<FrameScore, Skip>) -> Observed<'_> {
+    (score, None)
 }
 
 /// An hour of frames through a monitor.
@@ -283,13 +293,13 @@ pub(crate) struct Hour {
 
 /// Alarms (and skipped frames) over an hour of frames drawn by `next`; the
 /// monitor starts again from `learnt` after each alarm.
-pub(crate) fn false_alarms<'a>(learnt: &DriftMonitor, mut next: impl FnMut() -> &'a Result<FrameScore, Skip>) -> Hour {
+pub(crate) fn false_alarms<'a>(learnt: &DriftMonitor, mut next: impl FnMut() -> Observed<'a>) -> Hour {
     let mut monitor = learnt.clone();
     let mut hour = Hour { alarms: Vec::new(), skipped: 0 };
     for _ in 0..FRAMES_PER_HOUR {
-        let score = next();
+        let (score, position) = next();
         hour.skipped += usize::from(score.is_err());
-        if monitor.observe(score.as_ref()) == DriftState::Degraded {
+        if monitor.observe_at(score.as_ref(), position) == DriftState::Degraded {
             // Degraded means evidence, so an axis leads.
             hour.alarms.extend(monitor.leading());
             monitor = learnt.clone();

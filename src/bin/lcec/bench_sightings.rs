@@ -21,21 +21,27 @@
 //! scored once; the monitor then runs under each `--same-scene-correlation`,
 //! each `--learn-frames` and each `--baseline-batch`.
 
-use crate::bench_drift::{by_axis, false_alarms, learn_baseline, Hour, SyntheticRig, HORIZON, PERTURBATIONS};
+use crate::bench_drift::{
+    by_axis, false_alarms, learn_baseline, unplaced, Hour, Observed, SyntheticRig, HORIZON, PERTURBATIONS,
+};
 use anyhow::Result;
 use clap::Args;
+use lcec::cloud::PointCloud;
 use lcec::drift::{
     monitor_samples, score_pair, DriftMonitor, DriftParams, DriftState, FrameScore, MonitorImage, Skip, PROBE_AXES,
 };
 use lcec::geometry::Extrinsic;
 use lcec::metrics::perturb_in_lidar_frame;
+use lcec::odometry::{LidarOdometry, OdometryParams};
 use lcec::sim::lidar::{scan, LidarNoise};
 use lcec::sim::render::render_camera;
 use lcec::sim::scene::Scene;
 use lcec::sim::{default_camera, random_mounting, RenderParams};
+use nalgebra::{Point3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use rayon::prelude::*;
+use std::time::Instant;
 
 #[derive(Args)]
 pub struct SightingsArgs {
@@ -63,6 +69,15 @@ pub struct SightingsArgs {
     /// [default: the monitor's].
     #[arg(long, value_delimiter = ',')]
     pub same_scene_correlation: Vec<f64>,
+    /// Sighting distances (m) to run the monitor under, one row each, the
+    /// rig's positions measured by LiDAR odometry; 0 ends sightings by
+    /// signature alone [default: 0 and the monitor's].
+    #[arg(long, value_delimiter = ',')]
+    pub sighting_distance: Vec<f64>,
+    /// CUSUM slacks of the sightings that end by distance, one row each
+    /// [default: the monitor's].
+    #[arg(long, value_delimiter = ',')]
+    pub slack_by_distance: Vec<f64>,
     #[command(flatten)]
     pub synthetic: SyntheticRig,
 }
@@ -77,6 +92,14 @@ const FRAME_PERIOD_S: f64 = 0.1;
 
 type Score = Result<FrameScore, Skip>;
 
+/// One row's monitor.
+struct Monitor {
+    label: String,
+    params: DriftParams,
+    /// Whether it is told the odometry's positions (its sightings end by distance).
+    placed: bool,
+}
+
 /// One scene's frames: another LiDAR window of its first view, then its
 /// drive at the truth and, for the held-out scenes, under each drift.
 struct Drive {
@@ -84,6 +107,12 @@ struct Drive {
     frames: Vec<Score>,
     /// Per drift of [`PERTURBATIONS`], the drive's frames under it (empty for learning scenes).
     drifted: Vec<Vec<Score>>,
+    /// Per speed, the rig's position at each of the frames driven at it
+    /// (every stride-th), by LiDAR odometry over them from the first
+    /// (`None` where a window did not register).
+    positions: Vec<Vec<Option<Point3<f64>>>>,
+    /// Milliseconds each registration took.
+    odometry_ms: Vec<f64>,
 }
 
 /// The values given for a list flag, or the monitor's default alone.
@@ -103,9 +132,56 @@ fn each_at_least(flag: &str, values: &[usize], least: usize, why: &str) -> Resul
     }
 }
 
-/// Every `stride`-th frame of a drive: its frames at `stride` × 10 m/s.
-fn at_stride(frames: &[Score], stride: usize) -> Vec<&Score> {
-    frames.iter().step_by(stride).collect()
+/// Drives joined into one road, at one speed (`speed` indexes `--speeds`,
+/// `stride` its frames): each drive's odometry positions continue from where
+/// the drive before ended, one frame's travel on. The bench jumps from
+/// scene to scene, which no road does; a monitor that ends sightings by
+/// distance (`placed`) would otherwise compare positions of two maps.
+struct Road {
+    speed: usize,
+    stride: usize,
+    placed: bool,
+    /// Where the next drive's first frame lies on the road.
+    next: Vector3<f64>,
+}
+
+impl Road {
+    fn new(speed: usize, stride: usize, placed: bool) -> Self {
+        Self { speed, stride, placed, next: Vector3::zeros() }
+    }
+
+    /// Every `stride`-th frame of `frames` (a drive's frames, at the truth or
+    /// drifted: `stride` × 10 m/s), placed on the road where the monitor ends
+    /// sightings by distance.
+    fn drive<'a>(&mut self, drive: &'a Drive, frames: &'a [Score]) -> Vec<Observed<'a>> {
+        let positions = &drive.positions[self.speed];
+        let offset = self.next;
+        let last = positions.iter().rev().flatten().next().map_or(Vector3::zeros(), |p| p.coords);
+        self.next += last + Vector3::x() * (self.stride as f64 * STEP_M);
+        frames
+            .iter()
+            .step_by(self.stride)
+            .zip(positions)
+            .map(|(score, position)| (score, position.filter(|_| self.placed).map(|p| p + offset)))
+            .collect()
+    }
+}
+
+/// The rig's positions along `clouds` by LiDAR odometry (see
+/// [`Drive::positions`]), and the milliseconds each took.
+fn odometry_positions(clouds: &[&PointCloud]) -> (Vec<Option<Point3<f64>>>, Vec<f64>) {
+    let mut odometry = LidarOdometry::new(OdometryParams::default());
+    let mut took_ms = Vec::new();
+    let positions = clouds
+        .iter()
+        .map(|cloud| {
+            let start = Instant::now();
+            let motion = odometry.register(cloud);
+            took_ms.push(start.elapsed().as_secs_f64() * 1e3);
+            motion.ok().map(|m| Point3::from(m.pose.translation.vector))
+        })
+        .collect();
+    (positions, took_ms)
 }
 
 pub fn sightings(args: &SightingsArgs) -> Result<()> {
@@ -131,38 +207,74 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
     each_at_least("--learn-frames", &learn_frames, 5, "a spread needs sightings")?;
     let batches = given_or(&args.baseline_batch, params.baseline_batch);
     each_at_least("--baseline-batch", &batches, 1, "a batch holds sightings")?;
+    let distances = if args.sighting_distance.is_empty() {
+        vec![0.0, params.sighting_distance_m]
+    } else {
+        args.sighting_distance.clone()
+    };
+    if let Some(bad) = distances.iter().find(|d| !(d.is_finite() && **d >= 0.0)) {
+        anyhow::bail!("--sighting-distance must each be 0 (by signature) or a distance in metres, got {bad}");
+    }
+    let slacks = given_or(&args.slack_by_distance, params.cusum_slack_by_distance);
+    if let Some(bad) = slacks.iter().find(|k| !(k.is_finite() && **k > 0.0)) {
+        anyhow::bail!("--slack-by-distance must each be a positive number of σ, got {bad}");
+    }
     // Each row's monitor: a same-scene correlation, the sightings it learns from and their
-    // batches, and its label (naming what was varied).
-    let monitors: Vec<(String, DriftParams)> = correlations
+    // batches, the distance its sightings end at (0: by signature), and its label (naming
+    // what was varied).
+    let monitors: Vec<Monitor> = correlations
         .iter()
         .flat_map(|&correlation| learn_frames.iter().map(move |&learn_frames| (correlation, learn_frames)))
         .flat_map(|(correlation, learn_frames)| batches.iter().map(move |&batch| (correlation, learn_frames, batch)))
-        .map(|(correlation, learn_frames, baseline_batch)| {
-            let mut label = format!("{correlation}");
+        .flat_map(|(c, l, b)| distances.iter().map(move |&d| (c, l, b, d)))
+        .flat_map(|(c, l, b, d)| {
+            // The slack by distance matters only where sightings end by distance.
+            let slacks = if d > 0.0 { &slacks[..] } else { &slacks[..1] };
+            slacks.iter().map(move |&k| (c, l, b, d, k))
+        })
+        .map(|(correlation, learn_frames, baseline_batch, distance, cusum_slack_by_distance)| {
+            let mut label = if distance > 0.0 {
+                format!("{distance} m by odometry, slack {cusum_slack_by_distance}")
+            } else {
+                format!("{correlation} by signature")
+            };
             if !args.learn_frames.is_empty() {
                 label += &format!(", {learn_frames} sightings");
             }
             if !args.baseline_batch.is_empty() {
                 label += &format!(", batches of {baseline_batch}");
             }
-            (label, DriftParams { same_scene_correlation: correlation, learn_frames, baseline_batch, ..params })
+            let sighting_distance_m = if distance > 0.0 { distance } else { params.sighting_distance_m };
+            Monitor {
+                label,
+                params: DriftParams {
+                    same_scene_correlation: correlation,
+                    learn_frames,
+                    baseline_batch,
+                    sighting_distance_m,
+                    cusum_slack_by_distance,
+                    ..params
+                },
+                placed: distance > 0.0,
+            }
         })
         .collect();
     let (camera, mounting) = (default_camera(), random_mounting(args.synthetic.rig));
     let drifted = PERTURBATIONS.map(|(_, ypr, shift)| perturb_in_lidar_frame(&mounting, ypr, shift));
     // The frame of `scene` seen from `driven_m` on, its LiDAR window starting at `window_s`, scored
-    // under each extrinsic in service (the monitor takes its samples around it).
+    // under each extrinsic in service (the monitor takes its samples around it), and its cloud.
     let score = |scene: &Scene, seed: u64, driven_m: f64, window_s: f64, in_service: &[Extrinsic]| {
         let scene = scene.driven(driven_m);
         let image = render_camera(&scene, &camera, &mounting, &RenderParams::default(), seed);
         let cloud = scan(&scene, args.synthetic.lidar, window_s, args.synthetic.seconds, &LidarNoise::default(), seed);
         let image = MonitorImage::new(&image, &camera, &params);
-        in_service
+        let scores = in_service
             .iter()
             .map(|extrinsic| {
                 score_pair(&image, &monitor_samples(&cloud, &camera, extrinsic, &params), extrinsic, &params)
             })
-            .collect::<Vec<Score>>()
+            .collect::<Vec<Score>>();
+        (scores, cloud)
     };
     let held_out_extrinsics: Vec<Extrinsic> = std::iter::once(mounting).chain(drifted).collect();
     let drives: Vec<Drive> = (0..args.scenes)
@@ -171,21 +283,31 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
             let seed = 1_000 + s;
             let scene = Scene::generate(seed);
             let in_service = if (s as usize) < learn { &held_out_extrinsics[..1] } else { &held_out_extrinsics[..] };
-            let per_frame: Vec<Vec<Score>> =
-                (0..DRIVE_FRAMES).map(|k| score(&scene, seed, k as f64 * STEP_M, 0.0, in_service)).collect();
+            // A frame every metre, each LiDAR window starting at 0 (the same rays: the worst
+            // case for odometry, which would pair the ground's points with themselves).
+            let (per_frame, clouds): (Vec<Vec<Score>>, Vec<PointCloud>) =
+                (0..DRIVE_FRAMES).map(|k| score(&scene, seed, k as f64 * STEP_M, 0.0, in_service)).unzip();
             // Per extrinsic in service, the drive's frames under it: the truth first, then each drift.
             let mut drives_under = (0..in_service.len()).map(|k| per_frame.iter().map(|f| f[k]).collect());
             let frames = drives_under.next().unwrap_or_default();
-            let standing = score(&scene, seed, 0.0, args.synthetic.seconds, &in_service[..1])[0];
-            Drive { standing, frames, drifted: drives_under.collect() }
+            let standing = score(&scene, seed, 0.0, args.synthetic.seconds, &in_service[..1]).0[0];
+            let (positions, odometry_ms): (Vec<_>, Vec<_>) = strides
+                .iter()
+                .map(|&stride| odometry_positions(&clouds.iter().step_by(stride).collect::<Vec<_>>()))
+                .unzip();
+            Drive { standing, frames, drifted: drives_under.collect(), positions, odometry_ms: odometry_ms.concat() }
         })
         .collect();
+    let mut odometry_ms: Vec<f64> = drives.iter().flat_map(|d| d.odometry_ms.iter().copied()).collect();
+    odometry_ms.sort_by(f64::total_cmp);
     say!(
-        "{} synthetic scenes, {} rig {}, {} s windows",
+        "{} synthetic scenes, {} rig {}, {} s windows; LiDAR odometry {:.1} ms a window (median, {} windows)",
         args.scenes,
         args.synthetic.lidar,
         args.synthetic.rig,
         args.synthetic.seconds,
+        odometry_ms.get(odometry_ms.len() / 2).copied().unwrap_or(f64::NAN),
+        odometry_ms.len(),
     );
     say!("");
     let thresholds = correlations.iter().map(|c| format!("{c}")).collect::<Vec<_>>().join(" / ");
@@ -212,46 +334,55 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
     say!("False alarms per hour on the correct extrinsic, the held-out scenes driven through in turn (each");
     say!("scene's frames in order), or the same frames drawn independently, as `bench drift` draws its hour");
     say!("");
-    say!("| same scene from | speed | sightings per scene (8 m) | σ learnt on the drive (lowest – highest axis) | alarms while learning on the drive | baseline learnt on the drive, as the daemon: driving on | its alarms by leading axis | baseline from {learn} scenes: driving on | baseline from {learn} scenes: frames drawn independently | `bench drift`'s hour: first frames drawn independently |");
+    say!("| sightings end | speed | sightings per scene (8 m) | σ learnt on the drive (lowest – highest axis) | alarms while learning on the drive | baseline learnt on the drive, as the daemon: driving on | its alarms by leading axis | baseline from {learn} scenes: driving on | baseline from {learn} scenes: frames drawn independently | `bench drift`'s hour: first frames drawn independently |");
     say!("|---|---|---|---|---|---|---|---|---|---|");
     // Alarms in an hour (`false_alarms` also counts skipped frames, not shown here).
     let shown = |hour: Option<&Hour>| hour.map_or("baseline not learnt".to_string(), |h| h.alarms.len().to_string());
     let mut detections = Vec::new();
-    for (label, params) in &monitors {
-        let params = *params;
+    for Monitor { label, params, placed } in &monitors {
+        let (params, placed) = (*params, *placed);
         // As in `bench drift`: the baseline from the first frames of `learn` different scenes.
         let from_scenes = learnt(
-            learn_baseline(DriftParams { learn_frames: learn, ..params }, learning.iter().map(|d| &d.frames[0])).0,
+            learn_baseline(
+                DriftParams { learn_frames: learn, ..params },
+                learning.iter().map(|d| unplaced(&d.frames[0])),
+            )
+            .0,
         );
         // The check against `bench drift`: its hour, the held-out scenes' first frames drawn independently.
         let firsts: Vec<&Score> = held_out.iter().map(|d| &d.frames[0]).collect();
         let firsts = from_scenes.as_ref().map(|m| drawn_independently(m, &firsts, args.synthetic.rig));
-        for (&speed, &stride) in args.speeds.iter().zip(&strides) {
+        for (speed_index, (&speed, &stride)) in args.speeds.iter().zip(&strides).enumerate() {
+            let road = || Road::new(speed_index, stride, placed);
+            let learning_road: Vec<Observed> = {
+                let mut road = road();
+                learning.iter().flat_map(|d| road.drive(d, &d.frames)).collect()
+            };
             // The daemon learns on the road: its first `learn_frames` sightings, of however few scenes.
-            let (on_the_drive, learning_alarms) =
-                learn_baseline(params, learning.iter().flat_map(|d| at_stride(&d.frames, stride)));
+            let (on_the_drive, learning_alarms) = learn_baseline(params, learning_road.iter().copied());
             let on_the_drive = learnt(on_the_drive);
-            let truth: Vec<Vec<&Score>> = held_out.iter().map(|d| at_stride(&d.frames, stride)).collect();
+            let truth: Vec<Vec<Observed>> = held_out.iter().map(|d| road().drive(d, &d.frames)).collect();
             let sightings: u64 = truth
                 .iter()
                 .map(|frames| {
                     let mut monitor = DriftMonitor::new(params);
-                    frames.iter().for_each(|s| _ = monitor.observe(s.as_ref()));
+                    frames.iter().for_each(|(s, at)| _ = monitor.observe_at(s.as_ref(), *at));
                     monitor.counts().sightings
                 })
                 .sum();
             let driving_on = |learnt: &DriftMonitor| {
                 let mut rng = Pcg64Mcg::seed_from_u64(args.synthetic.rig);
-                let (mut scene, mut frame) = (0, usize::MAX);
-                false_alarms(learnt, || {
-                    if frame >= truth[scene].len() {
-                        (scene, frame) = (rng.random_range(0..truth.len()), 0);
+                let mut road = road();
+                let mut scene = Vec::new().into_iter();
+                false_alarms(learnt, || loop {
+                    if let Some(frame) = scene.next() {
+                        return frame;
                     }
-                    frame += 1;
-                    truth[scene][frame - 1]
+                    let drive = &held_out[rng.random_range(0..held_out.len())];
+                    scene = road.drive(drive, &drive.frames).into_iter();
                 })
             };
-            let every: Vec<&Score> = truth.iter().flatten().copied().collect();
+            let every: Vec<&Score> = truth.iter().flatten().map(|(score, _)| *score).collect();
             let independent = from_scenes.as_ref().map(|m| drawn_independently(m, &every, args.synthetic.rig));
             let sigmas = on_the_drive.as_ref().map_or("—".to_string(), |m| {
                 let sigma = m.baseline().0.sigma;
@@ -271,7 +402,7 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
             );
             let row = on_the_drive
                 .as_ref()
-                .map(|learnt| held_out_delays(learnt, held_out, stride).map(|delays| cell(delays, held_out.len())));
+                .map(|learnt| held_out_delays(learnt, held_out, road).map(|delays| cell(delays, held_out.len())));
             detections.push((label, speed, row));
         }
     }
@@ -280,7 +411,7 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
     say!("scenes after it; median delay (ms at 10 Hz) / share degraded within 3 s, baseline learnt on the drive");
     say!("");
     let names: Vec<&str> = PERTURBATIONS.iter().map(|p| p.0).collect();
-    say!("| same scene from | speed | {} |", names.join(" | "));
+    say!("| sightings end | speed | {} |", names.join(" | "));
     say!("|---|---|{}", "---|".repeat(names.len()));
     for (label, speed, row) in detections {
         let cells = row.map_or_else(|| vec!["baseline not learnt".to_string(); names.len()], |r| r.to_vec());
@@ -295,19 +426,20 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
 fn held_out_delays(
     learnt: &DriftMonitor,
     held_out: &[Drive],
-    stride: usize,
+    road: impl Fn() -> Road,
 ) -> [Vec<Option<usize>>; PERTURBATIONS.len()] {
     std::array::from_fn(|k| {
         (0..held_out.len())
             .map(|start| {
                 let mut monitor = learnt.clone();
+                let mut road = road();
                 held_out
                     .iter()
                     .cycle()
                     .skip(start)
-                    .flat_map(|d| at_stride(&d.drifted[k], stride))
+                    .flat_map(|d| road.drive(d, &d.drifted[k]))
                     .take(HORIZON)
-                    .position(|score| monitor.observe(score.as_ref()) == DriftState::Degraded)
+                    .position(|(score, at)| monitor.observe_at(score.as_ref(), at) == DriftState::Degraded)
             })
             .collect()
     })
@@ -327,7 +459,7 @@ fn cell(delays: Vec<Option<usize>>, trials: usize) -> String {
 /// [`false_alarms`] over an hour of `frames` drawn independently (with `seed`).
 fn drawn_independently(learnt: &DriftMonitor, frames: &[&Score], seed: u64) -> Hour {
     let mut rng = Pcg64Mcg::seed_from_u64(seed);
-    false_alarms(learnt, || frames[rng.random_range(0..frames.len())])
+    false_alarms(learnt, || unplaced(frames[rng.random_range(0..frames.len())]))
 }
 
 /// The monitor, if it learnt its own baseline (not the prior's).
