@@ -126,8 +126,9 @@ pub struct DriftParams {
     /// sightings are fewer and nearer independent (a scene's offset half gone
     /// 4 m on), so each carries more of the road's evidence. On a simulated
     /// drive, 4 m sightings with 0.75 found the bench's drifts within 3 s
-    /// in 82–100 % of trials at 10–30 m/s, against 51–100 % with 1 (README,
-    /// *On a continuous drive*).
+    /// in 67–100 % of trials at 10–30 m/s, against 59–100 % with 1, for
+    /// 51 / 12 / 8 false alarms an hour against 34 / 10 / 8 (README,
+    /// *Sightings that end by distance*).
     pub cusum_slack_by_distance: f64,
     pub suspect_at: f64,
     pub degraded_at: f64,
@@ -154,8 +155,8 @@ pub struct DriftParams {
     /// [`crate::odometry`]), a sighting lasts until the rig is this far (m)
     /// from where it began, and the signature is not asked: a scene's offset
     /// is half gone about 4 m on, and sightings that end by distance do not
-    /// count one stretch of road several times (README, *On a continuous
-    /// drive*).
+    /// count one stretch of road several times (README, *Sightings that end
+    /// by distance*).
     pub sighting_distance_m: f64,
 }
 
