@@ -47,7 +47,7 @@ use crate::drift::{
 use crate::geometry::{CameraModel, Extrinsic};
 use crate::odometry::{LidarOdometry, OdometryParams};
 use crate::publish::{EventKind, Origin};
-use nalgebra::Point3;
+use nalgebra::{Isometry3, Point3};
 
 /// Parameters of the supervisor (from `[monitor]` and `[recalibration]`).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -181,6 +181,8 @@ struct Collection {
     /// The window being merged, and the pairs merged into it.
     current: Option<(PointCloud, RgbImage)>,
     merged: usize,
+    /// The rig's pose at the window's first pair, where the odometry knew it.
+    window_pose: Option<Isometry3<f64>>,
     /// The signature of each window's first image, collected or being merged.
     scenes: Vec<SceneSignature>,
     /// Pairs passed over because they showed a scene already collected.
@@ -196,16 +198,29 @@ impl Collection {
             windows: Vec::new(),
             current: None,
             merged: 0,
+            window_pose: None,
             scenes: Vec::new(),
             repeated_pairs: 0,
         }
     }
 
-    /// Merges `pair` into the window being collected, or starts a window on it if
-    /// it shows a new scene; true once all windows are there.
-    fn add(&mut self, pair: Pair, params: &SupervisorParams) -> bool {
+    /// Merges `pair` (taken with the rig at `pose`, where the odometry knows
+    /// it) into the window being collected, or starts a window on it if it
+    /// shows a new scene; true once all windows are there. A moving rig's
+    /// pairs are merged in the LiDAR frame of the window's first, the one its
+    /// image was taken from: at 10 m/s a 1 s window would otherwise smear the
+    /// scene over 10 m. A pair whose pose is not known, in a window whose
+    /// first pose is, cannot be placed and is passed over.
+    fn add(&mut self, pair: Pair, pose: Option<Isometry3<f64>>, params: &SupervisorParams) -> bool {
         match &mut self.current {
-            Some(window) => append(&mut window.0, &pair.cloud),
+            Some(window) => {
+                let to_window = match (self.window_pose, pose) {
+                    (Some(first), Some(now)) => first.inverse() * now,
+                    (Some(_), None) => return false,
+                    (None, _) => Isometry3::identity(),
+                };
+                append(&mut window.0, &pair.cloud, &to_window);
+            }
             None => {
                 let scene = SceneSignature::of_image(&pair.image, &params.drift);
                 if self.scenes.iter().any(|seen| params.drift.same_scene(seen, &scene)) {
@@ -214,6 +229,7 @@ impl Collection {
                 }
                 self.scenes.push(scene);
                 self.current = Some((pair.cloud, pair.image));
+                self.window_pose = pose;
             }
         }
         self.merged += 1;
@@ -265,8 +281,9 @@ pub struct Supervisor {
     sensor_time_ns: u64,
 }
 
-fn append(into: &mut PointCloud, from: &PointCloud) {
-    into.points.extend_from_slice(&from.points);
+/// Appends `from`'s points, moved by `to_window` (from its LiDAR frame into the window's).
+fn append(into: &mut PointCloud, from: &PointCloud, to_window: &Isometry3<f64>) {
+    into.points.extend(from.points.iter().map(|p| (to_window * p.cast::<f64>()).cast::<f32>()));
     match (&mut into.intensity, &from.intensity) {
         (Some(a), Some(b)) => a.extend_from_slice(b),
         (a, _) => *a = None,
@@ -329,10 +346,10 @@ impl Supervisor {
     pub fn on_pair(&mut self, now: Instant, pair: Pair) -> Vec<Output> {
         self.sensor_time_ns = pair.sensor_time_ns;
         // Every pair, in every phase: the odometry's map follows the rig only window by window.
-        let position = self.odometry.as_mut().and_then(|odometry| match odometry.register(&pair.cloud) {
+        let pose = self.odometry.as_mut().and_then(|odometry| match odometry.register(&pair.cloud) {
             Ok(motion) => {
                 self.odometry_counts.registered += 1;
-                Some(Point3::from(motion.pose.translation.vector))
+                Some(motion.pose)
             }
             Err(_) => {
                 self.odometry_counts.failed += 1;
@@ -340,9 +357,9 @@ impl Supervisor {
             }
         });
         match &mut self.phase {
-            Phase::Monitoring => self.monitor_pair(now, &pair, position),
+            Phase::Monitoring => self.monitor_pair(now, &pair, pose.map(|pose| Point3::from(pose.translation.vector))),
             Phase::Collecting(collection) => {
-                if collection.add(pair, &self.params) {
+                if collection.add(pair, pose, &self.params) {
                     return self.windows_collected(now);
                 }
                 Vec::new()
@@ -793,6 +810,32 @@ mod tests {
         );
         let s = supervisor.snapshot();
         assert_eq!((s.service.extrinsic, s.service.origin), (frame.truth, Origin::Manual));
+    }
+
+    #[test]
+    fn a_moving_rig_merges_its_pairs_in_the_lidar_frame_of_the_windows_first() {
+        let (frame, windows) = rig();
+        let params = SupervisorParams { pairs_per_window: 3, ..params() };
+        let pair =
+            |k: usize| Pair { cloud: windows[k].clone(), image: frame.image.clone(), sensor_time_ns: 0, skew_s: 0.0 };
+        let ahead = |x: f64| Some(Isometry3::translation(x, 0.0, 0.0));
+        let mut collection = Collection::new(Instant::now(), Purpose::Recalibration, 1);
+        assert!(!collection.add(pair(0), ahead(0.0), &params));
+        // A pair the odometry lost cannot be placed in the window: passed over.
+        assert!(!collection.add(pair(1), None, &params));
+        assert!(!collection.add(pair(1), ahead(1.0), &params));
+        assert!(collection.add(pair(2), ahead(2.5), &params));
+        let merged = &collection.windows[0].0;
+        assert_eq!(merged.len(), windows[0].len() + windows[1].len() + windows[2].len());
+        // Each pair's points as the first pair's LiDAR saw them: the rig had moved on by 1 and 2.5 m.
+        let mut merged_points = merged.points.iter();
+        for (k, moved) in [(0, 0.0), (1, 1.0), (2, 2.5)] {
+            // The pair's own points first, so that zip stops without taking one of the next pair's.
+            for (original, seen) in windows[k].points.iter().zip(merged_points.by_ref()) {
+                let expected = original + nalgebra::Vector3::new(moved as f32, 0.0, 0.0);
+                assert!((seen - expected).norm() < 1e-4, "pair {k}: {seen:?} for {expected:?}");
+            }
+        }
     }
 
     #[test]
