@@ -19,7 +19,10 @@
 //! drift` draws its driving hour); and it drives on through them under each
 //! of `bench drift`'s drifts, to count how soon it degrades. Every frame is
 //! scored once; the monitor then runs under each `--same-scene-correlation`,
-//! each `--learn-frames` and each `--baseline-batch`.
+//! each `--learn-frames`, each `--baseline-batch` and each
+//! `--sighting-distance` (sightings that end after that many metres, the
+//! rig's positions measured by LiDAR odometry on the drive's own clouds) with
+//! each `--slack-by-distance`.
 
 use crate::bench_drift::{
     by_axis, false_alarms, learn_baseline, unplaced, Hour, Observed, SyntheticRig, HORIZON, PERTURBATIONS,
