@@ -259,6 +259,13 @@ fn voxel_of(point: &Point3<f64>, size: f64) -> Voxel {
     [0, 1, 2].map(|axis| (point[axis] / size).floor() as i32)
 }
 
+/// `voxel` and its 26 neighbours: where a point's nearest map points and its plane are looked for.
+fn neighbours(voxel: Voxel) -> [Voxel; 27] {
+    let [x, y, z] = voxel;
+    let offset = |i: usize, stride: usize| (i / stride % 3) as i32 - 1;
+    std::array::from_fn(|i| [x + offset(i, 9), y + offset(i, 3), z + offset(i, 1)])
+}
+
 /// The first point of each voxel of edge `size`.
 fn voxel_downsample(points: &[Point3<f64>], size: f64) -> Vec<Point3<f64>> {
     let mut seen = std::collections::HashSet::with_capacity(points.len());
@@ -295,15 +302,8 @@ impl VoxelMap {
     /// their centroid and the normal of least spread, if there are enough
     /// of them and they are flat (least spread a tenth of the middle one).
     fn plane_around(&self, voxel: Voxel) -> Option<(Point3<f64>, Vector3<f64>)> {
-        let [x, y, z] = voxel;
-        let mut points: Vec<Point3<f64>> = Vec::new();
-        for dx in -1..=1 {
-            for dy in -1..=1 {
-                for dz in -1..=1 {
-                    points.extend(self.voxels.get(&[x + dx, y + dy, z + dz]).into_iter().flatten().copied());
-                }
-            }
-        }
+        let points: Vec<Point3<f64>> =
+            neighbours(voxel).iter().filter_map(|key| self.voxels.get(key)).flatten().copied().collect();
         if points.len() < MIN_PLANE_POINTS {
             return None;
         }
@@ -319,17 +319,12 @@ impl VoxelMap {
 
     /// The nearest map point within `max_distance`, searched in the 27 voxels around `point`.
     fn nearest(&self, point: &Point3<f64>, size: f64, max_distance: f64) -> Option<Point3<f64>> {
-        let [x, y, z] = voxel_of(point, size);
         let mut best: Option<(f64, Point3<f64>)> = None;
-        for dx in -1..=1 {
-            for dy in -1..=1 {
-                for dz in -1..=1 {
-                    for candidate in self.voxels.get(&[x + dx, y + dy, z + dz]).into_iter().flatten() {
-                        let d2 = (candidate - point).norm_squared();
-                        if best.is_none_or(|(b, _)| d2 < b) {
-                            best = Some((d2, *candidate));
-                        }
-                    }
+        for key in neighbours(voxel_of(point, size)) {
+            for candidate in self.voxels.get(&key).map_or(&[][..], Vec::as_slice) {
+                let d2 = (candidate - point).norm_squared();
+                if best.is_none_or(|(b, _)| d2 < b) {
+                    best = Some((d2, *candidate));
                 }
             }
         }
