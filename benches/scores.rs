@@ -1,0 +1,36 @@
+//! The dense scores' kernels at one pose, on the speed bench's scene
+//! (`lcec bench speed`: Mid-70, 5.5 s of points, 1200×800): one NID tally of
+//! the fitting samples and one edge score, per pyramid level. A calibration
+//! runs about a thousand of each (README, *Speed*), so these are where its
+//! time goes; `RAYON_NUM_THREADS=1 cargo bench --bench scores` gives the
+//! per-thread cost.
+use criterion::{criterion_group, criterion_main, Criterion};
+use lcec::edges::{edge_score, EdgeImage, EdgeParams, LidarEdges};
+use lcec::metrics::perturb_in_lidar_frame;
+use lcec::refine::{joint_histogram, level_stride, GreyImage, LidarSamples, NidParams};
+use lcec::sim::{simulate, LidarModel, SimParams};
+
+fn dense_scores(c: &mut Criterion) {
+    let frame = simulate(&SimParams { seed: 0, lidar: LidarModel::Mid70, seconds: Some(5.5), ..Default::default() });
+    let nid = NidParams::default();
+    let grey = GreyImage::pyramid(&frame.image, nid.blur_sigma, nid.pyramid_levels);
+    // The calibrator fits on every other sample (`judge::Scorer`).
+    let fitting = LidarSamples::from_cloud(&frame.cloud, &nid).every_nth(2, 0);
+    let edge_params = EdgeParams::default();
+    let edge_image = EdgeImage::from_grey(&grey, &edge_params);
+    let edges = LidarEdges::from_cloud(&frame.cloud, &edge_params);
+    // Off the truth, as every pose a search tries is.
+    let pose = perturb_in_lidar_frame(&frame.truth, [0.5, -0.3, 0.2], [0.02, 0.01, -0.03]);
+    for level in [0, 1] {
+        let tallied = fitting.points.len().div_ceil(level_stride(level));
+        c.bench_function(&format!("nid tally, level {level}, {tallied} samples"), |b| {
+            b.iter(|| joint_histogram(&frame.camera, &grey, level, &fitting, &pose, &nid))
+        });
+        c.bench_function(&format!("edge score, level {level}, {} edge points", edges.points.len()), |b| {
+            b.iter(|| edge_score(&frame.camera, &edge_image, level, &edges, &pose, &edge_params))
+        });
+    }
+}
+
+criterion_group!(benches, dense_scores);
+criterion_main!(benches);
