@@ -232,10 +232,33 @@ impl DriftParams {
         a.correlation(b) >= self.same_scene_correlation
     }
 
+    /// Whether `now` shows the scene that `seen` began on: by distance where
+    /// both positions are known (the rig still within `sighting_distance_m`),
+    /// else by signature; never on a fixed installation
+    /// ([`EVERY_FRAME_A_NEW_SCENE`]). The monitor's sightings and the
+    /// daemon's calibration windows tell scenes apart by this one rule.
+    pub fn shows_scene(&self, seen: &SceneView, now: &SceneView) -> bool {
+        if self.same_scene_correlation >= EVERY_FRAME_A_NEW_SCENE {
+            return false;
+        }
+        match (seen.position, now.position) {
+            (Some(seen), Some(now)) => (now - seen).norm() < self.sighting_distance_m,
+            _ => self.same_scene(&seen.signature, &now.signature),
+        }
+    }
+
     /// The largest rotation (°) and camera-centre shift (m) any probe makes.
     fn reach(&self) -> (f64, f64) {
         (self.rotation_probe_deg.max(self.wide_rotation_probe_deg), self.translation_probe_m.max(self.axial_probe_m))
     }
+}
+
+/// What a frame shows and where the rig was when it was taken (`None` where
+/// the odometry does not know): the two ways a scene is told apart.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SceneView {
+    pub signature: SceneSignature,
+    pub position: Option<Point3<f64>>,
 }
 
 /// A [`DriftParams::same_scene_correlation`] no two frames reach: every frame
@@ -553,11 +576,10 @@ pub struct MonitorCounts {
 /// The scene in view and the slopes scored of it so far.
 #[derive(Debug, Clone)]
 struct Sighting {
-    /// The signature of its first frame: later frames are compared with this,
-    /// not with the frame before, so a slow pan ends the sighting too.
-    reference: SceneSignature,
-    /// The rig's position at its first frame with a known one.
-    start: Option<Point3<f64>>,
+    /// The signature of its first frame and the rig's position at its first
+    /// frame with a known one: later frames are compared with this, not with
+    /// the frame before, so a slow pan ends the sighting too.
+    start: SceneView,
     /// The slopes of its first frame: what the baseline learns from it.
     first_slopes: [f64; PROBE_AXES],
     slope_sums: [f64; PROBE_AXES],
@@ -567,27 +589,15 @@ struct Sighting {
 }
 
 impl Sighting {
-    /// A sighting that starts on a frame with this signature, position and slopes.
-    fn new(reference: SceneSignature, start: Option<Point3<f64>>, slopes: [f64; PROBE_AXES]) -> Self {
-        Self { reference, start, first_slopes: slopes, slope_sums: slopes, frames: 1, suspected: false }
-    }
-
-    /// Whether a frame with this signature, taken at `position`, still shows
-    /// the scene: by distance where both positions are known, else by signature.
-    fn shows(&self, scene: &SceneSignature, position: Option<&Point3<f64>>, params: &DriftParams) -> bool {
-        if params.same_scene_correlation >= EVERY_FRAME_A_NEW_SCENE {
-            return false;
-        }
-        match (self.start, position) {
-            (Some(start), Some(position)) => (position - start).norm() < params.sighting_distance_m,
-            _ => params.same_scene(&self.reference, scene),
-        }
+    /// A sighting that starts on a frame of this view and slopes.
+    fn new(start: SceneView, slopes: [f64; PROBE_AXES]) -> Self {
+        Self { start, first_slopes: slopes, slope_sums: slopes, frames: 1, suspected: false }
     }
 
     fn add(&mut self, slopes: &[f64; PROBE_AXES], position: Option<Point3<f64>>) {
         self.slope_sums.iter_mut().zip(slopes).for_each(|(sum, slope)| *sum += slope);
         self.frames += 1;
-        self.start = self.start.or(position);
+        self.start.position = self.start.position.or(position);
     }
 
     fn mean_slopes(&self) -> [f64; PROBE_AXES] {
@@ -691,8 +701,9 @@ impl DriftMonitor {
         };
         self.counts.scored += 1;
         self.skipped_in_a_row = 0;
+        let view = SceneView { signature: score.scene, position };
         let mut sighting = match self.sighting.take() {
-            Some(mut seen) if seen.shows(&score.scene, position.as_ref(), &self.params) => {
+            Some(mut seen) if self.params.shows_scene(&seen.start, &view) => {
                 seen.add(&score.slopes, position);
                 seen
             }
@@ -702,13 +713,13 @@ impl DriftMonitor {
                 }
                 self.cusum_before = self.cusum;
                 self.counts.sightings += 1;
-                Sighting::new(score.scene, position, score.slopes)
+                Sighting::new(view, score.slopes)
             }
         };
         let slopes = sighting.mean_slopes();
         // One scene is one piece of evidence however long it stays in view:
         // its frames' mean slope, on top of the evidence of the scenes before.
-        let slack = if sighting.start.is_some() && position.is_some() {
+        let slack = if sighting.start.position.is_some() && position.is_some() {
             self.params.cusum_slack_by_distance
         } else {
             self.params.cusum_slack

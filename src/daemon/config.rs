@@ -193,8 +193,10 @@ pub struct MonitorConfig {
     pub fixed_scene: bool,
     /// On a vehicle: measure the rig's travel from the LiDAR windows
     /// (`lcec::odometry`), so that the pairs of one stretch of road,
-    /// `sighting_distance_m` long, count as one sighting. False: sightings
-    /// end by scene signature alone (on a drive, several to a scene).
+    /// `sighting_distance_m` long, count as one sighting, and a
+    /// recalibration's windows start that far apart. False: sightings end,
+    /// and windows are told apart, by scene signature alone (on a drive,
+    /// several to a scene).
     pub odometry: bool,
     pub sighting_distance_m: f64,
 }

@@ -14,14 +14,22 @@
 //! calibration of the first ones from the extrinsic in service, and hands the
 //! result to the [gate](crate::daemon::gate) with the rest.
 //!
-//! **Every window a scene of its own.** A window starts only on a pair whose
-//! [`SceneSignature`] shows none of the scenes the windows collected so far
-//! began on; pairs of those scenes are passed over. A vehicle standing at a
-//! light would otherwise hand the solver and the gate one scene several times,
-//! and a validation window that is the solver's own scene again proves
-//! nothing: a score's false minimum is the scene's, and it would pass. While
-//! the view does not change, collection waits, within the time budget. A
-//! fixed installation ([`EVERY_FRAME_A_NEW_SCENE`](crate::drift::EVERY_FRAME_A_NEW_SCENE)) takes consecutive pairs.
+//! **Every window a scene of its own.** A window starts only on a pair that
+//! shows none of the scenes the windows collected so far began on
+//! ([`DriftParams::shows_scene`], the rule the monitor's sightings end by):
+//! where the odometry knows the rig's position, a pair at least
+//! `sighting_distance_m` from where each of them began; where it does not,
+//! one whose [`SceneSignature`] differs. Pairs of those scenes are passed
+//! over. A vehicle standing at a light would otherwise hand the solver and
+//! the gate one scene several times, and a validation window that is the
+//! solver's own scene again proves nothing: a score's false minimum is the
+//! scene's, and it would pass. By distance, a bus passing the standing
+//! vehicle does not make the street a new scene, and a street whose views
+//! all look alike does not stall the collection. While the rig does not move
+//! on (or the view does not change), collection waits, within the time
+//! budget. A fixed installation
+//! ([`EVERY_FRAME_A_NEW_SCENE`](crate::drift::EVERY_FRAME_A_NEW_SCENE)) takes
+//! consecutive pairs.
 //!
 //! **Verdict.** Accepted: the new
 //! extrinsic is persisted, recorded, published, and the monitor learns its
@@ -42,7 +50,7 @@ use crate::daemon::gate::{judge, Candidate, GateParams, ValidationFrame, Verdict
 use crate::daemon::state::{now_unix_s, Decision, Persisted};
 use crate::drift::{
     monitor_samples, score_pair, Baseline, DriftMonitor, DriftParams, DriftState, FrameScore, MonitorCounts,
-    MonitorImage, SceneSignature,
+    MonitorImage, SceneSignature, SceneView,
 };
 use crate::geometry::{CameraModel, Extrinsic};
 use crate::odometry::{LidarOdometry, OdometryParams};
@@ -183,8 +191,8 @@ struct Collection {
     merged: usize,
     /// The rig's pose at the window's first pair, where the odometry knew it.
     window_pose: Option<Isometry3<f64>>,
-    /// The signature of each window's first image, collected or being merged.
-    scenes: Vec<SceneSignature>,
+    /// What each window's first pair showed and where, collected or being merged.
+    scenes: Vec<SceneView>,
     /// Pairs passed over because they showed a scene already collected.
     repeated_pairs: u64,
 }
@@ -222,8 +230,11 @@ impl Collection {
                 append(&mut window.0, &pair.cloud, &to_window);
             }
             None => {
-                let scene = SceneSignature::of_image(&pair.image, &params.drift);
-                if self.scenes.iter().any(|seen| params.drift.same_scene(seen, &scene)) {
+                let scene = SceneView {
+                    signature: SceneSignature::of_image(&pair.image, &params.drift),
+                    position: pose.map(|pose| Point3::from(pose.translation.vector)),
+                };
+                if self.scenes.iter().any(|seen| params.drift.shows_scene(seen, &scene)) {
                     self.repeated_pairs += 1;
                     return false;
                 }
@@ -836,6 +847,36 @@ mod tests {
                 assert!((seen - expected).norm() < 1e-4, "pair {k}: {seen:?} for {expected:?}");
             }
         }
+    }
+
+    #[test]
+    fn where_the_rig_is_known_a_window_is_a_new_scene_by_the_distance_driven() {
+        let (frame, windows) = rig();
+        let (other, _) = other_scene();
+        let vehicle = SupervisorParams { drift: DriftParams::default(), pairs_per_window: 1, ..params() };
+        let pair =
+            |image: &RgbImage| Pair { cloud: windows[0].clone(), image: image.clone(), sensor_time_ns: 0, skew_s: 0.0 };
+        let ahead = |x: f64| Some(Isometry3::translation(x, 0.0, 0.0));
+        let collected = |c: &Collection| (c.windows.len(), c.repeated_pairs);
+        let mut collection = Collection::new(Instant::now(), Purpose::Recalibration, 4);
+        assert!(!collection.add(pair(&frame.image), ahead(0.0), &vehicle));
+        // Standing (1 m on): another view, a bus passing, is still the scene of the first window.
+        assert!(!collection.add(pair(&other.image), ahead(1.0), &vehicle));
+        assert_eq!(collected(&collection), (1, 1));
+        // The same view 4 m on is a scene of its own.
+        assert!(!collection.add(pair(&frame.image), ahead(4.0), &vehicle));
+        assert_eq!(collected(&collection), (2, 1));
+        // Where the odometry lost the rig, the signature decides: the first view again is
+        // passed over, the other one starts a window.
+        assert!(!collection.add(pair(&frame.image), None, &vehicle));
+        assert_eq!(collected(&collection), (2, 2));
+        assert!(!collection.add(pair(&other.image), None, &vehicle));
+        assert_eq!(collected(&collection), (3, 2));
+        // A fixed installation takes every pair.
+        let fixed = SupervisorParams { pairs_per_window: 1, ..params() };
+        let mut collection = Collection::new(Instant::now(), Purpose::Recalibration, 2);
+        assert!(!collection.add(pair(&frame.image), ahead(0.0), &fixed));
+        assert!(collection.add(pair(&frame.image), ahead(0.0), &fixed));
     }
 
     #[test]
