@@ -25,7 +25,7 @@
 //! prints to stdout, neither of which a daemon can have; the algorithm is a
 //! page long and reuses nalgebra.
 
-use std::collections::HashMap;
+use rustc_hash::{FxHashMap, FxHashSet};
 
 use nalgebra::{Isometry3, Matrix3, Matrix6, Point3, Vector3, Vector6};
 use thiserror::Error;
@@ -183,7 +183,7 @@ impl LidarOdometry {
         sigma: f64,
     ) -> Result<Isometry3<f64>, OdometryError> {
         let (max_distance, kernel) = (3.0 * sigma, sigma / 3.0);
-        let mut planes = HashMap::new();
+        let mut planes = FxHashMap::default();
         let mut pose = *initial;
         for _ in 0..self.params.max_iterations {
             let (mut jtj, mut jtr, mut correspondences) = (Matrix6::zeros(), Vector6::zeros(), 0);
@@ -268,14 +268,22 @@ fn neighbours(voxel: Voxel) -> [Voxel; 27] {
 
 /// The first point of each voxel of edge `size`.
 fn voxel_downsample(points: &[Point3<f64>], size: f64) -> Vec<Point3<f64>> {
-    let mut seen = std::collections::HashSet::with_capacity(points.len());
+    let mut seen = FxHashSet::with_capacity_and_hasher(points.len(), Default::default());
     points.iter().filter(|p| seen.insert(voxel_of(p, size))).copied().collect()
 }
 
 /// The local map: points in the first window's frame, hashed by voxel.
+///
+/// Hashed by FxHash (`rustc-hash`), not std's SipHash: every registration
+/// looks up 27 voxels per point and iteration, and SipHash, made to resist
+/// keys chosen by an attacker, cost two thirds of a registration
+/// (`cargo bench --bench odometry`: a Mid-70 drive 76 → 24 ms). The keys are
+/// voxel coordinates of the sensor's own points, and the maps are only
+/// looked up (`retain` drops by a test of each voxel alone), so the results
+/// cannot depend on the hash.
 #[derive(Debug, Clone, Default)]
 struct VoxelMap {
-    voxels: HashMap<Voxel, Vec<Point3<f64>>>,
+    voxels: FxHashMap<Voxel, Vec<Point3<f64>>>,
 }
 
 impl VoxelMap {

@@ -1,0 +1,26 @@
+//! LiDAR odometry (`lcec::odometry`) over a synthetic drive at 10 m/s: the
+//! cost of registering one 0.1 s window, which `lcecd` pays for every pair.
+use criterion::{criterion_group, criterion_main, Criterion};
+use lcec::odometry::{LidarOdometry, OdometryParams};
+use lcec::sim::lidar::{scan, LidarNoise};
+use lcec::sim::scene::Scene;
+use lcec::sim::LidarModel;
+
+fn registration(c: &mut Criterion) {
+    let scene = Scene::generate(3);
+    for lidar in [LidarModel::Mid70, LidarModel::Mid360, LidarModel::Spin64] {
+        // Twelve windows 1 m apart, as the odometry's own drive test takes them.
+        let windows: Vec<_> = (0..12)
+            .map(|k| scan(&scene.driven(k as f64), lidar, k as f64 * 0.1, 0.1, &LidarNoise::default(), 3))
+            .collect();
+        c.bench_function(&format!("odometry, {lidar}, 12 windows of 0.1 s"), |b| {
+            b.iter(|| {
+                let mut odometry = LidarOdometry::new(OdometryParams::default());
+                windows.iter().map(|w| odometry.register(w).is_ok()).filter(|&ok| ok).count()
+            })
+        });
+    }
+}
+
+criterion_group!(benches, registration);
+criterion_main!(benches);
