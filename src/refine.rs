@@ -17,6 +17,7 @@ use crate::metrics::{camera_centre_in_lidar, extrinsic_from_rotation_and_centre,
 use image::RgbImage;
 use nalgebra::{Point2, Point3, Unit, UnitQuaternion, Vector3};
 use rayon::prelude::*;
+use rustc_hash::FxHashMap;
 
 /// Parameters of the NID score and its pattern search.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -543,30 +544,36 @@ pub fn pattern_search_levels(
     pivot_depth_m: Option<f64>,
     score: impl Fn(&Extrinsic, usize) -> Option<f64>,
 ) -> Option<Refinement> {
-    let start_score = score(start, finest)?;
+    let mut memo = ScoreMemo::new(score);
+    let start_score = memo.score(start, finest)?;
     let moves = Move::all(pivot_depth_m);
     let mut pose = *start;
-    let mut evaluations = 1;
     for level in (finest..levels.max(finest + 1)).rev() {
-        let Some(mut best) = score(&pose, level) else { continue };
+        let Some(mut best) = memo.score(&pose, level) else { continue };
         let factor = (1u32 << level) as f64;
         let (mut rotation_step, mut translation_step) =
             (params.rotation_step_deg * factor, params.translation_step_m * factor);
         let halvings = if level == 0 { 2 + params.fine_halvings } else { 2 };
         for _ in 0..halvings {
+            // The move that reached `pose`: its reverse leads back to the pose
+            // just found worse (not bit for bit, so the memo would miss it).
+            let mut arrived_by: Option<(usize, f64)> = None;
             loop {
                 let mut improved = false;
-                for step in &moves {
+                for (index, step) in moves.iter().enumerate() {
                     for sign in [1.0, -1.0] {
+                        if arrived_by == Some((index, -sign)) {
+                            continue;
+                        }
                         let candidate = step.apply(&pose, sign, rotation_step, translation_step);
                         if !within_trust_region(start, &candidate, params) {
                             continue;
                         }
-                        evaluations += 1;
-                        if let Some(value) = score(&candidate, level) {
+                        if let Some(value) = memo.score(&candidate, level) {
                             if value < best - 1e-7 {
                                 best = value;
                                 pose = candidate;
+                                arrived_by = Some((index, sign));
                                 improved = true;
                                 break;
                             }
@@ -581,11 +588,42 @@ pub fn pattern_search_levels(
             translation_step /= 2.0;
         }
     }
-    let final_score = score(&pose, finest)?;
+    let final_score = memo.score(&pose, finest)?;
+    let evaluations = memo.evaluations();
     if final_score >= start_score {
         return Some(Refinement { pose: *start, start_score, final_score: start_score, evaluations });
     }
     Some(Refinement { pose, start_score, final_score, evaluations })
+}
+
+/// A search's scores by pose and level, so that no pose is scored twice on
+/// one level: each score is a whole pass over the samples, and a search
+/// returns to poses it has scored — a level entered where the last one
+/// ended, the answer's own score, and two half steps landing, bit for bit,
+/// where one whole step was tried and refused (a tenth of the scorings on
+/// a smooth bowl, 15 % of a calibration's: README, *Speed*). Keyed by the
+/// pose's bits: a score is a function of its pose, so reuse cannot change
+/// a result.
+struct ScoreMemo<F> {
+    score: F,
+    known: FxHashMap<(usize, [u64; 7]), Option<f64>>,
+}
+
+impl<F: Fn(&Extrinsic, usize) -> Option<f64>> ScoreMemo<F> {
+    fn new(score: F) -> Self {
+        Self { score, known: FxHashMap::default() }
+    }
+
+    fn score(&mut self, pose: &Extrinsic, level: usize) -> Option<f64> {
+        let (q, t) = (pose.rotation.coords, pose.translation.vector);
+        let bits = [q.x, q.y, q.z, q.w, t.x, t.y, t.z].map(f64::to_bits);
+        *self.known.entry((level, bits)).or_insert_with(|| (self.score)(pose, level))
+    }
+
+    /// Poses actually scored.
+    fn evaluations(&self) -> usize {
+        self.known.len()
+    }
 }
 
 #[cfg(test)]
@@ -678,6 +716,36 @@ mod tests {
         assert!((moved.norm() - 10.0 * 0.5f64.to_radians()).abs() < 1e-3, "{moved:?}");
         assert!(moved.y.abs() > 0.99 * moved.norm(), "{moved:?}");
         assert!((swung.rotation.angle_to(&pose.rotation).to_degrees() - 0.5).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_search_scores_no_pose_twice_on_one_level() {
+        // A smooth bowl about a pose off the start; every scoring recorded.
+        let truth =
+            perturb_in_lidar_frame(&crate::geometry::canonical_extrinsic(), [0.7, -0.4, 0.2], [0.03, -0.02, 0.01]);
+        let scored = std::sync::Mutex::new(Vec::<(usize, Extrinsic)>::new());
+        let score = |p: &Extrinsic, level: usize| {
+            scored.lock().unwrap().push((level, *p));
+            let (rotation_deg, translation_m) = distance_between(p, &truth);
+            Some(rotation_deg.powi(2) + (10.0 * translation_m).powi(2))
+        };
+        let start = crate::geometry::canonical_extrinsic();
+        for (levels, finest, pivot) in [(1, 0, None), (3, 1, None), (2, 0, Some(10.0))] {
+            scored.lock().unwrap().clear();
+            let found = pattern_search_levels(&start, &NidParams::default(), levels, finest, pivot, score).unwrap();
+            assert!(found.final_score < found.start_score);
+            let scored = scored.lock().unwrap();
+            for (i, (level, pose)) in scored.iter().enumerate() {
+                for (other_level, other) in &scored[..i] {
+                    let (rotation_deg, translation_m) = distance_between(pose, other);
+                    assert!(
+                        level != other_level || rotation_deg > 1e-9 || translation_m > 1e-9,
+                        "levels {levels}, finest {finest}: scoring {i} repeats a pose on level {level}"
+                    );
+                }
+            }
+            assert_eq!(found.evaluations, scored.len());
+        }
     }
 
     #[test]
