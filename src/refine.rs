@@ -503,6 +503,7 @@ pub struct Refinement {
     /// (NID for [`refine_nid`]; whatever `score` is for [`pattern_search`]).
     pub start_score: f64,
     pub final_score: f64,
+    /// Poses scored, each once per level (the start's and every level's entry included).
     pub evaluations: usize,
 }
 
