@@ -241,9 +241,9 @@ impl DriftParams {
         if self.same_scene_correlation >= EVERY_FRAME_A_NEW_SCENE {
             return false;
         }
-        match (seen.position, now.position) {
-            (Some(seen), Some(now)) => (now - seen).norm() < self.sighting_distance_m,
-            _ => self.same_scene(&seen.signature, &now.signature),
+        match seen.distance_to(now) {
+            Some(driven_m) => driven_m < self.sighting_distance_m,
+            None => self.same_scene(&seen.signature, &now.signature),
         }
     }
 
@@ -259,6 +259,14 @@ impl DriftParams {
 pub struct SceneView {
     pub signature: SceneSignature,
     pub position: Option<Point3<f64>>,
+}
+
+impl SceneView {
+    /// How far the rig moved from this view to `other` (m); `None` unless
+    /// both positions are known, when scenes are told apart by signature.
+    pub fn distance_to(&self, other: &SceneView) -> Option<f64> {
+        Some((other.position? - self.position?).norm())
+    }
 }
 
 /// A [`DriftParams::same_scene_correlation`] no two frames reach: every frame
@@ -719,7 +727,7 @@ impl DriftMonitor {
         let slopes = sighting.mean_slopes();
         // One scene is one piece of evidence however long it stays in view:
         // its frames' mean slope, on top of the evidence of the scenes before.
-        let slack = if sighting.start.position.is_some() && position.is_some() {
+        let slack = if sighting.start.distance_to(&view).is_some() {
             self.params.cusum_slack_by_distance
         } else {
             self.params.cusum_slack
