@@ -110,6 +110,17 @@ pub struct CalibrateParams {
     /// is the margin that noise alone rarely clears; a genuine correction of
     /// a few degrees on a structured scene gains 0.03–0.1.
     pub min_nid_gain: f64,
+    /// The other way past `min_nid_gain`: a result the judge scores at least
+    /// this much better than the start on the full-resolution image, in its
+    /// standardised units (each score's spread over the first round's coarse
+    /// grid, see [`Judge`]), with no validation quarter's NID worse than at
+    /// the start. A rig's NID, one histogram over all its cameras, moves
+    /// about half as much between two poses as one camera's, so the absolute
+    /// NID margin, set on single frames, refused most good rig answers; the
+    /// judge's gain is in the landscape's own units. 10 was chosen on 32
+    /// starts of the nuScenes rig (README, *What the guard refused*): its
+    /// answers within 1° / 0.1 m gained 7.4–15.8, the others at most 8.7.
+    pub min_judged_gain: f64,
     /// Coarse grid over yaw and pitch before the first LIP, scored by NID and
     /// edges (`None`: start the virtual camera exactly at the initial
     /// extrinsic, as the paper does).
@@ -196,6 +207,7 @@ impl Default for CalibrateParams {
             edges: EdgeParams::default(),
             segments: GraphSegmenterParams::default(),
             min_nid_gain: 0.005,
+            min_judged_gain: 10.0,
             coarse_search: Some(CoarseSearch::default()),
             clip_rgb_to_lip: None,
             keep_debug: false,
@@ -235,8 +247,8 @@ pub enum CalibrationError {
 /// Why the guard refused the result the search found.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum Refusal {
-    #[error("the result does not improve on the initial extrinsic (NID {start_nid:.4} → {result_nid:.4}){}: keeping the start is safer", failure.as_ref().map(|f| format!("; matching: {f}")).unwrap_or_default())]
-    NoImprovement { start_nid: f64, result_nid: f64, failure: Option<String> },
+    #[error("the result does not improve on the initial extrinsic (NID {start_nid:.4} → {result_nid:.4}{}){}: keeping the start is safer", judged_gain.map(|g| format!(", judged {g:.1} better")).unwrap_or_default(), failure.as_ref().map(|f| format!("; matching: {f}")).unwrap_or_default())]
+    NoImprovement { start_nid: f64, result_nid: f64, judged_gain: Option<f64>, failure: Option<String> },
     #[error("fewer than {min_points} validation points land in the image at the start or at the result, so the result cannot be shown to beat the start: accumulate a longer cloud or pass several frame pairs")]
     Unverifiable { min_points: usize },
     #[error("NID improves but the edge alignment gets worse ({start_edge:.3} → {result_edge:.3}): the scores disagree, so the result is not trusted — keeping the start is safer")]
@@ -433,12 +445,13 @@ impl Calibrator {
         // answer before, and replace it when the held-out NID and the edges
         // are no worse there.
         // What the scores say of the answer kept, for the rounds and the guard.
-        let mut evidence = Evidence::of(&scorer, &found.t_camera_lidar);
+        let judge = found.judge;
+        let mut evidence = Evidence::of(&scorer, &judge, &found.t_camera_lidar);
         let rig = primary.len() < frames.len();
         for _ in 1..if rig { params.rig_rounds.max(1) } else { 1 } {
             let Ok(next) = self.search(frames, &primary, &scorer, &found.t_camera_lidar, &mut times) else { break };
             let no_worse = CalibrateParams { min_nid_gain: 0.0, ..*params };
-            let after = Evidence::of(&scorer, &next.t_camera_lidar);
+            let after = Evidence::of(&scorer, &judge, &next.t_camera_lidar);
             if check_improvement(&evidence, &after, &no_worse, None).is_err() {
                 break;
             }
@@ -458,7 +471,7 @@ impl Calibrator {
                 max_translation_m: params.nid.max_translation_m,
             }));
         }
-        check_improvement(&Evidence::of(&scorer, initial), &evidence, params, found.failure.as_ref())
+        check_improvement(&Evidence::of(&scorer, &judge, initial), &evidence, params, found.failure.as_ref())
             .map_err(refused)?;
         // The returned pose's uncertainty: the kept estimate's inlier
         // correspondences, their residuals taken under the result, which the
@@ -697,6 +710,7 @@ impl Calibrator {
             warnings: warnings_extra,
             iterations,
             debug,
+            judge,
         })
     }
 
@@ -832,16 +846,20 @@ struct Found {
     warnings: Vec<CalibrationWarning>,
     iterations: Vec<IterationReport>,
     debug: Vec<IterationDebug>,
+    /// The judge fitted to this search's coarse grid (around its start).
+    judge: Judge,
 }
 
 impl Found {
-    /// `next`, a later round's, with this one's start and iterations before its own.
+    /// `next`, a later round's, with this one's start (and the judge fitted
+    /// around it) and iterations before its own.
     fn then(mut self, next: Found) -> Found {
         let offset = self.iterations.len();
         self.iterations.extend(next.iterations);
         self.debug.extend(next.debug);
         Found {
             start_nid: self.start_nid,
+            judge: self.judge,
             best_iteration: next.best_iteration.map(|k| k + offset),
             refined: self.refined || next.refined,
             iterations: self.iterations,
@@ -924,18 +942,25 @@ struct Evidence {
     validation: Option<[f64; 2]>,
     /// Edge alignment on the full-resolution image.
     edge: Option<f64>,
+    /// The judge's cost on the full-resolution image.
+    judged: Option<f64>,
 }
 
 impl Evidence {
-    fn of(scorer: &Scorer<'_>, pose: &Extrinsic) -> Self {
-        Self { validation: scorer.validate(pose), edge: scorer.edge_at(pose, 0) }
+    fn of(scorer: &Scorer<'_>, judge: &Judge, pose: &Extrinsic) -> Self {
+        Self {
+            validation: scorer.validate(pose),
+            edge: scorer.edge_at(pose, 0),
+            judged: judge.cost_at(scorer, pose, 0),
+        }
     }
 }
 
 /// Refuses a result that the evidence does not show to beat its start.
 ///
 /// Each validation quarter (points nothing was fitted on) must lower its NID
-/// by at least `min_nid_gain`; what cannot be judged is not returned either.
+/// by at least `min_nid_gain`, or get no worse while the judge gains at
+/// least `min_judged_gain`; what cannot be judged is not returned either.
 /// The edge alignment is a second witness: it helped choose the result, so
 /// its agreement is necessary rather than sufficient, but a result whose NID
 /// gain comes with worse edges is a false NID minimum (seen on real sparse
@@ -949,10 +974,14 @@ fn check_improvement(
     let (Some(before), Some(after)) = (start.validation, result.validation) else {
         return Err(Refusal::Unverifiable { min_points: params.nid.min_points });
     };
-    if before[0] - after[0] < params.min_nid_gain || before[1] - after[1] < params.min_nid_gain {
+    let nid_gain = (before[0] - after[0]).min(before[1] - after[1]);
+    let judged_gain = start.judged.zip(result.judged).map(|(before, after)| before - after);
+    let decisive = judged_gain.is_some_and(|gain| gain >= params.min_judged_gain) && nid_gain >= 0.0;
+    if nid_gain < params.min_nid_gain && !decisive {
         return Err(Refusal::NoImprovement {
             start_nid: (before[0] + before[1]) / 2.0,
             result_nid: (after[0] + after[1]) / 2.0,
+            judged_gain,
             failure: failure.map(|f| f.to_string()),
         });
     }
@@ -1071,7 +1100,7 @@ mod tests {
     use super::*;
 
     fn evidence(validation: Option<[f64; 2]>, edge: Option<f64>) -> Evidence {
-        Evidence { validation, edge }
+        Evidence { validation, edge, judged: None }
     }
 
     #[test]
@@ -1088,12 +1117,14 @@ mod tests {
             warnings: Vec::new(),
             iterations: vec![IterationReport::default(); iterations],
             debug: Vec::new(),
+            judge: Judge::typical(JudgeWeights { edge: start_nid, consistency: 0.75 }),
         };
         let both = round(0.95, 3, Some(1), true).then(round(0.93, 2, Some(0), false));
         assert_eq!((both.start_nid, both.final_nid), (Some(0.95), Some(0.92)));
         assert_eq!((both.iterations.len(), both.best_iteration), (5, Some(3)));
         assert_eq!(both.t_camera_lidar, Extrinsic::translation(0.93, 0.0, 0.0));
         assert!(both.refined);
+        assert_eq!(both.judge.weights.edge, 0.95, "the judge fitted around the first start");
         assert_eq!(round(0.95, 3, Some(1), false).then(round(0.93, 2, None, false)).best_iteration, None);
     }
 
@@ -1125,6 +1156,28 @@ mod tests {
             check_improvement(&blind_start, &evidence(Some([0.5, 0.5]), Some(2.0)), &params, None),
             unverifiable
         );
+    }
+
+    #[test]
+    fn a_decisive_judged_gain_passes_a_nid_gain_below_the_margin_but_never_a_nid_loss() {
+        let params = CalibrateParams::default(); // min_nid_gain 0.005, min_judged_gain 10
+        let judged = |validation, cost| Evidence { validation: Some(validation), edge: Some(1.6), judged: Some(cost) };
+        let start = Evidence { edge: Some(1.5), ..judged([0.90, 0.91], 30.0) };
+        let check = |result| check_improvement(&start, &result, &params, None);
+        // NID gains of 0.001 and 0.002: enough with the judge 12 better ...
+        assert_eq!(check(judged([0.899, 0.908], 18.0)), Ok(()));
+        // ... not with it 9 better,
+        let err = check(judged([0.899, 0.908], 21.0)).unwrap_err();
+        assert!(
+            matches!(err, Refusal::NoImprovement { judged_gain: Some(g), .. } if (g - 9.0).abs() < 1e-12),
+            "{err:?}"
+        );
+        assert!(err.to_string().contains("judged 9.0 better"), "{err}");
+        // nor with one quarter's NID worse, however much the judge gains;
+        assert!(matches!(check(judged([0.899, 0.911], 0.0)), Err(Refusal::NoImprovement { .. })));
+        // and the edges must still not get worse.
+        let worse_edges = Evidence { edge: Some(1.4), ..judged([0.899, 0.908], 18.0) };
+        assert_eq!(check(worse_edges), Err(Refusal::ScoresDisagree { start_edge: 1.5, result_edge: 1.4 }));
     }
 
     #[test]
