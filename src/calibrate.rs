@@ -17,7 +17,8 @@
 //! edge score ([`crate::edges`]) and the segment consistency
 //! ([`crate::consistency`]) together (each is fooled alone); and a
 //! result is refused unless held-out points show it lowers the NID of the
-//! start ([`Refusal::NoImprovement`], or [`Refusal::Unverifiable`] when too
+//! start, or show no loss where the judge scores it decisively better
+//! ([`Refusal::NoImprovement`], or [`Refusal::Unverifiable`] when too
 //! few of them are in view) and the edge alignment does not get worse
 //! ([`Refusal::ScoresDisagree`]); a refusal ([`CalibrationError::Refused`])
 //! still carries what was found.
