@@ -120,7 +120,9 @@ pub struct CalibrateParams {
     /// NID margin, set on single frames, refused most good rig answers; the
     /// judge's gain is in the landscape's own units. 10 was chosen on 32
     /// starts of the nuScenes rig (README, *What the guard refused*): its
-    /// answers within 1° / 0.1 m gained 7.4–15.8, the others at most 8.7.
+    /// answers within 1° / 0.1 m gained 7.4–15.8, the others at most 8.7;
+    /// on 32 starts more it returned 15 answers, all within, where the NID
+    /// margin alone returned 6.
     pub min_judged_gain: f64,
     /// Coarse grid over yaw and pitch before the first LIP, scored by NID and
     /// edges (`None`: start the virtual camera exactly at the initial
