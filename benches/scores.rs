@@ -1,17 +1,24 @@
-//! The dense scores' kernels at one pose, on the speed bench's scene
+//! The calibration's kernels at one pose, on the speed bench's scene
 //! (`lcec bench speed`: Mid-70, 5.5 s of points, 1200×800): one NID tally of
-//! the fitting samples and one edge score, per pyramid level. A calibration
-//! runs about a thousand of each (README, *Speed*), so these are where its
-//! time goes; `RAYON_NUM_THREADS=1 cargo bench --bench scores` gives the
-//! per-thread cost.
+//! the fitting samples and one edge score, per pyramid level — a calibration
+//! runs about a thousand of each (README, *Speed*) — and one LIP render and
+//! its segmentation, which each iteration of the virtual-camera loop runs
+//! in sequence while the other core searches. `RAYON_NUM_THREADS=1 cargo
+//! bench --bench scores` gives the per-thread cost.
 use criterion::{criterion_group, criterion_main, Criterion};
 use lcec::edges::{edge_score, EdgeImage, EdgeParams, LidarEdges};
+use lcec::lip::{render_lip, LipParams};
 use lcec::metrics::perturb_in_lidar_frame;
 use lcec::refine::{joint_histogram, level_stride, GreyImage, LidarSamples, NidParams};
-use lcec::sim::{simulate, LidarModel, SimParams};
+use lcec::segment::{GraphSegmenter, SegmentInput, Segmenter};
+use lcec::sim::{simulate, LidarModel, SimFrame, SimParams};
+
+fn speed_bench_scene() -> SimFrame {
+    simulate(&SimParams { seed: 0, lidar: LidarModel::Mid70, seconds: Some(5.5), ..Default::default() })
+}
 
 fn dense_scores(c: &mut Criterion) {
-    let frame = simulate(&SimParams { seed: 0, lidar: LidarModel::Mid70, seconds: Some(5.5), ..Default::default() });
+    let frame = speed_bench_scene();
     let nid = NidParams::default();
     let grey = GreyImage::pyramid(&frame.image, nid.blur_sigma, nid.pyramid_levels);
     // The calibrator fits on every other sample (`judge::Scorer`).
@@ -32,5 +39,20 @@ fn dense_scores(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, dense_scores);
+fn lip_and_its_masks(c: &mut Criterion) {
+    let frame = speed_bench_scene();
+    let pose = perturb_in_lidar_frame(&frame.truth, [0.5, -0.3, 0.2], [0.02, 0.01, -0.03]);
+    let params = LipParams::default();
+    c.bench_function(&format!("lip render, {} points", frame.cloud.len()), |b| {
+        b.iter(|| render_lip(&frame.cloud, &frame.camera, &pose, &params))
+    });
+    let lip = render_lip(&frame.cloud, &frame.camera, &pose, &params);
+    let valid = lip.valid_mask();
+    let segmenter = GraphSegmenter::default();
+    c.bench_function("lip segmentation (weight-free)", |b| {
+        b.iter(|| segmenter.segment(&SegmentInput::lip(&lip, &valid)))
+    });
+}
+
+criterion_group!(benches, dense_scores, lip_and_its_masks);
 criterion_main!(benches);
