@@ -14,7 +14,8 @@
 //! judged by; e_r is reported beside it for comparison with the paper.
 
 use crate::geometry::{canonical_rotation, CameraModel, Extrinsic};
-use nalgebra::{Matrix6, Point2, Point3, Rotation3, Vector3, Vector6};
+use nalgebra::{Matrix6, Point2, Point3, Rotation3, Unit, Vector3, Vector6};
+use rand::Rng;
 use serde::Serialize;
 
 /// Errors of an estimated extrinsic against a reference.
@@ -150,6 +151,26 @@ pub fn perturb_in_lidar_frame(t_camera_lidar: &Extrinsic, ypr_deg: [f64; 3], cen
     let roll = euler.z + ypr_deg[2].to_radians();
     let rotation = canonical_rotation() * Rotation3::from_euler_angles(roll, pitch, yaw);
     let centre = camera_centre_in_lidar(t_camera_lidar) + Vector3::from(centre_shift_m);
+    extrinsic_from_rotation_and_centre(&rotation, &centre)
+}
+
+/// `t_camera_lidar` turned by exactly `angle_deg` about a random axis and
+/// its camera centre moved by exactly `shift_m` in a random direction, both
+/// in the LiDAR frame: the starts of `lcec bench accuracy`'s real frames
+/// (3° / 0.15 m), drawn from a seeded `rng` so that a test can take the
+/// same start as a bench row.
+pub fn perturb_randomly(t_camera_lidar: &Extrinsic, angle_deg: f64, shift_m: f64, rng: &mut impl Rng) -> Extrinsic {
+    let mut unit = || {
+        Unit::new_normalize(Vector3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+        ))
+    };
+    let (axis, direction) = (unit(), unit());
+    let rotation =
+        t_camera_lidar.rotation.to_rotation_matrix() * Rotation3::from_axis_angle(&axis, angle_deg.to_radians());
+    let centre = camera_centre_in_lidar(t_camera_lidar) + direction.into_inner() * shift_m;
     extrinsic_from_rotation_and_centre(&rotation, &centre)
 }
 

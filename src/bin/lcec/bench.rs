@@ -7,13 +7,11 @@ use lcec::calibrate::{CalibrateParams, CalibrationError, Calibrator, FrameInput}
 use lcec::geometry::{canonical_extrinsic, Extrinsic};
 use lcec::io::datasets::{self, LabelledFrame};
 use lcec::metrics::{
-    camera_centre_in_lidar, error_mahalanobis_squared, extrinsic_errors, extrinsic_from_rotation_and_centre,
-    projection_displacement, CHI2_6DOF_95,
+    error_mahalanobis_squared, extrinsic_errors, perturb_randomly, projection_displacement, CHI2_6DOF_95,
 };
 use lcec::segment::GraphSegmenter;
 use lcec::sim::{simulate, LidarModel, SimParams};
-use nalgebra::{Rotation3, Unit, Vector3};
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -220,22 +218,6 @@ fn median(mut v: Vec<f64>) -> f64 {
     } else {
         (v[n / 2 - 1] + v[n / 2]) / 2.0
     }
-}
-
-/// A perturbation of exactly `angle_deg` about a random axis and `shift_m`
-/// of the camera centre in a random direction, both in the LiDAR frame.
-fn perturb_randomly(t: &Extrinsic, angle_deg: f64, shift_m: f64, rng: &mut Pcg64Mcg) -> Extrinsic {
-    let mut unit = || {
-        Unit::new_normalize(Vector3::new(
-            rng.random_range(-1.0..1.0),
-            rng.random_range(-1.0..1.0),
-            rng.random_range(-1.0..1.0),
-        ))
-    };
-    let (axis, direction) = (unit(), unit());
-    let rotation = t.rotation.to_rotation_matrix() * Rotation3::from_axis_angle(&axis, angle_deg.to_radians());
-    let centre = camera_centre_in_lidar(t) + direction.into_inner() * shift_m;
-    extrinsic_from_rotation_and_centre(&rotation, &centre)
 }
 
 /// `items` by group, groups in the order they first appear.
