@@ -951,10 +951,13 @@ struct Evidence {
 
 impl Evidence {
     fn of(scorer: &Scorer<'_>, judge: &Judge, pose: &Extrinsic) -> Self {
+        // The judged cost reads the edge score too; alone only where the
+        // other scores cannot be taken, so the edge witness never vanishes with them.
+        let scores = scorer.scores_at(pose, 0);
         Self {
             validation: scorer.validate(pose),
-            edge: scorer.edge_at(pose, 0),
-            judged: judge.cost_at(scorer, pose, 0),
+            edge: scores.map(|s| s.edge).or_else(|| scorer.edge_at(pose, 0)),
+            judged: scores.map(|s| judge.cost(&s)),
         }
     }
 }
