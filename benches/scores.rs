@@ -1,5 +1,6 @@
-//! The calibration's kernels at one pose, on the speed bench's scene
-//! (`lcec bench speed`: Mid-70, 5.5 s of points, 1200×800): one NID tally of
+//! The calibration's kernels at one pose, on a scene of the speed bench's
+//! kind (`lcec bench speed`: Mid-70, 5.5 s of points, 1200×800; seed 0 here,
+//! seed 1 there, so the figures in the README stay comparable): one NID tally of
 //! the fitting samples and one edge score, per pyramid level — a calibration
 //! runs about a thousand of each (README, *Speed*) — and one LIP render and
 //! its segmentation, which each iteration of the virtual-camera loop runs
@@ -13,12 +14,12 @@ use lcec::refine::{joint_histogram, level_stride, GreyImage, LidarSamples, NidPa
 use lcec::segment::{GraphSegmenter, SegmentInput, Segmenter};
 use lcec::sim::{simulate, LidarModel, SimFrame, SimParams};
 
-fn speed_bench_scene() -> SimFrame {
+fn speed_bench_like_scene() -> SimFrame {
     simulate(&SimParams { seed: 0, lidar: LidarModel::Mid70, seconds: Some(5.5), ..Default::default() })
 }
 
 fn dense_scores(c: &mut Criterion) {
-    let frame = speed_bench_scene();
+    let frame = speed_bench_like_scene();
     let nid = NidParams::default();
     let grey = GreyImage::pyramid(&frame.image, nid.blur_sigma, nid.pyramid_levels);
     // The calibrator fits on every other sample (`judge::Scorer`).
@@ -40,7 +41,7 @@ fn dense_scores(c: &mut Criterion) {
 }
 
 fn lip_and_its_masks(c: &mut Criterion) {
-    let frame = speed_bench_scene();
+    let frame = speed_bench_like_scene();
     let pose = perturb_in_lidar_frame(&frame.truth, [0.5, -0.3, 0.2], [0.02, 0.01, -0.03]);
     let params = LipParams::default();
     c.bench_function(&format!("lip render, {} points", frame.cloud.len()), |b| {
