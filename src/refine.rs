@@ -380,11 +380,8 @@ pub fn tally_projected<T: Send>(
     let projector = camera.projector(pose, 1.0);
     let tally = |(points, bins): (&[Point3<f64>], &[u8])| {
         let mut tally = empty();
-        for (p, &bin) in points.iter().zip(bins).step_by(stride) {
-            if let Some(pixel) = projector.pixel(p) {
-                add(&mut tally, &pixel, bin);
-            }
-        }
+        let samples = points.iter().zip(bins.iter().copied()).step_by(stride);
+        projector.for_each_pixel(samples, |pixel, bin| add(&mut tally, pixel, bin));
         tally
     };
     let chunk = level_chunk(samples.points.len(), stride);
