@@ -52,7 +52,7 @@ pub fn unexplained_variance(
         pose,
         level,
         Landings::default,
-        |landings, pixel, bin| landings.add(segments, pixel, bin),
+        |landings, landed| landings.add_all(segments, landed),
         Landings::merge,
     )?;
     landings.unexplained_variance(segments, min_points / level_stride(level))
@@ -78,9 +78,9 @@ pub fn nid_and_unexplained_variance(
         pose,
         level,
         || (JointHistogram::new(params.bins), Landings::default()),
-        |(histogram, landings), pixel, bin| {
-            histogram.add(grey, pixel, bin);
-            landings.add(segments, pixel, bin);
+        |(histogram, landings), landed| {
+            histogram.add_all(grey, landed);
+            landings.add_all(segments, landed);
         },
         |(h, l), (other_h, other_l)| (h.merge(other_h), l.merge(other_l)),
     )?;
@@ -102,12 +102,15 @@ struct Landings(Vec<(u32, u8)>);
 
 impl Landings {
     #[inline]
-    fn add(&mut self, segments: &Partition, pixel: &Point2<f64>, bin: u8) {
-        if pixel.x < 0.0 || pixel.y < 0.0 || pixel.x >= segments.width as f64 || pixel.y >= segments.height as f64 {
-            return;
-        }
-        if let Some(label) = segments.label(pixel.x as u32, pixel.y as u32) {
-            self.0.push((label, bin));
+    fn add_all(&mut self, segments: &Partition, landed: &[(Point2<f64>, u8)]) {
+        let (width, height) = (segments.width as f64, segments.height as f64);
+        for (pixel, bin) in landed {
+            if pixel.x < 0.0 || pixel.y < 0.0 || pixel.x >= width || pixel.y >= height {
+                continue;
+            }
+            if let Some(label) = segments.label(pixel.x as u32, pixel.y as u32) {
+                self.0.push((label, *bin));
+            }
         }
     }
 

@@ -239,14 +239,16 @@ pub fn edge_score(
     let (width, height) = (grid.width as f64, grid.height as f64);
     let partial = |(points, weights): (&[Point3<f64>], &[f32])| {
         let (mut sum, mut weight, mut count) = (0.0f64, 0.0f64, 0usize);
-        projector.for_each_pixel(points.iter().zip(weights.iter().copied()), |px, w| {
-            if px.x < 0.0 || px.y < 0.0 || px.x >= width || px.y >= height {
-                return;
+        projector.project_in_batches(points.iter().zip(weights.iter().copied()), |landed| {
+            for (px, w) in landed {
+                if px.x < 0.0 || px.y < 0.0 || px.x >= width || px.y >= height {
+                    continue;
+                }
+                let value = grid.values[px.y as usize * grid.width + px.x as usize];
+                sum += *w as f64 * value as f64;
+                weight += *w as f64;
+                count += 1;
             }
-            let value = grid.values[px.y as usize * grid.width + px.x as usize];
-            sum += w as f64 * value as f64;
-            weight += w as f64;
-            count += 1;
         });
         (sum, weight, count)
     };

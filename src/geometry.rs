@@ -83,6 +83,9 @@ pub struct CameraModel {
     pub distortion: Distortion,
 }
 
+/// The most pixels [`PoseProjector::project_in_batches`] hands over at once.
+pub const PROJECTION_BATCH: usize = 64;
+
 /// `camera.project(pose * p) · scale` for many LiDAR points `p` at one pose:
 /// the dense scores project tens of thousands of points per pose tried, and
 /// with the rotation as a matrix and one division per point an undistorted
@@ -102,33 +105,29 @@ impl PoseProjector {
         self.pixel_and_depth(p_lidar).map(|(pixel, _)| pixel)
     }
 
-    /// Hands `visit` the pixel of each of `points` that projects (with the
-    /// value that came with it), in order — the same calls as projecting
-    /// one at a time, but a batch of points is projected before any is
-    /// visited. A visit reads an image larger than the cache at a scattered
-    /// pixel; batched, those reads are independent loads close together,
-    /// which the processor overlaps instead of waiting out each one between
-    /// two projections (a third off a NID tally on a 1200×800 image).
+    /// Hands `visit` the pixels of `points` that project (each with the
+    /// value that came with it), in order, a batch of at most
+    /// [`PROJECTION_BATCH`] at a time. A dense score reads an image larger
+    /// than the cache at each pixel; given a batch, it can make all its
+    /// reads first — independent loads close together, which the processor
+    /// overlaps — instead of waiting out each one between two projections.
     #[inline]
-    pub fn for_each_pixel<'p, V: Copy + Default>(
+    pub fn project_in_batches<'p, V: Copy + Default>(
         &self,
         points: impl Iterator<Item = (&'p Point3<f64>, V)>,
-        mut visit: impl FnMut(&Point2<f64>, V),
+        mut visit: impl FnMut(&[(Point2<f64>, V)]),
     ) {
-        const BATCH: usize = 64;
-        let mut landed = [(Point2::origin(), V::default()); BATCH];
+        let mut landed = [(Point2::origin(), V::default()); PROJECTION_BATCH];
         let mut points = points.peekable();
         while points.peek().is_some() {
             let mut n = 0;
-            for (p, value) in points.by_ref().take(BATCH) {
+            for (p, value) in points.by_ref().take(PROJECTION_BATCH) {
                 if let Some(pixel) = self.pixel(p) {
                     landed[n] = (pixel, value);
                     n += 1;
                 }
             }
-            for (pixel, value) in &landed[..n] {
-                visit(pixel, *value);
-            }
+            visit(&landed[..n]);
         }
     }
 

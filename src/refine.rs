@@ -11,7 +11,7 @@
 //! NID(X, Y) = 1 − I(X; Y) / H(X, Y) ∈ [0, 1]; lower is better aligned.
 
 use crate::cloud::PointCloud;
-use crate::geometry::{CameraModel, Extrinsic};
+use crate::geometry::{CameraModel, Extrinsic, PROJECTION_BATCH};
 use crate::imgproc::gaussian_blur;
 use crate::metrics::{camera_centre_in_lidar, extrinsic_from_rotation_and_centre, perturb_in_lidar_frame};
 use image::RgbImage;
@@ -285,7 +285,7 @@ pub fn joint_histogram(
         pose,
         level,
         || JointHistogram::new(params.bins),
-        |joint, pixel, bin| joint.add(grey, pixel, bin),
+        |joint, landed| joint.add_all(grey, landed),
         JointHistogram::merge,
     )
 }
@@ -305,12 +305,31 @@ impl JointHistogram {
         Self { bins, cells: vec![0.0; bins * bins], count: 0 }
     }
 
-    /// Adds the sample of rank bin `lidar_bin` that landed at full-resolution
-    /// `pixel`, read on one level of the grey pyramid; a pixel off that image
-    /// adds nothing.
+    /// Adds the samples (rank bin, and the full-resolution pixel each landed
+    /// at) read on one level of the grey pyramid, in order; a pixel off that
+    /// image adds nothing. All the image is read before any cell is added
+    /// to, so the reads, scattered, overlap (see
+    /// [`PoseProjector::project_in_batches`](crate::geometry::PoseProjector::project_in_batches)).
     #[inline]
-    pub fn add(&mut self, grey: GreyLevel<'_>, pixel: &Point2<f64>, lidar_bin: u8) {
-        let Some(g) = grey.image.sample(&Point2::from(pixel.coords * grey.scale)) else { return };
+    pub fn add_all(&mut self, grey: GreyLevel<'_>, landed: &[(Point2<f64>, u8)]) {
+        let mut read = [(0.0f32, 0u8); PROJECTION_BATCH];
+        for chunk in landed.chunks(PROJECTION_BATCH) {
+            let mut n = 0;
+            for (pixel, bin) in chunk {
+                if let Some(g) = grey.image.sample(&Point2::from(pixel.coords * grey.scale)) {
+                    read[n] = (g, *bin);
+                    n += 1;
+                }
+            }
+            for &(g, bin) in &read[..n] {
+                self.add_grey(g, bin);
+            }
+        }
+    }
+
+    /// Adds one sample of rank bin `lidar_bin` and grey value `g`.
+    #[inline]
+    fn add_grey(&mut self, g: f32, lidar_bin: u8) {
         // Soft assignment of the grey value to its two nearest bins keeps the score smooth.
         let b = self.bins;
         let position = (g / 256.0 * b as f32 - 0.5).clamp(0.0, (b - 1) as f32);
@@ -373,7 +392,7 @@ pub fn tally_projected<T: Send>(
     pose: &Extrinsic,
     level: usize,
     empty: impl Fn() -> T + Sync + Send,
-    add: impl Fn(&mut T, &Point2<f64>, u8) + Sync + Send,
+    add: impl Fn(&mut T, &[(Point2<f64>, u8)]) + Sync + Send,
     merge: impl FnMut(T, T) -> T,
 ) -> Option<T> {
     let stride = level_stride(level);
@@ -381,7 +400,7 @@ pub fn tally_projected<T: Send>(
     let tally = |(points, bins): (&[Point3<f64>], &[u8])| {
         let mut tally = empty();
         let samples = points.iter().zip(bins.iter().copied()).step_by(stride);
-        projector.for_each_pixel(samples, |pixel, bin| add(&mut tally, pixel, bin));
+        projector.project_in_batches(samples, |landed| add(&mut tally, landed));
         tally
     };
     let chunk = level_chunk(samples.points.len(), stride);
