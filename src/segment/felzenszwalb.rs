@@ -80,6 +80,15 @@ impl Edge {
     }
 }
 
+/// Sorts edges made in increasing (a, b) — as a graph's are, row by row —
+/// into (weight, a, b) order: a stable sort by weight alone keeps (a, b)
+/// among equal weights, and a radix sort (LSD, linear in the edges) does
+/// that in a fraction of a comparison sort's time on a million edges.
+fn sort_made_in_pixel_order(edges: &mut [Edge]) {
+    debug_assert!(edges.windows(2).all(|pair| pair[0].0 as u32 <= pair[1].0 as u32), "edges not in pixel order");
+    radsort::sort_by_key(edges, |edge| edge.weight());
+}
+
 /// The 8-connected pixel grid of a segmentation, `columns` wide: each pixel
 /// links to its right, lower-left, lower and lower-right neighbours (in
 /// increasing index), which covers every pair once.
@@ -285,7 +294,7 @@ impl GraphSegmenter {
                 row
             })
             .collect();
-        edges.par_sort_unstable();
+        sort_made_in_pixel_order(&mut edges);
 
         let mut sets = DisjointSet::new(sw, sw * sh);
         for &edge in &edges {
@@ -456,6 +465,18 @@ mod tests {
         tuples.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)).then(x.2.cmp(&y.2)));
         let sorted = unpack(&edges);
         assert_eq!(sorted, tuples);
+    }
+
+    #[test]
+    fn edges_made_in_pixel_order_sort_by_weight_into_the_full_order() {
+        // Few distinct weights, so most ties are broken by the pixels.
+        let mut edges: Vec<Edge> = (0..5000u32)
+            .flat_map(|a| (0..4).map(move |n| Edge::new(((a * 7 + n as u32 * 3) % 11) as f32 * 0.5, a, n)))
+            .collect();
+        let mut expected = edges.clone();
+        expected.sort_unstable();
+        sort_made_in_pixel_order(&mut edges);
+        assert_eq!(edges, expected);
     }
 
     #[test]
