@@ -472,6 +472,27 @@ mod tests {
             assert!(projector.pixel(&Point3::new(-5.0, 0.0, 0.0)).is_none());
         }
     }
+
+    #[test]
+    fn batches_hand_over_every_projecting_point_in_order_and_no_other() {
+        let camera = CameraModel::pinhole(1200, 800, 900.0, 905.0, 600.0, 400.0);
+        let projector = camera.projector(&canonical_extrinsic(), 1.0);
+        // Three batches' worth, every third point behind the camera.
+        let points: Vec<Point3<f64>> = (0..3 * PROJECTION_BATCH)
+            .map(|i| Point3::new(if i % 3 == 0 { -4.0 } else { 4.0 + i as f64 * 0.01 }, i as f64 * 0.003, 0.2))
+            .collect();
+        let one_by_one: Vec<(Point2<f64>, usize)> =
+            points.iter().enumerate().filter_map(|(i, p)| projector.pixel(p).map(|px| (px, i))).collect();
+        let mut batched = Vec::new();
+        let mut batches = 0;
+        projector.project_in_batches(points.iter().zip(0..), |landed| {
+            assert!(landed.len() <= PROJECTION_BATCH);
+            batched.extend_from_slice(landed);
+            batches += 1;
+        });
+        assert_eq!(batched, one_by_one);
+        assert_eq!((batches, batched.len()), (3, 2 * PROJECTION_BATCH));
+    }
     #[test]
     fn extrinsic_from_rt_reorthonormalises() {
         let mut r = *canonical_rotation().matrix();

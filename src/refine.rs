@@ -307,8 +307,9 @@ impl JointHistogram {
 
     /// Adds the samples (rank bin, and the full-resolution pixel each landed
     /// at) read on one level of the grey pyramid, in order; a pixel off that
-    /// image adds nothing. All the image is read before any cell is added
-    /// to, so the reads, scattered, overlap (see
+    /// image adds nothing. The image is read for a whole batch of
+    /// [`PROJECTION_BATCH`] before any cell is added to, so the reads,
+    /// scattered, overlap (see
     /// [`PoseProjector::project_in_batches`](crate::geometry::PoseProjector::project_in_batches)).
     #[inline]
     pub fn add_all(&mut self, grey: GreyLevel<'_>, landed: &[(Point2<f64>, u8)]) {
