@@ -72,6 +72,25 @@ impl<'a> FrameInput<'a> {
     pub fn pose(&self, primary: &Extrinsic) -> Extrinsic {
         pose_in_rig(self.from_primary.as_ref(), primary)
     }
+
+    /// The frames of a camera rig, each given with its own LiDAR → camera
+    /// extrinsic (a dataset's references): the first is the primary camera,
+    /// and every other is placed `T_k · T_0⁻¹` from it — only the cameras'
+    /// poses relative to each other are kept, the LiDAR's mounting is what
+    /// a calibration solves.
+    pub fn rig_placed_by(frames: impl IntoIterator<Item = (Self, Extrinsic)>) -> Vec<Self> {
+        let mut primary_inverse = None;
+        frames
+            .into_iter()
+            .map(|(frame, t_camera_lidar)| match primary_inverse {
+                None => {
+                    primary_inverse = Some(t_camera_lidar.inverse());
+                    Self { from_primary: None, ..frame }
+                }
+                Some(inverse) => Self { from_primary: Some(t_camera_lidar * inverse), ..frame },
+            })
+            .collect()
+    }
 }
 
 /// The extrinsic of a camera posed `from_primary` relative to the primary
@@ -1107,6 +1126,29 @@ mod tests {
 
     fn evidence(validation: Option<[f64; 2]>, edge: Option<f64>) -> Evidence {
         Evidence { validation, edge, judged: None }
+    }
+
+    #[test]
+    fn a_rig_placed_by_its_references_gives_every_camera_its_own_back() {
+        let (cloud, image) = (PointCloud::default(), RgbImage::new(4, 4));
+        let camera = CameraModel::pinhole(4, 4, 2.0, 2.0, 2.0, 2.0);
+        let turned = |yaw: f64, x: f64| {
+            Extrinsic::from_parts(
+                nalgebra::Translation3::new(x, 0.1, -0.2),
+                nalgebra::UnitQuaternion::from_euler_angles(0.1, yaw, 0.0),
+            )
+        };
+        let references = [turned(0.0, 0.0), turned(1.2, 0.3), turned(-2.0, -0.5)];
+        let rig = FrameInput::rig_placed_by(references.iter().map(|t| (FrameInput::new(&cloud, &image, &camera), *t)));
+        assert!(rig[0].from_primary.is_none() && rig[1..].iter().all(|f| f.from_primary.is_some()));
+        // Under the primary's own reference every camera gets its reference;
+        // under another LiDAR pose, each moves with it.
+        let moved = Extrinsic::translation(0.05, 0.0, 0.0) * references[0];
+        for (frame, reference) in rig.iter().zip(&references) {
+            approx::assert_relative_eq!(frame.pose(&references[0]).to_matrix(), reference.to_matrix(), epsilon = 1e-12);
+            let expected = reference * references[0].inverse() * moved;
+            approx::assert_relative_eq!(frame.pose(&moved).to_matrix(), expected.to_matrix(), epsilon = 1e-12);
+        }
     }
 
     #[test]

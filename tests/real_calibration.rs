@@ -19,14 +19,8 @@ use rand_pcg::Pcg64Mcg;
 fn the_nuscenes_rig_is_returned_within_1_degree_and_0_1_m_through_the_judged_gain() {
     let frames = datasets::nuscenes_mmdet3d(&real("mmdet3d_nuscenes")).unwrap();
     let primary = frames[0].reference;
-    let inputs: Vec<FrameInput> = frames
-        .iter()
-        .enumerate()
-        .map(|(k, f)| FrameInput {
-            from_primary: (k > 0).then(|| f.reference * primary.inverse()),
-            ..FrameInput::new(&f.cloud, &f.image, &f.camera)
-        })
-        .collect();
+    let inputs =
+        FrameInput::rig_placed_by(frames.iter().map(|f| (FrameInput::new(&f.cloud, &f.image, &f.camera), f.reference)));
     let start = perturb_randomly(&primary, 3.0, 0.15, &mut Pcg64Mcg::seed_from_u64(3003));
     // The bench's recalibration: a trust region of twice the perturbation.
     let mut params = CalibrateParams::default();

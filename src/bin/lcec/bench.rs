@@ -358,14 +358,7 @@ fn accuracy(args: &AccuracyArgs) -> Result<()> {
         // Three rigs are too few for a median: each is solved from RIG_STARTS starts.
         for (i, sweep) in sweeps.iter().enumerate() {
             let primary = &sweep[0].reference;
-            let frames: Vec<FrameInput> = sweep
-                .iter()
-                .enumerate()
-                .map(|(k, f)| FrameInput {
-                    from_primary: (k > 0).then(|| f.reference * primary.inverse()),
-                    ..labelled_input(f)
-                })
-                .collect();
+            let frames = FrameInput::rig_placed_by(sweep.iter().map(|f| (labelled_input(f), f.reference)));
             let cameras = sweep.iter().map(|f| f.name.rsplit('/').next().unwrap_or(&f.name)).collect::<Vec<_>>();
             let rig = sweep[0].name.rsplit_once('/').map_or(sweep[0].name.as_str(), |(rig, _)| rig);
             for start_seed in 0..RIG_STARTS {
