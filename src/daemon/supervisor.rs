@@ -53,7 +53,7 @@ use crate::drift::{
     MonitorImage, SceneSignature, SceneView,
 };
 use crate::geometry::{CameraModel, Extrinsic};
-use crate::odometry::{LidarOdometry, OdometryParams};
+use crate::odometry::{LidarOdometry, Motion, OdometryParams};
 use crate::publish::{EventKind, Origin};
 use nalgebra::{Isometry3, Point3};
 
@@ -212,14 +212,15 @@ impl Collection {
         }
     }
 
-    /// Merges `pair` (taken with the rig at `pose`, where the odometry knows
-    /// it) into the window being collected, or starts a window on it if it
+    /// Merges `pair` (taken with the rig where `motion` places it, where the
+    /// odometry knows it) into the window being collected, or starts a window on it if it
     /// shows a new scene; true once all windows are there. A moving rig's
     /// pairs are merged in the LiDAR frame of the window's first, the one its
     /// image was taken from: at 10 m/s a 1 s window would otherwise smear the
     /// scene over 10 m. A pair whose pose is not known, in a window whose
     /// first pose is, cannot be placed and is passed over.
-    fn add(&mut self, pair: Pair, pose: Option<Isometry3<f64>>, params: &SupervisorParams) -> bool {
+    fn add(&mut self, pair: Pair, motion: Option<Motion>, params: &SupervisorParams) -> bool {
+        let pose = motion.map(|motion| motion.pose);
         match &mut self.current {
             Some(window) => {
                 let to_window = match (self.window_pose, pose) {
@@ -232,7 +233,7 @@ impl Collection {
             None => {
                 let scene = SceneView {
                     signature: SceneSignature::of_image(&pair.image, &params.drift),
-                    position: pose.map(|pose| Point3::from(pose.translation.vector)),
+                    position: motion.map(|motion| motion.position()),
                 };
                 if self.scenes.iter().any(|seen| params.drift.shows_scene(seen, &scene)) {
                     self.repeated_pairs += 1;
@@ -357,10 +358,10 @@ impl Supervisor {
     pub fn on_pair(&mut self, now: Instant, pair: Pair) -> Vec<Output> {
         self.sensor_time_ns = pair.sensor_time_ns;
         // Every pair, in every phase: the odometry's map follows the rig only window by window.
-        let pose = self.odometry.as_mut().and_then(|odometry| match odometry.register(&pair.cloud) {
+        let motion = self.odometry.as_mut().and_then(|odometry| match odometry.register(&pair.cloud) {
             Ok(motion) => {
                 self.odometry_counts.registered += 1;
-                Some(motion.pose)
+                Some(motion)
             }
             Err(_) => {
                 self.odometry_counts.failed += 1;
@@ -368,9 +369,9 @@ impl Supervisor {
             }
         });
         match &mut self.phase {
-            Phase::Monitoring => self.monitor_pair(now, &pair, pose.map(|pose| Point3::from(pose.translation.vector))),
+            Phase::Monitoring => self.monitor_pair(now, &pair, motion.map(|motion| motion.position())),
             Phase::Collecting(collection) => {
-                if collection.add(pair, pose, &self.params) {
+                if collection.add(pair, motion, &self.params) {
                     return self.windows_collected(now);
                 }
                 Vec::new()
@@ -829,7 +830,7 @@ mod tests {
         let params = SupervisorParams { pairs_per_window: 3, ..params() };
         let pair =
             |k: usize| Pair { cloud: windows[k].clone(), image: frame.image.clone(), sensor_time_ns: 0, skew_s: 0.0 };
-        let ahead = |x: f64| Some(Isometry3::translation(x, 0.0, 0.0));
+        let ahead = |x: f64| Some(Motion { delta: Isometry3::identity(), pose: Isometry3::translation(x, 0.0, 0.0) });
         let mut collection = Collection::new(Instant::now(), Purpose::Recalibration, 1);
         assert!(!collection.add(pair(0), ahead(0.0), &params));
         // A pair the odometry lost cannot be placed in the window: passed over.
@@ -856,7 +857,7 @@ mod tests {
         let vehicle = SupervisorParams { drift: DriftParams::default(), pairs_per_window: 1, ..params() };
         let pair =
             |image: &RgbImage| Pair { cloud: windows[0].clone(), image: image.clone(), sensor_time_ns: 0, skew_s: 0.0 };
-        let ahead = |x: f64| Some(Isometry3::translation(x, 0.0, 0.0));
+        let ahead = |x: f64| Some(Motion { delta: Isometry3::identity(), pose: Isometry3::translation(x, 0.0, 0.0) });
         let collected = |c: &Collection| (c.windows.len(), c.repeated_pairs);
         let mut collection = Collection::new(Instant::now(), Purpose::Recalibration, 4);
         assert!(!collection.add(pair(&frame.image), ahead(0.0), &vehicle));

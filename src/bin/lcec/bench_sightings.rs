@@ -181,7 +181,7 @@ fn odometry_positions(clouds: &[&PointCloud]) -> (Vec<Option<Point3<f64>>>, Vec<
             let start = Instant::now();
             let motion = odometry.register(cloud);
             took_ms.push(start.elapsed().as_secs_f64() * 1e3);
-            motion.ok().map(|m| Point3::from(m.pose.translation.vector))
+            motion.ok().map(|motion| motion.position())
         })
         .collect();
     (positions, took_ms)
