@@ -12,7 +12,7 @@
 //!    nearer points surround it (in at least three of the four quadrants)
 //!    within twice the local spacing; it is removed;
 //! 4. **nearest-point filling**: every empty pixel takes the nearest surviving
-//!    point (an exact, row-parallel distance search), but only within
+//!    point (an exact Euclidean distance transform), but only within
 //!    `fill_scale ×` the spacing of that point's tile, so the fill adapts to
 //!    density, leaves the sky empty and splits gaps between a near and a far
 //!    surface at their midline instead of smearing one over the other;
@@ -243,92 +243,127 @@ fn is_occluded(depth: &[f32], w: usize, h: usize, pixel: usize, radius: i64, nea
 }
 
 /// For every pixel, the occupied pixel nearest to it (Euclidean) if one lies
-/// within `radius` px, exactly: first, per row, the nearest occupied column to
-/// the left and right of every pixel; then, per pixel, the best of those over
-/// the rows within `radius`. Rows are independent, so both passes run in
-/// parallel. A summed-area table of the occupied pixels skips, in O(1), every
-/// pixel with none in its `radius` box: the sky, most of a sparse LIP.
+/// within `radius` px, exactly; ties go to the upper row, then the left
+/// column. An exact Euclidean distance transform (Felzenszwalb and
+/// Huttenlocher, "Distance transforms of sampled functions", 2012) that keeps
+/// the argument of its minimum: first, per row, the nearest occupied column;
+/// then, per column, the lower envelope of the parabolas `(y − row)² + dx²`
+/// those rows give, read off top to bottom. Each pass is linear in the pixels
+/// whatever the radius, where a search outward from every empty pixel costs
+/// as many rows as the gap is wide. Rows run in parallel in the first pass,
+/// strips of columns in the second.
 fn nearest_source(point: &[u32], w: usize, h: usize, radius: usize) -> Vec<Option<u32>> {
     // Nearest occupied column in the same row, per pixel (ties to the left).
-    let mut row_nearest: Vec<Option<u32>> = vec![None; w * h];
+    let mut row_nearest = vec![NO_POINT; w * h];
     row_nearest.par_chunks_mut(w).zip(point.par_chunks(w)).for_each(|(out, row)| {
-        let mut last = None;
+        let mut last = NO_POINT;
         for (x, slot) in out.iter_mut().enumerate() {
             if row[x] != NO_POINT {
-                last = Some(x as u32);
+                last = x as u32;
             }
             *slot = last;
         }
-        let mut next = None;
+        let mut next = NO_POINT;
         for (x, slot) in out.iter_mut().enumerate().rev() {
             if row[x] != NO_POINT {
-                next = Some(x as u32);
+                next = x as u32;
             }
-            *slot = match (*slot, next) {
-                (Some(l), Some(r)) => Some(if x as u32 - l <= r - x as u32 { l } else { r }),
-                (left, right) => left.or(right),
-            };
+            let left = *slot;
+            if next != NO_POINT && (left == NO_POINT || next - (x as u32) < (x as u32) - left) {
+                *slot = next;
+            }
         }
     });
-    let occupied = SummedArea::of_occupied(point, w, h);
-    let mut nearest = vec![None; w * h];
-    nearest.par_chunks_mut(w).enumerate().for_each(|(y, out)| {
-        for (x, slot) in out.iter_mut().enumerate() {
-            let (x0, y0) = (x.saturating_sub(radius), y.saturating_sub(radius));
-            if occupied.sum(x0, y0, (x + radius).min(w - 1), (y + radius).min(h - 1)) == 0 {
-                continue;
-            }
-            // (squared distance, row, column); ties go to the upper row.
-            let mut best: Option<(usize, usize, u32)> = None;
-            // Rows outward from the pixel's own: once a row is farther than the
-            // best distance so far, no later row can beat it.
-            for k in 0..=radius {
-                if best.is_some_and(|(d, _, _)| k * k > d) {
-                    break;
+    // Strips of columns: one strip's rows share cache lines.
+    const STRIP: usize = 32;
+    let strips: Vec<Vec<Option<u32>>> = (0..w.div_ceil(STRIP))
+        .into_par_iter()
+        .map(|strip| {
+            let columns = strip * STRIP..((strip + 1) * STRIP).min(w);
+            let mut out = vec![None; columns.len() * h];
+            let mut envelope = LowerEnvelope::with_capacity(h);
+            for (c, x) in columns.clone().enumerate() {
+                envelope.clear();
+                for y in 0..h {
+                    let column = row_nearest[y * w + x];
+                    if column != NO_POINT {
+                        envelope.push(y as i64, (column as i64 - x as i64).pow(2));
+                    }
                 }
-                let rows = [y.checked_sub(k), (k > 0 && y + k < h).then_some(y + k)];
-                for yy in rows.into_iter().flatten() {
-                    let Some(column) = row_nearest[yy * w + x] else { continue };
-                    let dx = (column as usize).abs_diff(x);
-                    let d = dx * dx + k * k;
-                    if d <= radius * radius && best.is_none_or(|(bd, by, _)| d < bd || (d == bd && yy < by)) {
-                        best = Some((d, yy, column));
+                for (y, row, offset) in envelope.minima(h) {
+                    if (y - row).pow(2) + offset <= (radius * radius) as i64 {
+                        let source = row as usize * w + row_nearest[row as usize * w + x] as usize;
+                        out[y as usize * columns.len() + c] = Some(source as u32);
                     }
                 }
             }
-            *slot = best.map(|(_, yy, column)| (yy * w + column as usize) as u32);
+            out
+        })
+        .collect();
+    let mut nearest = vec![None; w * h];
+    for (strip, out) in strips.iter().enumerate() {
+        let (x0, columns) = (strip * STRIP, out.len() / h.max(1));
+        for (y, row) in out.chunks(columns).enumerate() {
+            nearest[y * w + x0..y * w + x0 + columns].copy_from_slice(row);
         }
-    });
+    }
     nearest
 }
 
-/// Summed-area table of a `w × h` grid's occupied pixels: how many lie in
-/// any axis-aligned box, in O(1).
-struct SummedArea {
-    /// `(w + 1) × (h + 1)`, with a zero first row and column.
-    table: Vec<u32>,
-    w: usize,
+/// The lower envelope of the parabolas `(y − row)² + offset`, pushed in
+/// increasing `row`: for every `y`, the row whose parabola is lowest there,
+/// the upper (smaller) row on a tie. Intersections are kept as exact
+/// fractions, so ties are decided exactly.
+struct LowerEnvelope {
+    /// `(row, offset)` of the parabolas on the envelope, top to bottom.
+    parabolas: Vec<(i64, i64)>,
+    /// Where each parabola takes over from the one before, as
+    /// `(numerator, denominator)` with a positive denominator; unused for the first.
+    starts: Vec<(i64, i64)>,
 }
 
-impl SummedArea {
-    fn of_occupied(point: &[u32], w: usize, h: usize) -> Self {
-        let stride = w + 1;
-        let mut table = vec![0u32; stride * (h + 1)];
-        for (y, row) in point.chunks(w).take(h).enumerate() {
-            let mut row_sum = 0;
-            for (x, &p) in row.iter().enumerate() {
-                row_sum += u32::from(p != NO_POINT);
-                table[(y + 1) * stride + x + 1] = table[y * stride + x + 1] + row_sum;
-            }
-        }
-        Self { table, w }
+impl LowerEnvelope {
+    fn with_capacity(capacity: usize) -> Self {
+        Self { parabolas: Vec::with_capacity(capacity), starts: Vec::with_capacity(capacity) }
     }
 
-    /// Sum over columns `x0..=x1` and rows `y0..=y1`.
-    fn sum(&self, x0: usize, y0: usize, x1: usize, y1: usize) -> u32 {
-        let stride = self.w + 1;
-        let at = |x: usize, y: usize| self.table[y * stride + x];
-        at(x1 + 1, y1 + 1) + at(x0, y0) - at(x0, y1 + 1) - at(x1 + 1, y0)
+    fn clear(&mut self) {
+        self.parabolas.clear();
+        self.starts.clear();
+    }
+
+    fn push(&mut self, row: i64, offset: i64) {
+        while let Some(&(last_row, last_offset)) = self.parabolas.last() {
+            // Where the new parabola gets lower than the last one's.
+            let start = ((offset + row * row) - (last_offset + last_row * last_row), 2 * (row - last_row));
+            let hidden = self.parabolas.len() > 1 && {
+                let last_start = self.starts[self.starts.len() - 1];
+                start.0 * last_start.1 <= last_start.0 * start.1
+            };
+            if !hidden {
+                self.parabolas.push((row, offset));
+                self.starts.push(start);
+                return;
+            }
+            self.parabolas.pop();
+            self.starts.pop();
+        }
+        self.parabolas.push((row, offset));
+        self.starts.push((0, 1));
+    }
+
+    /// `(y, row, offset)` of the lowest parabola at every `y` in `0..h`;
+    /// nothing when the envelope is empty.
+    fn minima(&self, h: usize) -> impl Iterator<Item = (i64, i64, i64)> + '_ {
+        let mut k = 0;
+        (0..h as i64).filter(|_| !self.parabolas.is_empty()).map(move |y| {
+            // A parabola takes over strictly after its start: the upper one keeps the tie.
+            while k + 1 < self.parabolas.len() && self.starts[k + 1].0 < y * self.starts[k + 1].1 {
+                k += 1;
+            }
+            let (row, offset) = self.parabolas[k];
+            (y, row, offset)
+        })
     }
 }
 
@@ -370,6 +405,8 @@ mod tests {
     use super::*;
     use crate::geometry::canonical_extrinsic;
     use nalgebra::Point3;
+    use rand::{Rng, SeedableRng};
+    use rand_pcg::Pcg64Mcg;
 
     fn camera() -> CameraModel {
         CameraModel::pinhole(40, 30, 20.0, 20.0, 20.0, 15.0)
@@ -435,21 +472,31 @@ mod tests {
     }
 
     #[test]
-    fn nearest_source_matches_brute_force() {
+    fn nearest_source_matches_brute_force_ties_included() {
         let (w, h) = (23, 17);
-        let mut point = vec![NO_POINT; w * h];
-        for &(x, y) in &[(2, 3), (20, 1), (11, 15), (5, 9), (17, 12)] {
-            point[y * w + x] = 1;
-        }
-        for radius in [4, h] {
-            let nearest = nearest_source(&point, w, h, radius);
-            for (pixel, source) in nearest.iter().enumerate() {
-                let d = |s: usize| {
-                    ((pixel % w) as i64 - (s % w) as i64).pow(2) + ((pixel / w) as i64 - (s / w) as i64).pow(2)
-                };
-                let within =
-                    (0..w * h).filter(|&s| point[s] != NO_POINT).map(d).filter(|&d| d <= (radius * radius) as i64);
-                assert_eq!(source.map(|s| d(s as usize)), within.min(), "pixel {pixel}, radius {radius}");
+        let scattered = [(2, 3), (20, 1), (11, 15), (5, 9), (17, 12)];
+        // A lattice puts many pixels at the same distance from two or four points.
+        let lattice: Vec<(usize, usize)> =
+            (0..w).step_by(4).flat_map(|x| (1..h).step_by(4).map(move |y| (x, y))).collect();
+        let mut rng = Pcg64Mcg::seed_from_u64(5);
+        let random: Vec<(usize, usize)> = (0..40).map(|_| (rng.random_range(0..w), rng.random_range(0..h))).collect();
+        for points in [&scattered[..], &lattice, &random] {
+            let mut point = vec![NO_POINT; w * h];
+            for &(x, y) in points {
+                point[y * w + x] = 1;
+            }
+            for radius in [0, 1, 4, h] {
+                let nearest = nearest_source(&point, w, h, radius);
+                for (pixel, source) in nearest.iter().enumerate() {
+                    let d = |s: usize| {
+                        ((pixel % w) as i64 - (s % w) as i64).pow(2) + ((pixel / w) as i64 - (s / w) as i64).pow(2)
+                    };
+                    // The nearest within the radius; on a tie the upper row, then the left column.
+                    let expected = (0..w * h)
+                        .filter(|&s| point[s] != NO_POINT && d(s) <= (radius * radius) as i64)
+                        .min_by_key(|&s| (d(s), s / w, s % w));
+                    assert_eq!(source.map(|s| s as usize), expected, "pixel {pixel}, radius {radius}");
+                }
             }
         }
     }
