@@ -116,16 +116,17 @@ pub fn render_lip(
         }
     }
     // 2. local spacing per tile
-    let spacing = tile_spacing(&point, w, h, params.tile);
-    let spacing_at =
-        |pixel: usize| spacing[(pixel / w / params.tile) * w.div_ceil(params.tile) + (pixel % w) / params.tile];
+    let spacing = TileSpacing::of_occupied(&point, w, h, params.tile);
     // 3. occlusion culling
-    let occluded: Vec<usize> = (0..w * h)
-        .into_par_iter()
-        .filter(|&pixel| point[pixel] != NO_POINT)
-        .filter(|&pixel| {
-            let radius = (2.0 * spacing_at(pixel)).ceil().clamp(1.0, params.max_fill_radius) as i64;
-            is_occluded(&depth, w, h, pixel, radius, 1.0 - params.occlusion_depth_ratio)
+    let occluded: Vec<usize> = point
+        .par_chunks(w)
+        .enumerate()
+        .flat_map_iter(|(y, row)| {
+            let (spacing, depth) = (&spacing, &depth);
+            row.iter().enumerate().filter(|&(_, &p)| p != NO_POINT).filter_map(move |(x, _)| {
+                let radius = (2.0 * spacing.at(x, y)).ceil().clamp(1.0, params.max_fill_radius) as i64;
+                is_occluded(depth, w, h, x, y, radius, 1.0 - params.occlusion_depth_ratio).then_some(y * w + x)
+            })
         })
         .collect();
     for pixel in occluded {
@@ -135,20 +136,21 @@ pub fn render_lip(
     let direct_points = point.iter().filter(|&&p| p != NO_POINT).count();
     // 4. nearest-point filling, limited by the source's local spacing
     let nearest = nearest_source(&point, w, h, params.max_fill_radius.ceil() as usize);
-    let (filled_point, filled_depth): (Vec<u32>, Vec<f32>) = nearest
-        .par_iter()
-        .enumerate()
-        .map(|(pixel, source)| {
-            let Some(source) = source.map(|s| s as usize) else { return (NO_POINT, 0.0) };
-            let (dx, dy) = ((pixel % w) as f32 - (source % w) as f32, (pixel / w) as f32 - (source / w) as f32);
-            let limit = (params.fill_scale * spacing_at(source)).clamp(1.0, params.max_fill_radius);
-            if dx * dx + dy * dy <= limit * limit {
-                (point[source], depth[source])
-            } else {
-                (NO_POINT, 0.0)
+    let mut filled_point = vec![NO_POINT; w * h];
+    let mut filled_depth = vec![0.0f32; w * h];
+    filled_point.par_chunks_mut(w).zip(filled_depth.par_chunks_mut(w)).zip(nearest.par_chunks(w)).enumerate().for_each(
+        |(y, ((points, depths), sources))| {
+            for (x, source) in sources.iter().enumerate() {
+                let Some((sx, sy)) = source.get() else { continue };
+                let (dx, dy) = (x as f32 - sx as f32, y as f32 - sy as f32);
+                let limit = (params.fill_scale * spacing.at(sx, sy)).clamp(1.0, params.max_fill_radius);
+                if dx * dx + dy * dy <= limit * limit {
+                    points[x] = point[sy * w + sx];
+                    depths[x] = depth[sy * w + sx];
+                }
             }
-        })
-        .unzip();
+        },
+    );
     // 5. histogram equalisation of the filled intensities
     let intensity = equalise(&filled_point, cloud);
     LipImage {
@@ -163,40 +165,60 @@ pub fn render_lip(
 
 /// Mean spacing between occupied pixels (px) per tile: 1/√(occupied fraction).
 /// Empty tiles get the largest spacing any tile has (they are filled only from
-/// their neighbours' points, whose own spacing then applies).
-fn tile_spacing(point: &[u32], w: usize, h: usize, tile: usize) -> Vec<f32> {
-    let (tw, th) = (w.div_ceil(tile), h.div_ceil(tile));
-    let mut counts = vec![0usize; tw * th];
-    for (pixel, &p) in point.iter().enumerate() {
-        if p != NO_POINT {
-            counts[(pixel / w / tile) * tw + (pixel % w) / tile] += 1;
-        }
-    }
-    let spacing: Vec<f32> = counts
-        .iter()
-        .enumerate()
-        .map(|(t, &c)| {
-            let (tx, ty) = (t % tw, t / tw);
-            let area = ((tile).min(w - tx * tile) * (tile).min(h - ty * tile)) as f32;
-            if c == 0 {
-                f32::NAN
-            } else {
-                (area / c as f32).sqrt()
+/// their neighbours' points, whose own spacing then applies). Looked up by
+/// pixel through per-row and per-column tables: the fill asks once per pixel,
+/// and two divisions per pixel were a third of its time.
+struct TileSpacing {
+    spacing: Vec<f32>,
+    /// Index of the first tile of each pixel row's band of tiles.
+    row_start: Vec<usize>,
+    /// Tile column of each pixel column.
+    column_tile: Vec<usize>,
+}
+
+impl TileSpacing {
+    fn of_occupied(point: &[u32], w: usize, h: usize, tile: usize) -> Self {
+        let (tw, th) = (w.div_ceil(tile), h.div_ceil(tile));
+        let row_start: Vec<usize> = (0..h).map(|y| (y / tile) * tw).collect();
+        let column_tile: Vec<usize> = (0..w).map(|x| x / tile).collect();
+        let mut counts = vec![0usize; tw * th];
+        for (row, &start) in point.chunks(w).zip(&row_start) {
+            for (&p, &column) in row.iter().zip(&column_tile) {
+                counts[start + column] += usize::from(p != NO_POINT);
             }
-        })
-        .collect();
-    let widest = spacing.iter().copied().filter(|s| s.is_finite()).fold(1.0f32, f32::max);
-    spacing.into_iter().map(|s| if s.is_finite() { s } else { widest }).collect()
+        }
+        let spacing: Vec<f32> = counts
+            .iter()
+            .enumerate()
+            .map(|(t, &c)| {
+                let (tx, ty) = (t % tw, t / tw);
+                let area = ((tile).min(w - tx * tile) * (tile).min(h - ty * tile)) as f32;
+                if c == 0 {
+                    f32::NAN
+                } else {
+                    (area / c as f32).sqrt()
+                }
+            })
+            .collect();
+        let widest = spacing.iter().copied().filter(|s| s.is_finite()).fold(1.0f32, f32::max);
+        let spacing = spacing.into_iter().map(|s| if s.is_finite() { s } else { widest }).collect();
+        Self { spacing, row_start, column_tile }
+    }
+
+    /// The spacing of the tile holding pixel (x, y).
+    fn at(&self, x: usize, y: usize) -> f32 {
+        self.spacing[self.row_start[y] + self.column_tile[x]]
+    }
 }
 
 /// True when nearer points lie in at least three of the four quadrants around
-/// `pixel` within `radius`. A quadrant reaching past the image border counts as
+/// pixel (`x`, `y`) within `radius`. A quadrant reaching past the image border counts as
 /// nearer: what lies beyond is unknown, and a foreground lattice's phase would
 /// otherwise leave a strip of background along every border. At least one
 /// nearer point must have been seen, though.
-fn is_occluded(depth: &[f32], w: usize, h: usize, pixel: usize, radius: i64, nearer_factor: f32) -> bool {
-    let (x0, y0) = ((pixel % w) as i64, (pixel / w) as i64);
-    let threshold = depth[pixel] * nearer_factor;
+fn is_occluded(depth: &[f32], w: usize, h: usize, x: usize, y: usize, radius: i64, nearer_factor: f32) -> bool {
+    let (x0, y0) = (x as i64, y as i64);
+    let threshold = depth[y * w + x] * nearer_factor;
     let (left_out, right_out) = (x0 - radius < 0, x0 + radius >= w as i64);
     let (top_out, bottom_out) = (y0 - radius < 0, y0 + radius >= h as i64);
     // Quadrants as (columns, rows) offset ranges: dx < 0 or ≥ 0, dy < 0 or ≥ 0.
@@ -252,7 +274,7 @@ fn is_occluded(depth: &[f32], w: usize, h: usize, pixel: usize, radius: i64, nea
 /// whatever the radius, where a search outward from every empty pixel costs
 /// as many rows as the gap is wide. Rows run in parallel in the first pass,
 /// strips of columns in the second.
-fn nearest_source(point: &[u32], w: usize, h: usize, radius: usize) -> Vec<Option<u32>> {
+fn nearest_source(point: &[u32], w: usize, h: usize, radius: usize) -> Vec<Source> {
     // Nearest occupied column in the same row, per pixel (ties to the left).
     let mut row_nearest = vec![NO_POINT; w * h];
     row_nearest.par_chunks_mut(w).zip(point.par_chunks(w)).for_each(|(out, row)| {
@@ -276,11 +298,11 @@ fn nearest_source(point: &[u32], w: usize, h: usize, radius: usize) -> Vec<Optio
     });
     // Strips of columns: one strip's rows share cache lines.
     const STRIP: usize = 32;
-    let strips: Vec<Vec<Option<u32>>> = (0..w.div_ceil(STRIP))
+    let strips: Vec<Vec<Source>> = (0..w.div_ceil(STRIP))
         .into_par_iter()
         .map(|strip| {
             let columns = strip * STRIP..((strip + 1) * STRIP).min(w);
-            let mut out = vec![None; columns.len() * h];
+            let mut out = vec![Source::NONE; columns.len() * h];
             let mut envelope = LowerEnvelope::with_capacity(h);
             for (c, x) in columns.clone().enumerate() {
                 envelope.clear();
@@ -292,15 +314,15 @@ fn nearest_source(point: &[u32], w: usize, h: usize, radius: usize) -> Vec<Optio
                 }
                 for (y, row, offset) in envelope.minima(h) {
                     if (y - row).pow(2) + offset <= (radius * radius) as i64 {
-                        let source = row as usize * w + row_nearest[row as usize * w + x] as usize;
-                        out[y as usize * columns.len() + c] = Some(source as u32);
+                        let column = row_nearest[row as usize * w + x];
+                        out[y as usize * columns.len() + c] = Source { x: column, y: row as u32 };
                     }
                 }
             }
             out
         })
         .collect();
-    let mut nearest = vec![None; w * h];
+    let mut nearest = vec![Source::NONE; w * h];
     for (strip, out) in strips.iter().enumerate() {
         let (x0, columns) = (strip * STRIP, out.len() / h.max(1));
         for (y, row) in out.chunks(columns).enumerate() {
@@ -308,6 +330,23 @@ fn nearest_source(point: &[u32], w: usize, h: usize, radius: usize) -> Vec<Optio
         }
     }
     nearest
+}
+
+/// The occupied pixel a pixel is filled from; [`Source::NONE`] for none
+/// within reach. Column and row apart, so that the fill needs no division to
+/// measure its distance.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Source {
+    x: u32,
+    y: u32,
+}
+
+impl Source {
+    const NONE: Source = Source { x: NO_POINT, y: NO_POINT };
+
+    fn get(self) -> Option<(usize, usize)> {
+        (self.x != NO_POINT).then_some((self.x as usize, self.y as usize))
+    }
 }
 
 /// The lower envelope of the parabolas `(y − row)² + offset`, pushed in
@@ -370,25 +409,44 @@ impl LowerEnvelope {
 /// Histogram-equalised intensity (1–255) of the pixels with a point; 0 elsewhere.
 fn equalise(point: &[u32], cloud: &PointCloud) -> Vec<u8> {
     const BINS: usize = 1024;
-    let values: Vec<f32> =
-        point.par_iter().map(|&p| if p == NO_POINT { f32::NAN } else { cloud.intensity_at(p as usize) }).collect();
-    let (lo, hi) = values
-        .iter()
-        .filter(|v| !v.is_nan())
-        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+    // Every pass runs in parallel: the minimum, maximum and bin counts are
+    // the same in any order.
+    let intensities = point.par_iter().filter(|&&p| p != NO_POINT).map(|&p| cloud.intensity_at(p as usize));
+    let (lo, hi) = intensities
+        .fold(|| (f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)))
+        .reduce(|| (f32::INFINITY, f32::NEG_INFINITY), |a, b| (a.0.min(b.0), a.1.max(b.1)));
     if !lo.is_finite() {
         return vec![0; point.len()];
     }
     let span = (hi - lo).max(1e-6);
     // Bin per pixel; BINS marks a pixel without a point.
-    let bins: Vec<u16> = values
+    let bins: Vec<u16> = point
         .par_iter()
-        .map(|&v| if v.is_nan() { BINS as u16 } else { (((v - lo) / span) * (BINS - 1) as f32).round() as u16 })
+        .map(|&p| {
+            let v = if p == NO_POINT { f32::NAN } else { cloud.intensity_at(p as usize) };
+            if v.is_nan() {
+                BINS as u16
+            } else {
+                (((v - lo) / span) * (BINS - 1) as f32).round() as u16
+            }
+        })
         .collect();
-    let mut histogram = [0usize; BINS + 1];
-    for &b in &bins {
-        histogram[b as usize] += 1;
-    }
+    let histogram = bins
+        .par_chunks(1 << 14)
+        .map(|chunk| {
+            let mut histogram = [0usize; BINS + 1];
+            for &b in chunk {
+                histogram[b as usize] += 1;
+            }
+            histogram
+        })
+        .reduce(
+            || [0usize; BINS + 1],
+            |mut a, b| {
+                a.iter_mut().zip(b).for_each(|(a, b)| *a += b);
+                a
+            },
+        );
     let total: usize = histogram[..BINS].iter().sum();
     // Each bin's output level, computed once rather than per pixel.
     let mut level = [0u8; BINS + 1];
@@ -495,7 +553,8 @@ mod tests {
                     let expected = (0..w * h)
                         .filter(|&s| point[s] != NO_POINT && d(s) <= (radius * radius) as i64)
                         .min_by_key(|&s| (d(s), s / w, s % w));
-                    assert_eq!(source.map(|s| s as usize), expected, "pixel {pixel}, radius {radius}");
+                    let got = source.get().map(|(x, y)| y * w + x);
+                    assert_eq!(got, expected, "pixel {pixel}, radius {radius}");
                 }
             }
         }
