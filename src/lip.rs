@@ -118,14 +118,21 @@ pub fn render_lip(
     // 2. local spacing per tile
     let spacing = TileSpacing::of_occupied(&point, w, h, params.tile);
     // 3. occlusion culling
+    let nearer_factor = 1.0 - params.occlusion_depth_ratio;
+    let nearest_in_block = BlockMinimum::of(&depth, w, h);
     let occluded: Vec<usize> = point
         .par_chunks(w)
         .enumerate()
         .flat_map_iter(|(y, row)| {
-            let (spacing, depth) = (&spacing, &depth);
+            let (spacing, depth, nearest_in_block) = (&spacing, &depth, &nearest_in_block);
             row.iter().enumerate().filter(|&(_, &p)| p != NO_POINT).filter_map(move |(x, _)| {
-                let radius = (2.0 * spacing.at(x, y)).ceil().clamp(1.0, params.max_fill_radius) as i64;
-                is_occluded(depth, w, h, x, y, radius, 1.0 - params.occlusion_depth_ratio).then_some(y * w + x)
+                let radius = (2.0 * spacing.at(x, y)).ceil().clamp(1.0, params.max_fill_radius) as usize;
+                // Nothing nearer anywhere around: not occluded, without a scan.
+                let threshold = depth[y * w + x] * nearer_factor;
+                if nearest_in_block.around(x, y, radius) >= threshold {
+                    return None;
+                }
+                is_occluded(depth, w, h, x, y, radius as i64, nearer_factor).then_some(y * w + x)
             })
         })
         .collect();
@@ -208,6 +215,43 @@ impl TileSpacing {
     /// The spacing of the tile holding pixel (x, y).
     fn at(&self, x: usize, y: usize) -> f32 {
         self.spacing[self.row_start[y] + self.column_tile[x]]
+    }
+}
+
+/// The nearest depth in each 8 × 8 block of pixels: whether anything nearer
+/// than a depth lies within a radius of a pixel, answered from at most
+/// (⌈2r/8⌉ + 1)² blocks, for the occlusion test to skip the pixels (most,
+/// on any surface) that have no nearer point around at all.
+struct BlockMinimum {
+    minimum: Vec<f32>,
+    columns: usize,
+    w: usize,
+    h: usize,
+}
+
+impl BlockMinimum {
+    const SIDE: usize = 8;
+
+    fn of(depth: &[f32], w: usize, h: usize) -> Self {
+        let (columns, rows) = (w.div_ceil(Self::SIDE), h.div_ceil(Self::SIDE));
+        let mut minimum = vec![f32::INFINITY; columns * rows];
+        for (y, row) in depth.chunks(w).enumerate() {
+            let band = &mut minimum[(y / Self::SIDE) * columns..][..columns];
+            for (block, pixels) in band.iter_mut().zip(row.chunks(Self::SIDE)) {
+                *block = pixels.iter().copied().fold(*block, f32::min);
+            }
+        }
+        Self { minimum, columns, w, h }
+    }
+
+    /// The nearest depth over the blocks that hold every pixel within
+    /// `radius` (per axis) of (`x`, `y`): at most the nearest in that square.
+    fn around(&self, x: usize, y: usize, radius: usize) -> f32 {
+        let (x0, x1) = (x.saturating_sub(radius) / Self::SIDE, (x + radius).min(self.w - 1) / Self::SIDE);
+        let (y0, y1) = (y.saturating_sub(radius) / Self::SIDE, (y + radius).min(self.h - 1) / Self::SIDE);
+        (y0..=y1)
+            .flat_map(|by| self.minimum[by * self.columns + x0..=by * self.columns + x1].iter().copied())
+            .fold(f32::INFINITY, f32::min)
     }
 }
 
@@ -527,6 +571,25 @@ mod tests {
         let lip = render_lip(&cloud, &camera(), &canonical_extrinsic(), &LipParams::default());
         let values: std::collections::BTreeSet<u8> = lip.intensity.iter().copied().collect();
         assert!(values.contains(&255) && values.iter().any(|&v| (100..160).contains(&v)), "{values:?}");
+    }
+
+    #[test]
+    fn a_block_minimum_is_never_above_the_nearest_depth_of_the_square_it_covers() {
+        let (w, h) = (37, 21);
+        let mut rng = Pcg64Mcg::seed_from_u64(9);
+        let depth: Vec<f32> = (0..w * h)
+            .map(|_| if rng.random_bool(0.3) { rng.random_range(1.0..50.0) } else { f32::INFINITY })
+            .collect();
+        let blocks = BlockMinimum::of(&depth, w, h);
+        for radius in [0, 1, 3, 12] {
+            for (y, x) in (0..h).flat_map(|y| (0..w).map(move |x| (y, x))) {
+                let nearest = (y.saturating_sub(radius)..=(y + radius).min(h - 1))
+                    .flat_map(|yy| (x.saturating_sub(radius)..=(x + radius).min(w - 1)).map(move |xx| (yy, xx)))
+                    .map(|(yy, xx)| depth[yy * w + xx])
+                    .fold(f32::INFINITY, f32::min);
+                assert!(blocks.around(x, y, radius) <= nearest, "({x}, {y}), radius {radius}");
+            }
+        }
     }
 
     #[test]
