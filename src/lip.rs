@@ -172,9 +172,9 @@ pub fn render_lip(
 
 /// Mean spacing between occupied pixels (px) per tile: 1/√(occupied fraction).
 /// Empty tiles get the largest spacing any tile has (they are filled only from
-/// their neighbours' points, whose own spacing then applies). Looked up by
-/// pixel through per-row and per-column tables: the fill asks once per pixel,
-/// and two divisions per pixel were a third of its time.
+/// their neighbours' points, whose own spacing then applies). Looked up
+/// through per-row and per-column tables rather than by dividing a pixel
+/// index: the occlusion test and the fill ask for every pixel.
 struct TileSpacing {
     spacing: Vec<f32>,
     /// Index of the first tile of each pixel row's band of tiles.

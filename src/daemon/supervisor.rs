@@ -213,8 +213,8 @@ impl Collection {
     }
 
     /// Merges `pair` (taken with the rig where `motion` places it, where the
-    /// odometry knows it) into the window being collected, or starts a window on it if it
-    /// shows a new scene; true once all windows are there. A moving rig's
+    /// odometry knows it) into the window being collected, or starts a window
+    /// on it if it shows a new scene; true once all windows are there. A moving rig's
     /// pairs are merged in the LiDAR frame of the window's first, the one its
     /// image was taken from: at 10 m/s a 1 s window would otherwise smear the
     /// scene over 10 m. A pair whose pose is not known, in a window whose
