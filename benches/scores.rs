@@ -1,12 +1,16 @@
 //! The calibration's kernels at one pose, on a scene of the speed bench's
 //! kind (`lcec bench speed`: Mid-70, 5.5 s of points, 1200×800; seed 0 here,
 //! seed 1 there, so the figures in the README stay comparable): one NID tally of
-//! the fitting samples and one edge score, per pyramid level — a calibration
-//! runs about a thousand of each (README, *Speed*) — and one LIP render and
+//! the fitting samples (alone, and with the consistency score's segment
+//! landings, as the judge tallies them) and one edge score, per pyramid
+//! level — a calibration runs about a thousand of each (README, *Speed*) —
+//! and one LIP render and
 //! its segmentation, which each iteration of the virtual-camera loop runs
 //! in sequence while the other core searches. `RAYON_NUM_THREADS=1 cargo
 //! bench --bench scores` gives the per-thread cost.
 use criterion::{criterion_group, criterion_main, Criterion};
+use lcec::calibrate::CalibrateParams;
+use lcec::consistency::nid_and_unexplained_variance;
 use lcec::edges::{edge_score, EdgeImage, EdgeParams, LidarEdges};
 use lcec::lip::{render_lip, LipParams};
 use lcec::metrics::perturb_in_lidar_frame;
@@ -27,12 +31,16 @@ fn dense_scores(c: &mut Criterion) {
     let edge_params = EdgeParams::default();
     let edge_image = EdgeImage::from_grey(&grey, &edge_params);
     let edges = LidarEdges::from_cloud(&frame.cloud, &edge_params);
+    let segments = GraphSegmenter::new(CalibrateParams::default().segments).partition(&SegmentInput::rgb(&frame.image));
     // Off the truth, as every pose a search tries is.
     let pose = perturb_in_lidar_frame(&frame.truth, [0.5, -0.3, 0.2], [0.02, 0.01, -0.03]);
     for level in [0, 1] {
         let tallied = fitting.points.len().div_ceil(level_stride(level));
         c.bench_function(&format!("nid tally, level {level}, {tallied} samples"), |b| {
             b.iter(|| joint_histogram(&frame.camera, &grey, level, &fitting, &pose, &nid))
+        });
+        c.bench_function(&format!("nid and consistency tally, level {level}, {tallied} samples"), |b| {
+            b.iter(|| nid_and_unexplained_variance(&frame.camera, &grey, &segments, &fitting, &pose, level, &nid))
         });
         c.bench_function(&format!("edge score, level {level}, {} edge points", edges.points.len()), |b| {
             b.iter(|| edge_score(&frame.camera, &edge_image, level, &edges, &pose, &edge_params))

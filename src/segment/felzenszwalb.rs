@@ -211,8 +211,15 @@ impl Partition {
     /// The component at image pixel (x, y), if any.
     #[inline]
     pub fn label(&self, x: u32, y: u32) -> Option<u32> {
-        let f = self.params.downscale.max(1) as usize;
-        let (column, row) = (x as usize / f, y as usize / f);
+        let f = self.params.downscale.max(1);
+        // The dense scores ask this for every sample they project: a shift
+        // for the usual power-of-two downscale, not two divisions.
+        let (column, row) = if f.is_power_of_two() {
+            let shift = f.trailing_zeros();
+            ((x >> shift) as usize, (y >> shift) as usize)
+        } else {
+            ((x / f) as usize, (y / f) as usize)
+        };
         if column >= self.columns {
             return None;
         }
@@ -490,6 +497,22 @@ mod tests {
         assert!((red.area as i64 - 60 * 50).abs() < 300, "area {}", red.area);
         assert_eq!(red.corners.len(), 4, "{:?}", red.corners);
         assert!(masks.iter().any(|m| m.contains(150, 70)));
+    }
+
+    #[test]
+    fn a_label_is_that_of_the_downscaled_pixel_under_it_at_any_downscale() {
+        for downscale in [1, 2, 3, 4] {
+            let (width, height) = (13u32, 7u32);
+            let (columns, rows) = ((width / downscale) as usize, (height / downscale) as usize);
+            let labels: Vec<u32> = (0..(columns * rows) as u32).collect();
+            let params = GraphSegmenterParams { downscale, ..Default::default() };
+            let partition = Partition::from_labels(width, height, columns, labels, params);
+            for (x, y) in (0..width + 2).flat_map(|x| (0..height + 2).map(move |y| (x, y))) {
+                let (column, row) = ((x / downscale) as usize, (y / downscale) as usize);
+                let expected = (column < columns && row < rows).then(|| (row * columns + column) as u32);
+                assert_eq!(partition.label(x, y), expected, "({x}, {y}) at downscale {downscale}");
+            }
+        }
     }
 
     #[test]
