@@ -132,7 +132,7 @@ pub fn render_lip(
                 if nearest_in_block.around(x, y, radius) >= threshold {
                     return None;
                 }
-                is_occluded(depth, w, h, x, y, radius as i64, nearer_factor).then_some(y * w + x)
+                is_occluded(depth, w, h, x, y, radius as i64, threshold).then_some(y * w + x)
             })
         })
         .collect();
@@ -255,14 +255,14 @@ impl BlockMinimum {
     }
 }
 
-/// True when nearer points lie in at least three of the four quadrants around
-/// pixel (`x`, `y`) within `radius`. A quadrant reaching past the image border counts as
-/// nearer: what lies beyond is unknown, and a foreground lattice's phase would
-/// otherwise leave a strip of background along every border. At least one
-/// nearer point must have been seen, though.
-fn is_occluded(depth: &[f32], w: usize, h: usize, x: usize, y: usize, radius: i64, nearer_factor: f32) -> bool {
+/// True when points nearer than `threshold` lie in at least three of the
+/// four quadrants around pixel (`x`, `y`) within `radius`. A quadrant
+/// reaching past the image border counts as nearer: what lies beyond is
+/// unknown, and a foreground lattice's phase would otherwise leave a strip of
+/// background along every border. At least one nearer point must have been
+/// seen, though.
+fn is_occluded(depth: &[f32], w: usize, h: usize, x: usize, y: usize, radius: i64, threshold: f32) -> bool {
     let (x0, y0) = (x as i64, y as i64);
-    let threshold = depth[y * w + x] * nearer_factor;
     let (left_out, right_out) = (x0 - radius < 0, x0 + radius >= w as i64);
     let (top_out, bottom_out) = (y0 - radius < 0, y0 + radius >= h as i64);
     // Quadrants as (columns, rows) offset ranges: dx < 0 or ≥ 0, dy < 0 or ≥ 0.
