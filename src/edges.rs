@@ -18,7 +18,7 @@
 use crate::cloud::PointCloud;
 use crate::geometry::{CameraModel, Extrinsic};
 use crate::imgproc::gaussian_blur;
-use crate::refine::{fold_chunks_in_order, GreyImage};
+use crate::refine::{fold_chunks_in_order, image_order_keys, GreyImage};
 use nalgebra::Point3;
 use rayon::prelude::*;
 
@@ -223,6 +223,20 @@ impl EdgeImage {
     }
 }
 
+impl LidarEdges {
+    /// The same edge points sorted to land near each other in the image at
+    /// `pose` ([`image_order_keys`]), so the edge score's reads stay in cache.
+    pub fn in_image_order(&self, camera: &CameraModel, pose: &Extrinsic) -> Self {
+        let keys = image_order_keys(camera, pose, &self.points);
+        let mut order: Vec<usize> = (0..self.points.len()).collect();
+        order.sort_by_key(|&i| keys[i]);
+        Self {
+            points: order.iter().map(|&i| self.points[i]).collect(),
+            weights: order.iter().map(|&i| self.weights[i]).collect(),
+        }
+    }
+}
+
 /// Mean image edge strength under the LiDAR edge points at `pose`, weighted by
 /// their own edge strength, on pyramid level `level`; higher is better aligned
 /// (1 = no better than chance). `None` when too few edge points land in the image.
@@ -311,15 +325,42 @@ mod tests {
         assert!(edges.points.iter().all(|p| p.x < 9.0 || (p.y - 1.0).abs() < 0.1));
     }
 
-    #[test]
-    fn scores_highest_at_the_true_extrinsic_and_nothing_on_a_uniform_image() {
+    /// A small Mid-70 scene, its image's edges and its LiDAR edges (default parameters).
+    fn scene_and_its_edges() -> (crate::sim::SimFrame, EdgeImage, LidarEdges) {
         let frame =
             simulate(&SimParams { seed: 3, lidar: LidarModel::Mid70, seconds: Some(0.5), ..Default::default() });
-        let params = EdgeParams::default();
-        let nid = NidParams::default();
-        let grey = GreyImage::pyramid(&frame.image, nid.blur_sigma, nid.pyramid_levels);
-        let image = EdgeImage::from_grey(&grey, &params);
+        let (params, nid) = (EdgeParams::default(), NidParams::default());
+        let image =
+            EdgeImage::from_grey(&GreyImage::pyramid(&frame.image, nid.blur_sigma, nid.pyramid_levels), &params);
         let edges = LidarEdges::from_cloud(&frame.cloud, &params);
+        (frame, image, edges)
+    }
+
+    #[test]
+    fn edge_points_in_image_order_score_the_same() {
+        let (frame, image, edges) = scene_and_its_edges();
+        let params = EdgeParams::default();
+        let ordered = edges.in_image_order(&frame.camera, &frame.truth);
+        let keys = image_order_keys(&frame.camera, &frame.truth, &ordered.points);
+        assert!(keys.windows(2).all(|w| w[0] <= w[1]));
+        let pairs = |e: &LidarEdges| {
+            let mut all: Vec<_> = e.points.iter().zip(&e.weights).map(|(p, w)| [p.x, p.y, p.z, *w as f64]).collect();
+            all.sort_by(|a, b| a.partial_cmp(b).unwrap());
+            all
+        };
+        assert_eq!(pairs(&edges), pairs(&ordered));
+        let pose = perturb_in_lidar_frame(&frame.truth, [0.5, 0.0, -0.3], [0.0, 0.02, 0.0]);
+        for level in 0..3 {
+            let before = edge_score(&frame.camera, &image, level, &edges, &pose, &params).unwrap();
+            let after = edge_score(&frame.camera, &image, level, &ordered, &pose, &params).unwrap();
+            assert!((before - after).abs() < 1e-12 * before.abs(), "level {level}: {before} {after}");
+        }
+    }
+
+    #[test]
+    fn scores_highest_at_the_true_extrinsic_and_nothing_on_a_uniform_image() {
+        let (frame, image, edges) = scene_and_its_edges();
+        let (params, nid) = (EdgeParams::default(), NidParams::default());
         let score = |pose: &Extrinsic| edge_score(&frame.camera, &image, 0, &edges, pose, &params).unwrap();
         let at_truth = score(&frame.truth);
         assert!(at_truth > 1.5, "edges align {at_truth}× better than chance at the truth");

@@ -105,11 +105,14 @@ impl<'a> Scorer<'a> {
                     camera: *camera,
                     from_primary: f.from_primary,
                     edge_image,
-                    edges,
+                    edges: edges.in_image_order(camera, &initial),
                     segments,
                     grey,
-                    fit: samples.every_nth(2, 0),
-                    validation: [samples.every_nth(4, 1), samples.every_nth(4, 3)],
+                    fit: samples.every_nth(2, 0).in_image_order(camera, &initial),
+                    validation: [
+                        samples.every_nth(4, 1).in_image_order(camera, &initial),
+                        samples.every_nth(4, 3).in_image_order(camera, &initial),
+                    ],
                 }
             })
             .collect();

@@ -216,6 +216,19 @@ impl LidarSamples {
         Self { points: indices.iter().map(|&i| cloud.points[i].cast::<f64>()).collect(), bins }
     }
 
+    /// The same samples reordered so that consecutive ones land near each
+    /// other in the image at `pose` (by bands of rows, then column), keeping
+    /// each pyramid level's subset: a sample moves only among the positions
+    /// whose index has as many trailing zeros as its own (up to the coarsest
+    /// level's stride), so every 2^l-th sample is the same set as before.
+    pub fn in_image_order(&self, camera: &CameraModel, pose: &Extrinsic) -> Self {
+        let order = stride_preserving_order(&image_order_keys(camera, pose, &self.points));
+        Self {
+            points: order.iter().map(|&i| self.points[i]).collect(),
+            bins: order.iter().map(|&i| self.bins[i]).collect(),
+        }
+    }
+
     /// The samples whose index is `offset` modulo `n` (bins kept from the whole
     /// set): interleaved, disjoint subsets for fitting and for validating.
     pub fn every_nth(&self, n: usize, offset: usize) -> Self {
@@ -406,6 +419,47 @@ pub fn tally_projected<T: Send>(
     };
     let chunk = level_chunk(samples.points.len(), stride);
     fold_chunks_in_order(&samples.points, &samples.bins, chunk, tally, merge)
+}
+
+/// The key a point sorts by to be read near the points before it: its
+/// pixel at `pose` by bands of [`ORDER_BAND_ROWS`] rows, then by column;
+/// points that do not project sort last.
+pub fn image_order_keys(camera: &CameraModel, pose: &Extrinsic, points: &[Point3<f64>]) -> Vec<u64> {
+    let projector = camera.projector(pose, 1.0);
+    points
+        .iter()
+        .map(|p| match projector.pixel(p) {
+            Some(px) if px.x >= 0.0 && px.y >= 0.0 => {
+                ((px.y as u64 / ORDER_BAND_ROWS).min(u32::MAX as u64) << 32) | (px.x as u64).min(u32::MAX as u64)
+            }
+            _ => u64::MAX,
+        })
+        .collect()
+}
+
+/// Rows per band of [`image_order_keys`]: a band of a full-resolution grey
+/// image is a few tens of kilobytes (38 KB at 1200 px), so the reads of one
+/// band stay in the cache where samples in the cloud's order range over the
+/// whole image (3.8 MB) from one sample to the next.
+const ORDER_BAND_ROWS: u64 = 8;
+
+/// A permutation sorting `keys` within each class of positions a level's
+/// stride keeps: position i's class is the trailing zeros of i, capped at the
+/// coarsest level's (0 counts as capped), so `(0..n).step_by(level_stride(l))`
+/// picks the same elements after it as before.
+fn stride_preserving_order(keys: &[u64]) -> Vec<usize> {
+    let coarsest = level_stride(usize::MAX).trailing_zeros();
+    let class = |i: usize| if i == 0 { coarsest } else { i.trailing_zeros().min(coarsest) };
+    let mut order: Vec<usize> = (0..keys.len()).collect();
+    for c in 0..=coarsest {
+        let positions: Vec<usize> = (0..keys.len()).filter(|&i| class(i) == c).collect();
+        let mut members = positions.clone();
+        members.sort_by_key(|&i| keys[i]);
+        for (&at, &from) in positions.iter().zip(&members) {
+            order[at] = from;
+        }
+    }
+    order
 }
 
 /// Coarse pyramid levels need fewer samples: every 2^level-th one.
@@ -660,6 +714,15 @@ mod tests {
         })
     }
 
+    /// [`small_frame`] with the default NID parameters, its grey pyramid and its samples.
+    fn small_frame_scored() -> (crate::sim::SimFrame, NidParams, GreyImage, LidarSamples) {
+        let frame = small_frame();
+        let params = NidParams::default();
+        let grey = GreyImage::pyramid(&frame.image, params.blur_sigma, params.pyramid_levels);
+        let samples = LidarSamples::from_cloud(&frame.cloud, &params);
+        (frame, params, grey, samples)
+    }
+
     #[test]
     fn nid_is_lowest_at_the_true_extrinsic() {
         let frame = small_frame();
@@ -677,6 +740,44 @@ mod tests {
             let off = nid(&frame.camera, &grey, &samples, &perturb_in_lidar_frame(&frame.truth, ypr, shift), &params)
                 .unwrap();
             assert!(off > at_truth, "{ypr:?} {shift:?}: {off} ≤ {at_truth}");
+        }
+    }
+
+    #[test]
+    fn image_order_keeps_every_level_subset_and_sorts_within_it() {
+        let (frame, params, grey, samples) = small_frame_scored();
+        let pose = perturb_in_lidar_frame(&frame.truth, [0.4, -0.2, 0.1], [0.02, 0.0, -0.01]);
+        let ordered = samples.in_image_order(&frame.camera, &frame.truth);
+        let key_of = |p: &Point3<f64>| image_order_keys(&frame.camera, &frame.truth, std::slice::from_ref(p))[0];
+        for level in 0..=5 {
+            let stride = level_stride(level);
+            let subset = |s: &LidarSamples| {
+                let mut kept: Vec<_> = s
+                    .points
+                    .iter()
+                    .zip(&s.bins)
+                    .step_by(stride)
+                    .map(|(p, b)| (p.coords.as_slice().to_vec(), *b))
+                    .collect();
+                kept.sort_by(|a, b| a.partial_cmp(b).unwrap());
+                kept
+            };
+            assert_eq!(subset(&samples), subset(&ordered), "level {level}");
+            // The same samples give the same score; only the order of the sums differs.
+            let (before, after) = (
+                nid_and_count(&frame.camera, &grey, level, &samples, &pose, &params).unwrap(),
+                nid_and_count(&frame.camera, &grey, level, &ordered, &pose, &params).unwrap(),
+            );
+            assert_eq!(before.1, after.1, "level {level}");
+            assert!((before.0 - after.0).abs() < 1e-12, "level {level}: {before:?} {after:?}");
+        }
+        // Within each class of positions the samples run in image order.
+        let class = |i: usize| if i == 0 { 4 } else { i.trailing_zeros().min(4) };
+        for c in 0..=4 {
+            let keys: Vec<u64> =
+                (0..ordered.points.len()).filter(|&i| class(i) == c).map(|i| key_of(&ordered.points[i])).collect();
+            assert!(keys.windows(2).all(|w| w[0] <= w[1]), "class {c}");
+            assert!(keys.len() > 10);
         }
     }
 
@@ -707,10 +808,7 @@ mod tests {
 
     #[test]
     fn refinement_pulls_a_perturbed_extrinsic_back() {
-        let frame = small_frame();
-        let params = NidParams::default();
-        let grey = GreyImage::pyramid(&frame.image, params.blur_sigma, params.pyramid_levels);
-        let samples = LidarSamples::from_cloud(&frame.cloud, &params);
+        let (frame, params, grey, samples) = small_frame_scored();
         let start = perturb_in_lidar_frame(&frame.truth, [0.8, -0.6, 0.5], [0.05, -0.04, 0.03]);
         let refined = refine_nid(&frame.camera, &grey, &samples, &start, &params).unwrap();
         let before = extrinsic_errors(&start, &frame.truth);
