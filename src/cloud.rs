@@ -32,15 +32,12 @@ impl PointCloud {
 
     /// The points at `indices`, in that order, with every channel.
     pub fn select(&self, indices: &[usize]) -> PointCloud {
-        fn pick<T: Copy>(channel: &Option<Vec<T>>, indices: &[usize]) -> Option<Vec<T>> {
-            channel.as_ref().map(|values| indices.iter().map(|&i| values[i]).collect())
-        }
         PointCloud {
-            points: indices.iter().map(|&i| self.points[i]).collect(),
-            intensity: pick(&self.intensity, indices),
-            ring: pick(&self.ring, indices),
-            time: pick(&self.time, indices),
-            tag: pick(&self.tag, indices),
+            points: pick(&self.points, indices),
+            intensity: pick_channel(&self.intensity, indices),
+            ring: pick_channel(&self.ring, indices),
+            time: pick_channel(&self.time, indices),
+            tag: pick_channel(&self.tag, indices),
         }
     }
 
@@ -48,6 +45,15 @@ impl PointCloud {
     pub fn intensity_at(&self, i: usize) -> f32 {
         self.intensity.as_ref().map_or(0.0, |v| v[i])
     }
+}
+
+/// The values at `indices`, in that order.
+pub fn pick<T: Copy>(values: &[T], indices: &[usize]) -> Vec<T> {
+    indices.iter().map(|&i| values[i]).collect()
+}
+
+fn pick_channel<T: Copy>(channel: &Option<Vec<T>>, indices: &[usize]) -> Option<Vec<T>> {
+    channel.as_deref().map(|values| pick(values, indices))
 }
 
 /// Points a reader dropped while loading, by reason.

@@ -15,7 +15,7 @@
 //! range image around the sensor (the camera sits centimetres from it, so the
 //! same points are on silhouettes from both viewpoints).
 
-use crate::cloud::PointCloud;
+use crate::cloud::{pick, PointCloud};
 use crate::geometry::{CameraModel, Extrinsic};
 use crate::imgproc::gaussian_blur;
 use crate::refine::{fold_chunks_in_order, image_order_keys, GreyImage};
@@ -230,10 +230,7 @@ impl LidarEdges {
         let keys = image_order_keys(camera, pose, &self.points);
         let mut order: Vec<usize> = (0..self.points.len()).collect();
         order.sort_by_key(|&i| keys[i]);
-        Self {
-            points: order.iter().map(|&i| self.points[i]).collect(),
-            weights: order.iter().map(|&i| self.weights[i]).collect(),
-        }
+        Self { points: pick(&self.points, &order), weights: pick(&self.weights, &order) }
     }
 }
 

@@ -199,7 +199,7 @@ impl TileSpacing {
             .enumerate()
             .map(|(t, &c)| {
                 let (tx, ty) = (t % tw, t / tw);
-                let area = ((tile).min(w - tx * tile) * (tile).min(h - ty * tile)) as f32;
+                let area = (tile.min(w - tx * tile) * tile.min(h - ty * tile)) as f32;
                 if c == 0 {
                     f32::NAN
                 } else {
@@ -466,13 +466,9 @@ fn equalise(point: &[u32], cloud: &PointCloud) -> Vec<u8> {
     // Bin per pixel; BINS marks a pixel without a point.
     let bins: Vec<u16> = point
         .par_iter()
-        .map(|&p| {
-            let v = if p == NO_POINT { f32::NAN } else { cloud.intensity_at(p as usize) };
-            if v.is_nan() {
-                BINS as u16
-            } else {
-                (((v - lo) / span) * (BINS - 1) as f32).round() as u16
-            }
+        .map(|&p| match (p != NO_POINT).then(|| cloud.intensity_at(p as usize)) {
+            Some(v) if !v.is_nan() => (((v - lo) / span) * (BINS - 1) as f32).round() as u16,
+            _ => BINS as u16,
         })
         .collect();
     let histogram = bins

@@ -10,7 +10,7 @@
 //!
 //! NID(X, Y) = 1 − I(X; Y) / H(X, Y) ∈ [0, 1]; lower is better aligned.
 
-use crate::cloud::PointCloud;
+use crate::cloud::{pick, PointCloud};
 use crate::geometry::{CameraModel, Extrinsic, PROJECTION_BATCH};
 use crate::imgproc::gaussian_blur;
 use crate::metrics::{camera_centre_in_lidar, extrinsic_from_rotation_and_centre, perturb_in_lidar_frame};
@@ -223,10 +223,7 @@ impl LidarSamples {
     /// level's stride), so every 2^l-th sample is the same set as before.
     pub fn in_image_order(&self, camera: &CameraModel, pose: &Extrinsic) -> Self {
         let order = stride_preserving_order(&image_order_keys(camera, pose, &self.points));
-        Self {
-            points: order.iter().map(|&i| self.points[i]).collect(),
-            bins: order.iter().map(|&i| self.bins[i]).collect(),
-        }
+        Self { points: pick(&self.points, &order), bins: pick(&self.bins, &order) }
     }
 
     /// The samples whose index is `offset` modulo `n` (bins kept from the whole
