@@ -56,6 +56,10 @@ pub struct AccuracyArgs {
     /// Synthetic seeds per LiDAR model (0 skips the synthetic suite).
     #[arg(long, default_value_t = 20)]
     pub seeds: u64,
+    /// The first synthetic seed (seeds `first-seed .. first-seed + seeds`),
+    /// to check a choice made on the first seeds on ones it never saw.
+    #[arg(long, default_value_t = 0)]
+    pub first_seed: u64,
     /// LiDAR models of the synthetic suite.
     #[arg(long, value_delimiter = ',', default_value = "mid70,mid360,spin64")]
     pub models: Vec<LidarModel>,
@@ -303,7 +307,7 @@ fn accuracy(args: &AccuracyArgs) -> Result<()> {
     say!("|---|---|---|---|---|---|---|---|");
     let mut rows = Vec::new();
     for &model in &args.models {
-        for seed in 0..args.seeds {
+        for seed in args.first_seed..args.first_seed + args.seeds {
             let frame =
                 simulate(&SimParams { seed, lidar: model, seconds: Some(suite_seconds(model)), ..Default::default() });
             let scene = Scene {
