@@ -143,6 +143,17 @@ pub struct CalibrateParams {
     /// on 32 starts more it returned 15 answers, all within, where the NID
     /// margin alone returned 6.
     pub min_judged_gain: f64,
+    /// How far (m) the final NID polish may move the judged result on NID
+    /// alone. The polish is there for the last digits; a longer walk is kept
+    /// only where the judge, which placed the result, scores it no worse.
+    /// NID on its own can follow a shallow valley a decimetre or more to a
+    /// biased minimum (synthetic Mid-70 seed 16: 0.058° / 0.030 m after the
+    /// judged finish, 0.22° / 0.115 m after a 0.14 m polish the judge scored
+    /// 0.87 worse), while the long walks that help are ones the judge
+    /// prefers too (Mid-360 seed 20: 0.18 m, 0.64° / 0.25 m → 0.30° /
+    /// 0.075 m, judged 0.94 better). On the 120 scenes of `bench accuracy
+    /// --seeds 40` every other polish walked at most 0.08 m (README).
+    pub polish_free_walk_m: f64,
     /// Coarse grid over yaw and pitch before the first LIP, scored by NID and
     /// edges (`None`: start the virtual camera exactly at the initial
     /// extrinsic, as the paper does).
@@ -230,6 +241,7 @@ impl Default for CalibrateParams {
             segments: GraphSegmenterParams::default(),
             min_nid_gain: 0.005,
             min_judged_gain: 10.0,
+            polish_free_walk_m: 0.1,
             coarse_search: Some(CoarseSearch::default()),
             clip_rgb_to_lip: None,
             keep_debug: false,
@@ -706,10 +718,16 @@ impl Calibrator {
             }
             // The judge places the result; NID alone, smoother and unbiased
             // near the optimum, gives the last digits (the edge score's spread
-            // edges pull a few centimetres off).
+            // edges pull a few centimetres off) — only the last digits: a walk
+            // beyond `polish_free_walk_m` must be one the judge scores no worse.
             let nid_only = |p: &Extrinsic, l: usize| scorer.nid_at(p, l);
             if let Some(r) = pattern_search_levels(&t_camera_lidar, &params.nid, 1, 0, None, nid_only) {
-                if final_nid.is_none_or(|n| r.final_score < n) {
+                let (_, walked_m) = distance_between(&t_camera_lidar, &r.pose);
+                let judge_agrees = || {
+                    judged(&r.pose, 0).zip(judged(&t_camera_lidar, 0)).is_some_and(|(after, before)| after <= before)
+                };
+                let believed = walked_m <= params.polish_free_walk_m || judge_agrees();
+                if believed && final_nid.is_none_or(|n| r.final_score < n) {
                     t_camera_lidar = r.pose;
                     final_nid = Some(r.final_score);
                     refined = true;

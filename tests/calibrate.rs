@@ -50,6 +50,17 @@ fn is_not_drawn_to_a_pose_that_puts_points_on_the_sky() {
 }
 
 #[test]
+fn the_nid_polish_does_not_walk_a_judged_result_out_of_the_target() {
+    // Mid-70 seed 16 (1 s, as in the bench suite): the judged finish ends at
+    // 0.058° / 0.030 m, and NID alone walked it 0.14 m along a shallow valley
+    // to 0.22° / 0.115 m, a pose the judge scores worse (`polish_free_walk_m`).
+    let f = simulate(&SimParams { seed: 16, lidar: LidarModel::Mid70, seconds: Some(1.0), ..Default::default() });
+    let c = Calibrator::default().calibrate(&[input(&f)], &canonical_extrinsic()).expect("calibrates");
+    let e = extrinsic_errors(&c.t_camera_lidar, &f.truth);
+    assert!(e.geodesic_deg <= 0.2 && e.e_t_m <= 0.05, "{e:?}");
+}
+
+#[test]
 fn without_coarse_search_the_first_lip_is_rendered_at_the_initial_extrinsic() {
     let f = frame(1, LidarModel::Mid70, None);
     let params = CalibrateParams { coarse_search: None, max_iterations: 1, ..Default::default() };
