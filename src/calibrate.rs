@@ -37,7 +37,7 @@ use crate::metrics::perturb_in_lidar_frame;
 use crate::pnp::{
     pose_covariance, rotation_sigma_deg, solve_pnp_ransac, translation_sigma_m, PnpError, PnpParams, PnpSolution,
 };
-use crate::refine::{distance_between, pattern_search_levels, NidParams, Refinement};
+use crate::refine::{distance_between, pattern_search_levels, rotate_about_pivot, NidParams, Refinement};
 use crate::segment::{GraphSegmenter, GraphSegmenterParams, Mask, SegmentInput, Segmenter};
 use image::RgbImage;
 use nalgebra::{Matrix3, Matrix6, SymmetricEigen, Vector3};
@@ -158,6 +158,9 @@ pub struct CalibrateParams {
     /// edges (`None`: start the virtual camera exactly at the initial
     /// extrinsic, as the paper does).
     pub coarse_search: Option<CoarseSearch>,
+    /// Whole-degree swings along the valley of a sideways shift and a yaw
+    /// after the judged finishes (`None`: none).
+    pub swing_scan: Option<SwingScan>,
     /// Clip RGB masks to the LIP's coverage before matching, dropping those
     /// with less than this fraction covered (`None`: match whole masks, as the
     /// paper does). Off by default: on the 20-seed suites it measured no gain
@@ -213,6 +216,34 @@ impl Default for CoarseSearch {
     }
 }
 
+/// Swings of the judged result along the valley that a sideways shift of
+/// the camera and a yaw make together (see [`scan_the_valley`]).
+///
+/// Chosen on `lcec bench accuracy --seeds 80` (README, *The valley scan*):
+/// the scenes a search had left 1.8–3.2° and 0.16–0.38 m along that valley
+/// (Mid-70 seed 31, spin64 seeds 11, 58 and 74) came within, and no other
+/// synthetic answer moved; vertical swings and a 21 m pivot as well (2.5
+/// times the scorings) solved none more. On seeds 80–119, never seen while
+/// choosing, it moved one answer (spin64 seed 113: 1.33° / 0.22 m → 0.46° /
+/// 0.20 m) and no within-count.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SwingScan {
+    /// Turns (°), each tried both ways.
+    pub angles_deg: [f64; 3],
+    /// Depths (m) of the points swung about: near objects of a street scene,
+    /// in steps of about 1.6×.
+    pub pivots_m: [f64; 4],
+    /// Pyramid level the swings are scored on: the coarse levels' basins
+    /// are wide enough for a swing that lands a few pixels off the valley's floor.
+    pub level: usize,
+}
+
+impl Default for SwingScan {
+    fn default() -> Self {
+        Self { angles_deg: [1.0, 2.0, 3.0], pivots_m: [3.0, 5.0, 8.0, 13.0], level: 1 }
+    }
+}
+
 /// The rule that picks the kept iteration and ends the loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum StopRule {
@@ -243,6 +274,7 @@ impl Default for CalibrateParams {
             min_judged_gain: 10.0,
             polish_free_walk_m: 0.1,
             coarse_search: Some(CoarseSearch::default()),
+            swing_scan: Some(SwingScan::default()),
             clip_rgb_to_lip: None,
             keep_debug: false,
         }
@@ -716,6 +748,18 @@ impl Calibrator {
                 refined = true;
                 from_start_won = from_start;
             }
+            // The finishes can stop partway along the shift–yaw valley.
+            if let Some(scan) = &params.swing_scan {
+                if let Some(r) = scan_the_valley(&t_camera_lidar, scan, &params.nid, pivot, &judged)
+                    .filter(|r| r.final_score < best_cost)
+                {
+                    if let Some(nid) = scorer.nid(&r.pose) {
+                        t_camera_lidar = r.pose;
+                        final_nid = Some(nid);
+                        refined = true;
+                    }
+                }
+            }
             // The judge places the result; NID alone, smoother and unbiased
             // near the optimum, gives the last digits (the edge score's spread
             // edges pull a few centimetres off) — only the last digits: a walk
@@ -973,6 +1017,41 @@ fn coarse_align(
         .collect();
     polished.sort_by(|a, b| a.1.total_cmp(&b.1));
     (polished.into_iter().map(|p| p.0).collect(), judge)
+}
+
+/// The judged finishes walk the valley of a sideways shift and a yaw by
+/// swings one translation step long, and stop where the scores' noise puts a
+/// bump on its floor — on the bench's misses 2–3° and 0.15–0.35 m along it,
+/// about a point 4–7 m ahead, where the judge scores the truth better. So
+/// from `pose` the camera is swung by whole degrees about points at several
+/// depths ([`SwingScan`]), the swings scored on a coarse level side by side;
+/// the best is finished down to full resolution when it beats `pose` there.
+/// `None` when no swing does (on all but a few scenes) or the finish fails;
+/// the caller compares the finish's full-resolution cost with its own.
+fn scan_the_valley(
+    pose: &Extrinsic,
+    scan: &SwingScan,
+    nid: &NidParams,
+    pivot: Option<f64>,
+    judged: &(impl Fn(&Extrinsic, usize) -> Option<f64> + Sync),
+) -> Option<Refinement> {
+    let level = scan.level.min(nid.pyramid_levels.saturating_sub(1));
+    let swings: Vec<Extrinsic> = scan
+        .angles_deg
+        .iter()
+        .flat_map(|&angle| [angle, -angle])
+        .flat_map(|angle| scan.pivots_m.map(|depth| rotate_about_pivot(pose, &Vector3::y_axis(), angle, depth)))
+        .collect();
+    let scored: Vec<Option<f64>> = swings.par_iter().map(|swing| judged(swing, level)).collect();
+    let (best, best_cost) = swings
+        .iter()
+        .zip(scored)
+        .filter_map(|(swing, cost)| Some((swing, cost?)))
+        .min_by(|a, b| a.1.total_cmp(&b.1))?;
+    if best_cost >= judged(pose, level)? {
+        return None;
+    }
+    pattern_search_levels(best, nid, level + 1, 0, pivot, judged)
 }
 
 /// What the scores say of one pose, for the guard against making the start worse.

@@ -61,6 +61,18 @@ fn the_nid_polish_does_not_walk_a_judged_result_out_of_the_target() {
 }
 
 #[test]
+fn the_valley_scan_swings_a_result_out_of_the_shift_yaw_valley() {
+    // spin64 seed 11 (one revolution, as in the bench suite): every search
+    // stopped 1.9° / 0.16 m along the valley of a sideways shift and a yaw
+    // (yaw +1.9°, camera centre 0.15 m aside), where the judge scores the
+    // truth better; the swing scan brings it within (`SwingScan`).
+    let f = simulate(&SimParams { seed: 11, lidar: LidarModel::Spin64, seconds: Some(0.1), ..Default::default() });
+    let c = Calibrator::default().calibrate(&[input(&f)], &canonical_extrinsic()).expect("calibrates");
+    let e = extrinsic_errors(&c.t_camera_lidar, &f.truth);
+    assert!(e.geodesic_deg <= 0.5 && e.e_t_m <= 0.05, "{e:?}");
+}
+
+#[test]
 fn without_coarse_search_the_first_lip_is_rendered_at_the_initial_extrinsic() {
     let f = frame(1, LidarModel::Mid70, None);
     let params = CalibrateParams { coarse_search: None, max_iterations: 1, ..Default::default() };
