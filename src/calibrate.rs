@@ -160,7 +160,7 @@ pub struct CalibrateParams {
     pub coarse_search: Option<CoarseSearch>,
     /// Whole-degree swings along the valley of a sideways shift and a yaw
     /// after the judged finishes (`None`: none).
-    pub swing_scan: Option<SwingScan>,
+    pub valley_scan: Option<ValleyScan>,
     /// Clip RGB masks to the LIP's coverage before matching, dropping those
     /// with less than this fraction covered (`None`: match whole masks, as the
     /// paper does). Off by default: on the 20-seed suites it measured no gain
@@ -227,7 +227,7 @@ impl Default for CoarseSearch {
 /// choosing, it moved one answer (spin64 seed 113: 1.33° / 0.22 m → 0.46° /
 /// 0.20 m) and no within-count.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SwingScan {
+pub struct ValleyScan {
     /// Turns (°), each tried both ways.
     pub angles_deg: [f64; 3],
     /// Depths (m) of the points swung about: near objects of a street scene,
@@ -238,7 +238,7 @@ pub struct SwingScan {
     pub level: usize,
 }
 
-impl Default for SwingScan {
+impl Default for ValleyScan {
     fn default() -> Self {
         Self { angles_deg: [1.0, 2.0, 3.0], pivots_m: [3.0, 5.0, 8.0, 13.0], level: 1 }
     }
@@ -274,7 +274,7 @@ impl Default for CalibrateParams {
             min_judged_gain: 10.0,
             polish_free_walk_m: 0.1,
             coarse_search: Some(CoarseSearch::default()),
-            swing_scan: Some(SwingScan::default()),
+            valley_scan: Some(ValleyScan::default()),
             clip_rgb_to_lip: None,
             keep_debug: false,
         }
@@ -749,7 +749,7 @@ impl Calibrator {
                 from_start_won = from_start;
             }
             // The finishes can stop partway along the shift–yaw valley.
-            if let Some(scan) = &params.swing_scan {
+            if let Some(scan) = &params.valley_scan {
                 if let Some(r) = scan_the_valley(&t_camera_lidar, scan, &params.nid, pivot, &judged)
                     .filter(|r| r.final_score < best_cost)
                 {
@@ -1024,13 +1024,13 @@ fn coarse_align(
 /// bump on its floor — on the bench's misses 2–3° and 0.15–0.35 m along it,
 /// about a point 4–7 m ahead, where the judge scores the truth better. So
 /// from `pose` the camera is swung by whole degrees about points at several
-/// depths ([`SwingScan`]), the swings scored on a coarse level side by side;
+/// depths ([`ValleyScan`]), the swings scored on a coarse level side by side;
 /// the best is finished down to full resolution when it beats `pose` there.
 /// `None` when no swing does (on all but a few scenes) or the finish fails;
 /// the caller compares the finish's full-resolution cost with its own.
 fn scan_the_valley(
     pose: &Extrinsic,
-    scan: &SwingScan,
+    scan: &ValleyScan,
     nid: &NidParams,
     pivot: Option<f64>,
     judged: &(impl Fn(&Extrinsic, usize) -> Option<f64> + Sync),

@@ -4,7 +4,7 @@
 use lcec::calibrate::{CalibrateParams, CalibrationError, Calibrator, FrameInput, Refusal};
 use lcec::cloud::PointCloud;
 use lcec::geometry::{canonical_extrinsic, Extrinsic};
-use lcec::metrics::{extrinsic_errors, perturb_in_lidar_frame};
+use lcec::metrics::{extrinsic_errors, perturb_in_lidar_frame, ExtrinsicErrors};
 use lcec::segment::GraphSegmenter;
 use lcec::sim::{random_mounting, simulate, LidarModel, SimFrame, SimParams};
 use nalgebra::Vector3;
@@ -21,6 +21,14 @@ fn input(f: &SimFrame) -> FrameInput<'_> {
 fn sparse_sweep(f: &SimFrame) -> PointCloud {
     let keep: Vec<usize> = (0..f.cloud.len()).step_by(f.cloud.len() / 4000).collect();
     f.cloud.select(&keep)
+}
+
+/// The errors of a default calibration from the canonical pose of the bench
+/// suite's scene `seed` of `lidar` (`seconds` of points, as the suite takes).
+fn bench_scene_errors(seed: u64, lidar: LidarModel, seconds: f64) -> ExtrinsicErrors {
+    let f = simulate(&SimParams { seed, lidar, seconds: Some(seconds), ..Default::default() });
+    let c = Calibrator::default().calibrate(&[input(&f)], &canonical_extrinsic()).expect("calibrates");
+    extrinsic_errors(&c.t_camera_lidar, &f.truth)
 }
 
 #[test]
@@ -43,9 +51,7 @@ fn is_not_drawn_to_a_pose_that_puts_points_on_the_sky() {
     // Mid-70 seed 10 (1 s, as in the bench suite): NID alone is lower 22° from
     // the truth — points on the uniform sky — than at it, and the calibrator
     // refused the scene before the edge score joined the judge.
-    let f = simulate(&SimParams { seed: 10, lidar: LidarModel::Mid70, seconds: Some(1.0), ..Default::default() });
-    let c = Calibrator::default().calibrate(&[input(&f)], &canonical_extrinsic()).expect("calibrates");
-    let e = extrinsic_errors(&c.t_camera_lidar, &f.truth);
+    let e = bench_scene_errors(10, LidarModel::Mid70, 1.0);
     assert!(e.geodesic_deg <= 0.2 && e.e_t_m <= 0.05, "{e:?}");
 }
 
@@ -54,9 +60,7 @@ fn the_nid_polish_does_not_walk_a_judged_result_out_of_the_target() {
     // Mid-70 seed 16 (1 s, as in the bench suite): the judged finish ends at
     // 0.058° / 0.030 m, and NID alone walked it 0.14 m along a shallow valley
     // to 0.22° / 0.115 m, a pose the judge scores worse (`polish_free_walk_m`).
-    let f = simulate(&SimParams { seed: 16, lidar: LidarModel::Mid70, seconds: Some(1.0), ..Default::default() });
-    let c = Calibrator::default().calibrate(&[input(&f)], &canonical_extrinsic()).expect("calibrates");
-    let e = extrinsic_errors(&c.t_camera_lidar, &f.truth);
+    let e = bench_scene_errors(16, LidarModel::Mid70, 1.0);
     assert!(e.geodesic_deg <= 0.2 && e.e_t_m <= 0.05, "{e:?}");
 }
 
@@ -65,10 +69,8 @@ fn the_valley_scan_swings_a_result_out_of_the_shift_yaw_valley() {
     // spin64 seed 11 (one revolution, as in the bench suite): every search
     // stopped 1.9° / 0.16 m along the valley of a sideways shift and a yaw
     // (yaw +1.9°, camera centre 0.15 m aside), where the judge scores the
-    // truth better; the swing scan brings it within (`SwingScan`).
-    let f = simulate(&SimParams { seed: 11, lidar: LidarModel::Spin64, seconds: Some(0.1), ..Default::default() });
-    let c = Calibrator::default().calibrate(&[input(&f)], &canonical_extrinsic()).expect("calibrates");
-    let e = extrinsic_errors(&c.t_camera_lidar, &f.truth);
+    // truth better; the valley scan brings it within (`ValleyScan`).
+    let e = bench_scene_errors(11, LidarModel::Spin64, 0.1);
     assert!(e.geodesic_deg <= 0.5 && e.e_t_m <= 0.05, "{e:?}");
 }
 
