@@ -446,10 +446,12 @@ const ORDER_BAND_ROWS: u64 = 8;
 /// picks the same elements after it as before.
 fn stride_preserving_order(keys: &[u64]) -> Vec<usize> {
     let coarsest = level_stride(usize::MAX).trailing_zeros();
-    let class = |i: usize| if i == 0 { coarsest } else { i.trailing_zeros().min(coarsest) };
     let mut order: Vec<usize> = (0..keys.len()).collect();
     for c in 0..=coarsest {
-        let positions: Vec<usize> = (0..keys.len()).filter(|&i| class(i) == c).collect();
+        // Class c < coarsest: the odd multiples of 2^c; the coarsest: every multiple of 2^c, 0 included.
+        let first = if c == coarsest { 0 } else { 1 << c };
+        let step = if c == coarsest { 1 << c } else { 2 << c };
+        let positions: Vec<usize> = (first..keys.len()).step_by(step).collect();
         let mut members = positions.clone();
         members.sort_by_key(|&i| keys[i]);
         for (&at, &from) in positions.iter().zip(&members) {
