@@ -66,6 +66,20 @@ fn sustechpoints_sweeps_read_despite_the_mismatched_header() {
         let (derived, _) = read_raw_cloud(&derived, RawCloudLayout::KittiXyzi).unwrap();
         assert_eq!(pcd.cloud.points, derived.points, "x, y, z follow the header correctly");
         assert_eq!(pcd.cloud.intensity, derived.intensity);
+        // The reader decodes the records' true layout: one ~0.1 s sweep of
+        // timestamps (FRAMES.txt: 1820.302–1820.401 s for 000965) and rings 0–39,
+        // where the header's layout gives neither.
+        let frame = datasets::sustechpoints(&real("sustechpoints_example"), id, "front").unwrap();
+        assert_eq!(frame.cloud.points, derived.points);
+        let times = frame.cloud.time.as_ref().unwrap();
+        let (first, last) = times.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &t| (a.min(t), b.max(t)));
+        assert!((1820.0..1821.0).contains(&first) && (0.095..0.105).contains(&(last - first)), "{id}: {first}..{last}");
+        let rings = frame.cloud.ring.as_ref().unwrap();
+        assert_eq!(rings.iter().max(), Some(&39), "{id}: 40 beams");
+        assert!(
+            pcd.cloud.time.unwrap().iter().any(|t| !(1820.0..1821.0).contains(t)),
+            "the header's layout misreads them"
+        );
         for side in ["front", "left", "right"] {
             let frame = datasets::sustechpoints(&real("sustechpoints_example"), id, side).unwrap();
             assert_eq!(frame.reference_doubtful, side == "right");

@@ -5,12 +5,12 @@
 //! [`discover`] finds every frame under a folder laid out as
 //! `shared/data/real/` is.
 
-use super::error::{read_text, Error, ParseError, Result};
+use super::error::{read_bytes, read_text, Error, ParseError, Result};
 use super::extrinsic::extrinsic_from_matrix;
 use super::image::read_rgb_image;
 use super::keyvalue::KeyValueText;
 use super::kitti::read_kitti_object_calib;
-use super::pcd::read_pcd;
+use super::pcd::{parse_pcd, read_pcd};
 use super::raw_cloud::{read_raw_cloud, RawCloudLayout};
 use crate::cloud::PointCloud;
 use crate::geometry::{extrinsic_from_rt, CameraModel, Distortion, Extrinsic};
@@ -185,7 +185,9 @@ pub fn nuscenes_mmdet3d(dir: &Path) -> Result<Vec<LabelledFrame>> {
 /// A SUSTechPOINTS scene frame seen by one camera (`front`, `left`, `right`).
 /// The right camera's reference is documented as visibly off.
 pub fn sustechpoints(dir: &Path, frame: &str, side: &str) -> Result<LabelledFrame> {
-    let cloud = read_pcd(&dir.join(format!("lidar/{frame}.pcd")))?.cloud;
+    let cloud_path = dir.join(format!("lidar/{frame}.pcd"));
+    let bytes = with_sustech_layout(read_bytes(&cloud_path)?);
+    let cloud = parse_pcd(&bytes).map_err(|e| e.in_path(&cloud_path))?.cloud;
     let image = read_rgb_image(&dir.join(format!("camera/{side}/{frame}.jpg")))?;
     let calib_path = dir.join(format!("calib/camera/{side}.json"));
     let calib = json(&calib_path)?;
@@ -200,6 +202,30 @@ pub fn sustechpoints(dir: &Path, frame: &str, side: &str) -> Result<LabelledFram
         reference: rigid(&m, &calib_path, "extrinsic")?,
         reference_doubtful: side == "right",
     })
+}
+
+/// The record layout SUSTechPOINTS' PCD headers declare, which does not
+/// match their bytes: followed, it reads x, y, z and intensity right but
+/// the timestamp 4 bytes early and the ring 2 bytes late, garbage both.
+const SUSTECH_DECLARED_LAYOUT: &str = "FIELDS x y z _ intensity _ timestamp _ ring _\n\
+                                       SIZE 4 4 4 1 4 1 8 1 2 1\n\
+                                       TYPE F F F U F U F U U U\n\
+                                       COUNT 1 1 1 4 1 0 1 6 1 12\n";
+
+/// The layout of their 48-byte records (`../shared/data/real/sustechpoints_example/README.md`):
+/// x, y, z f32 at 0, 4, 8; intensity f32 at 16; timestamp f64 at 24 (s); ring u16 at 32.
+const SUSTECH_TRUE_LAYOUT: &str = "FIELDS x y z _ intensity _ timestamp ring _\n\
+                                   SIZE 4 4 4 1 4 1 8 2 1\n\
+                                   TYPE F F F U F U F U U\n\
+                                   COUNT 1 1 1 4 1 4 1 1 14\n";
+
+/// `pcd` with its header's layout lines replaced by the true layout where
+/// they are, to the byte, the broken declaration; any other file (one
+/// whose header was mended) is left as it is.
+fn with_sustech_layout(pcd: Vec<u8>) -> Vec<u8> {
+    let declared = SUSTECH_DECLARED_LAYOUT.as_bytes();
+    let Some(at) = pcd.windows(declared.len()).position(|w| w == declared) else { return pcd };
+    [&pcd[..at], SUSTECH_TRUE_LAYOUT.as_bytes(), &pcd[at + declared.len()..]].concat()
 }
 
 /// Every frame under a `data/real/`-style folder, in a fixed order.
@@ -222,4 +248,38 @@ pub fn discover(real: &Path) -> Result<Vec<LabelledFrame>> {
         }
     }
     Ok(frames)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A one-point PCD as SUSTechPOINTS writes it: the declared header over a true 48-byte record.
+    fn sustech_pcd(header_layout: &str) -> Vec<u8> {
+        let mut record = [0u8; 48];
+        record[0..4].copy_from_slice(&1.5f32.to_le_bytes());
+        record[4..8].copy_from_slice(&(-2.0f32).to_le_bytes());
+        record[8..12].copy_from_slice(&0.25f32.to_le_bytes());
+        record[16..20].copy_from_slice(&77.0f32.to_le_bytes());
+        record[24..32].copy_from_slice(&1820.3125f64.to_le_bytes());
+        record[32..34].copy_from_slice(&39u16.to_le_bytes());
+        let header = format!("VERSION 0.7\n{header_layout}WIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA binary\n");
+        [header.as_bytes(), &record].concat()
+    }
+
+    #[test]
+    fn a_sustech_sweep_reads_its_timestamps_and_rings_by_the_true_layout() {
+        let cloud = parse_pcd(&with_sustech_layout(sustech_pcd(SUSTECH_DECLARED_LAYOUT))).unwrap().cloud;
+        assert_eq!((cloud.points[0].x, cloud.points[0].y, cloud.points[0].z), (1.5, -2.0, 0.25));
+        assert_eq!(cloud.intensity, Some(vec![77.0]));
+        assert_eq!(cloud.time, Some(vec![1820.3125]));
+        assert_eq!(cloud.ring, Some(vec![39]));
+        // Followed as declared, the same bytes give other times and rings.
+        let misread = parse_pcd(&sustech_pcd(SUSTECH_DECLARED_LAYOUT)).unwrap().cloud;
+        assert_ne!(misread.time, cloud.time);
+        assert_ne!(misread.ring, cloud.ring);
+        // A header already mended is read as it stands.
+        let mended = sustech_pcd(SUSTECH_TRUE_LAYOUT);
+        assert_eq!(with_sustech_layout(mended.clone()), mended);
+    }
 }
