@@ -627,7 +627,7 @@ impl Calibrator {
         times.refine += refine_time;
         let coarse_start = hypotheses.first().copied().unwrap_or(*start);
 
-        // The hypotheses of the final refinement below that do not depend on
+        // The hypotheses of the final refinement (`refine_answer`) that do not depend on
         // the loop — the dense search from the start itself, and the coarse
         // grid's minima — are searched beside it on the other core, and the
         // best of them is finished on the full-resolution image there too:
@@ -648,7 +648,7 @@ impl Calibrator {
         let finish = |coarse: &Extrinsic| pattern_search_levels(coarse, &params.nid, 1, 0, pivot, judged);
         let beside_loop = || {
             if !params.refine {
-                return (None, Vec::new(), None);
+                return BesideLoop::default();
             }
             let from_start = pattern_search_levels(start, &params.nid, levels, 1, None, judged);
             let independent: Vec<Candidate> = from_start
@@ -658,9 +658,9 @@ impl Calibrator {
                 .collect();
             let best = independent.iter().min_by(|a, b| a.1.total_cmp(&b.1));
             let early_finish = best.map(|(coarse, _, _)| (*coarse, finish(coarse)));
-            (from_start, independent, early_finish)
+            BesideLoop { from_start, independent, early_finish }
         };
-        let (outcome, (from_start, independent, early_finish)) =
+        let (outcome, beside) =
             rayon::join(|| self.iterate(&primary_frames, &rgb_masks, scorer, &coarse_start, times), beside_loop);
         let mut outcome = outcome?;
         // The coarse pre-alignment can pick a false minimum: when the loop from
@@ -671,22 +671,10 @@ impl Calibrator {
             _ => false,
         };
         if coarse_start != *start && !clearly_better(&outcome) {
-            let second = self.iterate(&primary_frames, &rgb_masks, scorer, start, times)?;
-            let nid_of = |o: &LoopOutcome| o.best.as_ref().and_then(|b| b.3).unwrap_or(f64::INFINITY);
-            let offset = outcome.iterations.len();
-            if nid_of(&second) < nid_of(&outcome) {
-                let LoopOutcome { iterations, debug, best, failure } = second;
-                outcome.iterations.extend(iterations);
-                outcome.debug.extend(debug);
-                outcome.best = best.map(|(k, s, p, n)| (k + offset, s, p, n));
-                outcome.failure = failure;
-            } else {
-                outcome.iterations.extend(second.iterations);
-                outcome.debug.extend(second.debug);
-            }
+            outcome = outcome.or_better(self.iterate(&primary_frames, &rgb_masks, scorer, start, times)?);
         }
         let LoopOutcome { iterations, debug, best, failure } = outcome;
-        let (best_iteration, pose, solution, pooled, mut final_nid) = match best {
+        let (best_iteration, pose, solution, pooled, final_nid) = match best {
             Some((k, solution, pooled, nid)) => (Some(k), solution.pose, Some(solution), pooled, nid),
             // C3M found nothing usable: the dense refinement alone may still
             // improve on the start, and the guard below decides.
@@ -698,90 +686,20 @@ impl Calibrator {
                 }))
             }
         };
-        let mut t_camera_lidar = pose;
-        let mut refined = false;
-        let mut warnings_extra = Vec::new();
-        let mut from_start_won = false;
-        if params.refine {
+        let estimate = Answer { pose, nid: final_nid, refined: false, from_start_won: false };
+        let answer = if params.refine {
             let t = Instant::now();
-            // Hypotheses: the C3M estimate, the start itself (for when a wrong
-            // C3M consensus sits in a poor minimum) and the coarse grid's
-            // minima, each searched on the coarse levels by the judge. The
-            // coarse level ranks them, but it can mislead, so the best two are
-            // finished on the full-resolution image and the judge picks there.
-            // NID alone steers no search across degrees: it is fooled by poses
-            // that put points on the sky (see `Judge`).
-            let mut candidates: Vec<Candidate> = Vec::new();
-            // Without a C3M estimate `pose` is the start, searched already.
-            let from_estimate = match best_iteration {
-                Some(_) => pattern_search_levels(&pose, &params.nid, levels, 1, None, judged),
-                None => from_start,
-            };
-            if let Some(r) = from_estimate {
-                candidates.push((r.pose, r.final_score, false));
-            }
-            if best_iteration.is_some() {
-                // The coarse hypotheses were searched on these levels already.
-                candidates.extend(independent);
-            }
-            candidates.sort_by(|a, b| a.1.total_cmp(&b.1));
-            // The winner on the full-resolution image, by the judge; the
-            // unrefined C3M estimate competes too.
-            let mut best_cost = final_nid.and_then(|_| judged(&pose, 0)).unwrap_or(f64::INFINITY);
-            // The two finishes are independent; they are compared in rank
-            // order. A search is a function of its start, so the one finished
-            // beside the loop is reused as it is.
-            let finished: Vec<(Option<Refinement>, bool)> = candidates
-                .par_iter()
-                .take(2)
-                .map(|(coarse, _, from_start)| {
-                    let early = early_finish.filter(|(started, _)| started == coarse).map(|(_, r)| r);
-                    (early.unwrap_or_else(|| finish(coarse)), *from_start)
-                })
-                .collect();
-            for (finish, from_start) in finished {
-                let Some(r) = finish else { continue };
-                let Some(nid) = scorer.nid(&r.pose).filter(|_| r.final_score < best_cost) else { continue };
-                best_cost = r.final_score;
-                t_camera_lidar = r.pose;
-                final_nid = Some(nid);
-                refined = true;
-                from_start_won = from_start;
-            }
-            // The finishes can stop partway along the shift–yaw valley.
-            if let Some(scan) = &params.valley_scan {
-                if let Some(r) = scan_the_valley(&t_camera_lidar, scan, &params.nid, pivot, &judged)
-                    .filter(|r| r.final_score < best_cost)
-                {
-                    if let Some(nid) = scorer.nid(&r.pose) {
-                        t_camera_lidar = r.pose;
-                        final_nid = Some(nid);
-                        refined = true;
-                    }
-                }
-            }
-            // The judge places the result; NID alone, smoother and unbiased
-            // near the optimum, gives the last digits (the edge score's spread
-            // edges pull a few centimetres off) — only the last digits: a walk
-            // beyond `polish_free_walk_m` must be one the judge scores no worse.
-            let nid_only = |p: &Extrinsic, l: usize| scorer.nid_at(p, l);
-            if let Some(r) = pattern_search_levels(&t_camera_lidar, &params.nid, 1, 0, None, nid_only) {
-                let (_, walked_m) = distance_between(&t_camera_lidar, &r.pose);
-                let judge_agrees = || {
-                    judged(&r.pose, 0).zip(judged(&t_camera_lidar, 0)).is_some_and(|(after, before)| after <= before)
-                };
-                let believed = walked_m <= params.polish_free_walk_m || judge_agrees();
-                if believed && final_nid.is_none_or(|n| r.final_score < n) {
-                    t_camera_lidar = r.pose;
-                    final_nid = Some(r.final_score);
-                    refined = true;
-                }
-            }
-            if from_start_won && best_iteration.is_some() {
-                warnings_extra.push(CalibrationWarning::StartHypothesisWon);
-            }
+            let answer = self.refine_answer(scorer, &judged, pivot, estimate, best_iteration.is_some(), beside);
             times.refine += t.elapsed();
+            answer
+        } else {
+            estimate
+        };
+        let mut warnings = Vec::new();
+        if answer.from_start_won && best_iteration.is_some() {
+            warnings.push(CalibrationWarning::StartHypothesisWon);
         }
+        let Answer { pose: t_camera_lidar, nid: final_nid, refined, .. } = answer;
         Ok(Found {
             t_camera_lidar,
             start_nid,
@@ -791,11 +709,94 @@ impl Calibrator {
             pooled,
             failure,
             refined,
-            warnings: warnings_extra,
+            warnings,
             iterations,
             debug,
             judge,
         })
+    }
+
+    /// The final refinement from the loop's `estimate` (the start itself
+    /// where C3M gave none, `from_estimate` false). Hypotheses: the C3M
+    /// estimate, the start itself (for when a wrong C3M consensus sits in a
+    /// poor minimum) and the coarse grid's minima, each searched on the
+    /// coarse levels by the judge. The coarse level ranks them, but it can
+    /// mislead, so the best two are finished on the full-resolution image and
+    /// the judge picks there. NID alone steers no search across degrees: it
+    /// is fooled by poses that put points on the sky (see `Judge`).
+    fn refine_answer(
+        &self,
+        scorer: &Scorer<'_>,
+        judged: &(impl Fn(&Extrinsic, usize) -> Option<f64> + Sync),
+        pivot: Option<f64>,
+        estimate: Answer,
+        from_estimate: bool,
+        beside: BesideLoop,
+    ) -> Answer {
+        let params = &self.params;
+        let finish = |coarse: &Extrinsic| pattern_search_levels(coarse, &params.nid, 1, 0, pivot, judged);
+        let BesideLoop { from_start, independent, early_finish } = beside;
+        let mut answer = estimate;
+        let mut candidates: Vec<Candidate> = Vec::new();
+        // Without a C3M estimate the answer is the start, searched already.
+        let searched = if from_estimate {
+            pattern_search_levels(&estimate.pose, &params.nid, params.nid.pyramid_levels, 1, None, judged)
+        } else {
+            from_start
+        };
+        if let Some(r) = searched {
+            candidates.push((r.pose, r.final_score, false));
+        }
+        if from_estimate {
+            // The coarse hypotheses were searched on these levels already.
+            candidates.extend(independent);
+        }
+        candidates.sort_by(|a, b| a.1.total_cmp(&b.1));
+        // The winner on the full-resolution image, by the judge; the
+        // unrefined C3M estimate competes too.
+        let mut best_cost = estimate.nid.and_then(|_| judged(&estimate.pose, 0)).unwrap_or(f64::INFINITY);
+        // The two finishes are independent; they are compared in rank
+        // order. A search is a function of its start, so the one finished
+        // beside the loop is reused as it is.
+        let finished: Vec<(Option<Refinement>, bool)> = candidates
+            .par_iter()
+            .take(2)
+            .map(|(coarse, _, from_start)| {
+                let early = early_finish.filter(|(started, _)| started == coarse).map(|(_, r)| r);
+                (early.unwrap_or_else(|| finish(coarse)), *from_start)
+            })
+            .collect();
+        for (finish, from_start) in finished {
+            let Some(r) = finish else { continue };
+            let Some(nid) = scorer.nid(&r.pose).filter(|_| r.final_score < best_cost) else { continue };
+            best_cost = r.final_score;
+            answer = Answer { pose: r.pose, nid: Some(nid), refined: true, from_start_won: from_start };
+        }
+        // The finishes can stop partway along the shift–yaw valley.
+        if let Some(scan) = &params.valley_scan {
+            if let Some(r) =
+                scan_the_valley(&answer.pose, scan, &params.nid, pivot, judged).filter(|r| r.final_score < best_cost)
+            {
+                if let Some(nid) = scorer.nid(&r.pose) {
+                    answer = Answer { pose: r.pose, nid: Some(nid), refined: true, ..answer };
+                }
+            }
+        }
+        // The judge places the result; NID alone, smoother and unbiased
+        // near the optimum, gives the last digits (the edge score's spread
+        // edges pull a few centimetres off) — only the last digits: a walk
+        // beyond `polish_free_walk_m` must be one the judge scores no worse.
+        let nid_only = |p: &Extrinsic, l: usize| scorer.nid_at(p, l);
+        if let Some(r) = pattern_search_levels(&answer.pose, &params.nid, 1, 0, None, nid_only) {
+            let (_, walked_m) = distance_between(&answer.pose, &r.pose);
+            let judge_agrees =
+                || judged(&r.pose, 0).zip(judged(&answer.pose, 0)).is_some_and(|(after, before)| after <= before);
+            let believed = walked_m <= params.polish_free_walk_m || judge_agrees();
+            if believed && answer.nid.is_none_or(|n| r.final_score < n) {
+                answer = Answer { pose: r.pose, nid: Some(r.final_score), refined: true, ..answer };
+            }
+        }
+        answer
     }
 
     /// The virtual-camera loop of section III-A from `start`: LIP, masks, C3M,
@@ -958,6 +959,27 @@ impl Found {
 /// start itself or a coarse-grid minimum) rather than the C3M estimate.
 type Candidate = (Extrinsic, f64, bool);
 
+/// What the searches beside the loop found: the dense search from the start
+/// itself, every start hypothesis with its judged cost on level 1, and the
+/// best of them finished on the full-resolution image (with its start).
+#[derive(Default)]
+struct BesideLoop {
+    from_start: Option<Refinement>,
+    independent: Vec<Candidate>,
+    early_finish: Option<(Extrinsic, Option<Refinement>)>,
+}
+
+/// A search's answer so far: its pose and NID, whether the dense
+/// refinement moved it, and whether a start hypothesis (not the C3M
+/// estimate) won the judged finishes.
+#[derive(Clone, Copy)]
+struct Answer {
+    pose: Extrinsic,
+    nid: Option<f64>,
+    refined: bool,
+    from_start_won: bool,
+}
+
 /// What one run of the virtual-camera loop produced.
 struct LoopOutcome {
     iterations: Vec<IterationReport>,
@@ -965,6 +987,24 @@ struct LoopOutcome {
     /// The kept estimate: iteration, PnP solution, its correspondences, its NID.
     best: Option<(usize, PnpSolution, Vec<Correspondence>, Option<f64>)>,
     failure: Option<CalibrationError>,
+}
+
+impl LoopOutcome {
+    /// This run followed by `second`'s iterations, with `second`'s estimate
+    /// (and its failure) kept where its NID is lower.
+    fn or_better(mut self, second: LoopOutcome) -> LoopOutcome {
+        let nid_of = |o: &LoopOutcome| o.best.as_ref().and_then(|b| b.3).unwrap_or(f64::INFINITY);
+        let offset = self.iterations.len();
+        let second_better = nid_of(&second) < nid_of(&self);
+        let LoopOutcome { iterations, debug, best, failure } = second;
+        self.iterations.extend(iterations);
+        self.debug.extend(debug);
+        if second_better {
+            self.best = best.map(|(k, s, p, n)| (k + offset, s, p, n));
+            self.failure = failure;
+        }
+        self
+    }
 }
 
 /// Start hypotheses from a yaw × pitch grid around `initial` on a coarse
