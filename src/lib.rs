@@ -11,6 +11,7 @@ pub mod calibrate;
 pub mod cloud;
 pub mod consistency;
 pub mod daemon;
+pub mod deskew;
 pub mod drift;
 pub mod edges;
 pub mod geometry;

@@ -16,9 +16,12 @@
 //! `max_points_per_voxel` points per voxel and forgets voxels beyond
 //! `max_range_m`. The change: residuals are point-to-*plane* (the plane of the
 //! map points around the nearest one), see [`LidarOdometry::align`]'s note.
-//! There is no deskewing: a window taken while moving is smeared along the
-//! motion (1 m in 0.1 s at 10 m/s), but consecutive windows are smeared
-//! alike, and the monitor reads only how far apart they are.
+//! It registers windows as it is given them: `lcecd`'s supervisor deskews
+//! each one first (`crate::deskew`) with the velocity measured between the
+//! windows before, as KISS-ICP does; where a window carries no times it
+//! stays smeared along the motion (1 m in 0.1 s at 10 m/s), but consecutive
+//! windows are smeared alike, and the monitor reads only how far apart
+//! they are.
 //!
 //! Why it is written here: the one Rust port (`simple-icp` 0.2) panics when
 //! its normal equations are singular (a window with no correspondences) and
@@ -31,6 +34,7 @@ use nalgebra::{Isometry3, Matrix3, Matrix6, Point3, Vector3, Vector6};
 use thiserror::Error;
 
 use crate::cloud::PointCloud;
+use crate::deskew::{deskew, RigVelocity};
 
 /// Parameters of the registration (KISS-ICP's, scaled for a 100 m LiDAR).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -77,6 +81,76 @@ pub enum OdometryError {
     TooFewPoints { points: usize, needed: usize },
     #[error("{correspondences} of {points} points found a map point within {distance_m:.2} m: the motion is not constrained")]
     Unconstrained { correspondences: usize, points: usize, distance_m: f64 },
+}
+
+/// Why a capture's velocity could not be measured.
+#[derive(Debug, Clone, Copy, PartialEq, Error)]
+pub enum VelocityError {
+    #[error("the cloud carries no per-point times")]
+    NoTimes,
+    #[error("the capture spans {seconds:.3} s: at least two windows of {window_s} s are needed")]
+    TooShort { seconds: f64, window_s: f64 },
+    #[error("no window registered against the one before (the last, from {from_s:.3} s: {reason})")]
+    Lost { from_s: f64, reason: OdometryError },
+}
+
+/// Registration passes [`measured_velocity`] makes: the first over windows
+/// as measured, each later one over windows deskewed by the pass before.
+/// On a synthetic 10 m/s Mid-70 capture the first pass measured 9.1 m/s
+/// (its windows smeared by a metre each), the second 9.9, the third 10.0.
+const VELOCITY_PASSES: usize = 3;
+
+/// The rig's velocity over a timed capture (an accumulated cloud taken while
+/// driving): its windows of `window_s`, each deskewed into the LiDAR frame
+/// of its centre, are registered in turn, and the velocity is the mean of
+/// the motions measured between consecutive windows — what `lcecd`
+/// measures pair by pair, for a capture with no odometry beside it. A
+/// window that does not register is passed over, as the daemon's odometry
+/// passes it over (the map starts again).
+pub fn measured_velocity(
+    cloud: &PointCloud,
+    window_s: f64,
+    params: OdometryParams,
+) -> Result<RigVelocity, VelocityError> {
+    let times = cloud.time.as_ref().ok_or(VelocityError::NoTimes)?;
+    let (first, last) = times.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &t| (a.min(t), b.max(t)));
+    let count =
+        if window_s > 0.0 && (last - first).is_finite() { ((last - first) / window_s).floor() as usize } else { 0 };
+    if count < 2 {
+        return Err(VelocityError::TooShort { seconds: (last - first).max(0.0), window_s });
+    }
+    let windows: Vec<(f64, PointCloud)> = (0..count)
+        .map(|window| {
+            let from_s = first + window as f64 * window_s;
+            let indices: Vec<usize> =
+                (0..times.len()).filter(|&i| (from_s..from_s + window_s).contains(&times[i])).collect();
+            (from_s, cloud.select(&indices))
+        })
+        .collect();
+    let mut velocity = RigVelocity::default();
+    for _ in 0..VELOCITY_PASSES {
+        let mut odometry = LidarOdometry::new(params);
+        let (mut sum, mut steps, mut lost) = (RigVelocity::default(), 0, None);
+        for (from_s, points) in &windows {
+            let deskewed = deskew(points, &velocity, from_s + window_s / 2.0).map_err(|_| VelocityError::NoTimes)?;
+            // A window registered against a map of windows before it measures one step.
+            let measures_a_step = !odometry.map.is_empty();
+            match odometry.register(&deskewed) {
+                Ok(motion) if measures_a_step => {
+                    let step = RigVelocity::from_motion(&motion.delta, window_s).unwrap_or_default();
+                    (sum.linear, sum.angular) = (sum.linear + step.linear, sum.angular + step.angular);
+                    steps += 1;
+                }
+                Ok(_) => {}
+                Err(reason) => lost = Some(VelocityError::Lost { from_s: *from_s, reason }),
+            }
+        }
+        if steps == 0 {
+            return Err(lost.unwrap_or(VelocityError::TooShort { seconds: last - first, window_s }));
+        }
+        velocity = RigVelocity { linear: sum.linear / steps as f64, angular: sum.angular / steps as f64 };
+    }
+    Ok(velocity)
 }
 
 /// One registered window.
@@ -351,7 +425,7 @@ impl VoxelMap {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::lidar::{scan, LidarNoise};
+    use crate::sim::lidar::{scan, scan_driving, LidarNoise};
     use crate::sim::scene::Scene;
     use crate::sim::LidarModel;
 
@@ -382,6 +456,20 @@ mod tests {
             let at = position(&windows(lidar, 3, &at_m), &lidar.to_string());
             assert!((at - Vector3::new(11.0, 0.0, 0.0)).norm() < 0.4, "{lidar}: at {at:?} after 11 m driven");
         }
+    }
+
+    #[test]
+    fn a_captures_velocity_is_measured_from_its_own_windows() {
+        // One 0.6 s capture of a Mid-70 on a rig driving at 10 m/s, as the LiDAR measures it.
+        let scene = Scene::generate(3);
+        let capture = scan_driving(&scene, LidarModel::Mid70, 0.0, 0.6, &LidarNoise::default(), 3, 10.0);
+        let velocity = measured_velocity(&capture, 0.1, OdometryParams::default()).unwrap();
+        assert!((velocity.linear - Vector3::new(10.0, 0.0, 0.0)).norm() < 0.3, "{velocity:?}");
+        assert!(velocity.angular.norm() < 0.02, "{velocity:?}");
+        let timeless = PointCloud { time: None, ..capture.clone() };
+        assert_eq!(measured_velocity(&timeless, 0.1, OdometryParams::default()), Err(VelocityError::NoTimes));
+        let error = measured_velocity(&capture, 0.5, OdometryParams::default()).unwrap_err();
+        assert!(matches!(error, VelocityError::TooShort { .. }), "{error}");
     }
 
     #[test]

@@ -3,6 +3,7 @@
 
 use lcec::calibrate::{CalibrateParams, CalibrationError, Calibrator, FrameInput, Refusal};
 use lcec::cloud::PointCloud;
+use lcec::deskew::{deskew, RigVelocity};
 use lcec::geometry::{canonical_extrinsic, Extrinsic};
 use lcec::metrics::{extrinsic_errors, perturb_in_lidar_frame, ExtrinsicErrors};
 use lcec::segment::GraphSegmenter;
@@ -43,6 +44,31 @@ fn calibrates_fixed_mid70_seeds_from_the_canonical_pose_within_targets() {
         assert!(c.final_nid.unwrap() < c.start_nid.unwrap());
         assert!(c.inliers >= 8 && c.rotation_sigma_deg.iter().all(|s| s.is_finite() && *s > 0.0));
         assert!(c.iterations.iter().any(|it| it.inliers > 0), "C3M contributed: {:?}", c.best_iteration);
+    }
+}
+
+#[test]
+fn a_capture_taken_while_driving_calibrates_once_deskewed() {
+    // Mid-70 seed 1, 1 s of points while the rig drives 10 m forward; the
+    // picture at the window's centre. As measured (each point from where the
+    // rig was at its time) the scene is smeared over those 10 m and the
+    // calibration misses (README, *Calibrating while driving*: 0.60° /
+    // 0.46 m); deskewed by the rig's velocity into the picture's instant, it
+    // is within the standing targets.
+    let (speed, seconds) = (10.0, 1.0);
+    let f = simulate(&SimParams { seed: 1, seconds: Some(seconds), speed_mps: speed, ..Default::default() });
+    let calibrate = |cloud: &PointCloud| {
+        let input = FrameInput::new(cloud, &f.image, &f.camera);
+        Calibrator::default()
+            .calibrate(&[input], &canonical_extrinsic())
+            .map(|c| extrinsic_errors(&c.t_camera_lidar, &f.truth))
+    };
+    let velocity = RigVelocity { linear: Vector3::new(speed, 0.0, 0.0), angular: Vector3::zeros() };
+    let deskewed = deskew(&f.cloud, &velocity, seconds / 2.0).expect("the sim times its points");
+    let fixed = calibrate(&deskewed).expect("calibrates");
+    assert!(fixed.geodesic_deg <= 0.2 && fixed.e_t_m <= 0.05, "deskewed: {fixed:?}");
+    if let Ok(raw) = calibrate(&f.cloud) {
+        assert!(raw.e_t_m > 2.0 * fixed.e_t_m, "as measured: {raw:?}, deskewed: {fixed:?}");
     }
 }
 

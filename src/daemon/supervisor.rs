@@ -48,6 +48,7 @@ use crate::calibrate::Calibration;
 use crate::cloud::PointCloud;
 use crate::daemon::gate::{judge, Candidate, GateParams, ValidationFrame, Verdict};
 use crate::daemon::state::{now_unix_s, Decision, Persisted};
+use crate::deskew::{deskew, RigVelocity};
 use crate::drift::{
     monitor_samples, score_pair, Baseline, DriftMonitor, DriftParams, DriftState, FrameScore, MonitorCounts,
     MonitorImage, SceneSignature, SceneView,
@@ -98,6 +99,8 @@ impl Default for SupervisorParams {
 /// A synchronised LiDAR window and camera frame.
 #[derive(Debug, Clone)]
 pub struct Pair {
+    /// The window's points; their times, where the driver gives them, in
+    /// seconds from the window's centre (what the odometry deskews by).
     pub cloud: PointCloud,
     pub image: RgbImage,
     /// Sensor time of the window's centre (ns, the LiDAR's clock).
@@ -283,6 +286,10 @@ pub struct Supervisor {
     odometry: Option<LidarOdometry>,
     /// Pairs the odometry registered, and those it could not.
     odometry_counts: OdometryCounts,
+    /// The rig's velocity between the last two pairs registered, and the
+    /// last one's sensor time (ns): what the next pair is deskewed by.
+    velocity: Option<RigVelocity>,
+    last_registered_ns: Option<u64>,
     phase: Phase,
     next_score_at: Option<Instant>,
     retry_at: Option<Instant>,
@@ -315,6 +322,8 @@ impl Supervisor {
             monitor: DriftMonitor::new(params.drift),
             odometry: params.odometry.map(LidarOdometry::new),
             odometry_counts: OdometryCounts::default(),
+            velocity: None,
+            last_registered_ns: None,
             params,
             camera,
             service,
@@ -355,19 +364,10 @@ impl Supervisor {
     }
 
     /// Folds in one synchronised pair.
-    pub fn on_pair(&mut self, now: Instant, pair: Pair) -> Vec<Output> {
+    pub fn on_pair(&mut self, now: Instant, mut pair: Pair) -> Vec<Output> {
         self.sensor_time_ns = pair.sensor_time_ns;
         // Every pair, in every phase: the odometry's map follows the rig only window by window.
-        let motion = self.odometry.as_mut().and_then(|odometry| match odometry.register(&pair.cloud) {
-            Ok(motion) => {
-                self.odometry_counts.registered += 1;
-                Some(motion)
-            }
-            Err(_) => {
-                self.odometry_counts.failed += 1;
-                None
-            }
-        });
+        let motion = self.follow_the_rig(&mut pair);
         match &mut self.phase {
             Phase::Monitoring => self.monitor_pair(now, &pair, motion.map(|motion| motion.position())),
             Phase::Collecting(collection) => {
@@ -377,6 +377,35 @@ impl Supervisor {
                 Vec::new()
             }
             Phase::Calibrating { .. } => Vec::new(),
+        }
+    }
+
+    /// Registers `pair` with the odometry, where there is one — deskewed
+    /// first into the LiDAR frame of the camera's instant, by the velocity
+    /// measured between the pairs before (KISS-ICP's constant velocity), so
+    /// that the registration, the drift score and the calibration windows
+    /// all see the scene the picture shows (`crate::deskew`: at 10 m/s a
+    /// window's points are otherwise smeared over a metre). A pair whose
+    /// points carry no times, or that follows a pair the odometry lost, is
+    /// taken as it is.
+    fn follow_the_rig(&mut self, pair: &mut Pair) -> Option<Motion> {
+        let odometry = self.odometry.as_mut()?;
+        if let Some(cloud) = self.velocity.and_then(|velocity| deskew(&pair.cloud, &velocity, pair.skew_s).ok()) {
+            pair.cloud = cloud;
+        }
+        match odometry.register(&pair.cloud) {
+            Ok(motion) => {
+                self.odometry_counts.registered += 1;
+                let period_s = self.last_registered_ns.map(|t| pair.sensor_time_ns.saturating_sub(t) as f64 * 1e-9);
+                self.velocity = period_s.and_then(|period_s| RigVelocity::from_motion(&motion.delta, period_s));
+                self.last_registered_ns = Some(pair.sensor_time_ns);
+                Some(motion)
+            }
+            Err(_) => {
+                self.odometry_counts.failed += 1;
+                (self.velocity, self.last_registered_ns) = (None, None);
+                None
+            }
         }
     }
 
@@ -631,6 +660,7 @@ mod tests {
     use crate::drift::EVERY_FRAME_A_NEW_SCENE;
     use crate::metrics::perturb_in_lidar_frame;
     use crate::sim::{lidar, simulate, LidarModel, SimFrame, SimParams};
+    use nalgebra::Vector3;
     use std::sync::OnceLock;
 
     /// One rig at 600×400, and ten 0.1 s windows of one 1 s Mid-70 scan (as the emulator loops it).
@@ -848,6 +878,53 @@ mod tests {
                 assert!((seen - expected).norm() < 1e-4, "pair {k}: {seen:?} for {expected:?}");
             }
         }
+    }
+
+    #[test]
+    fn a_driving_rigs_pairs_are_deskewed_to_the_cameras_instant_by_the_odometrys_velocity() {
+        let (frame, _) = rig();
+        let (speed, window_s) = (10.0, 0.1);
+        let noise = lidar::LidarNoise::default();
+        // Window k as a Livox on a rig at 10 m/s measures it, its times from
+        // the window's centre, where the picture is taken.
+        let pair = |k: usize| {
+            let start_s = k as f64 * window_s;
+            let mut cloud = lidar::scan_driving(&frame.scene, LidarModel::Mid70, start_s, window_s, &noise, 3, speed);
+            let centre_s = start_s + window_s / 2.0;
+            cloud.time.iter_mut().flatten().for_each(|t| *t -= centre_s);
+            Pair { cloud, image: frame.image.clone(), sensor_time_ns: (centre_s * 1e9).round() as u64, skew_s: 0.0 }
+        };
+        // How far a pair's points lie from the scene's surfaces as the LiDAR
+        // sees them from where the rig is at the picture (median, m).
+        let off_the_scene = |pair: &Pair, k: usize| {
+            let at_picture = frame.scene.driven(speed * (k as f64 + 0.5) * window_s);
+            let mut off: Vec<f64> = (pair.cloud.points.iter())
+                .filter_map(|p| {
+                    let p = p.cast::<f64>().coords;
+                    let hit = at_picture.intersect(&Point3::origin(), &nalgebra::Unit::new_normalize(p))?;
+                    Some((hit.distance - p.norm()).abs())
+                })
+                .collect();
+            off.sort_by(f64::total_cmp);
+            off[off.len() / 2]
+        };
+        let vehicle = SupervisorParams { odometry: Some(OdometryParams::default()), ..params() };
+        let mut supervisor = Supervisor::new(vehicle, frame.camera, service(frame.truth));
+        for k in 0..3 {
+            assert!(supervisor.follow_the_rig(&mut pair(k)).is_some(), "window {k} registered");
+        }
+        let measured = supervisor.velocity.expect("a velocity after two motions");
+        assert!((measured.linear - Vector3::new(speed, 0.0, 0.0)).norm() < 1.0, "{measured:?}");
+        let (raw, mut deskewed) = (pair(3), pair(3));
+        supervisor.follow_the_rig(&mut deskewed).expect("registered");
+        let (before, after) = (off_the_scene(&raw, 3), off_the_scene(&deskewed, 3));
+        assert!(before > 0.1 && after < 0.05, "median off the scene: raw {before:.3} m, deskewed {after:.3} m");
+        // Without times, a pair is taken as it is.
+        let mut timeless = pair(4);
+        timeless.cloud.time = None;
+        let points = timeless.cloud.points.clone();
+        supervisor.follow_the_rig(&mut timeless);
+        assert_eq!(timeless.cloud.points, points);
     }
 
     #[test]

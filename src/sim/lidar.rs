@@ -158,6 +158,22 @@ impl Default for LidarNoise {
 /// reflectivity 0–255: the surface's reflectivity with a mild incidence-angle
 /// fall-off (no shading, unlike the camera).
 pub fn scan(scene: &Scene, model: LidarModel, start_s: f64, seconds: f64, noise: &LidarNoise, seed: u64) -> PointCloud {
+    scan_driving(scene, model, start_s, seconds, noise, seed, 0.0)
+}
+
+/// [`scan`] from a rig driving forward (along LiDAR x) at `speed_mps`
+/// while it scans: the shot at time `t` leaves from `speed_mps · t` ahead
+/// of where `scene` has the rig, and its point is in the LiDAR frame of
+/// that moment, as a LiDAR on a moving vehicle measures (`crate::deskew`).
+pub fn scan_driving(
+    scene: &Scene,
+    model: LidarModel,
+    start_s: f64,
+    seconds: f64,
+    noise: &LidarNoise,
+    seed: u64,
+    speed_mps: f64,
+) -> PointCloud {
     let first = (start_s.max(0.0) * model.point_rate()).round() as u64;
     let shots = (seconds.max(0.0) * model.point_rate()).round() as u64;
     let mut rng = Pcg64Mcg::seed_from_u64(seed ^ 0x01d4_a50f_5ca9 ^ first);
@@ -171,9 +187,9 @@ pub fn scan(scene: &Scene, model: LidarModel, start_s: f64, seconds: f64, noise:
         time: Some(Vec::with_capacity(shots as usize)),
         tag: None,
     };
-    let origin = Point3::origin();
     for index in first..first + shots {
         let shot = shot(model, index);
+        let origin = Point3::new(speed_mps * shot.time, 0.0, 0.0);
         let Some(hit) = scene.intersect(&origin, &shot.direction) else { continue };
         if hit.distance > noise.max_range {
             continue;

@@ -37,6 +37,12 @@ pub struct SimParams {
     pub extrinsic: Option<Extrinsic>,
     pub lidar_noise: LidarNoise,
     pub render: RenderParams,
+    /// The rig drives forward (along LiDAR x) at this speed while the LiDAR
+    /// accumulates (m/s); the camera takes its picture at the window's
+    /// centre, and the truth is the extrinsic at that instant. The cloud
+    /// is as measured, each point in the LiDAR frame of its own time (see
+    /// [`crate::deskew`]); 0 for a rig standing still.
+    pub speed_mps: f64,
 }
 
 impl Default for SimParams {
@@ -49,6 +55,7 @@ impl Default for SimParams {
             extrinsic: None,
             lidar_noise: LidarNoise::default(),
             render: RenderParams::default(),
+            speed_mps: 0.0,
         }
     }
 }
@@ -82,9 +89,11 @@ pub fn random_mounting(seed: u64) -> Extrinsic {
 pub fn simulate(params: &SimParams) -> SimFrame {
     let scene = Scene::generate(params.seed);
     let truth = params.extrinsic.unwrap_or_else(|| random_mounting(params.seed));
-    let image = render::render_camera(&scene, &params.camera, &truth, &params.render, params.seed);
     let seconds = params.seconds.unwrap_or_else(|| params.lidar.default_seconds());
-    let cloud = lidar::scan(&scene, params.lidar, 0.0, seconds, &params.lidar_noise, params.seed);
+    let at_picture = scene.driven(params.speed_mps * seconds / 2.0);
+    let image = render::render_camera(&at_picture, &params.camera, &truth, &params.render, params.seed);
+    let cloud =
+        lidar::scan_driving(&scene, params.lidar, 0.0, seconds, &params.lidar_noise, params.seed, params.speed_mps);
     SimFrame { cloud, image, camera: params.camera, truth, scene }
 }
 

@@ -4,11 +4,14 @@ use crate::segmenter::SegmenterArgs;
 use anyhow::{Context, Result};
 use clap::Args;
 use lcec::calibrate::{CalibrateParams, CalibrationError, Calibrator, FrameInput};
+use lcec::deskew::{deskew, RigVelocity};
 use lcec::geometry::{canonical_extrinsic, Extrinsic};
 use lcec::io::extrinsic::{matrix_rows, read_extrinsic_json, write_extrinsic_json};
 use lcec::io::image::write_rgb_image;
 use lcec::io::Frame;
+use lcec::odometry::{measured_velocity, OdometryParams};
 use lcec::overlay::{draw_overlay, OverlayParams};
+use nalgebra::Vector3;
 use std::path::{Path, PathBuf};
 
 #[derive(Args)]
@@ -45,11 +48,80 @@ pub struct CalibrateArgs {
     /// for a first calibration from the canonical pose].
     #[arg(long, value_delimiter = ',', value_name = "DEG,M")]
     pub max_correction: Option<Vec<f64>>,
+    /// The rig was moving while the clouds were taken: `odometry` measures
+    /// each cloud's velocity from its own 0.1 s windows; VX,VY,VZ (m/s) or
+    /// VX,VY,VZ,WX,WY,WZ (m/s, rad/s, LiDAR frame) gives it. Each cloud is
+    /// deskewed into the LiDAR frame of the middle of its time span, where
+    /// the picture is taken (the clouds need per-point times).
+    #[arg(long, value_name = "odometry|VX,VY,VZ[,WX,WY,WZ]", allow_hyphen_values = true)]
+    pub velocity: Option<String>,
+}
+
+/// How `--velocity` gives each cloud its velocity.
+enum VelocitySource {
+    Odometry,
+    Given(RigVelocity),
+}
+
+impl VelocitySource {
+    fn parse(text: &str) -> Result<Self> {
+        if text == "odometry" {
+            return Ok(Self::Odometry);
+        }
+        let values: Vec<f64> = text
+            .split(',')
+            .map(|v| v.trim().parse::<f64>().ok().filter(|v| v.is_finite()))
+            .collect::<Option<_>>()
+            .with_context(|| {
+                format!("--velocity: `{text}` is not `odometry` nor finite numbers VX,VY,VZ[,WX,WY,WZ]")
+            })?;
+        let vector = |i: usize| Vector3::new(values[i], values[i + 1], values[i + 2]);
+        match values.len() {
+            3 => Ok(Self::Given(RigVelocity { linear: vector(0), angular: Vector3::zeros() })),
+            6 => Ok(Self::Given(RigVelocity { linear: vector(0), angular: vector(3) })),
+            n => anyhow::bail!("--velocity takes three (VX,VY,VZ) or six (…,WX,WY,WZ) numbers, got {n}"),
+        }
+    }
+}
+
+/// Odometry windows of `--velocity odometry` (s): `lcecd`'s default window.
+const ODOMETRY_WINDOW_S: f64 = 0.1;
+
+/// `frame`'s cloud deskewed into the LiDAR frame of the middle of its time span.
+fn deskew_frame(frame: &mut Frame, source: &VelocitySource) -> Result<()> {
+    let context = || format!("--velocity: the cloud of {}", frame.dir.display());
+    let velocity = match source {
+        VelocitySource::Given(velocity) => *velocity,
+        VelocitySource::Odometry => {
+            let v =
+                measured_velocity(&frame.cloud, ODOMETRY_WINDOW_S, OdometryParams::default()).with_context(context)?;
+            let (l, w) = (v.linear, v.angular);
+            say!(
+                "{}: measured velocity {:.2},{:.2},{:.2} m/s, {:.3},{:.3},{:.3} rad/s",
+                frame.dir.display(),
+                l.x,
+                l.y,
+                l.z,
+                w.x,
+                w.y,
+                w.z
+            );
+            v
+        }
+    };
+    let times = frame.cloud.time.as_deref().unwrap_or_default();
+    let (first, last) = times.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &t| (a.min(t), b.max(t)));
+    frame.cloud = deskew(&frame.cloud, &velocity, (first + last) / 2.0).with_context(context)?;
+    Ok(())
 }
 
 pub fn run(args: &CalibrateArgs) -> Result<()> {
     anyhow::ensure!((1..=50).contains(&args.iterations), "--iterations must be 1..50, got {}", args.iterations);
-    let frames: Vec<Frame> = args.frames.iter().map(|dir| Frame::load(dir)).collect::<Result<_, _>>()?;
+    let mut frames: Vec<Frame> = args.frames.iter().map(|dir| Frame::load(dir)).collect::<Result<_, _>>()?;
+    if let Some(velocity) = &args.velocity {
+        let source = VelocitySource::parse(velocity)?;
+        frames.iter_mut().try_for_each(|frame| deskew_frame(frame, &source))?;
+    }
     let (initial, initial_source) = initial_extrinsic(args, &frames[0])?;
     let mut params =
         CalibrateParams { max_iterations: args.iterations, keep_debug: args.debug_dir.is_some(), ..Default::default() };

@@ -19,6 +19,11 @@ pub struct SimArgs {
     /// Accumulation window in seconds [default: 1 for Livox, 0.1 for spin64].
     #[arg(long)]
     pub seconds: Option<f64>,
+    /// The rig drives forward (LiDAR x) at this speed while it scans (m/s):
+    /// the cloud is as measured, smeared along the motion, with per-point
+    /// times; the picture is taken at the window's centre.
+    #[arg(long, default_value_t = 0.0)]
+    pub speed: f64,
 }
 
 /// Writes a simulated frame as a frame directory with its `extrinsic_gt.json`.
@@ -37,7 +42,18 @@ pub fn run(args: &SimArgs) -> Result<()> {
     if let Some(s) = args.seconds {
         anyhow::ensure!(s.is_finite() && s > 0.0 && s <= 60.0, "--seconds must be in (0, 60], got {s}");
     }
-    let params = SimParams { seed: args.seed, lidar: args.lidar, seconds: args.seconds, ..Default::default() };
+    anyhow::ensure!(
+        args.speed.is_finite() && args.speed.abs() <= 60.0,
+        "--speed must be within ±60 m/s, got {}",
+        args.speed
+    );
+    let params = SimParams {
+        seed: args.seed,
+        lidar: args.lidar,
+        seconds: args.seconds,
+        speed_mps: args.speed,
+        ..Default::default()
+    };
     let frame = simulate(&params);
     write_sim_frame(&args.out_dir, &frame)?;
     say!(

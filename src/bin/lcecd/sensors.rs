@@ -275,12 +275,16 @@ async fn stream_camera(
     }
 }
 
-fn window_cloud(points: &PointBatch) -> PointCloud {
+/// A window's points, each with its time in seconds from `centre_ns` (the
+/// window's centre, what the supervisor deskews from).
+fn window_cloud(points: &PointBatch, centre_ns: u64) -> PointCloud {
     PointCloud {
         points: (0..points.len()).map(|i| Point3::new(points.x[i], points.y[i], points.z[i])).collect(),
         intensity: Some(points.reflectivity.iter().map(|&r| f32::from(r)).collect()),
         ring: None,
-        time: None,
+        time: Some(
+            (0..points.len()).map(|i| (i128::from(points.time_ns(i)) - i128::from(centre_ns)) as f64 * 1e-9).collect(),
+        ),
         tag: Some(points.tag.clone()),
     }
 }
@@ -367,7 +371,7 @@ fn pair_window(
     io.last_skew_s = paired.skew_s;
     drop(io);
     Some(Pair {
-        cloud: window_cloud(&window.points),
+        cloud: window_cloud(&window.points, centre_ns),
         image: paired.frame.image,
         sensor_time_ns: centre_ns,
         skew_s: paired.skew_s,
