@@ -182,6 +182,33 @@ fn calibrate_failures_exit_non_zero_and_write_nothing() {
 }
 
 #[test]
+fn calibrate_deskews_a_capture_taken_while_driving() {
+    let dir = tempfile::tempdir().unwrap();
+    assert!(lcec(&["sim", "moving", "--seed", "1", "--speed", "10"], dir.path()).status.success());
+    // Given the velocity, and measured from the capture's own windows.
+    let out = lcec(&["calibrate", "moving", "--velocity", "10,0,0", "--output", "given.json"], dir.path());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let eval = lcec(&["eval", "--estimate", "given.json", "--truth", "moving/extrinsic_gt.json", "--json"], dir.path());
+    let errors = last_json(&eval);
+    assert!(errors["geodesic_deg"].as_f64().unwrap() < 0.2 && errors["e_t_m"].as_f64().unwrap() < 0.05, "{errors}");
+    let out = lcec(&["calibrate", "moving", "--velocity", "odometry"], dir.path());
+    let said = stdout(&out);
+    let measured = said.lines().find(|l| l.contains("measured velocity")).unwrap_or_else(|| panic!("{said}"));
+    let forward: f64 = measured.split("velocity ").nth(1).and_then(|v| v.split(',').next()).unwrap().parse().unwrap();
+    assert!((forward - 10.0).abs() < 0.3, "{measured}");
+    // Bad velocities and a capture too short to measure one name the problem.
+    for (velocity, message) in [("1,2", "three (VX,VY,VZ) or six"), ("fast", "is not `odometry`")] {
+        let out = lcec(&["calibrate", "moving", "--velocity", velocity], dir.path());
+        assert!(!out.status.success() && stderr(&out).contains(message), "{velocity}: {}", stderr(&out));
+    }
+    assert!(lcec(&["sim", "short", "--seconds", "0.05"], dir.path()).status.success());
+    let out = lcec(&["calibrate", "short", "--velocity", "odometry"], dir.path());
+    assert!(stderr(&out).contains("short") && stderr(&out).contains("at least two windows"), "{}", stderr(&out));
+    let out = lcec(&["sim", "fast", "--speed", "100"], dir.path());
+    assert!(!out.status.success() && stderr(&out).contains("--speed must be within"));
+}
+
+#[test]
 fn calibrate_a_rig_places_every_camera_by_its_initial_extrinsic() {
     let dir = tempfile::tempdir().unwrap();
     assert!(lcec(&["sim", "frame", "--seed", "2"], dir.path()).status.success());
