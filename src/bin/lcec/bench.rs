@@ -2,15 +2,19 @@
 //! Benchmarks, not tests: they print measured tables for the README.
 
 use anyhow::{Context, Result};
-use clap::{Args, Subcommand};
+use clap::{Args, Subcommand, ValueEnum};
 use lcec::calibrate::{CalibrateParams, CalibrationError, Calibrator, FrameInput};
+use lcec::cloud::PointCloud;
+use lcec::deskew::{deskew, RigVelocity};
 use lcec::geometry::{canonical_extrinsic, Extrinsic};
 use lcec::io::datasets::{self, LabelledFrame};
 use lcec::metrics::{
     error_mahalanobis_squared, extrinsic_errors, perturb_randomly, projection_displacement, CHI2_6DOF_95,
 };
+use lcec::odometry::{measured_velocity, OdometryParams};
 use lcec::segment::GraphSegmenter;
 use lcec::sim::{simulate, LidarModel, SimParams};
+use nalgebra::Vector3;
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
 use std::path::PathBuf;
@@ -69,6 +73,34 @@ pub struct AccuracyArgs {
     /// Skip the real frames.
     #[arg(long)]
     pub no_real: bool,
+    /// The synthetic rigs drive forward at this speed while they scan (m/s;
+    /// `lcec sim --speed`), the picture at the window's centre.
+    #[arg(long, default_value_t = 0.0)]
+    pub speed: f64,
+    /// How a driving rig's clouds are deskewed before calibrating: not at
+    /// all, by the true velocity, or by the velocity the odometry measures
+    /// from the capture's own 0.1 s windows.
+    #[arg(long, value_enum, default_value_t = DeskewBy::Truth)]
+    pub deskew: DeskewBy,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum DeskewBy {
+    None,
+    Truth,
+    Odometry,
+}
+
+/// A synthetic capture's cloud, deskewed as `by` says into the picture's
+/// instant (the window's centre); why not, where the odometry cannot measure it.
+fn deskewed_capture(cloud: &PointCloud, speed_mps: f64, seconds: f64, by: DeskewBy) -> Result<PointCloud, String> {
+    let velocity = match by {
+        DeskewBy::None => return Ok(cloud.clone()),
+        DeskewBy::Truth => RigVelocity { linear: Vector3::new(speed_mps, 0.0, 0.0), angular: Vector3::zeros() },
+        DeskewBy::Odometry => measured_velocity(cloud, 0.1, OdometryParams::default())
+            .map_err(|e| format!("no velocity measured: {e}"))?,
+    };
+    deskew(cloud, &velocity, seconds / 2.0).map_err(|e| e.to_string())
 }
 
 #[derive(Args)]
@@ -305,18 +337,43 @@ fn summarise_uncertainty(rows: &[Row]) -> Result<()> {
 fn accuracy(args: &AccuracyArgs) -> Result<()> {
     say!("| group | scene | start (geodesic / e_t) | geodesic ° | e_r ° | e_t m | ε px | time s |");
     say!("|---|---|---|---|---|---|---|---|");
+    anyhow::ensure!(args.speed.is_finite() && args.speed.abs() <= 60.0, "--speed must be within ±60 m/s");
     let mut rows = Vec::new();
     for &model in &args.models {
         for seed in args.first_seed..args.first_seed + args.seeds {
-            let frame =
-                simulate(&SimParams { seed, lidar: model, seconds: Some(suite_seconds(model)), ..Default::default() });
+            let seconds = suite_seconds(model);
+            let params =
+                SimParams { seed, lidar: model, seconds: Some(seconds), speed_mps: args.speed, ..Default::default() };
+            let frame = simulate(&params);
+            let (group, name) = (format!("synthetic {model}"), format!("seed {seed}"));
+            let driving = args.speed != 0.0;
+            let deskewed =
+                driving.then(|| deskewed_capture(&frame.cloud, args.speed, seconds, args.deskew)).transpose();
+            let deskewed = match deskewed {
+                Ok(deskewed) => deskewed,
+                Err(message) => {
+                    let start = extrinsic_errors(&canonical_extrinsic(), &frame.truth);
+                    let outcome = Err(Refused { message, candidate: None });
+                    let row = Row {
+                        group,
+                        name,
+                        start_geodesic: start.geodesic_deg,
+                        start_e_t: start.e_t_m,
+                        outcome,
+                        seconds: 0.0,
+                    };
+                    print_row(&row)?;
+                    rows.push(row);
+                    continue;
+                }
+            };
+            let cloud = deskewed.as_ref().unwrap_or(&frame.cloud);
             let scene = Scene {
-                frames: vec![FrameInput::new(&frame.cloud, &frame.image, &frame.camera)],
+                frames: vec![FrameInput::new(cloud, &frame.image, &frame.camera)],
                 truth: &frame.truth,
                 start: canonical_extrinsic(),
             };
-            let row =
-                run_scene(&format!("synthetic {model}"), format!("seed {seed}"), &scene, &CalibrateParams::default());
+            let row = run_scene(&group, name, &scene, &CalibrateParams::default());
             print_row(&row)?;
             rows.push(row);
         }
