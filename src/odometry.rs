@@ -94,6 +94,12 @@ pub enum VelocityError {
     Lost { from_s: f64, reason: OdometryError },
 }
 
+/// The windows [`measured_velocity`] is meant to cut a capture into (s):
+/// `lcecd`'s default window. Shorter ones measured the lateral speed no
+/// better, 0.25 s ones (2.5 m apart at 10 m/s) lost it (README,
+/// *Calibrating while driving*).
+pub const VELOCITY_WINDOW_S: f64 = 0.1;
+
 /// Registration passes [`measured_velocity`] makes: the first over windows
 /// as measured, each later one over windows deskewed by the pass before.
 /// On a synthetic 10 m/s Mid-70 capture the first pass measured 9.1 m/s

@@ -11,7 +11,7 @@ use lcec::io::datasets::{self, LabelledFrame};
 use lcec::metrics::{
     error_mahalanobis_squared, extrinsic_errors, perturb_randomly, projection_displacement, CHI2_6DOF_95,
 };
-use lcec::odometry::{measured_velocity, OdometryParams};
+use lcec::odometry::{measured_velocity, OdometryParams, VELOCITY_WINDOW_S};
 use lcec::segment::GraphSegmenter;
 use lcec::sim::{simulate, LidarModel, SimParams};
 use nalgebra::Vector3;
@@ -97,7 +97,7 @@ fn deskewed_capture(cloud: &PointCloud, speed_mps: f64, seconds: f64, by: Deskew
     let velocity = match by {
         DeskewBy::None => return Ok(cloud.clone()),
         DeskewBy::Truth => RigVelocity { linear: Vector3::new(speed_mps, 0.0, 0.0), angular: Vector3::zeros() },
-        DeskewBy::Odometry => measured_velocity(cloud, 0.1, OdometryParams::default())
+        DeskewBy::Odometry => measured_velocity(cloud, VELOCITY_WINDOW_S, OdometryParams::default())
             .map_err(|e| format!("no velocity measured: {e}"))?,
     };
     deskew(cloud, &velocity, seconds / 2.0).map_err(|e| e.to_string())

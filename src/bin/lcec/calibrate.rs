@@ -9,7 +9,7 @@ use lcec::geometry::{canonical_extrinsic, Extrinsic};
 use lcec::io::extrinsic::{matrix_rows, read_extrinsic_json, write_extrinsic_json};
 use lcec::io::image::write_rgb_image;
 use lcec::io::Frame;
-use lcec::odometry::{measured_velocity, OdometryParams};
+use lcec::odometry::{measured_velocity, OdometryParams, VELOCITY_WINDOW_S};
 use lcec::overlay::{draw_overlay, OverlayParams};
 use nalgebra::Vector3;
 use std::path::{Path, PathBuf};
@@ -84,9 +84,6 @@ impl VelocitySource {
     }
 }
 
-/// Odometry windows of `--velocity odometry` (s): `lcecd`'s default window.
-const ODOMETRY_WINDOW_S: f64 = 0.1;
-
 /// `frame`'s cloud deskewed into the LiDAR frame of the middle of its time span.
 fn deskew_frame(frame: &mut Frame, source: &VelocitySource) -> Result<()> {
     let context = || format!("--velocity: the cloud of {}", frame.dir.display());
@@ -94,7 +91,7 @@ fn deskew_frame(frame: &mut Frame, source: &VelocitySource) -> Result<()> {
         VelocitySource::Given(velocity) => *velocity,
         VelocitySource::Odometry => {
             let v =
-                measured_velocity(&frame.cloud, ODOMETRY_WINDOW_S, OdometryParams::default()).with_context(context)?;
+                measured_velocity(&frame.cloud, VELOCITY_WINDOW_S, OdometryParams::default()).with_context(context)?;
             let (l, w) = (v.linear, v.angular);
             say!(
                 "{}: measured velocity {:.2},{:.2},{:.2} m/s, {:.3},{:.3},{:.3} rad/s",
