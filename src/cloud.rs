@@ -41,6 +41,12 @@ impl PointCloud {
         }
     }
 
+    /// The earliest and the latest point time; `None` without times (or points).
+    pub fn time_span(&self) -> Option<(f64, f64)> {
+        let times = self.time.as_ref().filter(|t| !t.is_empty())?;
+        Some(times.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &t| (a.min(t), b.max(t))))
+    }
+
     /// Intensity of point `i`, or 0 when the cloud has none.
     pub fn intensity_at(&self, i: usize) -> f32 {
         self.intensity.as_ref().map_or(0.0, |v| v[i])
@@ -156,6 +162,10 @@ mod tests {
         assert_eq!(picked.ring, None);
         assert_eq!(picked.time, Some(vec![0.3, 0.1]));
         assert_eq!(picked.tag, Some(vec![3, 1]));
+        // The time span is the channel's least and greatest, not its ends.
+        assert_eq!(picked.time_span(), Some((0.1, 0.3)));
+        assert_eq!(PointCloud { time: None, ..cloud.clone() }.time_span(), None);
+        assert_eq!(cloud.select(&[]).time_span(), None);
     }
 
     #[test]

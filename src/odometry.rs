@@ -119,7 +119,7 @@ pub fn measured_velocity(
     params: OdometryParams,
 ) -> Result<RigVelocity, VelocityError> {
     let times = cloud.time.as_ref().ok_or(VelocityError::NoTimes)?;
-    let (first, last) = times.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &t| (a.min(t), b.max(t)));
+    let (first, last) = cloud.time_span().unwrap_or((0.0, 0.0));
     let count =
         if window_s > 0.0 && (last - first).is_finite() { ((last - first) / window_s).floor() as usize } else { 0 };
     if count < 2 {

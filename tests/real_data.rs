@@ -71,8 +71,7 @@ fn sustechpoints_sweeps_read_despite_the_mismatched_header() {
         // where the header's layout gives neither.
         let frame = datasets::sustechpoints(&real("sustechpoints_example"), id, "front").unwrap();
         assert_eq!(frame.cloud.points, derived.points);
-        let times = frame.cloud.time.as_ref().unwrap();
-        let (first, last) = times.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &t| (a.min(t), b.max(t)));
+        let (first, last) = frame.cloud.time_span().unwrap();
         assert!((1820.0..1821.0).contains(&first) && (0.095..0.105).contains(&(last - first)), "{id}: {first}..{last}");
         let rings = frame.cloud.ring.as_ref().unwrap();
         assert_eq!(rings.iter().max(), Some(&39), "{id}: 40 beams");

@@ -106,9 +106,8 @@ fn deskew_frame(frame: &mut Frame, source: &VelocitySource) -> Result<()> {
             v
         }
     };
-    let times = frame.cloud.time.as_deref().unwrap_or_default();
-    let (first, last) = times.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &t| (a.min(t), b.max(t)));
-    frame.cloud = deskew(&frame.cloud, &velocity, (first + last) / 2.0).with_context(context)?;
+    let middle_s = frame.cloud.time_span().map_or(0.0, |(first, last)| (first + last) / 2.0);
+    frame.cloud = deskew(&frame.cloud, &velocity, middle_s).with_context(context)?;
     Ok(())
 }
 
