@@ -645,7 +645,6 @@ impl Calibrator {
         // alone carried some Mid-360 scenes 3–7 cm along the valley to where
         // it is biased (README, *Measured*).
         let pivot = params.refine.then(|| scorer.median_depth(start)).flatten();
-        let finish = |coarse: &Extrinsic| pattern_search_levels(coarse, &params.nid, 1, 0, pivot, judged);
         let beside_loop = || {
             if !params.refine {
                 return BesideLoop::default();
@@ -657,7 +656,7 @@ impl Calibrator {
                 .chain(hypotheses.iter().filter_map(|h| Some((*h, judged(h, 1)?, true))))
                 .collect();
             let best = independent.iter().min_by(|a, b| a.1.total_cmp(&b.1));
-            let early_finish = best.map(|(coarse, _, _)| (*coarse, finish(coarse)));
+            let early_finish = best.map(|(coarse, _, _)| (*coarse, judged_finish(coarse, &params.nid, pivot, &judged)));
             BesideLoop { from_start, independent, early_finish }
         };
         let (outcome, beside) =
@@ -734,7 +733,6 @@ impl Calibrator {
         beside: BesideLoop,
     ) -> Answer {
         let params = &self.params;
-        let finish = |coarse: &Extrinsic| pattern_search_levels(coarse, &params.nid, 1, 0, pivot, judged);
         let BesideLoop { from_start, independent, early_finish } = beside;
         let mut answer = estimate;
         let mut candidates: Vec<Candidate> = Vec::new();
@@ -753,7 +751,8 @@ impl Calibrator {
         }
         candidates.sort_by(|a, b| a.1.total_cmp(&b.1));
         // The winner on the full-resolution image, by the judge; the
-        // unrefined C3M estimate competes too.
+        // unrefined C3M estimate competes too. `best_cost` is the answer's
+        // judged cost there, where known.
         let mut best_cost = estimate.nid.and_then(|_| judged(&estimate.pose, 0)).unwrap_or(f64::INFINITY);
         // The two finishes are independent; they are compared in rank
         // order. A search is a function of its start, so the one finished
@@ -763,7 +762,7 @@ impl Calibrator {
             .take(2)
             .map(|(coarse, _, from_start)| {
                 let early = early_finish.filter(|(started, _)| started == coarse).map(|(_, r)| r);
-                (early.unwrap_or_else(|| finish(coarse)), *from_start)
+                (early.unwrap_or_else(|| judged_finish(coarse, &params.nid, pivot, judged)), *from_start)
             })
             .collect();
         for (finish, from_start) in finished {
@@ -778,6 +777,7 @@ impl Calibrator {
                 scan_the_valley(&answer.pose, scan, &params.nid, pivot, judged).filter(|r| r.final_score < best_cost)
             {
                 if let Some(nid) = scorer.nid(&r.pose) {
+                    best_cost = r.final_score;
                     answer = Answer { pose: r.pose, nid: Some(nid), refined: true, ..answer };
                 }
             }
@@ -789,8 +789,8 @@ impl Calibrator {
         let nid_only = |p: &Extrinsic, l: usize| scorer.nid_at(p, l);
         if let Some(r) = pattern_search_levels(&answer.pose, &params.nid, 1, 0, None, nid_only) {
             let (_, walked_m) = distance_between(&answer.pose, &r.pose);
-            let judge_agrees =
-                || judged(&r.pose, 0).zip(judged(&answer.pose, 0)).is_some_and(|(after, before)| after <= before);
+            let before = || Some(best_cost).filter(|c| c.is_finite()).or_else(|| judged(&answer.pose, 0));
+            let judge_agrees = || judged(&r.pose, 0).zip(before()).is_some_and(|(after, before)| after <= before);
             let believed = walked_m <= params.polish_free_walk_m || judge_agrees();
             if believed && answer.nid.is_none_or(|n| r.final_score < n) {
                 answer = Answer { pose: r.pose, nid: Some(r.final_score), refined: true, ..answer };
@@ -1057,6 +1057,18 @@ fn coarse_align(
         .collect();
     polished.sort_by(|a, b| a.1.total_cmp(&b.1));
     (polished.into_iter().map(|p| p.0).collect(), judge)
+}
+
+/// A hypothesis finished from pyramid level 1 down to the full-resolution
+/// image by the judge, with swings about the scene at `pivot` (the judged
+/// finishes of [`Calibrator::search`]).
+fn judged_finish(
+    coarse: &Extrinsic,
+    nid: &NidParams,
+    pivot: Option<f64>,
+    judged: &impl Fn(&Extrinsic, usize) -> Option<f64>,
+) -> Option<Refinement> {
+    pattern_search_levels(coarse, nid, 1, 0, pivot, judged)
 }
 
 /// The judged finishes walk the valley of a sideways shift and a yaw by
