@@ -92,15 +92,21 @@ pub enum DeskewBy {
 }
 
 /// A synthetic capture's cloud, deskewed as `by` says into the picture's
-/// instant (the window's centre); why not, where the odometry cannot measure it.
-fn deskewed_capture(cloud: &PointCloud, speed_mps: f64, seconds: f64, by: DeskewBy) -> Result<PointCloud, String> {
+/// instant (the window's centre; `None`: the cloud as measured); why not,
+/// where the odometry cannot measure it.
+fn deskewed_capture(
+    cloud: &PointCloud,
+    speed_mps: f64,
+    seconds: f64,
+    by: DeskewBy,
+) -> Result<Option<PointCloud>, String> {
     let velocity = match by {
-        DeskewBy::None => return Ok(cloud.clone()),
+        DeskewBy::None => return Ok(None),
         DeskewBy::Truth => RigVelocity { linear: Vector3::new(speed_mps, 0.0, 0.0), angular: Vector3::zeros() },
         DeskewBy::Odometry => measured_velocity(cloud, VELOCITY_WINDOW_S, OdometryParams::default())
             .map_err(|e| format!("no velocity measured: {e}"))?,
     };
-    deskew(cloud, &velocity, seconds / 2.0).map_err(|e| e.to_string())
+    deskew(cloud, &velocity, seconds / 2.0).map(Some).map_err(|e| e.to_string())
 }
 
 #[derive(Args)]
@@ -337,7 +343,9 @@ fn summarise_uncertainty(rows: &[Row]) -> Result<()> {
 fn accuracy(args: &AccuracyArgs) -> Result<()> {
     say!("| group | scene | start (geodesic / e_t) | geodesic ° | e_r ° | e_t m | ε px | time s |");
     say!("|---|---|---|---|---|---|---|---|");
-    anyhow::ensure!(args.speed.is_finite() && args.speed.abs() <= 60.0, "--speed must be within ±60 m/s");
+    crate::sim::check_speed(args.speed)?;
+    // A rig standing still has nothing to deskew.
+    let deskew_by = if args.speed == 0.0 { DeskewBy::None } else { args.deskew };
     let mut rows = Vec::new();
     for &model in &args.models {
         for seed in args.first_seed..args.first_seed + args.seeds {
@@ -346,10 +354,7 @@ fn accuracy(args: &AccuracyArgs) -> Result<()> {
                 SimParams { seed, lidar: model, seconds: Some(seconds), speed_mps: args.speed, ..Default::default() };
             let frame = simulate(&params);
             let (group, name) = (format!("synthetic {model}"), format!("seed {seed}"));
-            let driving = args.speed != 0.0;
-            let deskewed =
-                driving.then(|| deskewed_capture(&frame.cloud, args.speed, seconds, args.deskew)).transpose();
-            let deskewed = match deskewed {
+            let deskewed = match deskewed_capture(&frame.cloud, args.speed, seconds, deskew_by) {
                 Ok(deskewed) => deskewed,
                 Err(message) => {
                     let start = extrinsic_errors(&canonical_extrinsic(), &frame.truth);

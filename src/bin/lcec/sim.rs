@@ -38,15 +38,20 @@ pub fn write_sim_frame(dir: &Path, frame: &SimFrame) -> Result<()> {
     write_frame(dir, contents).with_context(|| format!("writing frame directory {}", dir.display()))
 }
 
+/// `--speed` of `sim` and `bench accuracy`: a road vehicle's, finite.
+pub fn check_speed(speed_mps: f64) -> Result<()> {
+    anyhow::ensure!(
+        speed_mps.is_finite() && speed_mps.abs() <= 60.0,
+        "--speed must be within ±60 m/s, got {speed_mps}"
+    );
+    Ok(())
+}
+
 pub fn run(args: &SimArgs) -> Result<()> {
     if let Some(s) = args.seconds {
         anyhow::ensure!(s.is_finite() && s > 0.0 && s <= 60.0, "--seconds must be in (0, 60], got {s}");
     }
-    anyhow::ensure!(
-        args.speed.is_finite() && args.speed.abs() <= 60.0,
-        "--speed must be within ±60 m/s, got {}",
-        args.speed
-    );
+    check_speed(args.speed)?;
     let params = SimParams {
         seed: args.seed,
         lidar: args.lidar,
