@@ -1,8 +1,11 @@
 //! LiDAR odometry (`lcec::odometry`) over a synthetic drive at 10 m/s: the
-//! cost of registering one 0.1 s window, which `lcecd` pays for every pair.
+//! cost of registering one 0.1 s window, which `lcecd` pays for every pair;
+//! and of measuring a timed capture's own velocity (`lcec::capture_velocity`),
+//! which `lcec calibrate --velocity odometry` pays once a cloud.
 use criterion::{criterion_group, criterion_main, Criterion};
+use lcec::capture_velocity::{measured_velocity, CaptureVelocityParams};
 use lcec::odometry::{LidarOdometry, OdometryParams};
-use lcec::sim::lidar::{scan, LidarNoise};
+use lcec::sim::lidar::{scan, scan_driving, LidarNoise};
 use lcec::sim::scene::Scene;
 use lcec::sim::LidarModel;
 
@@ -22,5 +25,13 @@ fn registration(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, registration);
+fn capture_velocity(c: &mut Criterion) {
+    let scene = Scene::generate(3);
+    let capture = scan_driving(&scene, LidarModel::Mid70, 0.0, 1.0, &LidarNoise::default(), 3, 10.0);
+    c.bench_function("capture velocity, mid70, 1 s at 10 m/s", |b| {
+        b.iter(|| measured_velocity(&capture, &CaptureVelocityParams::default()).is_ok())
+    });
+}
+
+criterion_group!(benches, registration, capture_velocity);
 criterion_main!(benches);

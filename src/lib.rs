@@ -8,6 +8,7 @@
 
 pub mod c3m;
 pub mod calibrate;
+pub mod capture_velocity;
 pub mod cloud;
 pub mod consistency;
 pub mod daemon;

@@ -34,7 +34,6 @@ use nalgebra::{Isometry3, Matrix3, Matrix6, Point3, Vector3, Vector6};
 use thiserror::Error;
 
 use crate::cloud::PointCloud;
-use crate::deskew::{deskew, RigVelocity};
 
 /// Parameters of the registration (KISS-ICP's, scaled for a 100 m LiDAR).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -83,82 +82,6 @@ pub enum OdometryError {
     Unconstrained { correspondences: usize, points: usize, distance_m: f64 },
 }
 
-/// Why a capture's velocity could not be measured.
-#[derive(Debug, Clone, Copy, PartialEq, Error)]
-pub enum VelocityError {
-    #[error("the cloud carries no per-point times")]
-    NoTimes,
-    #[error("the capture spans {seconds:.3} s: at least two windows of {window_s} s are needed")]
-    TooShort { seconds: f64, window_s: f64 },
-    #[error("no window registered against the one before (the last, from {from_s:.3} s: {reason})")]
-    Lost { from_s: f64, reason: OdometryError },
-}
-
-/// The windows [`measured_velocity`] is meant to cut a capture into (s):
-/// `lcecd`'s default window. Shorter ones measured the lateral speed no
-/// better, 0.25 s ones (2.5 m apart at 10 m/s) lost it (README,
-/// *Calibrating while driving*).
-pub const VELOCITY_WINDOW_S: f64 = 0.1;
-
-/// Registration passes [`measured_velocity`] makes: the first over windows
-/// as measured, each later one over windows deskewed by the pass before.
-/// On a synthetic 10 m/s Mid-70 capture the first pass measured 9.1 m/s
-/// (its windows smeared by a metre each), the second 9.9, the third 10.0.
-const VELOCITY_PASSES: usize = 3;
-
-/// The rig's velocity over a timed capture (an accumulated cloud taken while
-/// driving): its windows of `window_s`, each deskewed into the LiDAR frame
-/// of its centre, are registered in turn, and the velocity is the mean of
-/// the motions measured between consecutive windows — what `lcecd`
-/// measures pair by pair, for a capture with no odometry beside it. A
-/// window that does not register is passed over, as the daemon's odometry
-/// passes it over (the map starts again).
-pub fn measured_velocity(
-    cloud: &PointCloud,
-    window_s: f64,
-    params: OdometryParams,
-) -> Result<RigVelocity, VelocityError> {
-    let times = cloud.time.as_ref().ok_or(VelocityError::NoTimes)?;
-    let (first, last) = cloud.time_span().unwrap_or((0.0, 0.0));
-    let count =
-        if window_s > 0.0 && (last - first).is_finite() { ((last - first) / window_s).floor() as usize } else { 0 };
-    if count < 2 {
-        return Err(VelocityError::TooShort { seconds: (last - first).max(0.0), window_s });
-    }
-    let windows: Vec<(f64, PointCloud)> = (0..count)
-        .map(|window| {
-            let from_s = first + window as f64 * window_s;
-            let indices: Vec<usize> =
-                (0..times.len()).filter(|&i| (from_s..from_s + window_s).contains(&times[i])).collect();
-            (from_s, cloud.select(&indices))
-        })
-        .collect();
-    let mut velocity = RigVelocity::default();
-    for _ in 0..VELOCITY_PASSES {
-        let mut odometry = LidarOdometry::new(params);
-        let (mut sum, mut steps, mut lost) = (RigVelocity::default(), 0, None);
-        for (from_s, points) in &windows {
-            let deskewed = deskew(points, &velocity, from_s + window_s / 2.0).map_err(|_| VelocityError::NoTimes)?;
-            // A window registered against a map of windows before it measures one step.
-            let measures_a_step = !odometry.map.is_empty();
-            match odometry.register(&deskewed) {
-                Ok(motion) if measures_a_step => {
-                    let step = RigVelocity::from_motion(&motion.delta, window_s).unwrap_or_default();
-                    (sum.linear, sum.angular) = (sum.linear + step.linear, sum.angular + step.angular);
-                    steps += 1;
-                }
-                Ok(_) => {}
-                Err(reason) => lost = Some(VelocityError::Lost { from_s: *from_s, reason }),
-            }
-        }
-        if steps == 0 {
-            return Err(lost.unwrap_or(VelocityError::TooShort { seconds: last - first, window_s }));
-        }
-        velocity = RigVelocity { linear: sum.linear / steps as f64, angular: sum.angular / steps as f64 };
-    }
-    Ok(velocity)
-}
-
 /// One registered window.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Motion {
@@ -205,6 +128,19 @@ impl LidarOdometry {
     /// gap (the gap's own motion is lost); distances are what it is for.
     pub fn pose(&self) -> Isometry3<f64> {
         self.pose
+    }
+
+    /// The odometry predicting its first motion as `motion` (a window's
+    /// pose in the frame of the one before), rather than none: where the
+    /// rig's speed is known roughly, the first registration starts there.
+    pub fn predicting(self, motion: Isometry3<f64>) -> Self {
+        Self { velocity: motion, ..self }
+    }
+
+    /// Whether the next window registered measures a step: the map holds
+    /// windows before it (not so for the first, or after a restart).
+    pub fn has_map(&self) -> bool {
+        !self.map.is_empty()
     }
 
     /// Registers the next window. On an error the map starts again, from
@@ -338,17 +274,17 @@ impl AdaptiveThreshold {
     }
 }
 
-type Voxel = [i32; 3];
+pub(crate) type Voxel = [i32; 3];
 
 /// Map points a plane is fitted to at least.
 const MIN_PLANE_POINTS: usize = 6;
 
-fn voxel_of(point: &Point3<f64>, size: f64) -> Voxel {
+pub(crate) fn voxel_of(point: &Point3<f64>, size: f64) -> Voxel {
     [0, 1, 2].map(|axis| (point[axis] / size).floor() as i32)
 }
 
 /// `voxel` and its 26 neighbours: where a point's nearest map points and its plane are looked for.
-fn neighbours(voxel: Voxel) -> [Voxel; 27] {
+pub(crate) fn neighbours(voxel: Voxel) -> [Voxel; 27] {
     let [x, y, z] = voxel;
     let offset = |i: usize, stride: usize| (i / stride % 3) as i32 - 1;
     std::array::from_fn(|i| [x + offset(i, 9), y + offset(i, 3), z + offset(i, 1)])
@@ -358,6 +294,23 @@ fn neighbours(voxel: Voxel) -> [Voxel; 27] {
 fn voxel_downsample(points: &[Point3<f64>], size: f64) -> Vec<Point3<f64>> {
     let mut seen = FxHashSet::with_capacity_and_hasher(points.len(), Default::default());
     points.iter().filter(|p| seen.insert(voxel_of(p, size))).copied().collect()
+}
+
+/// The plane through `points`: their centroid and the normal of least
+/// spread, if there are enough of them and they are flat (least spread a
+/// tenth of the middle one).
+pub(crate) fn flat_plane(points: &[Point3<f64>]) -> Option<(Point3<f64>, Vector3<f64>)> {
+    if points.len() < MIN_PLANE_POINTS {
+        return None;
+    }
+    let n = points.len() as f64;
+    let centre = Point3::from(points.iter().map(|p| p.coords).sum::<Vector3<f64>>() / n);
+    let covariance = points.iter().map(|p| (p - centre) * (p - centre).transpose()).sum::<Matrix3<f64>>() / n;
+    let eigen = covariance.symmetric_eigen();
+    let mut order = [0, 1, 2];
+    order.sort_by(|&a, &b| eigen.eigenvalues[a].total_cmp(&eigen.eigenvalues[b]));
+    let (least, middle) = (eigen.eigenvalues[order[0]], eigen.eigenvalues[order[1]]);
+    (least <= 0.1 * middle).then(|| (centre, eigen.eigenvectors.column(order[0]).into_owned()))
 }
 
 /// The local map: points in the first window's frame, hashed by voxel.
@@ -394,23 +347,11 @@ impl VoxelMap {
         self.voxels.retain(|_, points| points.first().is_some_and(|p| (p - centre).norm() <= range));
     }
 
-    /// The plane through the map points in the 27 voxels around `voxel`:
-    /// their centroid and the normal of least spread, if there are enough
-    /// of them and they are flat (least spread a tenth of the middle one).
+    /// The plane through the map points in the 27 voxels around `voxel` ([`flat_plane`]).
     fn plane_around(&self, voxel: Voxel) -> Option<(Point3<f64>, Vector3<f64>)> {
         let points: Vec<Point3<f64>> =
             neighbours(voxel).iter().filter_map(|key| self.voxels.get(key)).flatten().copied().collect();
-        if points.len() < MIN_PLANE_POINTS {
-            return None;
-        }
-        let n = points.len() as f64;
-        let centre = Point3::from(points.iter().map(|p| p.coords).sum::<Vector3<f64>>() / n);
-        let covariance = points.iter().map(|p| (p - centre) * (p - centre).transpose()).sum::<Matrix3<f64>>() / n;
-        let eigen = covariance.symmetric_eigen();
-        let mut order = [0, 1, 2];
-        order.sort_by(|&a, &b| eigen.eigenvalues[a].total_cmp(&eigen.eigenvalues[b]));
-        let (least, middle) = (eigen.eigenvalues[order[0]], eigen.eigenvalues[order[1]]);
-        (least <= 0.1 * middle).then(|| (centre, eigen.eigenvectors.column(order[0]).into_owned()))
+        flat_plane(&points)
     }
 
     /// The nearest map point within `max_distance`, searched in the 27 voxels around `point`.
@@ -431,7 +372,7 @@ impl VoxelMap {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::lidar::{scan, scan_driving, LidarNoise};
+    use crate::sim::lidar::{scan, LidarNoise};
     use crate::sim::scene::Scene;
     use crate::sim::LidarModel;
 
@@ -462,20 +403,6 @@ mod tests {
             let at = position(&windows(lidar, 3, &at_m), &lidar.to_string());
             assert!((at - Vector3::new(11.0, 0.0, 0.0)).norm() < 0.4, "{lidar}: at {at:?} after 11 m driven");
         }
-    }
-
-    #[test]
-    fn a_captures_velocity_is_measured_from_its_own_windows() {
-        // One 0.6 s capture of a Mid-70 on a rig driving at 10 m/s, as the LiDAR measures it.
-        let scene = Scene::generate(3);
-        let capture = scan_driving(&scene, LidarModel::Mid70, 0.0, 0.6, &LidarNoise::default(), 3, 10.0);
-        let velocity = measured_velocity(&capture, 0.1, OdometryParams::default()).unwrap();
-        assert!((velocity.linear - Vector3::new(10.0, 0.0, 0.0)).norm() < 0.3, "{velocity:?}");
-        assert!(velocity.angular.norm() < 0.02, "{velocity:?}");
-        let timeless = PointCloud { time: None, ..capture.clone() };
-        assert_eq!(measured_velocity(&timeless, 0.1, OdometryParams::default()), Err(VelocityError::NoTimes));
-        let error = measured_velocity(&capture, 0.5, OdometryParams::default()).unwrap_err();
-        assert!(matches!(error, VelocityError::TooShort { .. }), "{error}");
     }
 
     #[test]

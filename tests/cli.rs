@@ -185,7 +185,7 @@ fn calibrate_failures_exit_non_zero_and_write_nothing() {
 fn calibrate_deskews_a_capture_taken_while_driving() {
     let dir = tempfile::tempdir().unwrap();
     assert!(lcec(&["sim", "moving", "--seed", "1", "--speed", "10"], dir.path()).status.success());
-    // Given the velocity, and measured from the capture's own windows.
+    // Given the velocity, and measured from the capture itself.
     let out = lcec(&["calibrate", "moving", "--velocity", "10,0,0", "--output", "given.json"], dir.path());
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let eval = lcec(&["eval", "--estimate", "given.json", "--truth", "moving/extrinsic_gt.json", "--json"], dir.path());
@@ -194,8 +194,17 @@ fn calibrate_deskews_a_capture_taken_while_driving() {
     let out = lcec(&["calibrate", "moving", "--velocity", "odometry"], dir.path());
     let said = stdout(&out);
     let measured = said.lines().find(|l| l.contains("measured velocity")).unwrap_or_else(|| panic!("{said}"));
-    let forward: f64 = measured.split("velocity ").nth(1).and_then(|v| v.split(',').next()).unwrap().parse().unwrap();
-    assert!((forward - 10.0).abs() < 0.3, "{measured}");
+    // "measured velocity VX,VY,VZ m/s, WX,WY,WZ rad/s", printed to 0.01 m/s.
+    let linear: Vec<f64> = measured
+        .split("velocity ")
+        .nth(1)
+        .and_then(|v| v.split(' ').next())
+        .unwrap()
+        .split(',')
+        .map(|c| c.parse().unwrap())
+        .collect();
+    let error = ((linear[0] - 10.0).powi(2) + linear[1].powi(2) + linear[2].powi(2)).sqrt();
+    assert!(error < 0.05, "{measured}");
     // Bad velocities and a capture too short to measure one name the problem.
     for (velocity, message) in [("1,2", "three (VX,VY,VZ) or six"), ("fast", "is not `odometry`")] {
         let out = lcec(&["calibrate", "moving", "--velocity", velocity], dir.path());

@@ -4,6 +4,7 @@
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand, ValueEnum};
 use lcec::calibrate::{CalibrateParams, CalibrationError, Calibrator, FrameInput};
+use lcec::capture_velocity::{measured_velocity, CaptureVelocityParams};
 use lcec::cloud::PointCloud;
 use lcec::deskew::{deskew, RigVelocity};
 use lcec::geometry::{canonical_extrinsic, Extrinsic};
@@ -11,7 +12,6 @@ use lcec::io::datasets::{self, LabelledFrame};
 use lcec::metrics::{
     error_mahalanobis_squared, extrinsic_errors, perturb_randomly, projection_displacement, CHI2_6DOF_95,
 };
-use lcec::odometry::{measured_velocity, OdometryParams, VELOCITY_WINDOW_S};
 use lcec::segment::GraphSegmenter;
 use lcec::sim::{simulate, LidarModel, SimParams};
 use nalgebra::Vector3;
@@ -78,8 +78,8 @@ pub struct AccuracyArgs {
     #[arg(long, default_value_t = 0.0)]
     pub speed: f64,
     /// How a driving rig's clouds are deskewed before calibrating: not at
-    /// all, by the true velocity, or by the velocity the odometry measures
-    /// from the capture's own 0.1 s windows.
+    /// all, by the true velocity, or by the velocity measured from the
+    /// capture itself (`lcec::capture_velocity`).
     #[arg(long, value_enum, default_value_t = DeskewBy::Truth)]
     pub deskew: DeskewBy,
 }
@@ -103,7 +103,7 @@ fn deskewed_capture(
     let velocity = match by {
         DeskewBy::None => return Ok(None),
         DeskewBy::Truth => RigVelocity { linear: Vector3::new(speed_mps, 0.0, 0.0), angular: Vector3::zeros() },
-        DeskewBy::Odometry => measured_velocity(cloud, VELOCITY_WINDOW_S, OdometryParams::default())
+        DeskewBy::Odometry => measured_velocity(cloud, &CaptureVelocityParams::default())
             .map_err(|e| format!("no velocity measured: {e}"))?,
     };
     deskew(cloud, &velocity, seconds / 2.0).map(Some).map_err(|e| e.to_string())

@@ -4,12 +4,12 @@ use crate::segmenter::SegmenterArgs;
 use anyhow::{Context, Result};
 use clap::Args;
 use lcec::calibrate::{CalibrateParams, CalibrationError, Calibrator, FrameInput};
+use lcec::capture_velocity::{measured_velocity, CaptureVelocityParams};
 use lcec::deskew::{deskew, RigVelocity};
 use lcec::geometry::{canonical_extrinsic, Extrinsic};
 use lcec::io::extrinsic::{matrix_rows, read_extrinsic_json, write_extrinsic_json};
 use lcec::io::image::write_rgb_image;
 use lcec::io::Frame;
-use lcec::odometry::{measured_velocity, OdometryParams, VELOCITY_WINDOW_S};
 use lcec::overlay::{draw_overlay, OverlayParams};
 use nalgebra::Vector3;
 use std::path::{Path, PathBuf};
@@ -90,8 +90,7 @@ fn deskew_frame(frame: &mut Frame, source: &VelocitySource) -> Result<()> {
     let velocity = match source {
         VelocitySource::Given(velocity) => *velocity,
         VelocitySource::Odometry => {
-            let v =
-                measured_velocity(&frame.cloud, VELOCITY_WINDOW_S, OdometryParams::default()).with_context(context)?;
+            let v = measured_velocity(&frame.cloud, &CaptureVelocityParams::default()).with_context(context)?;
             let (l, w) = (v.linear, v.angular);
             say!(
                 "{}: measured velocity {:.2},{:.2},{:.2} m/s, {:.3},{:.3},{:.3} rad/s",

@@ -1,0 +1,438 @@
+//! A timed capture's own velocity: how the rig moved while the LiDAR
+//! accumulated it, from its points alone.
+//!
+//! `lcec calibrate --velocity odometry` and `lcec bench accuracy --deskew
+//! odometry` deskew a capture taken while driving (`crate::deskew`) with no
+//! odometry beside it, so the velocity has to come from the capture itself.
+//! It is measured in two stages:
+//!
+//! 1. **Window by window**: the capture cut into windows of `window_s`,
+//!    registered in turn by [`LidarOdometry`] (each pass deskewing them by
+//!    the pass before), the velocity the mean of the steps. That finds the
+//!    forward speed within 1 %, but a forward-looking Livox window sees
+//!    another part of its rosette every 0.1 s, so consecutive windows share
+//!    few surfaces, and one window registered a little sideways along a
+//!    wall — the direction such a scene constrains least — stays in the
+//!    estimate: of 40 synthetic Mid-70 drives at 10 m/s, 4 came out more
+//!    than 0.3 m/s or 0.03 rad/s off, up to 0.96 m/s (README, *Calibrating
+//!    while driving*).
+//! 2. **The capture jointly**: the whole capture deskewed by that estimate,
+//!    every (downsampled) point paired with the nearest point of *another*
+//!    window, and Gauss–Newton on the velocity itself. Two points on one
+//!    surface measured at `τp` and `τq` drift apart along its normal by
+//!    `(τp − τq)` times the velocity's error, so each pair measures the
+//!    error directly, and each window is compared with the map of all the
+//!    others, which together cover the whole field of view. This is
+//!    continuous-time registration (CT-ICP, Dellenbach et al., ICRA 2022)
+//!    with one constant twist for the whole capture; the first stage is its
+//!    starting point, as Gauss–Newton needs one within about a correspondence
+//!    distance (from a standing start it converged on none of 40 drives).
+//!
+//! Pure: a cloud in, a velocity out. The pairs are tallied in fixed chunks
+//! on rayon and summed in order, so the result does not depend on threads.
+
+use nalgebra::{Matrix6, Point3, Vector3, Vector6};
+use rayon::prelude::*;
+use rustc_hash::{FxHashMap, FxHashSet};
+use thiserror::Error;
+
+use crate::cloud::PointCloud;
+use crate::deskew::{deskew, RigVelocity};
+use crate::odometry::{flat_plane, neighbours, voxel_of, LidarOdometry, OdometryError, OdometryParams, Voxel};
+
+/// Parameters of [`measured_velocity`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CaptureVelocityParams {
+    /// The windows the first stage registers in turn (s): `lcecd`'s default
+    /// window. Windows of 0.05 s measured the first stage's sideways speed
+    /// no better, of 0.25 s (2.5 m apart at 10 m/s) lost it.
+    pub window_s: f64,
+    /// The first stage's registration. Its voxels are half `lcecd`'s: a
+    /// 0.1 s Mid-70 window downsampled at 1.5 m keeps about 200 points, too
+    /// few (0.16 m/s median error over 40 synthetic drives, against 0.03 at
+    /// 0.5 m, whose windows keep about 550; README, *Calibrating while
+    /// driving*).
+    pub odometry: OdometryParams,
+    /// Voxel edge (m) of the joint stage: its points downsampled per window
+    /// at this edge, the map's at half of it, and the nearest map point
+    /// looked for in the 27 voxels around a point.
+    pub voxel_m: f64,
+    /// Pairs farther apart than this (m) are not the same surface.
+    pub max_distance_m: f64,
+    /// Geman–McClure scale (m) of the pairs' residuals.
+    pub kernel_m: f64,
+    pub max_iterations: usize,
+    /// Gauss–Newton stops when the update's norm falls below this (m/s and
+    /// rad/s: 1 mm/s moves a point at the end of a 1 s capture by 0.5 mm).
+    pub convergence: f64,
+    /// The joint stage needs at least this many pairs on planes.
+    pub min_pairs: usize,
+}
+
+impl Default for CaptureVelocityParams {
+    fn default() -> Self {
+        Self {
+            window_s: 0.1,
+            odometry: OdometryParams { voxel_m: 0.5, ..OdometryParams::default() },
+            voxel_m: 0.5,
+            max_distance_m: 1.0,
+            kernel_m: 0.1,
+            max_iterations: 10,
+            convergence: 1e-3,
+            min_pairs: 200,
+        }
+    }
+}
+
+/// Why a capture's velocity could not be measured.
+#[derive(Debug, Clone, Copy, PartialEq, Error)]
+pub enum VelocityError {
+    #[error("the cloud carries no per-point times")]
+    NoTimes,
+    #[error("the capture spans {seconds:.3} s: at least two windows of {window_s} s are needed")]
+    TooShort { seconds: f64, window_s: f64 },
+    #[error("no window registered against the one before (the last, from {from_s:.3} s: {reason})")]
+    Lost { from_s: f64, reason: OdometryError },
+    #[error("only {pairs} points lie on a surface that another window saw too ({needed} needed)")]
+    TooFewPairs { pairs: usize, needed: usize },
+    #[error("the {pairs} points on surfaces two windows saw leave the velocity unconstrained")]
+    Unconstrained { pairs: usize },
+}
+
+/// Registration passes of the first stage: the first over windows as
+/// measured, each later one over windows deskewed by the pass before. On a
+/// synthetic 10 m/s Mid-70 capture the first pass measured 9.1 m/s (its
+/// windows smeared by a metre each), the second 9.9, the third 10.0. Two
+/// passes and the joint stage measured the same on 40 drives, but without
+/// each pass's first registration predicted they lost one (5.9 m/s off):
+/// three for the margin.
+const PASSES: usize = 3;
+
+/// The rig's constant velocity (a twist, see [`RigVelocity`]) over a timed
+/// capture, measured from the capture alone (module docs).
+pub fn measured_velocity(cloud: &PointCloud, params: &CaptureVelocityParams) -> Result<RigVelocity, VelocityError> {
+    let first_estimate = window_by_window(cloud, params)?;
+    jointly(cloud, first_estimate, params)
+}
+
+/// The first stage: windows registered in turn, the mean of their steps. A
+/// window that does not register is passed over, as `lcecd`'s odometry
+/// passes it over (the map starts again).
+fn window_by_window(cloud: &PointCloud, params: &CaptureVelocityParams) -> Result<RigVelocity, VelocityError> {
+    let window_s = params.window_s;
+    let times = cloud.time.as_ref().ok_or(VelocityError::NoTimes)?;
+    let (first, last) = cloud.time_span().unwrap_or((0.0, 0.0));
+    let count =
+        if window_s > 0.0 && (last - first).is_finite() { ((last - first) / window_s).floor() as usize } else { 0 };
+    if count < 2 {
+        return Err(VelocityError::TooShort { seconds: (last - first).max(0.0), window_s });
+    }
+    let windows: Vec<(f64, PointCloud)> = (0..count)
+        .map(|window| {
+            let from_s = first + window as f64 * window_s;
+            let indices: Vec<usize> =
+                (0..times.len()).filter(|&i| (from_s..from_s + window_s).contains(&times[i])).collect();
+            (from_s, cloud.select(&indices))
+        })
+        .collect();
+    let mut velocity = RigVelocity::default();
+    for _ in 0..PASSES {
+        // Each pass's first registration starts from the last pass's motion.
+        let mut odometry = LidarOdometry::new(params.odometry).predicting(velocity.pose_after(window_s));
+        let (mut sum, mut steps, mut lost) = (RigVelocity::default(), 0, None);
+        for (from_s, points) in &windows {
+            let deskewed = deskew(points, &velocity, from_s + window_s / 2.0).map_err(|_| VelocityError::NoTimes)?;
+            let measures_a_step = odometry.has_map();
+            match odometry.register(&deskewed) {
+                Ok(motion) if measures_a_step => {
+                    let step = RigVelocity::from_motion(&motion.delta, window_s).unwrap_or_default();
+                    (sum.linear, sum.angular) = (sum.linear + step.linear, sum.angular + step.angular);
+                    steps += 1;
+                }
+                Ok(_) => {}
+                Err(reason) => lost = Some(VelocityError::Lost { from_s: *from_s, reason }),
+            }
+        }
+        if steps == 0 {
+            return Err(lost.unwrap_or(VelocityError::TooShort { seconds: last - first, window_s }));
+        }
+        velocity = RigVelocity { linear: sum.linear / steps as f64, angular: sum.angular / steps as f64 };
+    }
+    Ok(velocity)
+}
+
+/// A downsampled point of the capture: where it was measured (its own LiDAR
+/// frame), when, and in which window.
+#[derive(Debug, Clone, Copy)]
+struct Timed {
+    point: Point3<f64>,
+    /// Seconds from the capture's middle.
+    tau: f64,
+    window: i64,
+}
+
+/// The first point of each window's voxels of edge `size`, within the
+/// first stage's ranges; the windows counted from `first_s`.
+fn downsampled(
+    cloud: &PointCloud,
+    times: &[f64],
+    (first_s, middle_s): (f64, f64),
+    size: f64,
+    params: &CaptureVelocityParams,
+) -> Vec<Timed> {
+    let (min2, max2) = (params.odometry.min_range_m.powi(2), params.odometry.max_range_m.powi(2));
+    let mut seen = FxHashSet::default();
+    cloud
+        .points
+        .iter()
+        .zip(times)
+        .filter_map(|(p, &t)| {
+            let point = p.cast::<f64>();
+            let window = ((t - first_s) / params.window_s).floor() as i64;
+            let [x, y, z] = voxel_of(&point, size);
+            ((min2..=max2).contains(&point.coords.norm_squared()) && seen.insert((x, y, z, window))).then_some(Timed {
+                point,
+                tau: t - middle_s,
+                window,
+            })
+        })
+        .collect()
+}
+
+/// The second stage: Gauss–Newton on the velocity from `initial`, every
+/// source point paired with the nearest map point of another window.
+fn jointly(
+    cloud: &PointCloud,
+    initial: RigVelocity,
+    params: &CaptureVelocityParams,
+) -> Result<RigVelocity, VelocityError> {
+    let times = cloud.time.as_deref().ok_or(VelocityError::NoTimes)?;
+    let (first_s, last_s) = cloud.time_span().ok_or(VelocityError::NoTimes)?;
+    let span = (first_s, 0.5 * (first_s + last_s));
+    let source = downsampled(cloud, times, span, params.voxel_m, params);
+    let map = downsampled(cloud, times, span, 0.5 * params.voxel_m, params);
+    let mut velocity = initial;
+    for _ in 0..params.max_iterations {
+        let place = |timed: &Timed| Timed { point: velocity.pose_after(timed.tau) * timed.point, ..*timed };
+        let placed = PlacedMap::new(map.iter().map(place).collect(), params.voxel_m);
+        let normal_equations = source
+            .par_chunks(1024)
+            .map(|chunk| {
+                let mut sum = NormalEquations::default();
+                for timed in chunk {
+                    if let Some((residual, jacobian)) = placed.pair(&place(timed), params) {
+                        sum.add(residual, &jacobian, params.kernel_m);
+                    }
+                }
+                sum
+            })
+            .collect::<Vec<_>>()
+            .into_iter()
+            .fold(NormalEquations::default(), NormalEquations::merged);
+        if normal_equations.pairs < params.min_pairs {
+            return Err(VelocityError::TooFewPairs { pairs: normal_equations.pairs, needed: params.min_pairs });
+        }
+        let step = normal_equations.step().ok_or(VelocityError::Unconstrained { pairs: normal_equations.pairs })?;
+        velocity.linear += step.fixed_rows::<3>(0);
+        velocity.angular += step.fixed_rows::<3>(3);
+        if step.norm() < params.convergence {
+            break;
+        }
+    }
+    Ok(velocity)
+}
+
+/// The capture's map points placed by the current velocity, hashed by
+/// voxel, with each occupied voxel's plane (that of the points in the 27
+/// voxels around it, where they are flat).
+struct PlacedMap {
+    points: Vec<Timed>,
+    voxels: FxHashMap<Voxel, Vec<usize>>,
+    normals: FxHashMap<Voxel, Vector3<f64>>,
+    voxel_m: f64,
+}
+
+impl PlacedMap {
+    fn new(points: Vec<Timed>, voxel_m: f64) -> Self {
+        let mut voxels: FxHashMap<Voxel, Vec<usize>> = FxHashMap::default();
+        for (i, timed) in points.iter().enumerate() {
+            voxels.entry(voxel_of(&timed.point, voxel_m)).or_default().push(i);
+        }
+        let keys: Vec<Voxel> = voxels.keys().copied().collect();
+        let normals = keys
+            .par_iter()
+            .filter_map(|&key| {
+                let around: Vec<Point3<f64>> =
+                    neighbours(key).iter().filter_map(|k| voxels.get(k)).flatten().map(|&i| points[i].point).collect();
+                flat_plane(&around).map(|(_, normal)| (key, normal))
+            })
+            .collect::<Vec<_>>()
+            .into_iter()
+            .collect();
+        Self { points, voxels, normals, voxel_m }
+    }
+
+    /// `timed`'s residual along the plane of its nearest map point of
+    /// another window, and the residual's derivative by the velocity (linear,
+    /// angular): moving the twist by δ moves a point measured at τ by
+    /// `τ·(δv + δω × p)`, and the pair's two points by their own τ each.
+    fn pair(&self, timed: &Timed, params: &CaptureVelocityParams) -> Option<(f64, Vector6<f64>)> {
+        let p = timed.point;
+        let mut nearest: Option<(f64, usize)> = None;
+        for key in neighbours(voxel_of(&p, self.voxel_m)) {
+            for &i in self.voxels.get(&key).map_or(&[][..], Vec::as_slice) {
+                let other = &self.points[i];
+                let d2 = (other.point - p).norm_squared();
+                if other.window != timed.window && nearest.is_none_or(|(best, _)| d2 < best) {
+                    nearest = Some((d2, i));
+                }
+            }
+        }
+        let (_, i) = nearest.filter(|(d2, _)| *d2 <= params.max_distance_m.powi(2))?;
+        let q = &self.points[i];
+        let normal = self.normals.get(&voxel_of(&q.point, self.voxel_m))?;
+        let residual = normal.dot(&(p - q.point));
+        let linear = normal * (timed.tau - q.tau);
+        let angular = p.coords.cross(normal) * timed.tau - q.point.coords.cross(normal) * q.tau;
+        Some((residual, Vector6::from_iterator(linear.iter().chain(angular.iter()).copied())))
+    }
+}
+
+/// Weighted Gauss–Newton sums over the pairs.
+#[derive(Debug, Clone, Copy)]
+struct NormalEquations {
+    jtj: Matrix6<f64>,
+    jtr: Vector6<f64>,
+    pairs: usize,
+}
+
+impl Default for NormalEquations {
+    fn default() -> Self {
+        Self { jtj: Matrix6::zeros(), jtr: Vector6::zeros(), pairs: 0 }
+    }
+}
+
+impl NormalEquations {
+    /// One pair, weighted by Geman–McClure of scale `kernel_m`.
+    fn add(&mut self, residual: f64, jacobian: &Vector6<f64>, kernel_m: f64) {
+        let weight = kernel_m.powi(2) / (kernel_m + residual * residual).powi(2);
+        self.jtj += jacobian * jacobian.transpose() * weight;
+        self.jtr += jacobian * residual * weight;
+        self.pairs += 1;
+    }
+
+    fn merged(self, other: Self) -> Self {
+        Self { jtj: self.jtj + other.jtj, jtr: self.jtr + other.jtr, pairs: self.pairs + other.pairs }
+    }
+
+    /// The Gauss–Newton update; `None` where the pairs leave the velocity
+    /// unconstrained (singular normal equations).
+    fn step(&self) -> Option<Vector6<f64>> {
+        Some(self.jtj.cholesky()?.solve(&-self.jtr))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::lidar::{scan, scan_driving, LidarNoise};
+    use crate::sim::scene::Scene;
+    use crate::sim::LidarModel;
+
+    /// A standing capture's points as a rig moving at `velocity` would
+    /// have measured them: each world point in the LiDAR frame of its own
+    /// time (measured from the capture's middle), a motion the simulator's
+    /// forward drive cannot make (sideways, turning).
+    fn measured_while_moving(standing: &PointCloud, velocity: &RigVelocity) -> PointCloud {
+        let times = standing.time.as_ref().unwrap();
+        let (first, last) = standing.time_span().unwrap();
+        let middle = 0.5 * (first + last);
+        let points = standing
+            .points
+            .iter()
+            .zip(times)
+            .map(|(p, &t)| (velocity.pose_after(t - middle).inverse() * p.cast::<f64>()).cast())
+            .collect();
+        PointCloud { points, ..standing.clone() }
+    }
+
+    fn assert_near(measured: &RigVelocity, truth: &RigVelocity, linear_mps: f64, angular_radps: f64) {
+        assert!((measured.linear - truth.linear).norm() < linear_mps, "{measured:?} against {truth:?}");
+        assert!((measured.angular - truth.angular).norm() < angular_radps, "{measured:?} against {truth:?}");
+    }
+
+    #[test]
+    fn a_drives_velocity_is_measured_from_its_own_points() {
+        // A second of a Mid-70 on a rig driving at 10 m/s, as the LiDAR
+        // measures it (`lcec sim --seed 29 --speed 10`): the windows alone
+        // put it 0.6 m/s off.
+        let scene = Scene::generate(29);
+        let capture = scan_driving(&scene, LidarModel::Mid70, 0.0, 1.0, &LidarNoise::default(), 29, 10.0);
+        let truth = RigVelocity { linear: Vector3::new(10.0, 0.0, 0.0), angular: Vector3::zeros() };
+        let params = CaptureVelocityParams::default();
+        assert_near(&measured_velocity(&capture, &params).unwrap(), &truth, 0.05, 0.005);
+    }
+
+    #[test]
+    fn a_sideways_and_turning_motion_is_measured_too() {
+        let scene = Scene::generate(11);
+        let standing = scan(&scene, LidarModel::Mid70, 0.0, 1.0, &LidarNoise::default(), 11);
+        let truth = RigVelocity { linear: Vector3::new(8.0, 1.5, -0.3), angular: Vector3::new(0.01, -0.02, 0.2) };
+        let capture = measured_while_moving(&standing, &truth);
+        let params = CaptureVelocityParams::default();
+        // The windows alone: 0.034 m/s and 0.0027 rad/s off.
+        assert_near(&measured_velocity(&capture, &params).unwrap(), &truth, 0.02, 0.002);
+    }
+
+    #[test]
+    fn the_joint_stage_mends_what_the_windows_alone_get_wrong() {
+        // Seed 0 at 10 m/s: the windows alone, with lcecd's 1 m voxels, put
+        // the rig 2.2 m/s off sideways; the joint stage from there within 5 cm/s.
+        let scene = Scene::generate(0);
+        let capture = scan_driving(&scene, LidarModel::Mid70, 0.0, 1.0, &LidarNoise::default(), 0, 10.0);
+        let truth = RigVelocity { linear: Vector3::new(10.0, 0.0, 0.0), angular: Vector3::zeros() };
+        let coarse = CaptureVelocityParams { odometry: OdometryParams::default(), ..CaptureVelocityParams::default() };
+        let windows_alone = window_by_window(&capture, &coarse).unwrap();
+        assert!((windows_alone.linear - truth.linear).norm() > 0.5, "{windows_alone:?}");
+        assert_near(&jointly(&capture, windows_alone, &coarse).unwrap(), &truth, 0.05, 0.005);
+    }
+
+    #[test]
+    fn a_capture_without_times_or_too_short_is_an_error() {
+        let scene = Scene::generate(3);
+        let capture = scan_driving(&scene, LidarModel::Mid70, 0.0, 0.6, &LidarNoise::default(), 3, 10.0);
+        let params = CaptureVelocityParams::default();
+        let timeless = PointCloud { time: None, ..capture.clone() };
+        assert_eq!(measured_velocity(&timeless, &params), Err(VelocityError::NoTimes));
+        let long_windows = CaptureVelocityParams { window_s: 0.5, ..params };
+        let error = measured_velocity(&capture, &long_windows).unwrap_err();
+        assert!(matches!(error, VelocityError::TooShort { .. }), "{error}");
+    }
+
+    /// Two 0.1 s windows, each of a wall of 400 points facing the LiDAR at `x` m.
+    fn two_walls(x: [f32; 2]) -> PointCloud {
+        let wall = |x: f32, t: f64| {
+            (0..400).map(move |i| (Point3::new(x, (i % 20) as f32 * 0.3 - 3.0, (i / 20) as f32 * 0.3 - 3.0), t))
+        };
+        let (points, times): (Vec<_>, Vec<_>) = wall(x[0], 0.0).chain(wall(x[1], 0.15)).unzip();
+        PointCloud { points, time: Some(times), ..PointCloud::default() }
+    }
+
+    #[test]
+    fn a_capture_with_nothing_seen_twice_is_an_error() {
+        // The two walls 5 m apart: no point has another window's within reach.
+        let error =
+            jointly(&two_walls([10.0, 15.0]), RigVelocity::default(), &CaptureVelocityParams::default()).unwrap_err();
+        assert_eq!(error, VelocityError::TooFewPairs { pairs: 0, needed: 200 });
+        assert!(error.to_string().contains("only 0 points lie on a surface"), "{error}");
+    }
+
+    #[test]
+    fn a_capture_of_one_wall_leaves_the_velocity_unconstrained() {
+        // One wall seen twice fixes the motion towards it, not along it.
+        let error =
+            jointly(&two_walls([10.0, 10.0]), RigVelocity::default(), &CaptureVelocityParams::default()).unwrap_err();
+        assert!(matches!(error, VelocityError::Unconstrained { pairs } if pairs >= 200), "{error}");
+        assert!(error.to_string().contains("leave the velocity unconstrained"), "{error}");
+    }
+}
