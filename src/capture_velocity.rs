@@ -127,13 +127,17 @@ fn window_by_window(cloud: &PointCloud, params: &CaptureVelocityParams) -> Resul
     if count < 2 {
         return Err(VelocityError::TooShort { seconds: (last - first).max(0.0), window_s });
     }
-    let windows: Vec<(f64, PointCloud)> = (0..count)
-        .map(|window| {
-            let from_s = first + window as f64 * window_s;
-            let indices: Vec<usize> =
-                (0..times.len()).filter(|&i| (from_s..from_s + window_s).contains(&times[i])).collect();
-            (from_s, cloud.select(&indices))
-        })
+    // Whole windows only: the points after the last are left out.
+    let mut members = vec![Vec::new(); count];
+    for (i, &t) in times.iter().enumerate() {
+        if let Some(window) = usize::try_from(window_of(t, first, window_s)).ok().and_then(|w| members.get_mut(w)) {
+            window.push(i);
+        }
+    }
+    let windows: Vec<(f64, PointCloud)> = members
+        .iter()
+        .enumerate()
+        .map(|(window, indices)| (first + window as f64 * window_s, cloud.select(indices)))
         .collect();
     let mut velocity = RigVelocity::default();
     for _ in 0..PASSES {
@@ -159,6 +163,11 @@ fn window_by_window(cloud: &PointCloud, params: &CaptureVelocityParams) -> Resul
         velocity = RigVelocity { linear: sum.linear / steps as f64, angular: sum.angular / steps as f64 };
     }
     Ok(velocity)
+}
+
+/// The window a point measured at `time_s` falls in, both stages' rule.
+fn window_of(time_s: f64, first_s: f64, window_s: f64) -> i64 {
+    ((time_s - first_s) / window_s).floor() as i64
 }
 
 /// A downsampled point of the capture: where it was measured (its own LiDAR
@@ -188,7 +197,7 @@ fn downsampled(
         .zip(times)
         .filter_map(|(p, &t)| {
             let point = p.cast::<f64>();
-            let window = ((t - first_s) / params.window_s).floor() as i64;
+            let window = window_of(t, first_s, params.window_s);
             let [x, y, z] = voxel_of(&point, size);
             ((min2..=max2).contains(&point.coords.norm_squared()) && seen.insert((x, y, z, window))).then_some(Timed {
                 point,
