@@ -17,8 +17,8 @@
 //!    than 0.3 m/s or 0.03 rad/s off, up to 0.96 m/s (README, *Calibrating
 //!    while driving*).
 //! 2. **The capture jointly**: the whole capture deskewed by that estimate,
-//!    every (downsampled) point paired with the nearest point of *another*
-//!    window, and Gauss–Newton on the velocity itself. Two points on one
+//!    every (downsampled) point paired with the nearest points of *other*
+//!    windows (their centroid), and Gauss–Newton on the velocity itself. Two points on one
 //!    surface measured at `τp` and `τq` drift apart along its normal by
 //!    `(τp − τq)` times the velocity's error, so each pair measures the
 //!    error directly, and each window is compared with the map of all the
@@ -57,7 +57,11 @@ pub struct CaptureVelocityParams {
     /// at this edge, the map's at half of it, and the nearest map point
     /// looked for in the 27 voxels around a point.
     pub voxel_m: f64,
-    /// Pairs farther apart than this (m) are not the same surface.
+    /// Map points of other windows each point is compared with: the
+    /// centroid of its nearest ones, not the nearest alone (see
+    /// `PlacedMap::pair`).
+    pub neighbours: usize,
+    /// Map points farther than this (m) from a point are not its surface.
     pub max_distance_m: f64,
     /// Geman–McClure scale (m) of the pairs' residuals.
     pub kernel_m: f64,
@@ -75,6 +79,7 @@ impl Default for CaptureVelocityParams {
             window_s: 0.1,
             odometry: OdometryParams { voxel_m: 0.5, ..OdometryParams::default() },
             voxel_m: 0.5,
+            neighbours: 10,
             max_distance_m: 1.0,
             kernel_m: 0.1,
             max_iterations: 10,
@@ -209,7 +214,7 @@ fn downsampled(
 }
 
 /// The second stage: Gauss–Newton on the velocity from `initial`, every
-/// source point paired with the nearest map point of another window.
+/// source point paired with its nearest map points of other windows.
 fn jointly(
     cloud: &PointCloud,
     initial: RigVelocity,
@@ -281,28 +286,48 @@ impl PlacedMap {
         Self { points, voxels, normals, voxel_m }
     }
 
-    /// `timed`'s residual along the plane of its nearest map point of
-    /// another window, and the residual's derivative by the velocity (linear,
-    /// angular): moving the twist by δ moves a point measured at τ by
-    /// `τ·(δv + δω × p)`, and the pair's two points by their own τ each.
+    /// `timed`'s residual along the plane of its nearest map points of
+    /// other windows, from their centroid, and the residual's derivative by
+    /// the velocity (linear, angular): moving the twist by δ moves a point
+    /// measured at τ by `τ·(δv + δω × p)`, the point itself by its own τ and
+    /// the centroid by the mean τ of its points.
+    ///
+    /// Why a centroid: the single nearest point of another window lies
+    /// beside this one along the surface by however the two windows'
+    /// patterns interleave there; where the pattern turns with time, as a
+    /// Mid-360's does, that offset turns with the time between them, and
+    /// any error of the plane's normal (a curved or cornered surface) makes
+    /// it a residual that grows with time — a velocity. A standing 1 s
+    /// Mid-360 capture measured 0.005 rad/s of yaw so; from the centroid of
+    /// the ten nearest, 0.0001 rad/s.
     fn pair(&self, timed: &Timed, params: &CaptureVelocityParams) -> Option<(f64, Vector6<f64>)> {
         let p = timed.point;
-        let mut nearest: Option<(f64, usize)> = None;
+        let wanted = params.neighbours.max(1);
+        let max_d2 = params.max_distance_m.powi(2);
+        // The nearest points of other windows within reach, nearest first.
+        let mut nearest: Vec<(f64, usize)> = Vec::with_capacity(wanted + 1);
         for key in neighbours(voxel_of(&p, self.voxel_m)) {
             for &i in self.voxels.get(&key).map_or(&[][..], Vec::as_slice) {
                 let other = &self.points[i];
                 let d2 = (other.point - p).norm_squared();
-                if other.window != timed.window && nearest.is_none_or(|(best, _)| d2 < best) {
-                    nearest = Some((d2, i));
+                if other.window == timed.window || d2 > max_d2 || nearest.len() == wanted && d2 >= nearest[wanted - 1].0
+                {
+                    continue;
                 }
+                let at = nearest.partition_point(|&(d, _)| d <= d2);
+                nearest.insert(at, (d2, i));
+                nearest.truncate(wanted);
             }
         }
-        let (_, i) = nearest.filter(|(d2, _)| *d2 <= params.max_distance_m.powi(2))?;
-        let q = &self.points[i];
-        let normal = self.normals.get(&voxel_of(&q.point, self.voxel_m))?;
-        let residual = normal.dot(&(p - q.point));
-        let linear = normal * (timed.tau - q.tau);
-        let angular = p.coords.cross(normal) * timed.tau - q.point.coords.cross(normal) * q.tau;
+        let &(_, first) = nearest.first()?;
+        let normal = self.normals.get(&voxel_of(&self.points[first].point, self.voxel_m))?;
+        let n = nearest.len() as f64;
+        let centroid =
+            Point3::from(nearest.iter().map(|&(_, i)| self.points[i].point.coords).sum::<Vector3<f64>>() / n);
+        let centroid_tau = nearest.iter().map(|&(_, i)| self.points[i].tau).sum::<f64>() / n;
+        let residual = normal.dot(&(p - centroid));
+        let linear = normal * (timed.tau - centroid_tau);
+        let angular = p.coords.cross(normal) * timed.tau - centroid.coords.cross(normal) * centroid_tau;
         Some((residual, Vector6::from_iterator(linear.iter().chain(angular.iter()).copied())))
     }
 }
@@ -374,10 +399,10 @@ mod tests {
     fn a_drives_velocity_is_measured_from_its_own_points() {
         // A second of a Mid-70 on a rig driving at 10 m/s, as the LiDAR
         // measures it (`lcec sim --seed 29 --speed 10`): the windows alone
-        // put it 0.6 m/s off.
+        // put it 0.24 m/s and 0.13 rad/s off.
         let scene = Scene::generate(29);
         let capture = scan_driving(&scene, LidarModel::Mid70, 0.0, 1.0, &LidarNoise::default(), 29, 10.0);
-        let truth = RigVelocity { linear: Vector3::new(10.0, 0.0, 0.0), angular: Vector3::zeros() };
+        let truth = RigVelocity { linear: Vector3::x() * 10.0, ..RigVelocity::default() };
         let params = CaptureVelocityParams::default();
         assert_near(&measured_velocity(&capture, &params).unwrap(), &truth, 0.05, 0.005);
     }
@@ -389,17 +414,27 @@ mod tests {
         let truth = RigVelocity { linear: Vector3::new(8.0, 1.5, -0.3), angular: Vector3::new(0.01, -0.02, 0.2) };
         let capture = measured_while_moving(&standing, &truth);
         let params = CaptureVelocityParams::default();
-        // The windows alone: 0.034 m/s and 0.0027 rad/s off.
+        // The windows alone: 0.037 m/s and 0.0027 rad/s off.
         assert_near(&measured_velocity(&capture, &params).unwrap(), &truth, 0.02, 0.002);
+    }
+
+    #[test]
+    fn a_standing_rig_measures_no_motion() {
+        // A Mid-360's pattern turns with time: the nearest point of another
+        // window alone measured 0.005 rad/s of yaw here.
+        let scene = Scene::generate(0);
+        let standing = scan(&scene, LidarModel::Mid360, 0.0, 1.0, &LidarNoise::default(), 0);
+        let velocity = measured_velocity(&standing, &CaptureVelocityParams::default()).unwrap();
+        assert_near(&velocity, &RigVelocity::default(), 0.01, 0.001);
     }
 
     #[test]
     fn the_joint_stage_mends_what_the_windows_alone_get_wrong() {
         // Seed 0 at 10 m/s: the windows alone, with lcecd's 1 m voxels, put
-        // the rig 2.2 m/s off sideways; the joint stage from there within 5 cm/s.
+        // the rig 1.2 m/s off sideways; the joint stage from there within 5 cm/s.
         let scene = Scene::generate(0);
         let capture = scan_driving(&scene, LidarModel::Mid70, 0.0, 1.0, &LidarNoise::default(), 0, 10.0);
-        let truth = RigVelocity { linear: Vector3::new(10.0, 0.0, 0.0), angular: Vector3::zeros() };
+        let truth = RigVelocity { linear: Vector3::x() * 10.0, ..RigVelocity::default() };
         let coarse = CaptureVelocityParams { odometry: OdometryParams::default(), ..CaptureVelocityParams::default() };
         let windows_alone = window_by_window(&capture, &coarse).unwrap();
         assert!((windows_alone.linear - truth.linear).norm() > 0.5, "{windows_alone:?}");
