@@ -49,13 +49,13 @@ pub struct CaptureVelocityParams {
     pub window_s: f64,
     /// The first stage's registration. Its voxels are half `lcecd`'s: a
     /// 0.1 s Mid-70 window downsampled at 1.5 m keeps about 200 points, too
-    /// few (0.16 m/s median error over 40 synthetic drives, against 0.03 at
+    /// few (0.14 m/s median error over 40 synthetic drives, against 0.03 at
     /// 0.5 m, whose windows keep about 550; README, *Calibrating while
     /// driving*).
     pub odometry: OdometryParams,
     /// Voxel edge (m) of the joint stage: its points downsampled per window
-    /// at this edge, the map's at half of it, and the nearest map point
-    /// looked for in the 27 voxels around a point.
+    /// at this edge, the map's at half of it, and a point's nearest map
+    /// points looked for in the 27 voxels around it.
     pub voxel_m: f64,
     /// Map points of other windows each point is compared with: the
     /// centroid of its nearest ones, not the nearest alone (see
