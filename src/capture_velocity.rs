@@ -65,6 +65,9 @@ pub struct CaptureVelocityParams {
     pub max_distance_m: f64,
     /// Geman–McClure scale (m) of the pairs' residuals.
     pub kernel_m: f64,
+    /// Gauss–Newton's iterations at most. From a first estimate metres a
+    /// second off sideways (20 m/s drives) it took 15–17; one still moving
+    /// by more than ten times `convergence` after them is an error.
     pub max_iterations: usize,
     /// Gauss–Newton stops when the update's norm falls below this (m/s and
     /// rad/s: 1 mm/s moves a point at the end of a 1 s capture by 0.5 mm).
@@ -82,7 +85,7 @@ impl Default for CaptureVelocityParams {
             neighbours: 10,
             max_distance_m: 1.0,
             kernel_m: 0.1,
-            max_iterations: 10,
+            max_iterations: 40,
             convergence: 1e-3,
             min_pairs: 200,
         }
@@ -102,6 +105,8 @@ pub enum VelocityError {
     TooFewPairs { pairs: usize, needed: usize },
     #[error("the {pairs} points on surfaces two windows saw leave the velocity unconstrained")]
     Unconstrained { pairs: usize },
+    #[error("the joint registration had not settled after {iterations} iterations (its last step {step:.3})")]
+    NotSettled { iterations: usize, step: f64 },
 }
 
 /// Registration passes of the first stage: the first over windows as
@@ -226,6 +231,7 @@ fn jointly(
     let source = downsampled(cloud, times, span, params.voxel_m, params);
     let map = downsampled(cloud, times, span, 0.5 * params.voxel_m, params);
     let mut velocity = initial;
+    let mut last_step = f64::INFINITY;
     for _ in 0..params.max_iterations {
         let place = |timed: &Timed| Timed { point: velocity.pose_after(timed.tau) * timed.point, ..*timed };
         let placed = PlacedMap::new(map.iter().map(place).collect(), params.voxel_m);
@@ -249,9 +255,13 @@ fn jointly(
         let step = normal_equations.step().ok_or(VelocityError::Unconstrained { pairs: normal_equations.pairs })?;
         velocity.linear += step.fixed_rows::<3>(0);
         velocity.angular += step.fixed_rows::<3>(3);
-        if step.norm() < params.convergence {
-            break;
+        last_step = step.norm();
+        if last_step < params.convergence {
+            return Ok(velocity);
         }
+    }
+    if last_step > 10.0 * params.convergence {
+        return Err(VelocityError::NotSettled { iterations: params.max_iterations, step: last_step });
     }
     Ok(velocity)
 }
@@ -469,6 +479,18 @@ mod tests {
             jointly(&two_walls([10.0, 15.0]), RigVelocity::default(), &CaptureVelocityParams::default()).unwrap_err();
         assert_eq!(error, VelocityError::TooFewPairs { pairs: 0, needed: 200 });
         assert!(error.to_string().contains("only 0 points lie on a surface"), "{error}");
+    }
+
+    #[test]
+    fn a_joint_registration_that_does_not_settle_is_an_error() {
+        // One iteration from a start 2 m/s off sideways cannot settle.
+        let scene = Scene::generate(3);
+        let capture = scan_driving(&scene, LidarModel::Mid70, 0.0, 0.6, &LidarNoise::default(), 3, 10.0);
+        let start = RigVelocity { linear: Vector3::new(10.0, 2.0, 0.0), ..RigVelocity::default() };
+        let params = CaptureVelocityParams { max_iterations: 1, ..CaptureVelocityParams::default() };
+        let error = jointly(&capture, start, &params).unwrap_err();
+        assert!(matches!(error, VelocityError::NotSettled { iterations: 1, step } if step > 0.01), "{error}");
+        assert!(error.to_string().contains("had not settled after 1 iterations"), "{error}");
     }
 
     #[test]
