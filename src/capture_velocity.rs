@@ -379,7 +379,7 @@ impl NormalEquations {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::lidar::{scan, scan_driving, LidarNoise};
+    use crate::sim::lidar::{scan_driving, LidarNoise};
     use crate::sim::scene::Scene;
     use crate::sim::LidarModel;
 
@@ -400,6 +400,17 @@ mod tests {
         PointCloud { points, ..standing.clone() }
     }
 
+    /// `seconds` of `lidar` over synthetic scene `seed`, the rig driving
+    /// forward at `speed_mps` (0: standing), as the LiDAR measures it.
+    fn capture(lidar: LidarModel, seed: u64, seconds: f64, speed_mps: f64) -> PointCloud {
+        scan_driving(&Scene::generate(seed), lidar, 0.0, seconds, &LidarNoise::default(), seed, speed_mps)
+    }
+
+    /// Ten metres a second along LiDAR x: the simulator's drives.
+    fn forward_at_10() -> RigVelocity {
+        RigVelocity { linear: Vector3::x() * 10.0, ..RigVelocity::default() }
+    }
+
     fn assert_near(measured: &RigVelocity, truth: &RigVelocity, linear_mps: f64, angular_radps: f64) {
         assert!((measured.linear - truth.linear).norm() < linear_mps, "{measured:?} against {truth:?}");
         assert!((measured.angular - truth.angular).norm() < angular_radps, "{measured:?} against {truth:?}");
@@ -410,17 +421,15 @@ mod tests {
         // A second of a Mid-70 on a rig driving at 10 m/s, as the LiDAR
         // measures it (`lcec sim --seed 29 --speed 10`): the windows alone
         // put it 0.24 m/s and 0.13 rad/s off.
-        let scene = Scene::generate(29);
-        let capture = scan_driving(&scene, LidarModel::Mid70, 0.0, 1.0, &LidarNoise::default(), 29, 10.0);
-        let truth = RigVelocity { linear: Vector3::x() * 10.0, ..RigVelocity::default() };
+        let capture = capture(LidarModel::Mid70, 29, 1.0, 10.0);
+        let truth = forward_at_10();
         let params = CaptureVelocityParams::default();
         assert_near(&measured_velocity(&capture, &params).unwrap(), &truth, 0.05, 0.005);
     }
 
     #[test]
     fn a_sideways_and_turning_motion_is_measured_too() {
-        let scene = Scene::generate(11);
-        let standing = scan(&scene, LidarModel::Mid70, 0.0, 1.0, &LidarNoise::default(), 11);
+        let standing = capture(LidarModel::Mid70, 11, 1.0, 0.0);
         let truth = RigVelocity { linear: Vector3::new(8.0, 1.5, -0.3), angular: Vector3::new(0.01, -0.02, 0.2) };
         let capture = measured_while_moving(&standing, &truth);
         let params = CaptureVelocityParams::default();
@@ -432,8 +441,7 @@ mod tests {
     fn a_standing_rig_measures_no_motion() {
         // A Mid-360's pattern turns with time: the nearest point of another
         // window alone measured 0.005 rad/s of yaw here.
-        let scene = Scene::generate(0);
-        let standing = scan(&scene, LidarModel::Mid360, 0.0, 1.0, &LidarNoise::default(), 0);
+        let standing = capture(LidarModel::Mid360, 0, 1.0, 0.0);
         let velocity = measured_velocity(&standing, &CaptureVelocityParams::default()).unwrap();
         assert_near(&velocity, &RigVelocity::default(), 0.01, 0.001);
     }
@@ -442,9 +450,8 @@ mod tests {
     fn the_joint_stage_mends_what_the_windows_alone_get_wrong() {
         // Seed 0 at 10 m/s: the windows alone, with lcecd's 1 m voxels, put
         // the rig 1.2 m/s off sideways; the joint stage from there within 5 cm/s.
-        let scene = Scene::generate(0);
-        let capture = scan_driving(&scene, LidarModel::Mid70, 0.0, 1.0, &LidarNoise::default(), 0, 10.0);
-        let truth = RigVelocity { linear: Vector3::x() * 10.0, ..RigVelocity::default() };
+        let capture = capture(LidarModel::Mid70, 0, 1.0, 10.0);
+        let truth = forward_at_10();
         let coarse = CaptureVelocityParams { odometry: OdometryParams::default(), ..CaptureVelocityParams::default() };
         let windows_alone = window_by_window(&capture, &coarse).unwrap();
         assert!((windows_alone.linear - truth.linear).norm() > 0.5, "{windows_alone:?}");
@@ -453,8 +460,7 @@ mod tests {
 
     #[test]
     fn a_capture_without_times_or_too_short_is_an_error() {
-        let scene = Scene::generate(3);
-        let capture = scan_driving(&scene, LidarModel::Mid70, 0.0, 0.6, &LidarNoise::default(), 3, 10.0);
+        let capture = capture(LidarModel::Mid70, 3, 0.6, 10.0);
         let params = CaptureVelocityParams::default();
         let timeless = PointCloud { time: None, ..capture.clone() };
         assert_eq!(measured_velocity(&timeless, &params), Err(VelocityError::NoTimes));
@@ -484,8 +490,7 @@ mod tests {
     #[test]
     fn a_joint_registration_that_does_not_settle_is_an_error() {
         // One iteration from a start 2 m/s off sideways cannot settle.
-        let scene = Scene::generate(3);
-        let capture = scan_driving(&scene, LidarModel::Mid70, 0.0, 0.6, &LidarNoise::default(), 3, 10.0);
+        let capture = capture(LidarModel::Mid70, 3, 0.6, 10.0);
         let start = RigVelocity { linear: Vector3::new(10.0, 2.0, 0.0), ..RigVelocity::default() };
         let params = CaptureVelocityParams { max_iterations: 1, ..CaptureVelocityParams::default() };
         let error = jointly(&capture, start, &params).unwrap_err();
