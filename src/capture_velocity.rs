@@ -44,8 +44,9 @@ use crate::odometry::{flat_plane, neighbours, voxel_of, LidarOdometry, OdometryE
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CaptureVelocityParams {
     /// The windows the first stage registers in turn (s): `lcecd`'s default
-    /// window. Windows of 0.05 s measured the first stage's sideways speed
-    /// no better, of 0.25 s (2.5 m apart at 10 m/s) lost it.
+    /// window. With the first stage alone at 1 m voxels (stop 37), windows
+    /// of 0.05 s measured the sideways speed no better, of 0.25 s (2.5 m
+    /// apart at 10 m/s) lost it; not measured again with the joint stage.
     pub window_s: f64,
     /// The first stage's registration. Its voxels are half `lcecd`'s: a
     /// 0.1 s Mid-70 window downsampled at 1.5 m keeps about 200 points, too
