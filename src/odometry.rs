@@ -109,7 +109,15 @@ pub struct LidarOdometry {
     /// The last motion between windows: the constant-velocity prediction.
     velocity: Isometry3<f64>,
     threshold: AdaptiveThreshold,
+    /// Windows lost in a row since the last one registered.
+    lost_in_a_row: usize,
 }
+
+/// Lost windows in a row the odometry coasts through at its last velocity,
+/// its map kept (0.3 s at 10 Hz); after more, it no longer knows how the rig
+/// moves: it holds the pose where the last coasted window left it and
+/// starts its map again.
+const MAX_COASTED_WINDOWS: usize = 3;
 
 impl LidarOdometry {
     pub fn new(params: OdometryParams) -> Self {
@@ -119,13 +127,20 @@ impl LidarOdometry {
             pose: Isometry3::identity(),
             velocity: Isometry3::identity(),
             threshold: AdaptiveThreshold::default(),
+            lost_in_a_row: 0,
         }
     }
 
-    /// The rig's pose at the latest registered window, in the frame of the
-    /// first window. Windows that fail to register leave it where it was, and
-    /// the map starts again around it, so positions stay comparable across a
-    /// gap (the gap's own motion is lost); distances are what it is for.
+    /// The rig's pose at the latest window, in the frame of the first. A
+    /// window that fails to register is taken to lie one step of the last
+    /// motion on, and the next one is registered against the map as it was
+    /// (for up to [`MAX_COASTED_WINDOWS`] lost in a row; then the map starts
+    /// again where the rig was last placed), so the travel of a gap is not
+    /// lost. Until stop 39 the map started again at once from the pose before
+    /// the gap: every lost window shortened the distance driven by a step
+    /// (1 m at 10 m/s), and a Mid-70, whose consecutive 0.1 s windows see
+    /// different petals of its pattern, could not register the next window
+    /// against a map of one window and lost the rest of a drive.
     pub fn pose(&self) -> Isometry3<f64> {
         self.pose
     }
@@ -143,10 +158,9 @@ impl LidarOdometry {
         !self.map.is_empty()
     }
 
-    /// Registers the next window. On an error the map starts again, from
-    /// this window or, if it was too sparse, from the next (the earlier
-    /// windows' map no longer follows from them); points that are not finite
-    /// or out of range are left out.
+    /// Registers the next window. On an error the rig coasts
+    /// ([`LidarOdometry::pose`]); points that are not finite or out of range
+    /// are left out.
     pub fn register(&mut self, cloud: &PointCloud) -> Result<Motion, OdometryError> {
         let p = self.params;
         let (min2, max2) = (p.min_range_m.powi(2), p.max_range_m.powi(2));
@@ -159,10 +173,11 @@ impl LidarOdometry {
         let for_map = voxel_downsample(&in_range, 0.5 * p.voxel_m);
         let source = voxel_downsample(&for_map, 1.5 * p.voxel_m);
         if source.len() < p.min_points {
-            self.restart();
+            self.lose_the_window();
             return Err(OdometryError::TooFewPoints { points: source.len(), needed: p.min_points });
         }
         if self.map.is_empty() {
+            self.lost_in_a_row = 0;
             self.map.add(&for_map, &self.pose, &p);
             return Ok(Motion { delta: Isometry3::identity(), pose: self.pose });
         }
@@ -171,11 +186,11 @@ impl LidarOdometry {
         let pose = match self.align(&source, &prediction, sigma) {
             Ok(pose) => pose,
             Err(error) => {
-                self.restart();
-                self.map.add(&for_map, &self.pose, &self.params);
+                self.lose_the_window();
                 return Err(error);
             }
         };
+        self.lost_in_a_row = 0;
         self.threshold.learn(&(prediction.inverse() * pose), &self.params);
         let delta = self.pose.inverse() * pose;
         self.pose = pose;
@@ -185,11 +200,19 @@ impl LidarOdometry {
         Ok(Motion { delta, pose })
     }
 
-    /// Forgets the map and the motion, keeping the pose.
-    fn restart(&mut self) {
-        self.map = VoxelMap::default();
-        self.velocity = Isometry3::identity();
-        self.threshold = AdaptiveThreshold::default();
+    /// A window that did not register: the rig coasts on a step, its map
+    /// kept; past [`MAX_COASTED_WINDOWS`] in a row the motion and the map
+    /// are forgotten, and the next window starts a map where the rig was
+    /// last placed.
+    fn lose_the_window(&mut self) {
+        self.lost_in_a_row += 1;
+        if self.lost_in_a_row <= MAX_COASTED_WINDOWS {
+            self.pose *= self.velocity;
+        } else {
+            self.map = VoxelMap::default();
+            self.velocity = Isometry3::identity();
+            self.threshold = AdaptiveThreshold::default();
+        }
     }
 
     /// Point-to-plane Gauss–Newton from `initial`: correspondences within
@@ -415,22 +438,38 @@ mod tests {
     }
 
     #[test]
-    fn a_window_too_sparse_to_register_is_an_error_and_the_next_ones_register_again() {
+    fn a_window_too_sparse_to_register_is_an_error_and_the_rig_coasts_through_it() {
         let drive = windows(LidarModel::Mid70, 3, &[0.0, 0.5, 1.0, 1.5, 2.0]);
+        let sparse = PointCloud { points: drive[2].points[..20].to_vec(), ..PointCloud::default() };
+        let x = |odometry: &LidarOdometry| odometry.pose().translation.x;
         let mut odometry = LidarOdometry::new(OdometryParams::default());
         odometry.register(&drive[0]).unwrap();
         odometry.register(&drive[1]).unwrap();
-        let sparse = PointCloud { points: drive[2].points[..20].to_vec(), ..PointCloud::default() };
+        assert!((x(&odometry) - 0.5).abs() < 0.1, "{:.3} m before the gap", x(&odometry));
         let error = odometry.register(&sparse).unwrap_err();
         assert!(matches!(error, OdometryError::TooFewPoints { needed: 50, .. }), "{error}");
         assert!(error.to_string().contains("registration needs 50"), "{error}");
-        let before = odometry.pose().translation.x;
-        assert!((before - 0.5).abs() < 0.1, "{before:.3} m before the gap");
-        // The map starts again from the window after the gap, where the rig stood before it.
-        assert_eq!(odometry.register(&drive[3]).unwrap().pose.translation.x, before);
+        // The lost window lies a step of the last motion on, and the next one registers
+        // against the map as it was.
+        assert!((x(&odometry) - 1.0).abs() < 0.1, "{:.3} m at the lost window", x(&odometry));
+        let after = odometry.register(&drive[3]).unwrap();
+        assert!((after.delta.translation.x - 0.5).abs() < 0.1, "{after:?}");
+        assert!((after.pose.translation.x - 1.5).abs() < 0.1, "the distance driven kept: {after:?}");
         let motion = odometry.register(&drive[4]).unwrap();
-        assert!((motion.delta.translation.x - 0.5).abs() < 0.1, "{motion:?}");
-        assert!((motion.pose.translation.x - before - 0.5).abs() < 0.1, "{motion:?}");
+        assert!((motion.pose.translation.x - 2.0).abs() < 0.1, "{motion:?}");
+
+        // Beyond three lost windows in a row the rig's motion is no longer known: it holds,
+        // and the next window starts a map there.
+        let mut odometry = LidarOdometry::new(OdometryParams::default());
+        odometry.register(&drive[0]).unwrap();
+        odometry.register(&drive[1]).unwrap();
+        for _ in 0..MAX_COASTED_WINDOWS + 2 {
+            assert!(odometry.register(&sparse).is_err());
+        }
+        let held = x(&odometry);
+        assert!((held - (0.5 + 0.5 * MAX_COASTED_WINDOWS as f64)).abs() < 0.1, "{held:.3} m after the gap");
+        let restarted = odometry.register(&drive[2]).unwrap();
+        assert_eq!((restarted.delta, restarted.pose.translation.x), (Isometry3::identity(), held));
     }
 
     #[test]
