@@ -21,8 +21,8 @@
 //! scored once; the monitor then runs under each `--same-scene-correlation`,
 //! each `--learn-frames`, each `--baseline-batch` and each
 //! `--sighting-distance` (sightings that end after that many metres, the
-//! rig's positions measured by LiDAR odometry on the drive's own clouds) with
-//! each `--slack-by-distance`.
+//! rig's positions measured by LiDAR odometry on the drive's own clouds, at
+//! each `--odometry-voxel`) with each `--slack-by-distance`.
 
 use crate::bench_drift::{
     by_axis, false_alarms, learn_baseline, unplaced, Hour, Observed, SyntheticRig, HORIZON, PERTURBATIONS,
@@ -40,7 +40,7 @@ use lcec::sim::lidar::{scan, LidarNoise};
 use lcec::sim::render::render_camera;
 use lcec::sim::scene::Scene;
 use lcec::sim::{default_camera, random_mounting, RenderParams};
-use nalgebra::{Point3, Vector3};
+use nalgebra::{Isometry3, Point3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use rayon::prelude::*;
@@ -81,6 +81,12 @@ pub struct SightingsArgs {
     /// [default: the monitor's].
     #[arg(long, value_delimiter = ',')]
     pub slack_by_distance: Vec<f64>,
+    /// Voxel edges (m) of the LiDAR odometry that measures the positions of
+    /// the sightings that end by distance, one row each; 0 tells the monitor
+    /// the frames' true spacing instead, what perfect odometry would
+    /// [default: the odometry's].
+    #[arg(long, value_delimiter = ',')]
+    pub odometry_voxel: Vec<f64>,
     #[command(flatten)]
     pub synthetic: SyntheticRig,
 }
@@ -99,8 +105,8 @@ type Score = Result<FrameScore, Skip>;
 struct Monitor {
     label: String,
     params: DriftParams,
-    /// Whether it is told the odometry's positions (its sightings end by distance).
-    placed: bool,
+    /// Which of `--odometry-voxel`'s positions it is told, where its sightings end by distance.
+    placed: Option<usize>,
 }
 
 /// One scene's frames: another LiDAR window of its first view, then its
@@ -110,12 +116,12 @@ struct Drive {
     frames: Vec<Score>,
     /// Per drift of [`PERTURBATIONS`], the drive's frames under it (empty for learning scenes).
     drifted: Vec<Vec<Score>>,
-    /// Per speed, the rig's position at each of the frames driven at it
-    /// (every stride-th), by LiDAR odometry over them from the first
-    /// (`None` where a window did not register).
-    positions: Vec<Vec<Option<Point3<f64>>>>,
-    /// Milliseconds each registration took.
-    odometry_ms: Vec<f64>,
+    /// Per `--odometry-voxel` and speed, the rig's position at each of the
+    /// frames driven at it (every stride-th), by LiDAR odometry over them from
+    /// the first (`None` where a window did not register).
+    positions: Vec<Vec<Vec<Option<Point3<f64>>>>>,
+    /// Per `--odometry-voxel`, the milliseconds each registration took.
+    odometry_ms: Vec<Vec<f64>>,
 }
 
 /// The values given for a list flag, or the monitor's default alone.
@@ -139,17 +145,18 @@ fn each_at_least(flag: &str, values: &[usize], least: usize, why: &str) -> Resul
 /// `stride` its frames): each drive's odometry positions continue from where
 /// the drive before ended, one frame's travel on. The bench jumps from
 /// scene to scene, which no road does; a monitor that ends sightings by
-/// distance (`placed`) would otherwise compare positions of two maps.
+/// distance (`placed`: which odometry's positions) would otherwise compare
+/// positions of two maps.
 struct Road {
     speed: usize,
     stride: usize,
-    placed: bool,
+    placed: Option<usize>,
     /// Where the next drive's first frame lies on the road.
     next: Vector3<f64>,
 }
 
 impl Road {
-    fn new(speed: usize, stride: usize, placed: bool) -> Self {
+    fn new(speed: usize, stride: usize, placed: Option<usize>) -> Self {
         Self { speed, stride, placed, next: Vector3::zeros() }
     }
 
@@ -157,7 +164,10 @@ impl Road {
     /// drifted: `stride` × 10 m/s), placed on the road where the monitor ends
     /// sightings by distance.
     fn drive<'a>(&mut self, drive: &'a Drive, frames: &'a [Score]) -> Vec<Observed<'a>> {
-        let positions = &drive.positions[self.speed];
+        let Some(voxel) = self.placed else {
+            return frames.iter().step_by(self.stride).map(|score| (score, None)).collect();
+        };
+        let positions = &drive.positions[voxel][self.speed];
         let offset = self.next;
         let last = positions.iter().rev().flatten().next().map_or(Vector3::zeros(), |p| p.coords);
         self.next += last + Vector3::x() * (self.stride as f64 * STEP_M);
@@ -165,15 +175,27 @@ impl Road {
             .iter()
             .step_by(self.stride)
             .zip(positions)
-            .map(|(score, position)| (score, position.filter(|_| self.placed).map(|p| p + offset)))
+            .map(|(score, position)| (score, position.map(|p| p + offset)))
             .collect()
     }
 }
 
-/// The rig's positions along `clouds` by LiDAR odometry (see
-/// [`Drive::positions`]), and the milliseconds each took.
-fn odometry_positions(clouds: &[&PointCloud]) -> (Vec<Option<Point3<f64>>>, Vec<f64>) {
-    let mut odometry = LidarOdometry::new(OdometryParams::default());
+/// The rig's positions along `clouds`, taken `stride` frames apart, by LiDAR
+/// odometry on voxels of `voxel_m` (see [`Drive::positions`]), and the
+/// milliseconds each took; with `voxel_m` 0, the frames' true positions.
+/// Each scene's map starts afresh, but the rig is already under way: the
+/// first motion is predicted as the drive's step, as on the road the bench
+/// joins the scenes into, where the odometry would carry its velocity from
+/// the scene before. (Until stop 39 it was predicted as none, a standing
+/// start 2–3 m from the first registration at 20–30 m/s, which 0.5 m
+/// voxels measured as no motion on half the drives.)
+fn odometry_positions(clouds: &[&PointCloud], stride: usize, voxel_m: f64) -> (Vec<Option<Point3<f64>>>, Vec<f64>) {
+    let step_m = stride as f64 * STEP_M;
+    if voxel_m == 0.0 {
+        return ((0..clouds.len()).map(|k| Some(Point3::new(k as f64 * step_m, 0.0, 0.0))).collect(), Vec::new());
+    }
+    let mut odometry = LidarOdometry::new(OdometryParams { voxel_m, ..OdometryParams::default() })
+        .predicting(Isometry3::translation(step_m, 0.0, 0.0));
     let mut took_ms = Vec::new();
     let positions = clouds
         .iter()
@@ -218,29 +240,37 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
     if let Some(bad) = distances.iter().find(|d| !(d.is_finite() && **d >= 0.0)) {
         anyhow::bail!("--sighting-distance must each be 0 (by signature) or a distance in metres, got {bad}");
     }
+    let voxels = given_or(&args.odometry_voxel, OdometryParams::default().voxel_m);
+    if let Some(bad) = voxels.iter().find(|v| !(v.is_finite() && **v >= 0.0)) {
+        anyhow::bail!("--odometry-voxel must each be 0 (the true spacing) or an edge in metres, got {bad}");
+    }
     let slacks = given_or(&args.slack_by_distance, params.cusum_slack_by_distance);
     if let Some(bad) = slacks.iter().find(|k| !(k.is_finite() && **k > 0.0)) {
         anyhow::bail!("--slack-by-distance must each be a positive number of σ, got {bad}");
     }
     // Each row's monitor: a same-scene correlation, the sightings it learns from and their
-    // batches, the distance its sightings end at (0: by signature), and its label (naming
-    // what was varied).
+    // batches, the distance its sightings end at (0: by signature) and the odometry that
+    // measures it, and its label (naming what was varied).
     let monitors: Vec<Monitor> = correlations
         .iter()
         .flat_map(|&correlation| learn_frames.iter().map(move |&learn_frames| (correlation, learn_frames)))
         .flat_map(|(correlation, learn_frames)| batches.iter().map(move |&batch| (correlation, learn_frames, batch)))
         .flat_map(|(c, l, b)| distances.iter().map(move |&d| (c, l, b, d)))
         .flat_map(|(c, l, b, d)| {
-            // The slack by distance matters only where sightings end by distance.
-            let slacks = if d > 0.0 { &slacks[..] } else { &slacks[..1] };
-            slacks.iter().map(move |&k| (c, l, b, d, k))
+            // The slack and the odometry matter only where sightings end by distance.
+            let (slacks, odometries) = if d > 0.0 { (&slacks[..], 0..voxels.len()) } else { (&slacks[..1], 0..1) };
+            slacks.iter().flat_map(move |&k| odometries.clone().map(move |o| (c, l, b, d, k, o)))
         })
-        .map(|(correlation, learn_frames, baseline_batch, distance, cusum_slack_by_distance)| {
+        .map(|(correlation, learn_frames, baseline_batch, distance, cusum_slack_by_distance, odometry)| {
             let mut label = if distance > 0.0 {
                 format!("{distance} m by odometry, slack {cusum_slack_by_distance}")
             } else {
                 format!("{correlation} by signature")
             };
+            if distance > 0.0 && !args.odometry_voxel.is_empty() {
+                let voxel = voxels[odometry];
+                label += &if voxel == 0.0 { ", the true travel".to_string() } else { format!(", voxels {voxel} m") };
+            }
             if !args.learn_frames.is_empty() {
                 label += &format!(", {learn_frames} sightings");
             }
@@ -258,7 +288,7 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
                     cusum_slack_by_distance,
                     ..params
                 },
-                placed: distance > 0.0,
+                placed: (distance > 0.0).then_some(odometry),
             }
         })
         .collect();
@@ -286,32 +316,48 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
             let seed = 1_000 + s;
             let scene = Scene::generate(seed);
             let in_service = if (s as usize) < learn { &held_out_extrinsics[..1] } else { &held_out_extrinsics[..] };
-            // A frame every metre, each LiDAR window starting at 0 (the same rays: the worst
-            // case for odometry, which would pair the ground's points with themselves).
-            let (per_frame, clouds): (Vec<Vec<Score>>, Vec<PointCloud>) =
-                (0..DRIVE_FRAMES).map(|k| score(&scene, seed, k as f64 * STEP_M, 0.0, in_service)).unzip();
+            // A frame every metre, the k-th LiDAR window starting k windows after the first, as
+            // the LiDAR streams them: a Livox pattern never repeats, a spinning LiDAR's repeats
+            // every revolution. (Until stop 39 every window started at 0, the same rays for
+            // every LiDAR, which let the odometry pair a Livox's ground points with themselves.)
+            let (per_frame, clouds): (Vec<Vec<Score>>, Vec<PointCloud>) = (0..DRIVE_FRAMES)
+                .map(|k| score(&scene, seed, k as f64 * STEP_M, k as f64 * args.synthetic.seconds, in_service))
+                .unzip();
             // Per extrinsic in service, the drive's frames under it: the truth first, then each drift.
             let mut drives_under = (0..in_service.len()).map(|k| per_frame.iter().map(|f| f[k]).collect());
             let frames = drives_under.next().unwrap_or_default();
             let standing = score(&scene, seed, 0.0, args.synthetic.seconds, &in_service[..1]).0[0];
-            let (positions, odometry_ms): (Vec<_>, Vec<_>) = strides
+            let (positions, odometry_ms): (Vec<Vec<_>>, Vec<Vec<_>>) = voxels
                 .iter()
-                .map(|&stride| odometry_positions(&clouds.iter().step_by(stride).collect::<Vec<_>>()))
+                .map(|&voxel| {
+                    let (positions, ms): (Vec<_>, Vec<_>) = strides
+                        .iter()
+                        .map(|&stride| {
+                            odometry_positions(&clouds.iter().step_by(stride).collect::<Vec<_>>(), stride, voxel)
+                        })
+                        .unzip();
+                    (positions, ms.concat())
+                })
                 .unzip();
-            Drive { standing, frames, drifted: drives_under.collect(), positions, odometry_ms: odometry_ms.concat() }
+            Drive { standing, frames, drifted: drives_under.collect(), positions, odometry_ms }
         })
         .collect();
-    let mut odometry_ms: Vec<f64> = drives.iter().flat_map(|d| d.odometry_ms.iter().copied()).collect();
-    odometry_ms.sort_by(f64::total_cmp);
     say!(
-        "{} synthetic scenes, {} rig {}, {} s windows; LiDAR odometry {:.1} ms a window (median, {} windows)",
+        "{} synthetic scenes, {} rig {}, {} s windows",
         args.scenes,
         args.synthetic.lidar,
         args.synthetic.rig,
-        args.synthetic.seconds,
-        odometry_ms.get(odometry_ms.len() / 2).copied().unwrap_or(f64::NAN),
-        odometry_ms.len(),
+        args.synthetic.seconds
     );
+    for (k, voxel) in voxels.iter().enumerate().filter(|(_, v)| **v > 0.0) {
+        let mut odometry_ms: Vec<f64> = drives.iter().flat_map(|d| d.odometry_ms[k].iter().copied()).collect();
+        odometry_ms.sort_by(f64::total_cmp);
+        say!(
+            "LiDAR odometry on {voxel} m voxels: {:.1} ms a window (median, {} windows)",
+            odometry_ms.get(odometry_ms.len() / 2).copied().unwrap_or(f64::NAN),
+            odometry_ms.len(),
+        );
+    }
     say!("");
     let thresholds = correlations.iter().map(|c| format!("{c}")).collect::<Vec<_>>().join(" / ");
     say!("| from the scene's first frame | pairs scored | signature correlation (median) | called the same scene at {thresholds} | slope correlation (mean of 9 axes; lowest – highest) |");
