@@ -38,6 +38,7 @@ use thiserror::Error;
 
 use crate::cloud::PointCloud;
 use crate::deskew::{deskew, RigVelocity};
+use crate::follow::{cut_into_windows, window_of};
 use crate::odometry::{flat_plane, neighbours, voxel_of, LidarOdometry, OdometryError, OdometryParams, Voxel};
 
 /// Parameters of [`measured_velocity`].
@@ -126,30 +127,36 @@ pub fn measured_velocity(cloud: &PointCloud, params: &CaptureVelocityParams) -> 
     jointly(cloud, first_estimate, params)
 }
 
+/// The capture's velocity measured by the joint stage alone, from
+/// `first_estimate` (a velocity the rig was already known to move at, as
+/// `lcecd`'s streaming odometry knows it): [`measured_velocity`] without its
+/// first stage. The estimate must lie within about the joint stage's 1 m
+/// pairing distance over the capture; from standing still it converged on
+/// no 10 m/s drive (README).
+pub fn refined_velocity(
+    cloud: &PointCloud,
+    first_estimate: RigVelocity,
+    params: &CaptureVelocityParams,
+) -> Result<RigVelocity, VelocityError> {
+    jointly(cloud, first_estimate, params)
+}
+
 /// The first stage: windows registered in turn, the mean of their steps. A
 /// window that does not register is passed over, as `lcecd`'s odometry
-/// passes it over (the map starts again).
+/// passes it over (the rig coasts through it).
 fn window_by_window(cloud: &PointCloud, params: &CaptureVelocityParams) -> Result<RigVelocity, VelocityError> {
     let window_s = params.window_s;
-    let times = cloud.time.as_ref().ok_or(VelocityError::NoTimes)?;
+    if cloud.time.is_none() {
+        return Err(VelocityError::NoTimes);
+    }
     let (first, last) = cloud.time_span().unwrap_or((0.0, 0.0));
-    let count =
-        if window_s > 0.0 && (last - first).is_finite() { ((last - first) / window_s).floor() as usize } else { 0 };
-    if count < 2 {
-        return Err(VelocityError::TooShort { seconds: (last - first).max(0.0), window_s });
-    }
+    let seconds = (last - first).max(0.0);
     // Whole windows only: the points after the last are left out.
-    let mut members = vec![Vec::new(); count];
-    for (i, &t) in times.iter().enumerate() {
-        if let Some(window) = usize::try_from(window_of(t, first, window_s)).ok().and_then(|w| members.get_mut(w)) {
-            window.push(i);
-        }
+    let count = if window_s > 0.0 && seconds.is_finite() { (seconds / window_s).floor() as usize } else { 0 };
+    if count < 2 {
+        return Err(VelocityError::TooShort { seconds, window_s });
     }
-    let windows: Vec<(f64, PointCloud)> = members
-        .iter()
-        .enumerate()
-        .map(|(window, indices)| (first + window as f64 * window_s, cloud.select(indices)))
-        .collect();
+    let windows = cut_into_windows(cloud, first, window_s, count);
     let mut velocity = RigVelocity::default();
     for _ in 0..PASSES {
         // Each pass's first registration starts from the last pass's motion.
@@ -169,16 +176,11 @@ fn window_by_window(cloud: &PointCloud, params: &CaptureVelocityParams) -> Resul
             }
         }
         if steps == 0 {
-            return Err(lost.unwrap_or(VelocityError::TooShort { seconds: last - first, window_s }));
+            return Err(lost.unwrap_or(VelocityError::TooShort { seconds, window_s }));
         }
         velocity = RigVelocity { linear: sum.linear / steps as f64, angular: sum.angular / steps as f64 };
     }
     Ok(velocity)
-}
-
-/// The window a point measured at `time_s` falls in, both stages' rule.
-fn window_of(time_s: f64, first_s: f64, window_s: f64) -> i64 {
-    ((time_s - first_s) / window_s).floor() as i64
 }
 
 /// A downsampled point of the capture: where it was measured (its own LiDAR

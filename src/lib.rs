@@ -15,6 +15,7 @@ pub mod daemon;
 pub mod deskew;
 pub mod drift;
 pub mod edges;
+pub mod follow;
 pub mod geometry;
 pub mod imgproc;
 pub mod io;

@@ -41,20 +41,20 @@
 use std::time::{Duration, Instant};
 
 use image::RgbImage;
-use serde::Serialize;
 use serde_json::json;
 
 use crate::calibrate::Calibration;
 use crate::cloud::PointCloud;
 use crate::daemon::gate::{judge, Candidate, GateParams, ValidationFrame, Verdict};
 use crate::daemon::state::{now_unix_s, Decision, Persisted};
-use crate::deskew::{deskew, RigVelocity};
+use crate::deskew::RigVelocity;
 use crate::drift::{
     monitor_samples, score_pair, Baseline, DriftMonitor, DriftParams, DriftState, FrameScore, MonitorCounts,
     MonitorImage, SceneSignature, SceneView,
 };
+use crate::follow::{FollowCounts, MergedWindow, RigFollower};
 use crate::geometry::{CameraModel, Extrinsic};
-use crate::odometry::{LidarOdometry, Motion, OdometryParams};
+use crate::odometry::{Motion, OdometryParams};
 use crate::publish::{EventKind, Origin};
 use nalgebra::{Isometry3, Point3};
 
@@ -112,7 +112,10 @@ pub struct Pair {
 /// Calibration windows to solve from the extrinsic in service.
 #[derive(Debug, Clone)]
 pub struct CalibrationJob {
-    pub frames: Vec<(PointCloud, RgbImage)>,
+    /// The windows, each to be deskewed as one capture where it can be
+    /// ([`MergedWindow::deskewed_jointly`], on the worker: it takes about a
+    /// tenth of a second a window), else taken as placed.
+    pub frames: Vec<(MergedWindow, RgbImage)>,
     pub initial: Extrinsic,
     pub camera: CameraModel,
 }
@@ -156,21 +159,12 @@ pub struct Snapshot {
     pub baseline_learnt: bool,
     pub counts: MonitorCounts,
     /// `None` without odometry (sightings end by signature alone).
-    pub odometry: Option<OdometryCounts>,
+    pub odometry: Option<FollowCounts>,
     pub rate_limited: u64,
     pub recalibrations: RecalibrationCounts,
     /// Why the last candidate was accepted or rejected.
     pub last_verdict: Option<String>,
     pub sensor_time_ns: u64,
-}
-
-/// How the LiDAR odometry fared, for the health endpoint.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
-pub struct OdometryCounts {
-    pub registered: u64,
-    /// Windows it could not register (too sparse, or nothing to match): the
-    /// monitor falls back on the scene signature for those.
-    pub failed: u64,
 }
 
 /// Why windows are being collected.
@@ -182,15 +176,22 @@ enum Purpose {
     Manual(Extrinsic),
 }
 
+/// A pair as the LiDAR measured it, before [`RigFollower::follow`] deskewed
+/// it, and the velocity the odometry measured at it.
+struct Measured {
+    cloud: PointCloud,
+    velocity: Option<RigVelocity>,
+}
+
 /// Windows being collected for a recalibration or a manual check.
 struct Collection {
     started: Instant,
     purpose: Purpose,
     /// Windows wanted in all.
     needed: usize,
-    windows: Vec<(PointCloud, RgbImage)>,
+    windows: Vec<(MergedWindow, RgbImage)>,
     /// The window being merged, and the pairs merged into it.
-    current: Option<(PointCloud, RgbImage)>,
+    current: Option<(MergedWindow, RgbImage)>,
     merged: usize,
     /// The rig's pose at the window's first pair, where the odometry knew it.
     window_pose: Option<Isometry3<f64>>,
@@ -221,8 +222,16 @@ impl Collection {
     /// pairs are merged in the LiDAR frame of the window's first, the one its
     /// image was taken from: at 10 m/s a 1 s window would otherwise smear the
     /// scene over 10 m. A pair whose pose is not known, in a window whose
-    /// first pose is, cannot be placed and is passed over.
-    fn add(&mut self, pair: Pair, motion: Option<Motion>, params: &SupervisorParams) -> bool {
+    /// first pose is, cannot be placed and is passed over. Where the pairs
+    /// come `measured` too (on a vehicle), the window also keeps them as one
+    /// timed capture ([`MergedWindow`]).
+    fn add(
+        &mut self,
+        pair: Pair,
+        motion: Option<Motion>,
+        measured: Option<Measured>,
+        params: &SupervisorParams,
+    ) -> bool {
         let pose = motion.map(|motion| motion.pose);
         match &mut self.current {
             Some(window) => {
@@ -231,7 +240,8 @@ impl Collection {
                     (Some(_), None) => return false,
                     (None, _) => Isometry3::identity(),
                 };
-                append(&mut window.0, &pair.cloud, &to_window);
+                let measured = measured.as_ref().map(|m| &m.cloud);
+                window.0.add(&pair.cloud, &to_window, measured, pair.sensor_time_ns);
             }
             None => {
                 let scene = SceneView {
@@ -243,7 +253,10 @@ impl Collection {
                     return false;
                 }
                 self.scenes.push(scene);
-                self.current = Some((pair.cloud, pair.image));
+                let (measured, velocity) = measured.map_or((None, None), |m| (Some(m.cloud), m.velocity));
+                let window =
+                    MergedWindow::begin(pair.cloud, measured.as_ref(), velocity, pair.sensor_time_ns, pair.skew_s);
+                self.current = Some((window, pair.image));
                 self.window_pose = pose;
             }
         }
@@ -283,13 +296,8 @@ pub struct Supervisor {
     service: Persisted,
     covariance: Option<nalgebra::Matrix6<f64>>,
     monitor: DriftMonitor,
-    odometry: Option<LidarOdometry>,
-    /// Pairs the odometry registered, and those it could not.
-    odometry_counts: OdometryCounts,
-    /// The rig's velocity between the last two pairs registered, and the
-    /// last one's sensor time (ns): what the next pair is deskewed by.
-    velocity: Option<RigVelocity>,
-    last_registered_ns: Option<u64>,
+    /// The LiDAR odometry over every pair, where the rig moves.
+    follower: Option<RigFollower>,
     phase: Phase,
     next_score_at: Option<Instant>,
     retry_at: Option<Instant>,
@@ -300,30 +308,12 @@ pub struct Supervisor {
     sensor_time_ns: u64,
 }
 
-/// Appends `from`'s points, moved by `to_window` (from its LiDAR frame into the window's).
-fn append(into: &mut PointCloud, from: &PointCloud, to_window: &Isometry3<f64>) {
-    into.points.extend(from.points.iter().map(|p| (to_window * p.cast::<f64>()).cast::<f32>()));
-    match (&mut into.intensity, &from.intensity) {
-        (Some(a), Some(b)) => a.extend_from_slice(b),
-        (a, _) => *a = None,
-    }
-    match (&mut into.tag, &from.tag) {
-        (Some(a), Some(b)) => a.extend_from_slice(b),
-        (a, _) => *a = None,
-    }
-    into.ring = None;
-    into.time = None;
-}
-
 impl Supervisor {
     /// Starts monitoring `service` (restored from the state directory or from the configuration).
     pub fn new(params: SupervisorParams, camera: CameraModel, service: Persisted) -> Self {
         Self {
             monitor: DriftMonitor::new(params.drift),
-            odometry: params.odometry.map(LidarOdometry::new),
-            odometry_counts: OdometryCounts::default(),
-            velocity: None,
-            last_registered_ns: None,
+            follower: params.odometry.map(RigFollower::new),
             params,
             camera,
             service,
@@ -355,7 +345,7 @@ impl Supervisor {
             baseline,
             baseline_learnt,
             counts: self.monitor.counts(),
-            odometry: self.odometry.is_some().then_some(self.odometry_counts),
+            odometry: self.follower.as_ref().map(RigFollower::counts),
             rate_limited: self.rate_limited,
             recalibrations: self.recalibrations,
             last_verdict: self.last_verdict.clone(),
@@ -367,11 +357,12 @@ impl Supervisor {
     pub fn on_pair(&mut self, now: Instant, mut pair: Pair) -> Vec<Output> {
         self.sensor_time_ns = pair.sensor_time_ns;
         // Every pair, in every phase: the odometry's map follows the rig only window by window.
-        let motion = self.follow_the_rig(&mut pair);
+        let collecting = matches!(self.phase, Phase::Collecting(_));
+        let (motion, measured) = self.follow_the_rig(&mut pair, collecting);
         match &mut self.phase {
             Phase::Monitoring => self.monitor_pair(now, &pair, motion.map(|motion| motion.position())),
             Phase::Collecting(collection) => {
-                if collection.add(pair, motion, &self.params) {
+                if collection.add(pair, motion, measured, &self.params) {
                     return self.windows_collected(now);
                 }
                 Vec::new()
@@ -381,32 +372,17 @@ impl Supervisor {
     }
 
     /// Registers `pair` with the odometry, where there is one — deskewed
-    /// first into the LiDAR frame of the camera's instant, by the velocity
-    /// measured between the pairs before (KISS-ICP's constant velocity), so
-    /// that the registration, the drift score and the calibration windows
-    /// all see the scene the picture shows (`crate::deskew`: at 10 m/s a
-    /// window's points are otherwise smeared over a metre). A pair whose
-    /// points carry no times, or that follows a pair the odometry lost, is
-    /// taken as it is.
-    fn follow_the_rig(&mut self, pair: &mut Pair) -> Option<Motion> {
-        let odometry = self.odometry.as_mut()?;
-        if let Some(cloud) = self.velocity.and_then(|velocity| deskew(&pair.cloud, &velocity, pair.skew_s).ok()) {
-            pair.cloud = cloud;
-        }
-        match odometry.register(&pair.cloud) {
-            Ok(motion) => {
-                self.odometry_counts.registered += 1;
-                let period_s = self.last_registered_ns.map(|t| pair.sensor_time_ns.saturating_sub(t) as f64 * 1e-9);
-                self.velocity = period_s.and_then(|period_s| RigVelocity::from_motion(&motion.delta, period_s));
-                self.last_registered_ns = Some(pair.sensor_time_ns);
-                Some(motion)
-            }
-            Err(_) => {
-                self.odometry_counts.failed += 1;
-                (self.velocity, self.last_registered_ns) = (None, None);
-                None
-            }
-        }
+    /// first into the LiDAR frame of the camera's instant ([`RigFollower`]),
+    /// so that the registration, the drift score and the calibration windows
+    /// all see the scene the picture shows (at 10 m/s a window's points are
+    /// otherwise smeared over a metre). With `keep_measured` (a window is
+    /// being collected, to be deskewed as one capture too), also the pair as
+    /// measured and the velocity measured at it.
+    fn follow_the_rig(&mut self, pair: &mut Pair, keep_measured: bool) -> (Option<Motion>, Option<Measured>) {
+        let Some(follower) = self.follower.as_mut() else { return (None, None) };
+        let measured = keep_measured.then(|| pair.cloud.clone());
+        let motion = follower.follow(&mut pair.cloud, pair.sensor_time_ns, pair.skew_s);
+        (motion, measured.map(|cloud| Measured { cloud, velocity: follower.velocity() }))
     }
 
     /// Scores `pair` (taken with the rig at `position`, where the odometry knows it).
@@ -489,12 +465,14 @@ impl Supervisor {
         ])
     }
 
-    fn validation_frames(&self, windows: Vec<(PointCloud, RgbImage)>) -> Vec<ValidationFrame> {
+    /// The gate's windows, as placed by the odometry (on the core thread: a
+    /// joint deskew of each would hold up the pairs).
+    fn validation_frames(&self, windows: Vec<(MergedWindow, RgbImage)>) -> Vec<ValidationFrame> {
         windows
             .into_iter()
-            .map(|(cloud, image)| ValidationFrame {
+            .map(|(window, image)| ValidationFrame {
                 image: MonitorImage::new(&image, &self.camera, &self.params.drift),
-                cloud,
+                cloud: window.placed().clone(),
             })
             .collect()
     }
@@ -657,7 +635,9 @@ impl Supervisor {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::capture_velocity::CaptureVelocityParams;
     use crate::drift::EVERY_FRAME_A_NEW_SCENE;
+    use crate::follow::JointDeskewError;
     use crate::metrics::perturb_in_lidar_frame;
     use crate::sim::{lidar, simulate, LidarModel, SimFrame, SimParams};
     use nalgebra::Vector3;
@@ -763,7 +743,7 @@ mod tests {
         let s = supervisor.snapshot();
         assert_eq!((s.state, s.baseline_learnt, s.counts.scored), (DriftState::Ok, false, 600));
         assert_eq!(s.counts.sightings, 1, "standing: one sighting");
-        assert_eq!(s.odometry, Some(OdometryCounts { registered: 600, failed: 0 }));
+        assert_eq!(s.odometry, Some(FollowCounts { registered: 600, failed: 0 }));
     }
 
     #[test]
@@ -794,11 +774,14 @@ mod tests {
         assert!(at < 20, "calibration requested only after {at} pairs");
         assert_eq!(job.frames.len(), 2);
         let w = &rig().1;
-        let merged = job.frames[0].0.len();
+        let merged = job.frames[0].0.placed().len();
         assert!(
             (0..10).any(|k| merged == w[k].len() + w[(k + 1) % 10].len()),
             "two consecutive windows merged: {merged}"
         );
+        // A fixed installation's windows are taken as placed: no odometry, no capture.
+        let joint = job.frames[0].0.deskewed_jointly(&CaptureVelocityParams::default());
+        assert_eq!(joint.unwrap_err(), JointDeskewError::Untimed);
         assert_eq!(job.initial, drifted);
         assert_eq!(supervisor.snapshot().state, DriftState::Recalibrating);
 
@@ -862,12 +845,12 @@ mod tests {
             |k: usize| Pair { cloud: windows[k].clone(), image: frame.image.clone(), sensor_time_ns: 0, skew_s: 0.0 };
         let ahead = |x: f64| Some(Motion { delta: Isometry3::identity(), pose: Isometry3::translation(x, 0.0, 0.0) });
         let mut collection = Collection::new(Instant::now(), Purpose::Recalibration, 1);
-        assert!(!collection.add(pair(0), ahead(0.0), &params));
+        assert!(!collection.add(pair(0), ahead(0.0), None, &params));
         // A pair the odometry lost cannot be placed in the window: passed over.
-        assert!(!collection.add(pair(1), None, &params));
-        assert!(!collection.add(pair(1), ahead(1.0), &params));
-        assert!(collection.add(pair(2), ahead(2.5), &params));
-        let merged = &collection.windows[0].0;
+        assert!(!collection.add(pair(1), None, None, &params));
+        assert!(!collection.add(pair(1), ahead(1.0), None, &params));
+        assert!(collection.add(pair(2), ahead(2.5), None, &params));
+        let merged = collection.windows[0].0.placed();
         assert_eq!(merged.len(), windows[0].len() + windows[1].len() + windows[2].len());
         // Each pair's points as the first pair's LiDAR saw them: the rig had moved on by 1 and 2.5 m.
         let mut merged_points = merged.points.iter();
@@ -896,35 +879,46 @@ mod tests {
         };
         // How far a pair's points lie from the scene's surfaces as the LiDAR
         // sees them from where the rig is at the picture (median, m).
-        let off_the_scene = |pair: &Pair, k: usize| {
-            let at_picture = frame.scene.driven(speed * (k as f64 + 0.5) * window_s);
-            let mut off: Vec<f64> = (pair.cloud.points.iter())
-                .filter_map(|p| {
-                    let p = p.cast::<f64>().coords;
-                    let hit = at_picture.intersect(&Point3::origin(), &nalgebra::Unit::new_normalize(p))?;
-                    Some((hit.distance - p.norm()).abs())
-                })
-                .collect();
-            off.sort_by(f64::total_cmp);
-            off[off.len() / 2]
+        let off_the_scene = |cloud: &PointCloud, k: usize| {
+            frame.scene.driven(speed * (k as f64 + 0.5) * window_s).median_off_surface(cloud)
         };
         let vehicle = SupervisorParams { odometry: Some(OdometryParams::default()), ..params() };
         let mut supervisor = Supervisor::new(vehicle, frame.camera, service(frame.truth));
         for k in 0..3 {
-            assert!(supervisor.follow_the_rig(&mut pair(k)).is_some(), "window {k} registered");
+            assert!(supervisor.follow_the_rig(&mut pair(k), false).0.is_some(), "window {k} registered");
         }
-        let measured = supervisor.velocity.expect("a velocity after two motions");
+        let measured =
+            supervisor.follower.as_ref().and_then(RigFollower::velocity).expect("a velocity after two motions");
         assert!((measured.linear - Vector3::new(speed, 0.0, 0.0)).norm() < 1.0, "{measured:?}");
         let (raw, mut deskewed) = (pair(3), pair(3));
-        supervisor.follow_the_rig(&mut deskewed).expect("registered");
-        let (before, after) = (off_the_scene(&raw, 3), off_the_scene(&deskewed, 3));
+        supervisor.follow_the_rig(&mut deskewed, false).0.expect("registered");
+        let (before, after) = (off_the_scene(&raw.cloud, 3), off_the_scene(&deskewed.cloud, 3));
         assert!(before > 0.1 && after < 0.05, "median off the scene: raw {before:.3} m, deskewed {after:.3} m");
         // Without times, a pair is taken as it is.
         let mut timeless = pair(4);
         timeless.cloud.time = None;
         let points = timeless.cloud.points.clone();
-        supervisor.follow_the_rig(&mut timeless);
+        supervisor.follow_the_rig(&mut timeless, false);
         assert_eq!(timeless.cloud.points, points);
+
+        // A calibration window of ten pairs on: placed by the odometry, and as one capture.
+        let mut collection = Collection::new(Instant::now(), Purpose::Recalibration, 1);
+        let vehicle = SupervisorParams { pairs_per_window: 10, ..vehicle };
+        for k in 5..15 {
+            let mut pair = pair(k);
+            let (motion, measured) = supervisor.follow_the_rig(&mut pair, true);
+            assert!(measured.is_some(), "pair {k} kept as measured");
+            assert_eq!(collection.add(pair, motion, measured, &vehicle), k == 14);
+        }
+        let window = &collection.windows[0].0;
+        let jointly = window.deskewed_jointly(&CaptureVelocityParams::default()).expect("deskewed as one capture");
+        let (placed, jointly) = (off_the_scene(window.placed(), 5), off_the_scene(&jointly, 5));
+        assert!(
+            jointly < 0.02 && jointly < placed,
+            "median off the scene: placed {placed:.3} m, jointly {jointly:.3} m"
+        );
+        // Monitoring keeps no copy.
+        assert!(supervisor.follow_the_rig(&mut pair(15), false).1.is_none());
     }
 
     #[test]
@@ -937,24 +931,24 @@ mod tests {
         let ahead = |x: f64| Some(Motion { delta: Isometry3::identity(), pose: Isometry3::translation(x, 0.0, 0.0) });
         let collected = |c: &Collection| (c.windows.len(), c.repeated_pairs);
         let mut collection = Collection::new(Instant::now(), Purpose::Recalibration, 4);
-        assert!(!collection.add(pair(&frame.image), ahead(0.0), &vehicle));
+        assert!(!collection.add(pair(&frame.image), ahead(0.0), None, &vehicle));
         // Standing (1 m on): another view, a bus passing, is still the scene of the first window.
-        assert!(!collection.add(pair(&other.image), ahead(1.0), &vehicle));
+        assert!(!collection.add(pair(&other.image), ahead(1.0), None, &vehicle));
         assert_eq!(collected(&collection), (1, 1));
         // The same view 4 m on is a scene of its own.
-        assert!(!collection.add(pair(&frame.image), ahead(4.0), &vehicle));
+        assert!(!collection.add(pair(&frame.image), ahead(4.0), None, &vehicle));
         assert_eq!(collected(&collection), (2, 1));
         // Where the odometry lost the rig, the signature decides: the first view again is
         // passed over, the other one starts a window.
-        assert!(!collection.add(pair(&frame.image), None, &vehicle));
+        assert!(!collection.add(pair(&frame.image), None, None, &vehicle));
         assert_eq!(collected(&collection), (2, 2));
-        assert!(!collection.add(pair(&other.image), None, &vehicle));
+        assert!(!collection.add(pair(&other.image), None, None, &vehicle));
         assert_eq!(collected(&collection), (3, 2));
         // A fixed installation takes every pair.
         let fixed = SupervisorParams { pairs_per_window: 1, ..params() };
         let mut collection = Collection::new(Instant::now(), Purpose::Recalibration, 2);
-        assert!(!collection.add(pair(&frame.image), ahead(0.0), &fixed));
-        assert!(collection.add(pair(&frame.image), ahead(0.0), &fixed));
+        assert!(!collection.add(pair(&frame.image), ahead(0.0), None, &fixed));
+        assert!(collection.add(pair(&frame.image), ahead(0.0), None, &fixed));
     }
 
     #[test]

@@ -187,6 +187,22 @@ impl Shape {
 }
 
 impl Scene {
+    /// How far `cloud`'s points lie from the scene's surfaces along their
+    /// rays from the rig's LiDAR (median, m): what a cloud deskewed into the
+    /// LiDAR frame where this scene has the rig should show as none.
+    #[cfg(test)]
+    pub(crate) fn median_off_surface(&self, cloud: &crate::cloud::PointCloud) -> f64 {
+        let mut off: Vec<f64> = (cloud.points.iter())
+            .filter_map(|p| {
+                let p = p.cast::<f64>().coords;
+                let hit = self.intersect(&Point3::origin(), &Unit::new_normalize(p))?;
+                Some((hit.distance - p.norm()).abs())
+            })
+            .collect();
+        off.sort_by(f64::total_cmp);
+        off.get(off.len() / 2).copied().unwrap_or(f64::NAN)
+    }
+
     /// The same world with the rig `metres` further forward.
     pub fn driven(&self, metres: f64) -> Self {
         Self { driven_m: self.driven_m + metres, ..self.clone() }

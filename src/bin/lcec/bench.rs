@@ -4,17 +4,20 @@
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand, ValueEnum};
 use lcec::calibrate::{CalibrateParams, CalibrationError, Calibrator, FrameInput};
-use lcec::capture_velocity::{measured_velocity, CaptureVelocityParams};
+use lcec::capture_velocity::{measured_velocity, refined_velocity, CaptureVelocityParams};
 use lcec::cloud::PointCloud;
 use lcec::deskew::{deskew, RigVelocity};
+use lcec::follow::{append_placed, cut_into_windows, RigFollower};
 use lcec::geometry::{canonical_extrinsic, Extrinsic};
 use lcec::io::datasets::{self, LabelledFrame};
 use lcec::metrics::{
     error_mahalanobis_squared, extrinsic_errors, perturb_randomly, projection_displacement, CHI2_6DOF_95,
 };
+use lcec::odometry::OdometryParams;
 use lcec::segment::GraphSegmenter;
-use lcec::sim::{simulate, LidarModel, SimParams};
-use nalgebra::Vector3;
+use lcec::sim::lidar::scan_driving;
+use lcec::sim::{simulate, LidarModel, SimFrame, SimParams};
+use nalgebra::{Isometry3, Vector3};
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
 use std::path::PathBuf;
@@ -78,10 +81,18 @@ pub struct AccuracyArgs {
     #[arg(long, default_value_t = 0.0)]
     pub speed: f64,
     /// How a driving rig's clouds are deskewed before calibrating: not at
-    /// all, by the true velocity, or by the velocity measured from the
-    /// capture itself (`lcec::capture_velocity`).
+    /// all, by the true velocity, by the velocity measured from the capture
+    /// itself (`lcec::capture_velocity`), or as `lcecd` follows the rig: the
+    /// capture cut into 0.1 s pairs, each deskewed and placed by the
+    /// streaming odometry (`lcec::follow`), or the whole capture deskewed by
+    /// the velocity the joint stage of `lcec::capture_velocity` refines
+    /// the streaming odometry's to.
     #[arg(long, value_enum, default_value_t = DeskewBy::Truth)]
     pub deskew: DeskewBy,
+    /// Voxel edge (m) of the streaming odometry of `--deskew streaming`
+    /// [default: `lcecd`'s].
+    #[arg(long)]
+    pub odometry_voxel: Option<f64>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -89,24 +100,93 @@ pub enum DeskewBy {
     None,
     Truth,
     Odometry,
+    Streaming,
+    StreamingJoint,
 }
 
 /// A synthetic capture's cloud, deskewed as `by` says into the picture's
 /// instant (the window's centre; `None`: the cloud as measured); why not,
 /// where the odometry cannot measure it.
 fn deskewed_capture(
-    cloud: &PointCloud,
-    speed_mps: f64,
-    seconds: f64,
+    frame: &SimFrame,
+    sim: &SimParams,
     by: DeskewBy,
+    odometry: &OdometryParams,
 ) -> Result<Option<PointCloud>, String> {
+    let seconds = sim.seconds.unwrap_or_else(|| sim.lidar.default_seconds());
     let velocity = match by {
         DeskewBy::None => return Ok(None),
-        DeskewBy::Truth => RigVelocity { linear: Vector3::new(speed_mps, 0.0, 0.0), angular: Vector3::zeros() },
-        DeskewBy::Odometry => measured_velocity(cloud, &CaptureVelocityParams::default())
+        DeskewBy::Truth => RigVelocity { linear: Vector3::new(sim.speed_mps, 0.0, 0.0), angular: Vector3::zeros() },
+        DeskewBy::Odometry => measured_velocity(&frame.cloud, &CaptureVelocityParams::default())
             .map_err(|e| format!("no velocity measured: {e}"))?,
+        DeskewBy::Streaming => return streamed(frame, sim, odometry).map(|(cloud, _)| Some(cloud)),
+        DeskewBy::StreamingJoint => {
+            let (_, streaming) = streamed(frame, sim, odometry)?;
+            refined_velocity(&frame.cloud, streaming, &CaptureVelocityParams::default())
+                .map_err(|e| format!("no velocity refined: {e}"))?
+        }
     };
-    deskew(cloud, &velocity, seconds / 2.0).map(Some).map_err(|e| e.to_string())
+    deskew(&frame.cloud, &velocity, seconds / 2.0).map(Some).map_err(|e| e.to_string())
+}
+
+/// `lcecd`'s pair period, into which `--deskew streaming` cuts a capture.
+const PAIR_S: f64 = 0.1;
+/// Pairs the rig drives before the capture, so that its odometry is under
+/// way (a velocity measured) when the capture's first pair comes, as in a
+/// daemon that has followed the rig since it started.
+const LEAD_IN_PAIRS: usize = 3;
+
+/// `frame`'s capture as `lcecd` would merge it into one calibration window
+/// while driving ([`RigFollower`]): cut into pairs of [`PAIR_S`], each timed
+/// from its centre, deskewed by the velocity the odometry measured between
+/// the pairs before, and registered; then each registered pair placed by its
+/// pose into the LiDAR frame of the picture's instant, the capture's middle
+/// (between the poses of the two registered pairs nearest it, by the motion
+/// between them, which is also returned). The daemon places a window's
+/// pairs in its first pair's frame, whose picture it calibrates against;
+/// the bench's picture is at the capture's middle, so the pairs lie at most
+/// half a capture from it instead of a whole one. The follower is first led
+/// in over [`LEAD_IN_PAIRS`] pairs the rig drove just before (scanned from
+/// the same scene, not merged). A pair the odometry lost is passed over, as
+/// the daemon passes it over.
+fn streamed(frame: &SimFrame, sim: &SimParams, odometry: &OdometryParams) -> Result<(PointCloud, RigVelocity), String> {
+    let seconds = sim.seconds.unwrap_or_else(|| sim.lidar.default_seconds());
+    let picture_s = seconds / 2.0;
+    let lead_in_s = LEAD_IN_PAIRS as f64 * PAIR_S;
+    let behind = frame.scene.driven(-sim.speed_mps * lead_in_s);
+    let mut lead_in =
+        scan_driving(&behind, sim.lidar, 0.0, lead_in_s, &sim.lidar_noise, sim.seed ^ 0x1ead, sim.speed_mps);
+    lead_in.time.iter_mut().flatten().for_each(|t| *t -= lead_in_s);
+    let mut follower = RigFollower::new(*odometry);
+    // Each registered pair's centre (s, the capture's time axis), deskewed points and pose.
+    let mut followed = Vec::new();
+    let pairs = (seconds / PAIR_S).round() as usize;
+    for (capture, (start_s, mut pair)) in std::iter::repeat(false)
+        .zip(cut_into_windows(&lead_in, -lead_in_s, PAIR_S, LEAD_IN_PAIRS))
+        .chain(std::iter::repeat(true).zip(cut_into_windows(&frame.cloud, 0.0, PAIR_S, pairs)))
+    {
+        let centre_s = start_s + PAIR_S / 2.0;
+        pair.time.iter_mut().flatten().for_each(|t| *t -= centre_s);
+        let centre_ns = ((centre_s + lead_in_s) * 1e9).round() as u64;
+        if let Some(motion) = follower.follow(&mut pair, centre_ns, 0.0) {
+            if capture {
+                followed.push((centre_s, pair, motion.pose));
+            }
+        }
+    }
+    let mut nearest: Vec<&(f64, PointCloud, Isometry3<f64>)> = followed.iter().collect();
+    nearest.sort_by(|a, b| (a.0 - picture_s).abs().total_cmp(&(b.0 - picture_s).abs()));
+    let [first, second, ..] = nearest[..] else {
+        return Err(format!("the streaming odometry registered {} of the capture's pairs", followed.len()));
+    };
+    let ((at_a, _, a), (at_b, _, b)) = if first.0 < second.0 { (first, second) } else { (second, first) };
+    let between = RigVelocity::from_motion(&(a.inverse() * b), at_b - at_a).ok_or("two pairs at one instant")?;
+    let picture = a * between.pose_after(picture_s - at_a);
+    let mut merged = PointCloud { intensity: frame.cloud.intensity.as_ref().map(|_| Vec::new()), ..Default::default() };
+    for (_, pair, pose) in &followed {
+        append_placed(&mut merged, pair, &(picture.inverse() * pose));
+    }
+    Ok((merged, between))
 }
 
 #[derive(Args)]
@@ -346,6 +426,14 @@ fn accuracy(args: &AccuracyArgs) -> Result<()> {
     crate::sim::check_speed(args.speed)?;
     // A rig standing still has nothing to deskew.
     let deskew_by = if args.speed == 0.0 { DeskewBy::None } else { args.deskew };
+    let mut odometry = OdometryParams::default();
+    if let Some(voxel_m) = args.odometry_voxel {
+        anyhow::ensure!(
+            voxel_m.is_finite() && voxel_m > 0.0,
+            "--odometry-voxel must be a positive edge in metres, got {voxel_m}"
+        );
+        odometry.voxel_m = voxel_m;
+    }
     let mut rows = Vec::new();
     for &model in &args.models {
         for seed in args.first_seed..args.first_seed + args.seeds {
@@ -354,7 +442,7 @@ fn accuracy(args: &AccuracyArgs) -> Result<()> {
                 SimParams { seed, lidar: model, seconds: Some(seconds), speed_mps: args.speed, ..Default::default() };
             let frame = simulate(&params);
             let (group, name) = (format!("synthetic {model}"), format!("seed {seed}"));
-            let deskewed = match deskewed_capture(&frame.cloud, args.speed, seconds, deskew_by) {
+            let deskewed = match deskewed_capture(&frame, &params, deskew_by, &odometry) {
                 Ok(deskewed) => deskewed,
                 Err(message) => {
                     let start = extrinsic_errors(&canonical_extrinsic(), &frame.truth);

@@ -14,6 +14,8 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{Context, Result};
 use lcec::calibrate::{Calibration, Calibrator, FrameInput};
+use lcec::capture_velocity::CaptureVelocityParams;
+use lcec::cloud::PointCloud;
 use lcec::daemon::config::Config;
 use lcec::daemon::gate::GateParams;
 use lcec::daemon::health::{DriftSample, LiveFrame};
@@ -397,8 +399,20 @@ fn start_calibration(calibrator: Arc<Calibrator>, job: CalibrationJob) -> mpsc::
     let (done, results) = mpsc::sync_channel(1);
     let spawned = std::thread::Builder::new().name("lcecd calibration".into()).spawn(move || {
         let started = Instant::now();
-        let inputs: Vec<FrameInput<'_>> =
-            job.frames.iter().map(|(cloud, image)| FrameInput::new(cloud, image, &job.camera)).collect();
+        // Each window deskewed as one capture where it can be, else as the odometry placed it.
+        let clouds: Vec<PointCloud> = (job.frames.iter())
+            .map(|(window, _)| {
+                window.deskewed_jointly(&CaptureVelocityParams::default()).unwrap_or_else(|why| {
+                    debug!("a calibration window taken as placed by the odometry: {why}");
+                    window.placed().clone()
+                })
+            })
+            .collect();
+        let inputs: Vec<FrameInput<'_>> = clouds
+            .iter()
+            .zip(&job.frames)
+            .map(|(cloud, (_, image))| FrameInput::new(cloud, image, &job.camera))
+            .collect();
         let result = calibrator.calibrate(&inputs, &job.initial).map_err(|e| e.to_string());
         let _ = done.send((result, started.elapsed()));
     });

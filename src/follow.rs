@@ -1,0 +1,362 @@
+//! Following a moving rig window by window, as `lcecd` does with every pair.
+//!
+//! Each window is first deskewed (`crate::deskew`) into the LiDAR frame of
+//! its picture's instant by the velocity the odometry measured between the
+//! windows before (KISS-ICP's constant velocity), then registered
+//! (`crate::odometry`), and the registration's step sets the velocity the
+//! next window is deskewed by ([`RigFollower`]). The poses so measured
+//! place a calibration window's pairs in the LiDAR frame of one of them
+//! ([`MergedWindow`]): at 10 m/s a second's pairs would otherwise smear the
+//! scene over 10 m. Placed pair by pair, every 0.1 s registration's error
+//! stays in the window; so a window also keeps its pairs as measured, to be
+//! deskewed as one capture by one velocity refined over all of them.
+//!
+//! One follower, so that the daemon's supervisor and `lcec bench accuracy
+//! --deskew streaming`, which measures how well a capture cut into such
+//! pairs ([`cut_into_windows`]) calibrates, run the same steps.
+
+use nalgebra::Isometry3;
+use serde::Serialize;
+use thiserror::Error;
+
+use crate::capture_velocity::{refined_velocity, CaptureVelocityParams, VelocityError};
+use crate::cloud::PointCloud;
+use crate::deskew::{deskew, RigVelocity};
+use crate::odometry::{LidarOdometry, Motion, OdometryParams};
+
+/// Windows the odometry registered, and those it could not (too sparse, or
+/// nothing to match: the drift monitor falls back on the scene signature
+/// for those); `lcecd`'s health endpoint reports them.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct FollowCounts {
+    pub registered: u64,
+    pub failed: u64,
+}
+
+/// The rig followed window by window (module docs).
+#[derive(Debug, Clone)]
+pub struct RigFollower {
+    odometry: LidarOdometry,
+    /// The velocity between the last two windows registered, and the last
+    /// one's time (ns): what the next window is deskewed by.
+    velocity: Option<RigVelocity>,
+    last_registered_ns: Option<u64>,
+    counts: FollowCounts,
+}
+
+impl RigFollower {
+    pub fn new(params: OdometryParams) -> Self {
+        Self {
+            odometry: LidarOdometry::new(params),
+            velocity: None,
+            last_registered_ns: None,
+            counts: FollowCounts::default(),
+        }
+    }
+
+    /// Deskews `cloud` (times in seconds from the window's centre, which the
+    /// sensor timed at `centre_ns`) into the LiDAR frame `skew_s` after its
+    /// centre, then registers it; its pose, or `None` where it did not
+    /// register. A window without times, or after one the odometry lost, is
+    /// registered as it is; a lost window also forgets the velocity.
+    pub fn follow(&mut self, cloud: &mut PointCloud, centre_ns: u64, skew_s: f64) -> Option<Motion> {
+        if let Some(deskewed) = self.velocity.and_then(|velocity| deskew(cloud, &velocity, skew_s).ok()) {
+            *cloud = deskewed;
+        }
+        match self.odometry.register(cloud) {
+            Ok(motion) => {
+                self.counts.registered += 1;
+                let period_s = self.last_registered_ns.map(|t| centre_ns.saturating_sub(t) as f64 * 1e-9);
+                self.velocity = period_s.and_then(|period_s| RigVelocity::from_motion(&motion.delta, period_s));
+                self.last_registered_ns = Some(centre_ns);
+                Some(motion)
+            }
+            Err(_) => {
+                self.counts.failed += 1;
+                (self.velocity, self.last_registered_ns) = (None, None);
+                None
+            }
+        }
+    }
+
+    /// The velocity the next window will be deskewed by, once two windows in a row registered.
+    pub fn velocity(&self) -> Option<RigVelocity> {
+        self.velocity
+    }
+
+    pub fn counts(&self) -> FollowCounts {
+        self.counts
+    }
+}
+
+/// Appends `from`'s points to `into`, moved by `to_into` (the pose of
+/// `from`'s LiDAR frame in `into`'s). The intensities and tags are kept where
+/// both clouds carry them; rings and times are dropped, as a window merged
+/// from several has neither one ring order nor one time axis.
+pub fn append_placed(into: &mut PointCloud, from: &PointCloud, to_into: &Isometry3<f64>) {
+    into.points.extend(from.points.iter().map(|p| (to_into * p.cast::<f64>()).cast::<f32>()));
+    match (&mut into.intensity, &from.intensity) {
+        (Some(a), Some(b)) => a.extend_from_slice(b),
+        (a, _) => *a = None,
+    }
+    match (&mut into.tag, &from.tag) {
+        (Some(a), Some(b)) => a.extend_from_slice(b),
+        (a, _) => *a = None,
+    }
+    into.ring = None;
+    into.time = None;
+}
+
+/// Why a merged window could not be deskewed as one capture.
+#[derive(Debug, Clone, Copy, PartialEq, Error)]
+pub enum JointDeskewError {
+    #[error("its pairs carry no times, or the odometry had no velocity at its first pair")]
+    Untimed,
+    #[error(transparent)]
+    Velocity(#[from] VelocityError),
+}
+
+/// A calibration window merged from consecutive pairs of a moving rig, kept
+/// two ways: each pair deskewed and placed by the odometry's poses in the
+/// LiDAR frame of the first pair's picture, and (where the pairs carry
+/// times and the odometry measured a velocity at the first) all the pairs'
+/// points as measured, on one time axis from that picture's instant. The
+/// second is what [`MergedWindow::deskewed_jointly`] deskews as one capture
+/// by one velocity, refined over the whole window: on synthetic 10 m/s
+/// Mid-70 drives, 1 s captures cut into pairs and placed by the streaming
+/// odometry calibrated within 1° / 0.1 m on 11 of 20 seeds, deskewed so on
+/// 17, where the true velocity gives 16 (README, *`lcecd` while driving*).
+#[derive(Debug, Clone)]
+pub struct MergedWindow {
+    placed: PointCloud,
+    /// The measured points and the velocity the odometry measured at the first pair.
+    timed: Option<(PointCloud, RigVelocity)>,
+    /// The first pair's picture instant on the sensor's clock (ns, may lie before its centre).
+    picture_ns: f64,
+}
+
+impl MergedWindow {
+    /// A window begun on its first pair: `placed` its points deskewed into
+    /// the LiDAR frame of its picture ([`RigFollower::follow`]), `measured`
+    /// the same as the LiDAR measured them (times from the pair's centre,
+    /// which the sensor timed at `centre_ns`; the picture `skew_s` after it),
+    /// and `velocity` the odometry's there.
+    pub fn begin(
+        placed: PointCloud,
+        measured: Option<&PointCloud>,
+        velocity: Option<RigVelocity>,
+        centre_ns: u64,
+        skew_s: f64,
+    ) -> Self {
+        let picture_ns = centre_ns as f64 + skew_s * 1e9;
+        let mut window = Self { placed, timed: None, picture_ns };
+        if let (Some(measured), Some(velocity)) = (measured, velocity) {
+            let timed = PointCloud {
+                intensity: measured.intensity.as_ref().map(|_| Vec::new()),
+                time: Some(Vec::new()),
+                ..PointCloud::default()
+            };
+            window.timed = Some((timed, velocity));
+            window.append_timed(measured, centre_ns);
+        }
+        window
+    }
+
+    /// Adds a later pair: `placed` deskewed as in [`MergedWindow::begin`],
+    /// `to_first` the pose of its frame in the first pair's (the odometry's),
+    /// `measured` and `centre_ns` as there. A pair without `measured` points
+    /// or times ends the timed capture: a window with a gap is no capture.
+    pub fn add(
+        &mut self,
+        placed: &PointCloud,
+        to_first: &Isometry3<f64>,
+        measured: Option<&PointCloud>,
+        centre_ns: u64,
+    ) {
+        append_placed(&mut self.placed, placed, to_first);
+        match measured {
+            Some(measured) => self.append_timed(measured, centre_ns),
+            None => self.timed = None,
+        }
+    }
+
+    fn append_timed(&mut self, measured: &PointCloud, centre_ns: u64) {
+        let Some((timed, _)) = &mut self.timed else { return };
+        let (Some(times), Some(into)) = (&measured.time, &mut timed.time) else {
+            self.timed = None;
+            return;
+        };
+        let offset_s = (centre_ns as f64 - self.picture_ns) * 1e-9;
+        into.extend(times.iter().map(|t| t + offset_s));
+        timed.points.extend_from_slice(&measured.points);
+        match (&mut timed.intensity, &measured.intensity) {
+            (Some(a), Some(b)) => a.extend_from_slice(b),
+            (a, _) => *a = None,
+        }
+    }
+
+    /// The pairs as placed by the odometry.
+    pub fn placed(&self) -> &PointCloud {
+        &self.placed
+    }
+
+    /// The whole window deskewed into the LiDAR frame of its first pair's
+    /// picture by one velocity: the odometry's at the first pair, refined by
+    /// the joint stage of [`crate::capture_velocity`] over every pair
+    /// ([`refined_velocity`]). Where that cannot be measured the caller has
+    /// [`MergedWindow::placed`].
+    pub fn deskewed_jointly(&self, params: &CaptureVelocityParams) -> Result<PointCloud, JointDeskewError> {
+        let (timed, streaming) = self.timed.as_ref().ok_or(JointDeskewError::Untimed)?;
+        let velocity = refined_velocity(timed, *streaming, params)?;
+        deskew(timed, &velocity, 0.0).map_err(|_| JointDeskewError::Untimed)
+    }
+}
+
+/// A timed capture cut into the `count` consecutive windows of `window_s`
+/// from `first_s` (on the capture's time axis) that a driver would have
+/// streamed: each window's start and its points, their times as measured.
+/// Points outside the windows are left out; none without times.
+pub fn cut_into_windows(cloud: &PointCloud, first_s: f64, window_s: f64, count: usize) -> Vec<(f64, PointCloud)> {
+    let Some(times) = cloud.time.as_ref() else { return Vec::new() };
+    let mut members = vec![Vec::new(); count];
+    for (i, &t) in times.iter().enumerate() {
+        if let Some(window) = usize::try_from(window_of(t, first_s, window_s)).ok().and_then(|w| members.get_mut(w)) {
+            window.push(i);
+        }
+    }
+    members
+        .iter()
+        .enumerate()
+        .map(|(window, indices)| (first_s + window as f64 * window_s, cloud.select(indices)))
+        .collect()
+}
+
+/// The window a point measured at `time_s` falls in, counted from `first_s`:
+/// the one rule by which [`cut_into_windows`] and `crate::capture_velocity`'s
+/// joint stage assign points to windows.
+pub(crate) fn window_of(time_s: f64, first_s: f64, window_s: f64) -> i64 {
+    ((time_s - first_s) / window_s).floor() as i64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::lidar::{scan_driving, LidarNoise};
+    use crate::sim::scene::Scene;
+    use crate::sim::LidarModel;
+    use nalgebra::Vector3;
+
+    #[test]
+    fn a_capture_is_cut_into_windows_in_time_order() {
+        let capture = scan_driving(&Scene::generate(3), LidarModel::Mid70, 0.0, 0.35, &LidarNoise::default(), 3, 0.0);
+        let (first, _) = capture.time_span().unwrap();
+        // Three windows of 0.1 s: the last 0.05 s left out.
+        let windows = cut_into_windows(&capture, first, 0.1, 3);
+        assert_eq!(windows.len(), 3);
+        for (k, (start_s, window)) in windows.iter().enumerate() {
+            assert!((start_s - (first + 0.1 * k as f64)).abs() < 1e-12);
+            let (from, to) = window.time_span().unwrap();
+            assert!(from >= *start_s && to < start_s + 0.1, "window {k}: {from}..{to}");
+            assert!(window.len() > 1000, "window {k}: {} points", window.len());
+        }
+        let kept: usize = windows.iter().map(|(_, w)| w.len()).sum();
+        assert!(kept < capture.len() && kept > capture.len() * 8 / 10);
+        // From 0.2 s: points before the first window are left out, a window beyond the capture is empty.
+        let later: Vec<usize> = cut_into_windows(&capture, first + 0.2, 0.1, 3).iter().map(|(_, w)| w.len()).collect();
+        assert_eq!(later, [windows[2].1.len(), capture.len() - kept, 0]);
+        // No times: nothing to cut.
+        assert!(cut_into_windows(&PointCloud { time: None, ..capture.clone() }, first, 0.1, 3).is_empty());
+    }
+
+    #[test]
+    fn a_lost_window_is_counted_and_forgets_the_velocity() {
+        let scene = Scene::generate(3);
+        let mut follower = RigFollower::new(OdometryParams::default());
+        let noise = LidarNoise::default();
+        for k in 0..3 {
+            let start_s = 0.1 * k as f64;
+            let mut window = scan_driving(&scene, LidarModel::Mid70, start_s, 0.1, &noise, 3, 10.0);
+            window.time.iter_mut().flatten().for_each(|t| *t -= start_s + 0.05);
+            let centre_ns = ((start_s + 0.05) * 1e9).round() as u64;
+            assert!(follower.follow(&mut window, centre_ns, 0.0).is_some(), "window {k}");
+        }
+        let velocity = follower.velocity().expect("a velocity after two motions");
+        assert!((velocity.linear - Vector3::new(10.0, 0.0, 0.0)).norm() < 1.0, "{velocity:?}");
+        // A window with too few points to register.
+        let mut sparse = PointCloud { points: vec![nalgebra::Point3::new(5.0, 0.0, 0.0); 3], ..Default::default() };
+        assert!(follower.follow(&mut sparse, 350_000_000, 0.0).is_none());
+        assert_eq!(follower.velocity(), None);
+        assert_eq!(follower.counts(), FollowCounts { registered: 3, failed: 1 });
+    }
+
+    #[test]
+    fn a_window_of_pairs_is_deskewed_as_one_capture_from_the_odometrys_velocity() {
+        let (scene, noise, speed) = (Scene::generate(3), LidarNoise::default(), 10.0);
+        // Pair k of a 10 m/s drive, its times from its centre, and its centre (ns).
+        let pair = |k: usize| {
+            let start_s = 0.1 * k as f64;
+            let mut cloud = scan_driving(&scene, LidarModel::Mid70, start_s, 0.1, &noise, 3, speed);
+            cloud.time.iter_mut().flatten().for_each(|t| *t -= start_s + 0.05);
+            (cloud, ((start_s + 0.05) * 1e9).round() as u64)
+        };
+        let mut follower = RigFollower::new(OdometryParams::default());
+        for k in 0..3 {
+            let (mut cloud, centre_ns) = pair(k);
+            follower.follow(&mut cloud, centre_ns, 0.0).expect("lead-in registered");
+        }
+        // Ten pairs from the fourth on, the picture at the first one's centre plus 20 ms.
+        let skew_s = 0.02;
+        let mut window: Option<(MergedWindow, Isometry3<f64>)> = None;
+        for k in 3..13 {
+            let (measured, centre_ns) = pair(k);
+            let mut placed = measured.clone();
+            let pose = follower.follow(&mut placed, centre_ns, skew_s).expect("registered").pose;
+            match &mut window {
+                None => {
+                    let merged = MergedWindow::begin(placed, Some(&measured), follower.velocity(), centre_ns, skew_s);
+                    window = Some((merged, pose));
+                }
+                Some((merged, first)) => merged.add(&placed, &(first.inverse() * pose), Some(&measured), centre_ns),
+            }
+        }
+        let (window, _) = window.expect("a window");
+        let at_picture = scene.driven(speed * (0.35 + skew_s));
+        let jointly = window.deskewed_jointly(&CaptureVelocityParams::default()).expect("deskewed as one capture");
+        assert_eq!(jointly.len(), window.placed().len());
+        // The same capture deskewed by the true velocity: the floor (range noise, grazing rays).
+        let true_velocity = RigVelocity { linear: Vector3::new(speed, 0.0, 0.0), angular: Vector3::zeros() };
+        let truth = deskew(&window.timed.as_ref().expect("a capture").0, &true_velocity, 0.0).unwrap();
+        let off = |cloud: &PointCloud| at_picture.median_off_surface(cloud);
+        let (placed, jointly, truth) = (off(window.placed()), off(&jointly), off(&truth));
+        assert!(
+            jointly < truth + 0.002 && jointly < 0.6 * placed,
+            "median off the scene: placed {placed:.4} m, jointly {jointly:.4} m, by the true velocity {truth:.4} m"
+        );
+        // A pair without its measured points leaves no capture to deskew.
+        let mut gapped = window.clone();
+        gapped.add(window.placed(), &Isometry3::identity(), None, 2_000_000_000);
+        assert_eq!(gapped.deskewed_jointly(&CaptureVelocityParams::default()).unwrap_err(), JointDeskewError::Untimed);
+        // Nor does one begun without a velocity.
+        let unmoving = MergedWindow::begin(window.placed().clone(), Some(&pair(3).0), None, 0, 0.0);
+        assert_eq!(
+            unmoving.deskewed_jointly(&CaptureVelocityParams::default()).unwrap_err(),
+            JointDeskewError::Untimed
+        );
+    }
+
+    #[test]
+    fn a_placed_window_keeps_the_channels_both_clouds_carry() {
+        let cloud = |x: f32, tag: Option<u8>| PointCloud {
+            points: vec![nalgebra::Point3::new(x, 0.0, 0.0)],
+            intensity: Some(vec![x]),
+            ring: Some(vec![1]),
+            time: Some(vec![0.0]),
+            tag: tag.map(|t| vec![t]),
+        };
+        let mut into = cloud(1.0, Some(7));
+        append_placed(&mut into, &cloud(2.0, None), &Isometry3::translation(0.0, 1.0, 0.0));
+        assert_eq!(into.points, vec![nalgebra::Point3::new(1.0, 0.0, 0.0), nalgebra::Point3::new(2.0, 1.0, 0.0)]);
+        assert_eq!(into.intensity, Some(vec![1.0, 2.0]));
+        assert_eq!((into.tag, into.ring, into.time), (None, None, None));
+    }
+}
