@@ -16,12 +16,16 @@ fn registration(c: &mut Criterion) {
         let windows: Vec<_> = (0..12)
             .map(|k| scan(&scene.driven(k as f64), lidar, k as f64 * 0.1, 0.1, &LidarNoise::default(), 3))
             .collect();
-        c.bench_function(&format!("odometry, {lidar}, 12 windows of 0.1 s"), |b| {
-            b.iter(|| {
-                let mut odometry = LidarOdometry::new(OdometryParams::default());
-                windows.iter().map(|w| odometry.register(w).is_ok()).filter(|&ok| ok).count()
-            })
-        });
+        // `lcecd`'s voxels, and the finer ones `bench sightings --odometry-voxel` compares.
+        for voxel_m in [OdometryParams::default().voxel_m, 0.5] {
+            let params = OdometryParams { voxel_m, ..OdometryParams::default() };
+            c.bench_function(&format!("odometry, {lidar}, 12 windows of 0.1 s, {voxel_m} m voxels"), |b| {
+                b.iter(|| {
+                    let mut odometry = LidarOdometry::new(params);
+                    windows.iter().map(|w| odometry.register(w).is_ok()).filter(|&ok| ok).count()
+                })
+            });
+        }
     }
 }
 
