@@ -131,8 +131,10 @@ pub struct MergedWindow {
     placed: PointCloud,
     /// The measured points and the velocity the odometry measured at the first pair.
     timed: Option<(PointCloud, RigVelocity)>,
-    /// The first pair's picture instant on the sensor's clock (ns, may lie before its centre).
-    picture_ns: f64,
+    /// The first pair's centre on the sensor's clock (ns) and its picture's
+    /// offset from it (s): the instant the timed capture's times count from.
+    first_centre_ns: u64,
+    skew_s: f64,
 }
 
 impl MergedWindow {
@@ -148,8 +150,7 @@ impl MergedWindow {
         centre_ns: u64,
         skew_s: f64,
     ) -> Self {
-        let picture_ns = centre_ns as f64 + skew_s * 1e9;
-        let mut window = Self { placed, timed: None, picture_ns };
+        let mut window = Self { placed, timed: None, first_centre_ns: centre_ns, skew_s };
         if let (Some(measured), Some(velocity)) = (measured, velocity) {
             let timed = PointCloud {
                 intensity: measured.intensity.as_ref().map(|_| Vec::new()),
@@ -186,7 +187,9 @@ impl MergedWindow {
             self.timed = None;
             return;
         };
-        let offset_s = (centre_ns as f64 - self.picture_ns) * 1e-9;
+        // In integers first: sensor clocks count nanoseconds since an epoch decades back.
+        let from_first_ns = i128::from(centre_ns) - i128::from(self.first_centre_ns);
+        let offset_s = from_first_ns as f64 * 1e-9 - self.skew_s;
         into.extend(times.iter().map(|t| t + offset_s));
         timed.points.extend_from_slice(&measured.points);
         match (&mut timed.intensity, &measured.intensity) {
@@ -342,6 +345,23 @@ mod tests {
             unmoving.deskewed_jointly(&CaptureVelocityParams::default()).unwrap_err(),
             JointDeskewError::Untimed
         );
+    }
+
+    #[test]
+    fn a_windows_times_count_from_its_first_picture_on_a_clock_of_decades() {
+        // A sensor clock in nanoseconds since 1970: 1.7e18 ns, beyond f64's integers.
+        let (first_ns, skew_s) = (1_700_000_000_123_456_789_u64, 0.02);
+        let pair = |t: f64| PointCloud {
+            points: vec![nalgebra::Point3::new(5.0, 0.0, 0.0)],
+            time: Some(vec![t]),
+            ..PointCloud::default()
+        };
+        let velocity = RigVelocity { linear: Vector3::new(10.0, 0.0, 0.0), angular: Vector3::zeros() };
+        let mut window = MergedWindow::begin(pair(0.0), Some(&pair(-0.04)), Some(velocity), first_ns, skew_s);
+        window.add(&pair(0.0), &Isometry3::identity(), Some(&pair(0.03)), first_ns + 100_000_000);
+        let times = window.timed.as_ref().and_then(|(timed, _)| timed.time.clone()).expect("timed");
+        let expected = [-0.04 - skew_s, 0.1 + 0.03 - skew_s];
+        assert!(times.iter().zip(expected).all(|(t, e)| (t - e).abs() < 1e-9), "{times:?} for {expected:?}");
     }
 
     #[test]

@@ -89,8 +89,8 @@ pub struct AccuracyArgs {
     /// the streaming odometry's to.
     #[arg(long, value_enum, default_value_t = DeskewBy::Truth)]
     pub deskew: DeskewBy,
-    /// Voxel edge (m) of the streaming odometry of `--deskew streaming`
-    /// [default: `lcecd`'s].
+    /// Voxel edge (m) of the streaming odometry of `--deskew streaming` and
+    /// `streaming-joint` [default: `lcecd`'s].
     #[arg(long)]
     pub odometry_voxel: Option<f64>,
 }
