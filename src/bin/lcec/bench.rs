@@ -158,22 +158,17 @@ fn streamed(frame: &SimFrame, sim: &SimParams, odometry: &OdometryParams) -> Res
         scan_driving(&behind, sim.lidar, 0.0, lead_in_s, &sim.lidar_noise, sim.seed ^ 0x1ead, sim.speed_mps);
     lead_in.time.iter_mut().flatten().for_each(|t| *t -= lead_in_s);
     let mut follower = RigFollower::new(*odometry);
-    // Each registered pair's centre (s, the capture's time axis), deskewed points and pose.
-    let mut followed = Vec::new();
-    let pairs = (seconds / PAIR_S).round() as usize;
-    for (capture, (start_s, mut pair)) in std::iter::repeat(false)
-        .zip(cut_into_windows(&lead_in, -lead_in_s, PAIR_S, LEAD_IN_PAIRS))
-        .chain(std::iter::repeat(true).zip(cut_into_windows(&frame.cloud, 0.0, PAIR_S, pairs)))
-    {
+    // A pair timed from its centre and followed: its centre (s, the capture's time axis),
+    // deskewed points and pose, where it registered.
+    let mut follow = |(start_s, mut pair): (f64, PointCloud)| {
         let centre_s = start_s + PAIR_S / 2.0;
         pair.time.iter_mut().flatten().for_each(|t| *t -= centre_s);
         let centre_ns = ((centre_s + lead_in_s) * 1e9).round() as u64;
-        if let Some(motion) = follower.follow(&mut pair, centre_ns, 0.0) {
-            if capture {
-                followed.push((centre_s, pair, motion.pose));
-            }
-        }
-    }
+        follower.follow(&mut pair, centre_ns, 0.0).map(|motion| (centre_s, pair, motion.pose))
+    };
+    cut_into_windows(&lead_in, -lead_in_s, PAIR_S, LEAD_IN_PAIRS).into_iter().for_each(|pair| _ = follow(pair));
+    let pairs = (seconds / PAIR_S).round() as usize;
+    let followed: Vec<_> = cut_into_windows(&frame.cloud, 0.0, PAIR_S, pairs).into_iter().filter_map(follow).collect();
     let mut nearest: Vec<&(f64, PointCloud, Isometry3<f64>)> = followed.iter().collect();
     nearest.sort_by(|a, b| (a.0 - picture_s).abs().total_cmp(&(b.0 - picture_s).abs()));
     let [first, second, ..] = nearest[..] else {
