@@ -95,16 +95,19 @@ impl RigFollower {
 /// from several has neither one ring order nor one time axis.
 pub fn append_placed(into: &mut PointCloud, from: &PointCloud, to_into: &Isometry3<f64>) {
     into.points.extend(from.points.iter().map(|p| (to_into * p.cast::<f64>()).cast::<f32>()));
-    match (&mut into.intensity, &from.intensity) {
-        (Some(a), Some(b)) => a.extend_from_slice(b),
-        (a, _) => *a = None,
-    }
-    match (&mut into.tag, &from.tag) {
-        (Some(a), Some(b)) => a.extend_from_slice(b),
-        (a, _) => *a = None,
-    }
+    extend_channel(&mut into.intensity, &from.intensity);
+    extend_channel(&mut into.tag, &from.tag);
     into.ring = None;
     into.time = None;
+}
+
+/// A per-point channel of a merged cloud: extended where both clouds carry
+/// it, dropped where the one added does not.
+fn extend_channel<T: Copy>(into: &mut Option<Vec<T>>, from: &Option<Vec<T>>) {
+    match (into.as_mut(), from) {
+        (Some(a), Some(b)) => a.extend_from_slice(b),
+        _ => *into = None,
+    }
 }
 
 /// Why a merged window could not be deskewed as one capture.
@@ -192,10 +195,7 @@ impl MergedWindow {
         let offset_s = from_first_ns as f64 * 1e-9 - self.skew_s;
         into.extend(times.iter().map(|t| t + offset_s));
         timed.points.extend_from_slice(&measured.points);
-        match (&mut timed.intensity, &measured.intensity) {
-            (Some(a), Some(b)) => a.extend_from_slice(b),
-            (a, _) => *a = None,
-        }
+        extend_channel(&mut timed.intensity, &measured.intensity);
     }
 
     /// The pairs as placed by the odometry.
