@@ -184,7 +184,7 @@ impl LidarOdometry {
         let sigma = self.threshold.value(&p);
         let prediction = self.pose * self.velocity;
         let pose = match self.align(&source, &prediction, sigma) {
-            Ok(pose) => pose,
+            Ok(pose) => renormalised(pose),
             Err(error) => {
                 self.lose_the_window();
                 return Err(error);
@@ -207,7 +207,7 @@ impl LidarOdometry {
     fn lose_the_window(&mut self) {
         self.lost_in_a_row += 1;
         if self.lost_in_a_row <= MAX_COASTED_WINDOWS {
-            self.pose *= self.velocity;
+            self.pose = renormalised(self.pose * self.velocity);
         } else {
             self.map = VoxelMap::default();
             self.velocity = Isometry3::identity();
@@ -267,6 +267,23 @@ impl LidarOdometry {
         }
         Ok(pose)
     }
+}
+
+/// `pose` with its rotation a unit quaternion again.
+///
+/// Why each pose is renormalised: nalgebra's products of unit quaternions
+/// are not renormalised and its inverse is the conjugate, so a norm off by
+/// ε multiplies through the constant-velocity recursion — the next pose is
+/// the last one times the step between the two before, norm n_k²·n_(k-1) —
+/// and a rounding error of 1e-16 grows by 1 + √2 a window: after 40 windows
+/// (4 s) the quaternion's norm fell through 0.8 to 0, where nalgebra's
+/// rotation formula shears points and then leaves them unrotated. Until
+/// stop 40 the odometry stopped measuring rotation four seconds into any
+/// drive, and on 0.5 m voxels the shear lost three quarters of a standing
+/// Mid-70's windows.
+fn renormalised(mut pose: Isometry3<f64>) -> Isometry3<f64> {
+    pose.rotation.renormalize();
+    pose
 }
 
 /// The correspondence distance scale: the RMS of the motions' deviations
@@ -435,6 +452,28 @@ mod tests {
             let at = position(&windows(lidar, 5, &[0.0; 20]), &lidar.to_string());
             assert!(at.norm() < 0.1, "{lidar}: {:.3} m from where it stood", at.norm());
         }
+    }
+
+    #[test]
+    fn a_rig_that_turns_for_eight_seconds_is_followed_through_the_turn() {
+        // A rig turning on the spot at 5°/s: window k sees the scene yawed back by k·0.5°.
+        // Until the poses were renormalised, the quaternion's rounding error grew a
+        // window at a time and the odometry stopped turning after four seconds.
+        let step = 0.5_f64.to_radians();
+        let turned: Vec<PointCloud> = (windows(LidarModel::Mid70, 3, &[0.0; 80]).into_iter().enumerate())
+            .map(|(k, cloud)| {
+                let back = nalgebra::UnitQuaternion::from_euler_angles(0.0, 0.0, -step * k as f64).cast::<f32>();
+                PointCloud { points: cloud.points.iter().map(|p| back * p).collect(), ..cloud }
+            })
+            .collect();
+        let mut odometry = LidarOdometry::new(OdometryParams::default());
+        for (k, cloud) in turned.iter().enumerate() {
+            let motion = odometry.register(cloud).unwrap_or_else(|e| panic!("window {k}: {e}"));
+            let (_, _, yaw) = motion.pose.rotation.euler_angles();
+            let expected = step * k as f64;
+            assert!((yaw - expected).abs() < 0.2_f64.to_radians(), "window {k}: yaw {:.2}°", yaw.to_degrees());
+        }
+        assert!(odometry.pose().translation.vector.norm() < 0.1, "{:?}", odometry.pose().translation);
     }
 
     #[test]
