@@ -451,11 +451,12 @@ mod tests {
 
     #[test]
     fn the_joint_stage_mends_what_the_windows_alone_get_wrong() {
-        // Seed 0 at 10 m/s: the windows alone, with lcecd's 1 m voxels, put
-        // the rig 1.2 m/s off sideways; the joint stage from there within 5 cm/s.
+        // Seed 0 at 10 m/s: the windows alone, on 1 m voxels, put the rig
+        // 1.2 m/s off sideways; the joint stage from there within 5 cm/s.
         let capture = capture(LidarModel::Mid70, 0, 1.0, 10.0);
         let truth = forward_at_10();
-        let coarse = CaptureVelocityParams { odometry: OdometryParams::default(), ..CaptureVelocityParams::default() };
+        let odometry = OdometryParams { voxel_m: 1.0, ..OdometryParams::default() };
+        let coarse = CaptureVelocityParams { odometry, ..CaptureVelocityParams::default() };
         let windows_alone = window_by_window(&capture, &coarse).unwrap();
         assert!((windows_alone.linear - truth.linear).norm() > 0.5, "{windows_alone:?}");
         assert_near(&jointly(&capture, windows_alone, &coarse).unwrap(), &truth, 0.05, 0.005);

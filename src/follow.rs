@@ -276,20 +276,21 @@ mod tests {
         let scene = Scene::generate(3);
         let mut follower = RigFollower::new(OdometryParams::default());
         let noise = LidarNoise::default();
-        for k in 0..3 {
+        // From a standing start the first motions are measured from no prediction: five windows in.
+        for k in 0..5 {
             let start_s = 0.1 * k as f64;
             let mut window = scan_driving(&scene, LidarModel::Mid70, start_s, 0.1, &noise, 3, 10.0);
             window.time.iter_mut().flatten().for_each(|t| *t -= start_s + 0.05);
             let centre_ns = ((start_s + 0.05) * 1e9).round() as u64;
             assert!(follower.follow(&mut window, centre_ns, 0.0).is_some(), "window {k}");
         }
-        let velocity = follower.velocity().expect("a velocity after two motions");
+        let velocity = follower.velocity().expect("a velocity after four motions");
         assert!((velocity.linear - Vector3::new(10.0, 0.0, 0.0)).norm() < 1.0, "{velocity:?}");
         // A window with too few points to register.
         let mut sparse = PointCloud { points: vec![nalgebra::Point3::new(5.0, 0.0, 0.0); 3], ..Default::default() };
-        assert!(follower.follow(&mut sparse, 350_000_000, 0.0).is_none());
+        assert!(follower.follow(&mut sparse, 550_000_000, 0.0).is_none());
         assert_eq!(follower.velocity(), None);
-        assert_eq!(follower.counts(), FollowCounts { registered: 3, failed: 1 });
+        assert_eq!(follower.counts(), FollowCounts { registered: 5, failed: 1 });
     }
 
     #[test]

@@ -60,7 +60,7 @@ pub struct OdometryParams {
 impl Default for OdometryParams {
     fn default() -> Self {
         Self {
-            voxel_m: 1.0,
+            voxel_m: 0.5,
             min_range_m: 1.0,
             max_range_m: 100.0,
             max_points_per_voxel: 20,

@@ -884,18 +884,25 @@ mod tests {
         };
         let vehicle = SupervisorParams { odometry: Some(OdometryParams::default()), ..params() };
         let mut supervisor = Supervisor::new(vehicle, frame.camera, service(frame.truth));
-        for k in 0..3 {
+        // From a standing start the first motions are measured from no prediction: five windows in.
+        for k in 0..5 {
             assert!(supervisor.follow_the_rig(&mut pair(k), false).0.is_some(), "window {k} registered");
         }
         let measured =
-            supervisor.follower.as_ref().and_then(RigFollower::velocity).expect("a velocity after two motions");
+            supervisor.follower.as_ref().and_then(RigFollower::velocity).expect("a velocity after four motions");
         assert!((measured.linear - Vector3::new(speed, 0.0, 0.0)).norm() < 1.0, "{measured:?}");
-        let (raw, mut deskewed) = (pair(3), pair(3));
-        supervisor.follow_the_rig(&mut deskewed, false).0.expect("registered");
-        let (before, after) = (off_the_scene(&raw.cloud, 3), off_the_scene(&deskewed.cloud, 3));
-        assert!(before > 0.1 && after < 0.05, "median off the scene: raw {before:.3} m, deskewed {after:.3} m");
+        // Smeared 5–15 cm as measured (by how the scene lies along the rays), within 2 cm deskewed.
+        for k in 5..10 {
+            let (raw, mut deskewed) = (pair(k), pair(k));
+            supervisor.follow_the_rig(&mut deskewed, false).0.expect("registered");
+            let (before, after) = (off_the_scene(&raw.cloud, k), off_the_scene(&deskewed.cloud, k));
+            assert!(
+                after < 0.02 && after < 0.5 * before,
+                "pair {k} off the scene: raw {before:.3} m, deskewed {after:.3} m"
+            );
+        }
         // Without times, a pair is taken as it is.
-        let mut timeless = pair(4);
+        let mut timeless = pair(10);
         timeless.cloud.time = None;
         let points = timeless.cloud.points.clone();
         supervisor.follow_the_rig(&mut timeless, false);
@@ -904,21 +911,21 @@ mod tests {
         // A calibration window of ten pairs on: placed by the odometry, and as one capture.
         let mut collection = Collection::new(Instant::now(), Purpose::Recalibration, 1);
         let vehicle = SupervisorParams { pairs_per_window: 10, ..vehicle };
-        for k in 5..15 {
+        for k in 11..21 {
             let mut pair = pair(k);
             let (motion, measured) = supervisor.follow_the_rig(&mut pair, true);
             assert!(measured.is_some(), "pair {k} kept as measured");
-            assert_eq!(collection.add(pair, motion, measured, &vehicle), k == 14);
+            assert_eq!(collection.add(pair, motion, measured, &vehicle), k == 20);
         }
         let window = &collection.windows[0].0;
         let jointly = window.deskewed_jointly(&CaptureVelocityParams::default()).expect("deskewed as one capture");
-        let (placed, jointly) = (off_the_scene(window.placed(), 5), off_the_scene(&jointly, 5));
+        let (placed, jointly) = (off_the_scene(window.placed(), 11), off_the_scene(&jointly, 11));
         assert!(
             jointly < 0.02 && jointly < placed,
             "median off the scene: placed {placed:.3} m, jointly {jointly:.3} m"
         );
         // Monitoring keeps no copy.
-        assert!(supervisor.follow_the_rig(&mut pair(15), false).1.is_none());
+        assert!(supervisor.follow_the_rig(&mut pair(21), false).1.is_none());
     }
 
     #[test]
