@@ -1224,6 +1224,30 @@ pub fn spread_eigenvalues(points: &[Vector3<f64>]) -> [f64; 3] {
 }
 
 impl Calibration {
+    /// An answer of `t_camera_lidar` with σ of `rotation_sigma_deg` (each
+    /// axis) and 1 cm, for the daemon's tests, which gate answers without
+    /// running the pipeline.
+    #[cfg(test)]
+    pub(crate) fn answer(t_camera_lidar: Extrinsic, rotation_sigma_deg: f64) -> Self {
+        Calibration {
+            t_camera_lidar,
+            iterations: Vec::new(),
+            best_iteration: None,
+            inliers: 40,
+            correspondences: 60,
+            mean_error_px: 1.0,
+            covariance: Matrix6::identity() * 1e-6,
+            rotation_sigma_deg: [rotation_sigma_deg; 3],
+            translation_sigma_m: [0.01; 3],
+            start_nid: None,
+            final_nid: None,
+            refined: true,
+            warnings: Vec::new(),
+            times: Default::default(),
+            debug: Vec::new(),
+        }
+    }
+
     /// Diagnostics as JSON (what `lcec calibrate --output` stores beside the matrix).
     pub fn diagnostics_json(&self) -> serde_json::Value {
         let ms = |d: Duration| (d.as_secs_f64() * 1e4).round() / 10.0;

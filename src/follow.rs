@@ -213,6 +213,16 @@ impl MergedWindow {
         let velocity = refined_velocity(timed, *streaming, params)?;
         deskew(timed, &velocity, 0.0).map_err(|_| JointDeskewError::Untimed)
     }
+
+    /// The window [deskewed jointly](MergedWindow::deskewed_jointly) where
+    /// it can be, else [as placed](MergedWindow::placed) with why not: what
+    /// `lcecd` calibrates and gates on.
+    pub fn deskewed_else_placed(&self, params: &CaptureVelocityParams) -> (PointCloud, Option<JointDeskewError>) {
+        match self.deskewed_jointly(params) {
+            Ok(cloud) => (cloud, None),
+            Err(why) => (self.placed.clone(), Some(why)),
+        }
+    }
 }
 
 /// A timed capture cut into the `count` consecutive windows of `window_s`

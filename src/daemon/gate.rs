@@ -164,26 +164,9 @@ mod tests {
     use crate::metrics::perturb_in_lidar_frame;
     use crate::refine::NidParams;
     use crate::sim::{simulate, LidarModel, SimParams};
-    use nalgebra::Matrix6;
 
     fn candidate(t: Extrinsic, sigma_deg: f64) -> Candidate {
-        Candidate::computed(&Calibration {
-            t_camera_lidar: t,
-            iterations: Vec::new(),
-            best_iteration: None,
-            inliers: 40,
-            correspondences: 60,
-            mean_error_px: 1.0,
-            covariance: Matrix6::identity() * 1e-6,
-            rotation_sigma_deg: [sigma_deg; 3],
-            translation_sigma_m: [0.01; 3],
-            start_nid: None,
-            final_nid: None,
-            refined: true,
-            warnings: Vec::new(),
-            times: Default::default(),
-            debug: Vec::new(),
-        })
+        Candidate::computed(&Calibration::answer(t, sigma_deg))
     }
 
     #[test]

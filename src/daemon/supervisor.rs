@@ -44,6 +44,7 @@ use image::RgbImage;
 use serde_json::json;
 
 use crate::calibrate::Calibration;
+use crate::capture_velocity::CaptureVelocityParams;
 use crate::cloud::PointCloud;
 use crate::daemon::gate::{judge, Candidate, GateParams, ValidationFrame, Verdict};
 use crate::daemon::state::{now_unix_s, Decision, Persisted};
@@ -52,7 +53,7 @@ use crate::drift::{
     monitor_samples, score_pair, Baseline, DriftMonitor, DriftParams, DriftState, FrameScore, MonitorCounts,
     MonitorImage, SceneSignature, SceneView,
 };
-use crate::follow::{FollowCounts, MergedWindow, RigFollower};
+use crate::follow::{FollowCounts, JointDeskewError, MergedWindow, RigFollower};
 use crate::geometry::{CameraModel, Extrinsic};
 use crate::odometry::{Motion, OdometryParams};
 use crate::publish::{EventKind, Origin};
@@ -109,15 +110,62 @@ pub struct Pair {
     pub skew_s: f64,
 }
 
-/// Calibration windows to solve from the extrinsic in service.
+/// Calibration windows to solve from the extrinsic in service, and the
+/// gate's windows to deskew for [`Supervisor::on_calibration`].
+///
+/// Every window is deskewed by the worker ([`CalibrationJob::deskewed`]):
+/// as one capture it takes about a tenth of a second a window, which the
+/// core thread, handling a pair every 0.1 s, cannot spare.
 #[derive(Debug, Clone)]
 pub struct CalibrationJob {
-    /// The windows, each to be deskewed as one capture where it can be
-    /// ([`MergedWindow::deskewed_jointly`], on the worker: it takes about a
-    /// tenth of a second a window), else taken as placed.
     pub frames: Vec<(MergedWindow, RgbImage)>,
+    /// The gate's windows; their images stay with the supervisor.
+    pub validation: Vec<MergedWindow>,
     pub initial: Extrinsic,
     pub camera: CameraModel,
+}
+
+/// A [`CalibrationJob`]'s windows as they are calibrated and gated on.
+#[derive(Debug, Clone)]
+pub struct DeskewedJob {
+    /// One cloud per [`CalibrationJob::frames`] window, in order.
+    pub frames: Vec<PointCloud>,
+    /// One cloud per [`CalibrationJob::validation`] window, in order.
+    pub validation: Vec<PointCloud>,
+    /// Why each window taken as placed was (a fixed installation's have no times).
+    pub placed: Vec<JointDeskewError>,
+}
+
+impl CalibrationJob {
+    /// Each window deskewed as one capture where it can be, else as the
+    /// odometry placed it ([`MergedWindow::deskewed_else_placed`]).
+    pub fn deskewed(&self, params: &CaptureVelocityParams) -> DeskewedJob {
+        let mut placed = Vec::new();
+        let mut deskew = |window: &MergedWindow| {
+            let (cloud, why) = window.deskewed_else_placed(params);
+            placed.extend(why);
+            cloud
+        };
+        let frames = self.frames.iter().map(|(window, _)| deskew(window)).collect();
+        let validation = self.validation.iter().map(&mut deskew).collect();
+        DeskewedJob { frames, validation, placed }
+    }
+}
+
+/// What came of a [`CalibrationJob`], for [`Supervisor::on_calibration`].
+#[derive(Debug, Clone)]
+pub struct CalibrationReport {
+    /// The calibration, or why none came.
+    pub result: Result<Calibration, String>,
+    /// The job's validation windows as deskewed ([`DeskewedJob::validation`]).
+    pub validation: Vec<PointCloud>,
+}
+
+impl CalibrationReport {
+    /// No calibration came, for `reason`.
+    pub fn failed(reason: impl Into<String>) -> Self {
+        Self { result: Err(reason.into()), validation: Vec::new() }
+    }
 }
 
 /// What the caller must do.
@@ -283,9 +331,10 @@ enum Phase {
     Monitoring,
     /// Boxed: the windows are the bulk of the phase.
     Collecting(Box<Collection>),
+    /// The validation windows' images, waiting for their clouds from the worker.
     Calibrating {
         started: Instant,
-        validation: Vec<ValidationFrame>,
+        validation: Vec<MonitorImage>,
     },
 }
 
@@ -465,16 +514,8 @@ impl Supervisor {
         ])
     }
 
-    /// The gate's windows, as placed by the odometry (on the core thread: a
-    /// joint deskew of each would hold up the pairs).
-    fn validation_frames(&self, windows: Vec<(MergedWindow, RgbImage)>) -> Vec<ValidationFrame> {
-        windows
-            .into_iter()
-            .map(|(window, image)| ValidationFrame {
-                image: MonitorImage::new(&image, &self.camera, &self.params.drift),
-                cloud: window.placed().clone(),
-            })
-            .collect()
+    fn monitor_image(&self, image: &RgbImage) -> MonitorImage {
+        MonitorImage::new(image, &self.camera, &self.params.drift)
     }
 
     fn windows_collected(&mut self, now: Instant) -> Vec<Output> {
@@ -484,15 +525,24 @@ impl Supervisor {
         let Collection { started, purpose, windows, .. } = *collection;
         match purpose {
             Purpose::Manual(extrinsic) => {
-                let validation = self.validation_frames(windows);
+                // As placed by the odometry: a person's check has no worker to deskew on.
+                let validation: Vec<ValidationFrame> = (windows.iter())
+                    .map(|(window, image)| ValidationFrame {
+                        image: self.monitor_image(image),
+                        cloud: window.placed().clone(),
+                    })
+                    .collect();
                 self.decide(now, Origin::Manual, Candidate::manual(extrinsic), None, &validation, json!({}))
             }
             Purpose::Recalibration => {
-                let mut windows = windows;
-                let validation = self.validation_frames(windows.split_off(self.params.calibration_frames));
-                self.phase = Phase::Calibrating { started, validation };
+                let mut frames = windows;
+                let gate_windows = frames.split_off(self.params.calibration_frames);
+                let images = gate_windows.iter().map(|(_, image)| self.monitor_image(image)).collect();
+                let validation = gate_windows.into_iter().map(|(window, _)| window).collect();
+                self.phase = Phase::Calibrating { started, validation: images };
                 vec![Output::Calibrate(Box::new(CalibrationJob {
-                    frames: windows,
+                    frames,
+                    validation,
                     initial: self.service.extrinsic,
                     camera: self.camera,
                 }))]
@@ -525,18 +575,30 @@ impl Supervisor {
         self.reject(now, origin, reason, None, json!({}))
     }
 
-    /// The result of the last [`Output::Calibrate`] (an error says why none came).
-    pub fn on_calibration(&mut self, now: Instant, result: Result<Calibration, String>) -> Vec<Output> {
-        let Phase::Calibrating { validation, .. } = std::mem::replace(&mut self.phase, Phase::Monitoring) else {
+    /// What came of the last [`Output::Calibrate`].
+    pub fn on_calibration(&mut self, now: Instant, report: CalibrationReport) -> Vec<Output> {
+        let Phase::Calibrating { validation: images, .. } = std::mem::replace(&mut self.phase, Phase::Monitoring)
+        else {
             // Abandoned at its time budget: a late result is not trusted.
             return Vec::new();
         };
-        let calibration = match result {
+        let calibration = match report.result {
             Ok(calibration) => calibration,
             Err(reason) => {
                 return self.reject(now, Origin::Auto, format!("calibration failed: {reason}"), None, json!({}))
             }
         };
+        if report.validation.len() != images.len() {
+            let reason = format!(
+                "the calibration came back with {} validation windows for {}",
+                report.validation.len(),
+                images.len()
+            );
+            return self.reject(now, Origin::Auto, reason, None, json!({}));
+        }
+        let validation: Vec<ValidationFrame> = (images.into_iter().zip(report.validation))
+            .map(|(image, cloud)| ValidationFrame { image, cloud })
+            .collect();
         let details = json!({
             "inliers": calibration.inliers,
             "correspondences": calibration.correspondences,
@@ -635,9 +697,7 @@ impl Supervisor {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::capture_velocity::CaptureVelocityParams;
     use crate::drift::EVERY_FRAME_A_NEW_SCENE;
-    use crate::follow::JointDeskewError;
     use crate::metrics::perturb_in_lidar_frame;
     use crate::sim::{lidar, simulate, LidarModel, SimFrame, SimParams};
     use nalgebra::Vector3;
@@ -746,33 +806,43 @@ mod tests {
         assert_eq!(s.odometry, Some(FollowCounts { registered: 600, failed: 0 }));
     }
 
-    #[test]
-    fn drift_starts_a_recalibration_and_a_failed_one_keeps_the_extrinsic() {
-        let (frame, _) = rig();
-        let drifted = perturb_in_lidar_frame(&frame.truth, [1.0, -0.8, 0.7], [0.06, -0.06, 0.05]);
-        let mut supervisor = Supervisor::new(params(), frame.camera, service(drifted));
-        let start = Instant::now();
-        let mut job = None;
+    /// Feeds the rig's pairs from `start` until the supervisor asks for a
+    /// calibration (within 40): at which pair, the job, and the events on the way.
+    fn until_a_calibration(
+        supervisor: &mut Supervisor,
+        start: Instant,
+    ) -> (usize, CalibrationJob, Vec<(EventKind, String)>) {
         let mut events = Vec::new();
         for (i, pair) in pairs().take(40).enumerate() {
             for output in supervisor.on_pair(start + Duration::from_millis(100 * i as u64), pair) {
                 match output {
                     Output::Event { kind, detail, .. } => events.push((kind, detail)),
-                    Output::Calibrate(j) => job = Some((i, j)),
+                    Output::Calibrate(job) => return (i, *job, events),
                     _ => {}
                 }
             }
-            if job.is_some() {
-                break;
-            }
         }
+        panic!("no calibration requested in 40 pairs; events {events:?}")
+    }
+
+    /// The drifted extrinsic in service that the recalibration tests start from.
+    fn drifted() -> Extrinsic {
+        perturb_in_lidar_frame(&rig().0.truth, [1.0, -0.8, 0.7], [0.06, -0.06, 0.05])
+    }
+
+    #[test]
+    fn drift_starts_a_recalibration_and_a_failed_one_keeps_the_extrinsic() {
+        let (frame, _) = rig();
+        let drifted = drifted();
+        let mut supervisor = Supervisor::new(params(), frame.camera, service(drifted));
+        let start = Instant::now();
+        let (at, job, events) = until_a_calibration(&mut supervisor, start);
         let kinds: Vec<EventKind> = events.iter().map(|e| e.0).collect();
         assert_eq!(kinds, [EventKind::DriftDetected, EventKind::RecalibrationStarted]);
         // The alarm names the probe axis and side that carry the evidence.
         assert!(events[0].1.contains(", most on "), "{}", events[0].1);
-        let (at, job) = job.expect("no calibration requested");
         assert!(at < 20, "calibration requested only after {at} pairs");
-        assert_eq!(job.frames.len(), 2);
+        assert_eq!((job.frames.len(), job.validation.len()), (2, 1));
         let w = &rig().1;
         let merged = job.frames[0].0.placed().len();
         assert!(
@@ -786,7 +856,7 @@ mod tests {
         assert_eq!(supervisor.snapshot().state, DriftState::Recalibrating);
 
         let now = start + Duration::from_secs(5);
-        let outputs = supervisor.on_calibration(now, Err("too few correspondences".into()));
+        let outputs = supervisor.on_calibration(now, CalibrationReport::failed("too few correspondences"));
         let recorded = outputs.iter().find_map(|o| if let Output::Record(d) = o { Some(d) } else { None }).unwrap();
         assert_eq!(recorded.decision, "rejected");
         assert!(recorded.why.contains("too few correspondences"));
@@ -799,6 +869,36 @@ mod tests {
             assert!(!outputs.iter().any(|o| matches!(o, Output::Event { kind: EventKind::RecalibrationStarted, .. })));
         }
         assert_eq!(supervisor.snapshot().state, DriftState::Degraded);
+    }
+
+    #[test]
+    fn a_calibration_is_gated_on_the_validation_windows_the_worker_deskewed() {
+        let (frame, _) = rig();
+        let recalibrating = || {
+            let mut supervisor = Supervisor::new(params(), frame.camera, service(drifted()));
+            let (_, job, _) = until_a_calibration(&mut supervisor, Instant::now());
+            (supervisor, job)
+        };
+        let (mut supervisor, job) = recalibrating();
+        let deskewed = job.deskewed(&CaptureVelocityParams::default());
+        // A fixed installation's windows have no times: all three taken as placed.
+        assert_eq!(deskewed.placed, [JointDeskewError::Untimed; 3]);
+        assert_eq!(deskewed.frames[1], *job.frames[1].0.placed());
+        assert_eq!(deskewed.validation, [job.validation[0].placed().clone()]);
+        let answer = || Ok(Calibration::answer(frame.truth, 0.05));
+        let report = CalibrationReport { result: answer(), validation: deskewed.validation };
+        let outputs = supervisor.on_calibration(Instant::now(), report);
+        assert!(
+            outputs.iter().any(|o| matches!(o, Output::Persist(p) if p.extrinsic == frame.truth)),
+            "the truth, gated on the returned window against the drifted extrinsic: {outputs:?}"
+        );
+        // A report short of the gate's windows is not gated on fewer.
+        let (mut supervisor, _) = recalibrating();
+        let outputs =
+            supervisor.on_calibration(Instant::now(), CalibrationReport { result: answer(), validation: vec![] });
+        let recorded = outputs.iter().find_map(|o| if let Output::Record(d) = o { Some(d) } else { None }).unwrap();
+        assert_eq!(recorded.decision, "rejected");
+        assert!(recorded.why.contains("came back with 0 validation windows for 1"), "{}", recorded.why);
     }
 
     #[test]
@@ -919,6 +1019,16 @@ mod tests {
         }
         let window = &collection.windows[0].0;
         let jointly = window.deskewed_jointly(&CaptureVelocityParams::default()).expect("deskewed as one capture");
+        // The worker deskews a gate's window as it does a calibration window.
+        let job = CalibrationJob {
+            frames: vec![(window.clone(), frame.image.clone())],
+            validation: vec![window.clone()],
+            initial: frame.truth,
+            camera: frame.camera,
+        };
+        let deskewed = job.deskewed(&CaptureVelocityParams::default());
+        assert!(deskewed.placed.is_empty(), "{:?}", deskewed.placed);
+        assert_eq!((&deskewed.frames[0], &deskewed.validation[0]), (&jointly, &jointly));
         let (placed, jointly) = (off_the_scene(window.placed(), 11), off_the_scene(&jointly, 11));
         assert!(
             jointly < 0.02 && jointly < placed,
@@ -1021,6 +1131,8 @@ mod tests {
         let outputs = supervisor.on_tick(start + Duration::from_secs(20));
         assert!(outputs.iter().any(|o| matches!(o, Output::Event { kind: EventKind::RecalibrationRejected, detail, .. } if detail.contains("time budget"))), "{outputs:?}");
         // A result arriving after the budget is not used.
-        assert!(supervisor.on_calibration(start + Duration::from_secs(21), Err("late".into())).is_empty());
+        assert!(supervisor
+            .on_calibration(start + Duration::from_secs(21), CalibrationReport::failed("late"))
+            .is_empty());
     }
 }

@@ -13,16 +13,15 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{Context, Result};
-use lcec::calibrate::{Calibration, Calibrator, FrameInput};
+use lcec::calibrate::{Calibrator, FrameInput};
 use lcec::capture_velocity::CaptureVelocityParams;
-use lcec::cloud::PointCloud;
 use lcec::daemon::config::Config;
 use lcec::daemon::gate::GateParams;
 use lcec::daemon::health::{DriftSample, LiveFrame};
 use lcec::daemon::health::{FaultChange, Telemetry};
 use lcec::daemon::queue::DropOldest;
 use lcec::daemon::state::{Decision, Persisted, StateStore};
-use lcec::daemon::supervisor::{CalibrationJob, Output, Pair, Supervisor, SupervisorParams};
+use lcec::daemon::supervisor::{CalibrationJob, CalibrationReport, Output, Pair, Supervisor, SupervisorParams};
 use lcec::geometry::{CameraModel, Extrinsic};
 use lcec::publish::{EventKind, EventMessage, ExtrinsicMessage, ExtrinsicPublisher};
 use tokio::sync::watch;
@@ -123,7 +122,7 @@ pub fn spawn(setup: CoreSetup) -> Result<CoreHandle> {
     Ok(CoreHandle { thread, progress })
 }
 
-type CalibrationResult = (Result<Calibration, String>, Duration);
+type CalibrationResult = (CalibrationReport, Duration);
 
 struct Core {
     supervisor: Supervisor,
@@ -238,18 +237,20 @@ impl Core {
 
     fn poll_calibration(&mut self) {
         let Some(results) = &self.calibration else { return };
-        let (result, took) = match results.try_recv() {
+        let (report, took) = match results.try_recv() {
             Ok(done) => done,
             Err(mpsc::TryRecvError::Empty) => return,
-            Err(mpsc::TryRecvError::Disconnected) => (Err("the calibration thread died".into()), Duration::ZERO),
+            Err(mpsc::TryRecvError::Disconnected) => {
+                (CalibrationReport::failed("the calibration thread died"), Duration::ZERO)
+            }
         };
         self.calibration = None;
         self.telemetry.stages().calibrate.add(took.as_secs_f64());
-        match &result {
+        match &report.result {
             Ok(c) => info!(took_s = took.as_secs_f64(), inliers = c.inliers, "calibration finished"),
             Err(reason) => warn!(took_s = took.as_secs_f64(), "calibration failed: {reason}"),
         }
-        let outputs = self.supervisor.on_calibration(Instant::now(), result);
+        let outputs = self.supervisor.on_calibration(Instant::now(), report);
         self.carry_out(outputs);
     }
 
@@ -399,22 +400,17 @@ fn start_calibration(calibrator: Arc<Calibrator>, job: CalibrationJob) -> mpsc::
     let (done, results) = mpsc::sync_channel(1);
     let spawned = std::thread::Builder::new().name("lcecd calibration".into()).spawn(move || {
         let started = Instant::now();
-        // Each window deskewed as one capture where it can be, else as the odometry placed it.
-        let clouds: Vec<PointCloud> = (job.frames.iter())
-            .map(|(window, _)| {
-                window.deskewed_jointly(&CaptureVelocityParams::default()).unwrap_or_else(|why| {
-                    debug!("a calibration window taken as placed by the odometry: {why}");
-                    window.placed().clone()
-                })
-            })
-            .collect();
-        let inputs: Vec<FrameInput<'_>> = clouds
-            .iter()
+        let deskewed = job.deskewed(&CaptureVelocityParams::default());
+        for why in &deskewed.placed {
+            debug!("a window taken as placed by the odometry: {why}");
+        }
+        let inputs: Vec<FrameInput<'_>> = (deskewed.frames.iter())
             .zip(&job.frames)
             .map(|(cloud, (_, image))| FrameInput::new(cloud, image, &job.camera))
             .collect();
         let result = calibrator.calibrate(&inputs, &job.initial).map_err(|e| e.to_string());
-        let _ = done.send((result, started.elapsed()));
+        let report = CalibrationReport { result, validation: deskewed.validation };
+        let _ = done.send((report, started.elapsed()));
     });
     if let Err(err) = spawned {
         warn!("starting a calibration thread: {err}");
