@@ -257,7 +257,7 @@ mod tests {
     use crate::sim::lidar::{scan_driving, LidarNoise};
     use crate::sim::scene::Scene;
     use crate::sim::LidarModel;
-    use nalgebra::Vector3;
+    use nalgebra::{Point3, Vector3};
 
     #[test]
     fn a_capture_is_cut_into_windows_in_time_order() {
@@ -279,6 +279,53 @@ mod tests {
         assert_eq!(later, [windows[2].1.len(), capture.len() - kept, 0]);
         // No times: nothing to cut.
         assert!(cut_into_windows(&PointCloud { time: None, ..capture.clone() }, first, 0.1, 3).is_empty());
+    }
+
+    #[test]
+    fn a_rig_turning_a_corner_is_followed_and_deskewed_for_eight_seconds() {
+        // A rig turning on the spot at 20°/s (a vehicle's corner): a point
+        // shot at time t is seen from a heading of ω·t, so a 0.1 s window
+        // smears over 2°. Eight seconds of it, twice the four after which
+        // the odometry used to stop turning (its unrenormalised quaternion).
+        let (scene, noise, turn) = (Scene::generate(3), LidarNoise::default(), 20.0_f64.to_radians());
+        let heading = |t: f64| nalgebra::UnitQuaternion::from_euler_angles(0.0, 0.0, turn * t).cast::<f32>();
+        let mut follower = RigFollower::new(OdometryParams::default());
+        for k in 0..80 {
+            let (start_s, centre_s) = (0.1 * k as f64, 0.1 * k as f64 + 0.05);
+            let scanned = scan_driving(&scene, LidarModel::Mid70, start_s, 0.1, &noise, 3, 0.0);
+            let times = scanned.time.as_ref().expect("a Livox window is timed");
+            let seen_at = |t: f64, p: &Point3<f32>| heading(t).inverse() * p;
+            // Each point as the turning rig measures it, and as it lies in the rig's frame at the centre.
+            let measured: Vec<Point3<f32>> = scanned.points.iter().zip(times).map(|(p, &t)| seen_at(t, p)).collect();
+            let at_centre: Vec<Point3<f32>> = scanned.points.iter().map(|p| seen_at(centre_s, p)).collect();
+            let median_off = |points: &[Point3<f32>]| {
+                let mut off: Vec<f32> = points.iter().zip(&at_centre).map(|(p, q)| (p - q).norm()).collect();
+                off.sort_by(f32::total_cmp);
+                off[off.len() / 2]
+            };
+            let time = times.iter().map(|t| t - centre_s).collect();
+            let mut window = PointCloud { points: measured, time: Some(time), ..scanned.clone() };
+            let raw = median_off(&window.points);
+            let motion = follower.follow(&mut window, (centre_s * 1e9).round() as u64, 0.0);
+            let motion = motion.unwrap_or_else(|| panic!("window {k} registered"));
+            let (_, _, yaw) = motion.pose.rotation.euler_angles();
+            let turned = turn * 0.1 * k as f64;
+            let off = (yaw - turned + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+            assert!(
+                off.abs() < 0.5_f64.to_radians(),
+                "window {k}: yaw {:.2}° for {:.2}°",
+                yaw.to_degrees(),
+                turned.to_degrees()
+            );
+            if k >= 3 {
+                // Deskewed by the velocity between the two windows before.
+                let deskewed = median_off(&window.points);
+                assert!(
+                    deskewed < 0.02 && deskewed < 0.2 * raw,
+                    "window {k}, median smear: raw {raw:.3} m, deskewed {deskewed:.3} m"
+                );
+            }
+        }
     }
 
     #[test]
