@@ -329,6 +329,26 @@ mod tests {
     }
 
     #[test]
+    fn a_rig_already_at_thirty_metres_a_second_is_locked_onto_within_four_windows() {
+        // `lcecd` restarted on the road: the first motion is predicted as none, 3 m short.
+        // (On 1 m voxels this drive is lost after three windows.) Six windows, 18 m: the
+        // courtyard's front wall ends the drive soon after.
+        let (scene, noise, speed) = (Scene::generate(3), LidarNoise::default(), 30.0);
+        let mut follower = RigFollower::new(OdometryParams::default());
+        for k in 0..6 {
+            let (start_s, centre_s) = (0.1 * k as f64, 0.1 * k as f64 + 0.05);
+            let mut window = scan_driving(&scene, LidarModel::Mid70, start_s, 0.1, &noise, 3, speed);
+            window.time.iter_mut().flatten().for_each(|t| *t -= centre_s);
+            let motion = follower.follow(&mut window, (centre_s * 1e9).round() as u64, 0.0);
+            let motion = motion.unwrap_or_else(|| panic!("window {k} registered"));
+            if k >= 3 {
+                let step = motion.delta.translation.vector;
+                assert!((step - Vector3::new(3.0, 0.0, 0.0)).norm() < 0.3, "window {k}: a step of {step:?}");
+            }
+        }
+    }
+
+    #[test]
     fn a_lost_window_is_counted_and_forgets_the_velocity() {
         let scene = Scene::generate(3);
         let mut follower = RigFollower::new(OdometryParams::default());
@@ -344,7 +364,7 @@ mod tests {
         let velocity = follower.velocity().expect("a velocity after four motions");
         assert!((velocity.linear - Vector3::new(10.0, 0.0, 0.0)).norm() < 1.0, "{velocity:?}");
         // A window with too few points to register.
-        let mut sparse = PointCloud { points: vec![nalgebra::Point3::new(5.0, 0.0, 0.0); 3], ..Default::default() };
+        let mut sparse = PointCloud { points: vec![Point3::new(5.0, 0.0, 0.0); 3], ..Default::default() };
         assert!(follower.follow(&mut sparse, 550_000_000, 0.0).is_none());
         assert_eq!(follower.velocity(), None);
         assert_eq!(follower.counts(), FollowCounts { registered: 5, failed: 1 });

@@ -331,10 +331,10 @@ enum Phase {
     Monitoring,
     /// Boxed: the windows are the bulk of the phase.
     Collecting(Box<Collection>),
-    /// The validation windows' images, waiting for their clouds from the worker.
     Calibrating {
         started: Instant,
-        validation: Vec<MonitorImage>,
+        /// The validation windows' images, waiting for their clouds from the worker.
+        validation_images: Vec<MonitorImage>,
     },
 }
 
@@ -539,7 +539,7 @@ impl Supervisor {
                 let gate_windows = frames.split_off(self.params.calibration_frames);
                 let images = gate_windows.iter().map(|(_, image)| self.monitor_image(image)).collect();
                 let validation = gate_windows.into_iter().map(|(window, _)| window).collect();
-                self.phase = Phase::Calibrating { started, validation: images };
+                self.phase = Phase::Calibrating { started, validation_images: images };
                 vec![Output::Calibrate(Box::new(CalibrationJob {
                     frames,
                     validation,
@@ -577,7 +577,8 @@ impl Supervisor {
 
     /// What came of the last [`Output::Calibrate`].
     pub fn on_calibration(&mut self, now: Instant, report: CalibrationReport) -> Vec<Output> {
-        let Phase::Calibrating { validation: images, .. } = std::mem::replace(&mut self.phase, Phase::Monitoring)
+        let Phase::Calibrating { validation_images: images, .. } =
+            std::mem::replace(&mut self.phase, Phase::Monitoring)
         else {
             // Abandoned at its time budget: a late result is not trusted.
             return Vec::new();
