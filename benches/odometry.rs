@@ -16,8 +16,8 @@ fn registration(c: &mut Criterion) {
         let windows: Vec<_> = (0..12)
             .map(|k| scan(&scene.driven(k as f64), lidar, k as f64 * 0.1, 0.1, &LidarNoise::default(), 3))
             .collect();
-        // `lcecd`'s voxels, and the finer ones `bench sightings --odometry-voxel` compares.
-        for voxel_m in [OdometryParams::default().voxel_m, 0.5] {
+        // `lcecd`'s voxels, and the coarser ones it used until stop 40.
+        for voxel_m in [OdometryParams::default().voxel_m, 1.0] {
             let params = OdometryParams { voxel_m, ..OdometryParams::default() };
             c.bench_function(&format!("odometry, {lidar}, 12 windows of 0.1 s, {voxel_m} m voxels"), |b| {
                 b.iter(|| {
