@@ -121,9 +121,14 @@ fn deskewed_capture(
             .map_err(|e| format!("no velocity measured: {e}"))?,
         DeskewBy::Streaming => return streamed(frame, sim, odometry).map(|(cloud, _)| Some(cloud)),
         DeskewBy::StreamingJoint => {
-            let (_, streaming) = streamed(frame, sim, odometry)?;
-            refined_velocity(&frame.cloud, streaming, &CaptureVelocityParams::default())
-                .map_err(|e| format!("no velocity refined: {e}"))?
+            let (placed, streaming) = streamed(frame, sim, odometry)?;
+            // Where the joint stage cannot measure (a spinning LiDAR's one revolution has
+            // no second window to pair with), the pairs as placed, as `lcecd`'s worker
+            // takes them (`MergedWindow::deskewed_else_placed`).
+            match refined_velocity(&frame.cloud, streaming, &CaptureVelocityParams::default()) {
+                Ok(velocity) => velocity,
+                Err(_) => return Ok(Some(placed)),
+            }
         }
     };
     deskew(&frame.cloud, &velocity, seconds / 2.0).map(Some).map_err(|e| e.to_string())
@@ -171,12 +176,21 @@ fn streamed(frame: &SimFrame, sim: &SimParams, odometry: &OdometryParams) -> Res
     let followed: Vec<_> = cut_into_windows(&frame.cloud, 0.0, PAIR_S, pairs).into_iter().filter_map(follow).collect();
     let mut nearest: Vec<&(f64, PointCloud, Isometry3<f64>)> = followed.iter().collect();
     nearest.sort_by(|a, b| (a.0 - picture_s).abs().total_cmp(&(b.0 - picture_s).abs()));
-    let [first, second, ..] = nearest[..] else {
-        return Err(format!("the streaming odometry registered {} of the capture's pairs", followed.len()));
+    let (picture, between) = match nearest[..] {
+        [first, second, ..] => {
+            let ((at_a, _, a), (at_b, _, b)) = if first.0 < second.0 { (first, second) } else { (second, first) };
+            let between =
+                RigVelocity::from_motion(&(a.inverse() * b), at_b - at_a).ok_or("two pairs at one instant")?;
+            (a * between.pose_after(picture_s - at_a), between)
+        }
+        // A capture of one pair (a spinning LiDAR's revolution): the velocity
+        // the follower measured from the lead-in to it.
+        [(at, _, pose)] => {
+            let velocity = follower.velocity().ok_or("the streaming odometry measured no velocity")?;
+            (pose * velocity.pose_after(picture_s - at), velocity)
+        }
+        [] => return Err("the streaming odometry registered none of the capture's pairs".into()),
     };
-    let ((at_a, _, a), (at_b, _, b)) = if first.0 < second.0 { (first, second) } else { (second, first) };
-    let between = RigVelocity::from_motion(&(a.inverse() * b), at_b - at_a).ok_or("two pairs at one instant")?;
-    let picture = a * between.pose_after(picture_s - at_a);
     let mut merged = PointCloud { intensity: frame.cloud.intensity.as_ref().map(|_| Vec::new()), ..Default::default() };
     for (_, pair, pose) in &followed {
         append_placed(&mut merged, pair, &(picture.inverse() * pose));
