@@ -147,7 +147,8 @@ const LEAD_IN_PAIRS: usize = 3;
 /// the pairs before, and registered; then each registered pair placed by its
 /// pose into the LiDAR frame of the picture's instant, the capture's middle
 /// (between the poses of the two registered pairs nearest it, by the motion
-/// between them, which is also returned). The daemon places a window's
+/// between them, which is also returned; from a capture of one pair, by the
+/// velocity the follower measured up to it). The daemon places a window's
 /// pairs in its first pair's frame, whose picture it calibrates against;
 /// the bench's picture is at the capture's middle, so the pairs lie at most
 /// half a capture from it instead of a whole one. The follower is first led
