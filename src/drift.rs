@@ -48,8 +48,9 @@
 //! stretch of road then counts as several sightings and their correlated
 //! offsets add up to false alarms. Where the rig's position is known
 //! ([`DriftMonitor::observe_at`], from [`crate::odometry`]), a sighting
-//! instead lasts until the rig is `sighting_distance_m` from where it began,
-//! whatever the picture does, and its evidence is forgiven
+//! instead lasts until the rig is `sighting_distance_m` from where it began
+//! or has turned `sighting_turn_deg` from its heading there, whatever the
+//! picture does, and its evidence is forgiven
 //! `cusum_slack_by_distance`; frames whose position is not known fall back
 //! on the signature.
 //!
@@ -83,7 +84,7 @@ use crate::geometry::{CameraModel, Extrinsic};
 use crate::imgproc::gaussian_blur;
 use crate::metrics::perturb_in_lidar_frame;
 use crate::refine::{nid_and_count, points_in_reach, GreyImage, LidarSamples, NidParams};
-use nalgebra::{Point3, Vector3};
+use nalgebra::{Isometry3, Vector3};
 
 /// Parameters of the drift score and the sequential test.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -158,6 +159,11 @@ pub struct DriftParams {
     /// count one stretch of road several times (README, *Sightings that end
     /// by distance*).
     pub sighting_distance_m: f64,
+    /// Where the rig's pose is known, a sighting also ends once the rig has
+    /// turned this far (°) from its heading at the sighting's start: a rig
+    /// turning on the spot sees new ground without moving (a fifth to a
+    /// third of a 60–90° view is new at 20°).
+    pub sighting_turn_deg: f64,
 }
 
 impl Default for DriftParams {
@@ -196,6 +202,7 @@ impl Default for DriftParams {
             not_optimal_margin: 0.002,
             same_scene_correlation: 0.95,
             sighting_distance_m: 4.0,
+            sighting_turn_deg: 20.0,
         }
     }
 }
@@ -232,18 +239,22 @@ impl DriftParams {
         a.correlation(b) >= self.same_scene_correlation
     }
 
-    /// Whether `now` shows the scene that `seen` began on: by distance where
-    /// both positions are known (the rig still within `sighting_distance_m`),
-    /// else by signature; never on a fixed installation
-    /// ([`EVERY_FRAME_A_NEW_SCENE`]). The monitor's sightings and the
-    /// daemon's calibration windows tell scenes apart by this one rule.
+    /// Whether `now` shows the scene that `seen` began on: by the rig's
+    /// motion where both poses are known (still within `sighting_distance_m`
+    /// and `sighting_turn_deg`), else by signature; never on a fixed
+    /// installation ([`EVERY_FRAME_A_NEW_SCENE`]). The monitor's sightings
+    /// and the daemon's calibration windows tell scenes apart by this one rule.
     pub fn shows_scene(&self, seen: &SceneView, now: &SceneView) -> bool {
         if self.same_scene_correlation >= EVERY_FRAME_A_NEW_SCENE {
             return false;
         }
-        match seen.distance_to(now) {
-            Some(driven_m) => driven_m < self.sighting_distance_m,
-            None => self.same_scene(&seen.signature, &now.signature),
+        match (seen.pose, now.pose) {
+            (Some(then), Some(now)) => {
+                let driven_m = (now.translation.vector - then.translation.vector).norm();
+                let turned = then.rotation.angle_to(&now.rotation);
+                driven_m < self.sighting_distance_m && turned < self.sighting_turn_deg.to_radians()
+            }
+            _ => self.same_scene(&seen.signature, &now.signature),
         }
     }
 
@@ -253,20 +264,13 @@ impl DriftParams {
     }
 }
 
-/// What a frame shows and where the rig was when it was taken (`None` where
-/// the odometry does not know): the two ways a scene is told apart.
+/// What a frame shows and the rig's pose when it was taken (in any fixed
+/// frame, [`crate::odometry::LidarOdometry::pose`]; `None` where the
+/// odometry does not know): the two ways a scene is told apart.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SceneView {
     pub signature: SceneSignature,
-    pub position: Option<Point3<f64>>,
-}
-
-impl SceneView {
-    /// How far the rig moved from this view to `other` (m); `None` unless
-    /// both positions are known, when scenes are told apart by signature.
-    pub fn distance_to(&self, other: &SceneView) -> Option<f64> {
-        Some((other.position? - self.position?).norm())
-    }
+    pub pose: Option<Isometry3<f64>>,
 }
 
 /// A [`DriftParams::same_scene_correlation`] no two frames reach: every frame
@@ -584,7 +588,7 @@ pub struct MonitorCounts {
 /// The scene in view and the slopes scored of it so far.
 #[derive(Debug, Clone)]
 struct Sighting {
-    /// The signature of its first frame and the rig's position at its first
+    /// The signature of its first frame and the rig's pose at its first
     /// frame with a known one: later frames are compared with this, not with
     /// the frame before, so a slow pan ends the sighting too.
     start: SceneView,
@@ -602,10 +606,10 @@ impl Sighting {
         Self { start, first_slopes: slopes, slope_sums: slopes, frames: 1, suspected: false }
     }
 
-    fn add(&mut self, slopes: &[f64; PROBE_AXES], position: Option<Point3<f64>>) {
+    fn add(&mut self, slopes: &[f64; PROBE_AXES], pose: Option<Isometry3<f64>>) {
         self.slope_sums.iter_mut().zip(slopes).for_each(|(sum, slope)| *sum += slope);
         self.frames += 1;
-        self.start.position = self.start.position.or(position);
+        self.start.pose = self.start.pose.or(pose);
     }
 
     fn mean_slopes(&self) -> [f64; PROBE_AXES] {
@@ -694,11 +698,11 @@ impl DriftMonitor {
         self.observe_at(score, None)
     }
 
-    /// [`Self::observe`] for a pair taken with the rig at `position` (m, in
-    /// any fixed frame: [`crate::odometry::LidarOdometry::pose`]), where that
-    /// is known: sightings then end by distance
-    /// ([`DriftParams::sighting_distance_m`]).
-    pub fn observe_at(&mut self, score: Result<&FrameScore, &Skip>, position: Option<Point3<f64>>) -> DriftState {
+    /// [`Self::observe`] for a pair taken with the rig at `pose` (in any
+    /// fixed frame: [`crate::odometry::LidarOdometry::pose`]), where that is
+    /// known: sightings then end by the distance driven and the angle turned
+    /// ([`DriftParams::sighting_distance_m`], [`DriftParams::sighting_turn_deg`]).
+    pub fn observe_at(&mut self, score: Result<&FrameScore, &Skip>, pose: Option<Isometry3<f64>>) -> DriftState {
         let score = match score {
             Ok(score) => score,
             Err(_) => {
@@ -709,10 +713,10 @@ impl DriftMonitor {
         };
         self.counts.scored += 1;
         self.skipped_in_a_row = 0;
-        let view = SceneView { signature: score.scene, position };
+        let view = SceneView { signature: score.scene, pose };
         let mut sighting = match self.sighting.take() {
             Some(mut seen) if self.params.shows_scene(&seen.start, &view) => {
-                seen.add(&score.slopes, position);
+                seen.add(&score.slopes, pose);
                 seen
             }
             previous => {
@@ -727,7 +731,7 @@ impl DriftMonitor {
         let slopes = sighting.mean_slopes();
         // One scene is one piece of evidence however long it stays in view:
         // its frames' mean slope, on top of the evidence of the scenes before.
-        let slack = if sighting.start.distance_to(&view).is_some() {
+        let slack = if sighting.start.pose.is_some() && view.pose.is_some() {
             self.params.cusum_slack_by_distance
         } else {
             self.params.cusum_slack
@@ -1090,11 +1094,11 @@ mod tests {
     }
 
     #[test]
-    fn where_the_position_is_known_a_sighting_lasts_its_distance_whatever_the_view() {
+    fn where_the_pose_is_known_a_sighting_lasts_its_distance_or_its_turn_whatever_the_view() {
         let sigma = 0.004;
         let prior = Baseline { mean: [0.0; PROBE_AXES], sigma: [sigma; PROBE_AXES] };
         let vehicle = DriftParams { prior, learn_frames: 10, sighting_distance_m: 4.0, ..DriftParams::default() };
-        let at = |x: f64| Some(Point3::new(x, 0.0, 0.0));
+        let at = |x: f64| Some(Isometry3::translation(x, 0.0, 0.0));
         // Driving at 1 m a frame, a new view every frame, each 3σ out: one sighting per 4 m.
         let mut monitor = DriftMonitor::new(vehicle);
         for k in 0..12 {
@@ -1110,6 +1114,13 @@ mod tests {
             monitor.observe_at(Ok(&tilted_scene(k % 7, CAMERA_X, 3.0 * sigma)), at(0.001 * (k % 3) as f64));
         }
         assert_eq!(monitor.counts().sightings, 1);
+        // Turning on the spot, 2° a frame, one view throughout: a sighting per 20°.
+        let mut turning = DriftMonitor::new(vehicle);
+        for k in 0..30 {
+            let heading = Isometry3::rotation(Vector3::z() * (2.0 * k as f64).to_radians());
+            turning.observe_at(Ok(&tilted_scene(1, CAMERA_X, 3.0 * sigma)), Some(heading));
+        }
+        assert_eq!(turning.counts().sightings, 3);
         // Where the odometry lost a frame, the signature decides: a new view is a new sighting.
         monitor.observe_at(Ok(&tilted_scene(100, CAMERA_X, 0.0)), None);
         assert_eq!(monitor.counts().sightings, 2);

@@ -91,14 +91,6 @@ pub struct Motion {
     pub pose: Isometry3<f64>,
 }
 
-impl Motion {
-    /// Where the rig is at this window, in the odometry frame: the origin of
-    /// its pose, what the drift monitor and the scene memory compare by.
-    pub fn position(&self) -> Point3<f64> {
-        Point3::from(self.pose.translation.vector)
-    }
-}
-
 /// The estimator: feed it consecutive windows.
 #[derive(Debug, Clone)]
 pub struct LidarOdometry {

@@ -199,6 +199,8 @@ pub struct MonitorConfig {
     /// several to a scene).
     pub odometry: bool,
     pub sighting_distance_m: f64,
+    /// On a vehicle: a sighting also ends once the rig has turned this far (°).
+    pub sighting_turn_deg: f64,
 }
 
 impl Default for MonitorConfig {
@@ -218,6 +220,7 @@ impl Default for MonitorConfig {
             fixed_scene: false,
             odometry: true,
             sighting_distance_m: d.sighting_distance_m,
+            sighting_turn_deg: d.sighting_turn_deg,
         }
     }
 }
@@ -463,6 +466,7 @@ impl Config {
         positive("monitor.cusum_slack_by_distance", m.cusum_slack_by_distance)?;
         positive("monitor.suspect_at", m.suspect_at)?;
         positive("monitor.sighting_distance_m", m.sighting_distance_m)?;
+        positive("monitor.sighting_turn_deg", m.sighting_turn_deg)?;
         if m.degraded_at.partial_cmp(&m.suspect_at) != Some(std::cmp::Ordering::Greater) {
             return bad("monitor.degraded_at", format!("must be above suspect_at ({})", m.suspect_at));
         }
@@ -555,6 +559,7 @@ impl Config {
             suspect_at: m.suspect_at,
             degraded_at: m.degraded_at,
             sighting_distance_m: m.sighting_distance_m,
+            sighting_turn_deg: m.sighting_turn_deg,
             same_scene_correlation: if m.fixed_scene {
                 crate::drift::EVERY_FRAME_A_NEW_SCENE
             } else {

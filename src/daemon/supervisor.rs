@@ -17,8 +17,9 @@
 //! **Every window a scene of its own.** A window starts only on a pair that
 //! shows none of the scenes the windows collected so far began on
 //! ([`DriftParams::shows_scene`], the rule the monitor's sightings end by):
-//! where the odometry knows the rig's position, a pair at least
-//! `sighting_distance_m` from where each of them began; where it does not,
+//! where the odometry knows the rig's pose, a pair at least
+//! `sighting_distance_m` from where each of them began or turned
+//! `sighting_turn_deg` from its heading there; where it does not,
 //! one whose [`SceneSignature`] differs. Pairs of those scenes are passed
 //! over. A vehicle standing at a light would otherwise hand the solver and
 //! the gate one scene several times, and a validation window that is the
@@ -57,7 +58,7 @@ use crate::follow::{FollowCounts, JointDeskewError, MergedWindow, RigFollower};
 use crate::geometry::{CameraModel, Extrinsic};
 use crate::odometry::{Motion, OdometryParams};
 use crate::publish::{EventKind, Origin};
-use nalgebra::{Isometry3, Point3};
+use nalgebra::Isometry3;
 
 /// Parameters of the supervisor (from `[monitor]` and `[recalibration]`).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -294,7 +295,7 @@ impl Collection {
             None => {
                 let scene = SceneView {
                     signature: SceneSignature::of_image(&pair.image, &params.drift),
-                    position: motion.map(|motion| motion.position()),
+                    pose: motion.map(|motion| motion.pose),
                 };
                 if self.scenes.iter().any(|seen| params.drift.shows_scene(seen, &scene)) {
                     self.repeated_pairs += 1;
@@ -409,7 +410,7 @@ impl Supervisor {
         let collecting = matches!(self.phase, Phase::Collecting(_));
         let (motion, measured) = self.follow_the_rig(&mut pair, collecting);
         match &mut self.phase {
-            Phase::Monitoring => self.monitor_pair(now, &pair, motion.map(|motion| motion.position())),
+            Phase::Monitoring => self.monitor_pair(now, &pair, motion.map(|motion| motion.pose)),
             Phase::Collecting(collection) => {
                 if collection.add(pair, motion, measured, &self.params) {
                     return self.windows_collected(now);
@@ -434,8 +435,8 @@ impl Supervisor {
         (motion, measured.map(|cloud| Measured { cloud, velocity: follower.velocity() }))
     }
 
-    /// Scores `pair` (taken with the rig at `position`, where the odometry knows it).
-    fn monitor_pair(&mut self, now: Instant, pair: &Pair, position: Option<Point3<f64>>) -> Vec<Output> {
+    /// Scores `pair` (taken with the rig at `pose`, where the odometry knows it).
+    fn monitor_pair(&mut self, now: Instant, pair: &Pair, pose: Option<Isometry3<f64>>) -> Vec<Output> {
         // At most rate_hz on average: the next slot is one interval after the previous
         // *slot*, not after the previous pair, so pairs arriving at the rate with jitter
         // are all scored, while a faster stream is thinned.
@@ -455,7 +456,7 @@ impl Supervisor {
             self.last_score = Some(*score);
         }
         let before = self.monitor.state();
-        let after = self.monitor.observe_at(score.as_ref(), position);
+        let after = self.monitor.observe_at(score.as_ref(), pose);
         let mut outputs = Vec::new();
         if after != before {
             outputs.push(Output::Publish);

@@ -22,7 +22,7 @@ use lcec::drift::{
 use lcec::metrics::perturb_in_lidar_frame;
 use lcec::sim::lidar::{scan, LidarNoise};
 use lcec::sim::{random_mounting, simulate, LidarModel, SimParams};
-use nalgebra::Point3;
+use nalgebra::Isometry3;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use std::time::Instant;
@@ -262,11 +262,11 @@ pub(crate) fn learn_baseline<'a>(
     let mut monitor = DriftMonitor::new(params);
     let seen = frames.clone().count();
     let mut alarms = 0;
-    for (score, position) in frames.cycle().take(4 * seen) {
+    for (score, pose) in frames.cycle().take(4 * seen) {
         if monitor.baseline().1 {
             break;
         }
-        if monitor.observe_at(score.as_ref(), position) == DriftState::Degraded {
+        if monitor.observe_at(score.as_ref(), pose) == DriftState::Degraded {
             alarms += 1;
             monitor.clear_evidence();
         }
@@ -276,7 +276,7 @@ pub(crate) fn learn_baseline<'a>(
 
 /// A frame's score and the rig's position when it was taken, where
 /// odometry measured it (`DriftMonitor::observe_at`).
-pub(crate) type Observed<'a> = (&'a Result<FrameScore, Skip>, Option<Point3<f64>>);
+pub(crate) type Observed<'a> = (&'a Result<FrameScore, Skip>, Option<Isometry3<f64>>);
 
 /// A frame whose position is not known: its sighting ends by signature.
 pub(crate) fn unplaced(score: &Result<FrameScore, Skip>) -> Observed<'_> {
@@ -297,9 +297,9 @@ pub(crate) fn false_alarms<'a>(learnt: &DriftMonitor, mut next: impl FnMut() -> 
     let mut monitor = learnt.clone();
     let mut hour = Hour { alarms: Vec::new(), skipped: 0 };
     for _ in 0..FRAMES_PER_HOUR {
-        let (score, position) = next();
+        let (score, pose) = next();
         hour.skipped += usize::from(score.is_err());
-        if monitor.observe_at(score.as_ref(), position) == DriftState::Degraded {
+        if monitor.observe_at(score.as_ref(), pose) == DriftState::Degraded {
             // Degraded means evidence, so an axis leads.
             hour.alarms.extend(monitor.leading());
             monitor = learnt.clone();

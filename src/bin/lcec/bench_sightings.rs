@@ -40,7 +40,7 @@ use lcec::sim::lidar::{scan, LidarNoise};
 use lcec::sim::render::render_camera;
 use lcec::sim::scene::Scene;
 use lcec::sim::{default_camera, random_mounting, RenderParams};
-use nalgebra::{Isometry3, Point3, Vector3};
+use nalgebra::{Isometry3, Translation3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use rayon::prelude::*;
@@ -116,10 +116,10 @@ struct Drive {
     frames: Vec<Score>,
     /// Per drift of [`PERTURBATIONS`], the drive's frames under it (empty for learning scenes).
     drifted: Vec<Vec<Score>>,
-    /// Per `--odometry-voxel` and speed, the rig's position at each of the
+    /// Per `--odometry-voxel` and speed, the rig's pose at each of the
     /// frames driven at it (every stride-th), by LiDAR odometry over them from
     /// the first (`None` where a window did not register).
-    positions: Vec<Vec<Vec<Option<Point3<f64>>>>>,
+    poses: Vec<Vec<Vec<Option<Isometry3<f64>>>>>,
     /// Per `--odometry-voxel`, the milliseconds each registration took.
     odometry_ms: Vec<Vec<f64>>,
 }
@@ -167,46 +167,44 @@ impl Road {
         let Some(voxel) = self.placed else {
             return frames.iter().step_by(self.stride).map(|score| (score, None)).collect();
         };
-        let positions = &drive.positions[voxel][self.speed];
-        let offset = self.next;
-        let last = positions.iter().rev().flatten().next().map_or(Vector3::zeros(), |p| p.coords);
+        let poses = &drive.poses[voxel][self.speed];
+        let offset = Translation3::from(self.next);
+        let last = poses.iter().rev().flatten().next().map_or(Vector3::zeros(), |p| p.translation.vector);
         self.next += last + Vector3::x() * (self.stride as f64 * STEP_M);
-        frames
-            .iter()
-            .step_by(self.stride)
-            .zip(positions)
-            .map(|(score, position)| (score, position.map(|p| p + offset)))
-            .collect()
+        frames.iter().step_by(self.stride).zip(poses).map(|(score, pose)| (score, pose.map(|p| offset * p))).collect()
     }
 }
 
-/// The rig's positions along `clouds`, taken `stride` frames apart, by LiDAR
-/// odometry on voxels of `voxel_m` (see [`Drive::positions`]), and the
-/// milliseconds each took; with `voxel_m` 0, the frames' true positions.
+/// The rig's poses along `clouds`, taken `stride` frames apart, by LiDAR
+/// odometry on voxels of `voxel_m` (see [`Drive::poses`]), and the
+/// milliseconds each took; with `voxel_m` 0, the frames' true poses (straight ahead).
 /// Each scene's map starts afresh, but the rig is already under way: the
 /// first motion is predicted as the drive's step, as on the road the bench
 /// joins the scenes into, where the odometry would carry its velocity from
 /// the scene before. (Until stop 39 it was predicted as none, a standing
 /// start 2–3 m from the first registration at 20–30 m/s, which 0.5 m
 /// voxels measured as no motion on half the drives.)
-fn odometry_positions(clouds: &[&PointCloud], stride: usize, voxel_m: f64) -> (Vec<Option<Point3<f64>>>, Vec<f64>) {
+fn odometry_poses(clouds: &[&PointCloud], stride: usize, voxel_m: f64) -> (Vec<Option<Isometry3<f64>>>, Vec<f64>) {
     let step_m = stride as f64 * STEP_M;
     if voxel_m == 0.0 {
-        return ((0..clouds.len()).map(|k| Some(Point3::new(k as f64 * step_m, 0.0, 0.0))).collect(), Vec::new());
+        return (
+            (0..clouds.len()).map(|k| Some(Isometry3::translation(k as f64 * step_m, 0.0, 0.0))).collect(),
+            Vec::new(),
+        );
     }
     let mut odometry = LidarOdometry::new(OdometryParams { voxel_m, ..OdometryParams::default() })
         .predicting(Isometry3::translation(step_m, 0.0, 0.0));
     let mut took_ms = Vec::new();
-    let positions = clouds
+    let poses = clouds
         .iter()
         .map(|cloud| {
             let start = Instant::now();
             let motion = odometry.register(cloud);
             took_ms.push(start.elapsed().as_secs_f64() * 1e3);
-            motion.ok().map(|motion| motion.position())
+            motion.ok().map(|motion| motion.pose)
         })
         .collect();
-    (positions, took_ms)
+    (poses, took_ms)
 }
 
 pub fn sightings(args: &SightingsArgs) -> Result<()> {
@@ -327,19 +325,19 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
             let mut drives_under = (0..in_service.len()).map(|k| per_frame.iter().map(|f| f[k]).collect());
             let frames = drives_under.next().unwrap_or_default();
             let standing = score(&scene, seed, 0.0, args.synthetic.seconds, &in_service[..1]).0[0];
-            let (positions, odometry_ms): (Vec<Vec<_>>, Vec<Vec<_>>) = voxels
+            let (poses, odometry_ms): (Vec<Vec<_>>, Vec<Vec<_>>) = voxels
                 .iter()
                 .map(|&voxel| {
-                    let (positions, ms): (Vec<_>, Vec<_>) = strides
+                    let (poses, ms): (Vec<_>, Vec<_>) = strides
                         .iter()
                         .map(|&stride| {
-                            odometry_positions(&clouds.iter().step_by(stride).collect::<Vec<_>>(), stride, voxel)
+                            odometry_poses(&clouds.iter().step_by(stride).collect::<Vec<_>>(), stride, voxel)
                         })
                         .unzip();
-                    (positions, ms.concat())
+                    (poses, ms.concat())
                 })
                 .unzip();
-            Drive { standing, frames, drifted: drives_under.collect(), positions, odometry_ms }
+            Drive { standing, frames, drifted: drives_under.collect(), poses, odometry_ms }
         })
         .collect();
     say!(
