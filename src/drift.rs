@@ -249,9 +249,9 @@ impl DriftParams {
             return false;
         }
         match (seen.pose, now.pose) {
-            (Some(then), Some(now)) => {
-                let driven_m = (now.translation.vector - then.translation.vector).norm();
-                let turned = then.rotation.angle_to(&now.rotation);
+            (Some(from), Some(to)) => {
+                let driven_m = (to.translation.vector - from.translation.vector).norm();
+                let turned = from.rotation.angle_to(&to.rotation);
                 driven_m < self.sighting_distance_m && turned < self.sighting_turn_deg.to_radians()
             }
             _ => self.same_scene(&seen.signature, &now.signature),
