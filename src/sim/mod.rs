@@ -45,6 +45,13 @@ pub struct SimParams {
     pub speed_mps: f64,
 }
 
+impl SimParams {
+    /// The LiDAR accumulation window (s): `seconds`, or the model's default.
+    pub fn capture_seconds(&self) -> f64 {
+        self.seconds.unwrap_or_else(|| self.lidar.default_seconds())
+    }
+}
+
 impl Default for SimParams {
     fn default() -> Self {
         Self {
@@ -89,7 +96,7 @@ pub fn random_mounting(seed: u64) -> Extrinsic {
 pub fn simulate(params: &SimParams) -> SimFrame {
     let scene = Scene::generate(params.seed);
     let truth = params.extrinsic.unwrap_or_else(|| random_mounting(params.seed));
-    let seconds = params.seconds.unwrap_or_else(|| params.lidar.default_seconds());
+    let seconds = params.capture_seconds();
     let at_picture = scene.driven(params.speed_mps * seconds / 2.0);
     let image = render::render_camera(&at_picture, &params.camera, &truth, &params.render, params.seed);
     let cloud =

@@ -113,7 +113,7 @@ fn deskewed_capture(
     by: DeskewBy,
     odometry: &OdometryParams,
 ) -> Result<Option<PointCloud>, String> {
-    let seconds = sim.seconds.unwrap_or_else(|| sim.lidar.default_seconds());
+    let seconds = sim.capture_seconds();
     let velocity = match by {
         DeskewBy::None => return Ok(None),
         DeskewBy::Truth => RigVelocity { linear: Vector3::new(sim.speed_mps, 0.0, 0.0), angular: Vector3::zeros() },
@@ -156,7 +156,7 @@ const LEAD_IN_PAIRS: usize = 3;
 /// the same scene, not merged). A pair the odometry lost is passed over, as
 /// the daemon passes it over.
 fn streamed(frame: &SimFrame, sim: &SimParams, odometry: &OdometryParams) -> Result<(PointCloud, RigVelocity), String> {
-    let seconds = sim.seconds.unwrap_or_else(|| sim.lidar.default_seconds());
+    let seconds = sim.capture_seconds();
     let picture_s = seconds / 2.0;
     let lead_in_s = LEAD_IN_PAIRS as f64 * PAIR_S;
     let behind = frame.scene.driven(-sim.speed_mps * lead_in_s);

@@ -66,7 +66,7 @@ pub fn run(args: &SimArgs) -> Result<()> {
         args.out_dir.display(),
         frame.cloud.len(),
         args.lidar,
-        params.seconds.unwrap_or_else(|| args.lidar.default_seconds()),
+        params.capture_seconds(),
         frame.camera.width,
         frame.camera.height
     );
