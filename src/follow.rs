@@ -259,6 +259,15 @@ mod tests {
     use crate::sim::LidarModel;
     use nalgebra::{Point3, Vector3};
 
+    /// Window `k` (0.1 s) of a Mid-70 driving through `scene` at `speed_mps`,
+    /// its times from its centre, and its centre (ns).
+    fn drive_window(scene: &Scene, k: usize, speed_mps: f64) -> (PointCloud, u64) {
+        let start_s = 0.1 * k as f64;
+        let mut cloud = scan_driving(scene, LidarModel::Mid70, start_s, 0.1, &LidarNoise::default(), 3, speed_mps);
+        cloud.time.iter_mut().flatten().for_each(|t| *t -= start_s + 0.05);
+        (cloud, ((start_s + 0.05) * 1e9).round() as u64)
+    }
+
     #[test]
     fn a_capture_is_cut_into_windows_in_time_order() {
         let capture = scan_driving(&Scene::generate(3), LidarModel::Mid70, 0.0, 0.35, &LidarNoise::default(), 3, 0.0);
@@ -287,26 +296,26 @@ mod tests {
         // shot at time t is seen from a heading of ω·t, so a 0.1 s window
         // smears over 2°. Eight seconds of it, twice the four after which
         // the odometry used to stop turning (its unrenormalised quaternion).
-        let (scene, noise, turn) = (Scene::generate(3), LidarNoise::default(), 20.0_f64.to_radians());
+        let (scene, turn) = (Scene::generate(3), 20.0_f64.to_radians());
         let heading = |t: f64| nalgebra::UnitQuaternion::from_euler_angles(0.0, 0.0, turn * t).cast::<f32>();
         let mut follower = RigFollower::new(OdometryParams::default());
         for k in 0..80 {
-            let (start_s, centre_s) = (0.1 * k as f64, 0.1 * k as f64 + 0.05);
-            let scanned = scan_driving(&scene, LidarModel::Mid70, start_s, 0.1, &noise, 3, 0.0);
+            let (scanned, centre_ns) = drive_window(&scene, k, 0.0);
+            let centre_s = centre_ns as f64 * 1e-9;
             let times = scanned.time.as_ref().expect("a Livox window is timed");
             let seen_at = |t: f64, p: &Point3<f32>| heading(t).inverse() * p;
             // Each point as the turning rig measures it, and as it lies in the rig's frame at the centre.
-            let measured: Vec<Point3<f32>> = scanned.points.iter().zip(times).map(|(p, &t)| seen_at(t, p)).collect();
+            let measured: Vec<Point3<f32>> =
+                scanned.points.iter().zip(times).map(|(p, &t)| seen_at(centre_s + t, p)).collect();
             let at_centre: Vec<Point3<f32>> = scanned.points.iter().map(|p| seen_at(centre_s, p)).collect();
             let median_off = |points: &[Point3<f32>]| {
                 let mut off: Vec<f32> = points.iter().zip(&at_centre).map(|(p, q)| (p - q).norm()).collect();
                 off.sort_by(f32::total_cmp);
                 off[off.len() / 2]
             };
-            let time = times.iter().map(|t| t - centre_s).collect();
-            let mut window = PointCloud { points: measured, time: Some(time), ..scanned.clone() };
+            let mut window = PointCloud { points: measured, ..scanned.clone() };
             let raw = median_off(&window.points);
-            let motion = follower.follow(&mut window, (centre_s * 1e9).round() as u64, 0.0);
+            let motion = follower.follow(&mut window, centre_ns, 0.0);
             let motion = motion.unwrap_or_else(|| panic!("window {k} registered"));
             let (_, _, yaw) = motion.pose.rotation.euler_angles();
             let turned = turn * 0.1 * k as f64;
@@ -333,13 +342,11 @@ mod tests {
         // `lcecd` restarted on the road: the first motion is predicted as none, 3 m short.
         // (On 1 m voxels this drive is lost after three windows.) Six windows, 18 m: the
         // courtyard's front wall ends the drive soon after.
-        let (scene, noise, speed) = (Scene::generate(3), LidarNoise::default(), 30.0);
+        let scene = Scene::generate(3);
         let mut follower = RigFollower::new(OdometryParams::default());
         for k in 0..6 {
-            let (start_s, centre_s) = (0.1 * k as f64, 0.1 * k as f64 + 0.05);
-            let mut window = scan_driving(&scene, LidarModel::Mid70, start_s, 0.1, &noise, 3, speed);
-            window.time.iter_mut().flatten().for_each(|t| *t -= centre_s);
-            let motion = follower.follow(&mut window, (centre_s * 1e9).round() as u64, 0.0);
+            let (mut window, centre_ns) = drive_window(&scene, k, 30.0);
+            let motion = follower.follow(&mut window, centre_ns, 0.0);
             let motion = motion.unwrap_or_else(|| panic!("window {k} registered"));
             if k >= 3 {
                 let step = motion.delta.translation.vector;
@@ -352,13 +359,9 @@ mod tests {
     fn a_lost_window_is_counted_and_forgets_the_velocity() {
         let scene = Scene::generate(3);
         let mut follower = RigFollower::new(OdometryParams::default());
-        let noise = LidarNoise::default();
         // From a standing start the first motions are measured from no prediction: five windows in.
         for k in 0..5 {
-            let start_s = 0.1 * k as f64;
-            let mut window = scan_driving(&scene, LidarModel::Mid70, start_s, 0.1, &noise, 3, 10.0);
-            window.time.iter_mut().flatten().for_each(|t| *t -= start_s + 0.05);
-            let centre_ns = ((start_s + 0.05) * 1e9).round() as u64;
+            let (mut window, centre_ns) = drive_window(&scene, k, 10.0);
             assert!(follower.follow(&mut window, centre_ns, 0.0).is_some(), "window {k}");
         }
         let velocity = follower.velocity().expect("a velocity after four motions");
@@ -372,14 +375,8 @@ mod tests {
 
     #[test]
     fn a_window_of_pairs_is_deskewed_as_one_capture_from_the_odometrys_velocity() {
-        let (scene, noise, speed) = (Scene::generate(3), LidarNoise::default(), 10.0);
-        // Pair k of a 10 m/s drive, its times from its centre, and its centre (ns).
-        let pair = |k: usize| {
-            let start_s = 0.1 * k as f64;
-            let mut cloud = scan_driving(&scene, LidarModel::Mid70, start_s, 0.1, &noise, 3, speed);
-            cloud.time.iter_mut().flatten().for_each(|t| *t -= start_s + 0.05);
-            (cloud, ((start_s + 0.05) * 1e9).round() as u64)
-        };
+        let (scene, speed) = (Scene::generate(3), 10.0);
+        let pair = |k: usize| drive_window(&scene, k, speed);
         let mut follower = RigFollower::new(OdometryParams::default());
         for k in 0..3 {
             let (mut cloud, centre_ns) = pair(k);
