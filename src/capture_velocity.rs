@@ -124,21 +124,7 @@ const PASSES: usize = 3;
 /// capture, measured from the capture alone (module docs).
 pub fn measured_velocity(cloud: &PointCloud, params: &CaptureVelocityParams) -> Result<RigVelocity, VelocityError> {
     let first_estimate = window_by_window(cloud, params)?;
-    jointly(cloud, first_estimate, params)
-}
-
-/// The capture's velocity measured by the joint stage alone, from
-/// `first_estimate` (a velocity the rig was already known to move at, as
-/// `lcecd`'s streaming odometry knows it): [`measured_velocity`] without its
-/// first stage. The estimate must lie within about the joint stage's 1 m
-/// pairing distance over the capture; from standing still it converged on
-/// no 10 m/s drive (README).
-pub fn refined_velocity(
-    cloud: &PointCloud,
-    first_estimate: RigVelocity,
-    params: &CaptureVelocityParams,
-) -> Result<RigVelocity, VelocityError> {
-    jointly(cloud, first_estimate, params)
+    refined_velocity(cloud, first_estimate, params)
 }
 
 /// The first stage: windows registered in turn, the mean of their steps. A
@@ -221,9 +207,13 @@ fn downsampled(
         .collect()
 }
 
-/// The second stage: Gauss–Newton on the velocity from `initial`, every
-/// source point paired with its nearest map points of other windows.
-fn jointly(
+/// The second stage, also on its own: the capture's velocity by
+/// Gauss–Newton from `initial` (a velocity the rig was already known to
+/// move at, as `lcecd`'s streaming odometry knows it), every source point
+/// paired with its nearest map points of other windows. `initial` must lie
+/// within about the 1 m pairing distance over the capture; from standing
+/// still it converged on no 10 m/s drive (README).
+pub fn refined_velocity(
     cloud: &PointCloud,
     initial: RigVelocity,
     params: &CaptureVelocityParams,
@@ -459,7 +449,7 @@ mod tests {
         let coarse = CaptureVelocityParams { odometry, ..CaptureVelocityParams::default() };
         let windows_alone = window_by_window(&capture, &coarse).unwrap();
         assert!((windows_alone.linear - truth.linear).norm() > 0.5, "{windows_alone:?}");
-        assert_near(&jointly(&capture, windows_alone, &coarse).unwrap(), &truth, 0.05, 0.005);
+        assert_near(&refined_velocity(&capture, windows_alone, &coarse).unwrap(), &truth, 0.05, 0.005);
     }
 
     #[test]
@@ -486,7 +476,8 @@ mod tests {
     fn a_capture_with_nothing_seen_twice_is_an_error() {
         // The two walls 5 m apart: no point has another window's within reach.
         let error =
-            jointly(&two_walls([10.0, 15.0]), RigVelocity::default(), &CaptureVelocityParams::default()).unwrap_err();
+            refined_velocity(&two_walls([10.0, 15.0]), RigVelocity::default(), &CaptureVelocityParams::default())
+                .unwrap_err();
         assert_eq!(error, VelocityError::TooFewPairs { pairs: 0, needed: 200 });
         assert!(error.to_string().contains("only 0 points lie on a surface"), "{error}");
     }
@@ -497,7 +488,7 @@ mod tests {
         let capture = capture(LidarModel::Mid70, 3, 0.6, 10.0);
         let start = RigVelocity { linear: Vector3::new(10.0, 2.0, 0.0), ..RigVelocity::default() };
         let params = CaptureVelocityParams { max_iterations: 1, ..CaptureVelocityParams::default() };
-        let error = jointly(&capture, start, &params).unwrap_err();
+        let error = refined_velocity(&capture, start, &params).unwrap_err();
         assert!(matches!(error, VelocityError::NotSettled { iterations: 1, step } if step > 0.01), "{error}");
         assert!(error.to_string().contains("had not settled after 1 iterations"), "{error}");
     }
@@ -506,7 +497,8 @@ mod tests {
     fn a_capture_of_one_wall_leaves_the_velocity_unconstrained() {
         // One wall seen twice fixes the motion towards it, not along it.
         let error =
-            jointly(&two_walls([10.0, 10.0]), RigVelocity::default(), &CaptureVelocityParams::default()).unwrap_err();
+            refined_velocity(&two_walls([10.0, 10.0]), RigVelocity::default(), &CaptureVelocityParams::default())
+                .unwrap_err();
         assert!(matches!(error, VelocityError::Unconstrained { pairs } if pairs >= 200), "{error}");
         assert!(error.to_string().contains("leave the velocity unconstrained"), "{error}");
     }
