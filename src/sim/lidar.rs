@@ -174,6 +174,22 @@ pub fn scan_driving(
     seed: u64,
     speed_mps: f64,
 ) -> PointCloud {
+    scan_along(scene, model, start_s, seconds, noise, seed, |t| speed_mps * t)
+}
+
+/// [`scan`] from a rig that has moved `travel(t)` metres forward (along
+/// LiDAR x, negative: back) of where `scene` has it at time `t`: any
+/// straight-line drive, such as [`shuttle`]'s. Each point is in the LiDAR
+/// frame of its own shot's moment.
+pub fn scan_along(
+    scene: &Scene,
+    model: LidarModel,
+    start_s: f64,
+    seconds: f64,
+    noise: &LidarNoise,
+    seed: u64,
+    travel: impl Fn(f64) -> f64,
+) -> PointCloud {
     let first = (start_s.max(0.0) * model.point_rate()).round() as u64;
     let shots = (seconds.max(0.0) * model.point_rate()).round() as u64;
     let mut rng = Pcg64Mcg::seed_from_u64(seed ^ 0x01d4_a50f_5ca9 ^ first);
@@ -189,7 +205,7 @@ pub fn scan_driving(
     };
     for index in first..first + shots {
         let shot = shot(model, index);
-        let origin = Point3::new(speed_mps * shot.time, 0.0, 0.0);
+        let origin = Point3::new(travel(shot.time), 0.0, 0.0);
         let Some(hit) = scene.intersect(&origin, &shot.direction) else { continue };
         if hit.distance > noise.max_range {
             continue;
@@ -212,6 +228,14 @@ pub fn scan_driving(
         }
     }
     cloud
+}
+
+/// A rig driving `length_m` forward and back again in `period_s`, smoothly
+/// (x = L/2 · (1 − cos 2πt/T): at rest at both ends, π·L/T at the middle),
+/// and again every period: a drive that stays in a bounded scene for as
+/// long as it lasts, and whose recording loops without a seam.
+pub fn shuttle(length_m: f64, period_s: f64) -> impl Fn(f64) -> f64 {
+    move |t| length_m / 2.0 * (1.0 - (TAU * t / period_s).cos())
 }
 
 #[cfg(test)]
