@@ -79,6 +79,32 @@ fn sim_writes_every_lidar_model() {
 }
 
 #[test]
+fn sim_records_a_drive_that_livox_info_reads() {
+    let dir = tempfile::tempdir().unwrap();
+    let out =
+        lcec(&["sim", "drive", "--recording", "--lidar", "mid360", "--seconds", "0.48", "--speed", "5"], dir.path());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout(&out).contains("1000 packets") && stdout(&out).contains("5 camera frames"), "{}", stdout(&out));
+    // 96-point packets every 480 µs, stamped by the sensor from 0.
+    let info = stdout(&lcec(&["livox", "info", "drive/lidar.pcap"], dir.path()));
+    assert!(info.contains("Sdk2Points(CartesianHigh): 1000 packets") && info.contains("decode errors 0"), "{info}");
+    assert!(info.contains("sensor time span 0.480 s (from 0 ns)"), "{info}");
+    let listing = std::fs::read_to_string(dir.path().join("drive/camera/timestamps.txt")).unwrap();
+    let times: Vec<&str> = listing.lines().map(|l| l.split_whitespace().nth(1).unwrap()).collect();
+    assert_eq!(times.first(), Some(&"1800000000.050000000"), "mid-way through the first LiDAR window: {listing}");
+    assert_eq!(times.len(), 5);
+    for file in ["camera/000004.jpg", "camera.yaml", "extrinsic_gt.json"] {
+        assert!(dir.path().join("drive").join(file).exists(), "{file}");
+    }
+    // A shuttle loops: its period holds whole packets and whole frames.
+    let out = lcec(&["sim", "x", "--recording", "--shuttle", "3", "--seconds", "5"], dir.path());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("must be a multiple of 2.4 s"), "{out:?}");
+    let out = lcec(&["sim", "x", "--recording", "--lidar", "spin64"], dir.path());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("only the Livox models"), "{out:?}");
+    assert!(!lcec(&["sim", "x", "--shuttle", "3"], dir.path()).status.success(), "--shuttle without --recording");
+}
+
+#[test]
 fn bad_inputs_fail_with_a_message_naming_the_file() {
     let dir = tempfile::tempdir().unwrap();
     std::fs::write(dir.path().join("bad.json"), "{\"T_camera_lidar\": [[1, 0]]}").unwrap();

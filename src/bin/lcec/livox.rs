@@ -174,17 +174,7 @@ fn emulate(
         "--model spin64: only the Livox models mid70 and mid360 are emulated"
     );
     let cloud = lidar::scan(&Scene::generate(seed), lidar_model, 0.0, 1.0, &lidar::LidarNoise::default(), seed);
-    let returns: Vec<sdk1::RawReturn> = (0..cloud.len())
-        .map(|i| {
-            let p = cloud.points[i];
-            let mm = |v: f32| (v * 1000.0).round() as i32;
-            sdk1::RawReturn {
-                xyz_mm: [mm(p.x), mm(p.y), mm(p.z)],
-                reflectivity: cloud.intensity_at(i).clamp(0.0, 255.0) as u8,
-                ..Default::default()
-            }
-        })
-        .collect();
+    let returns: Vec<sdk1::RawReturn> = (0..cloud.len()).map(|i| crate::recording::raw_return(&cloud, i)).collect();
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     runtime.block_on(async {
         let (stop, stopped) = tokio::sync::watch::channel(false);

@@ -21,6 +21,7 @@ mod demo;
 mod eval;
 mod export;
 mod livox;
+mod recording;
 mod segmenter;
 mod sim;
 mod ui;

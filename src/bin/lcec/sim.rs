@@ -1,5 +1,6 @@
 //! `lcec sim`: write a synthetic frame directory.
 
+use crate::recording::{write_recording, Drive, RecordingParams};
 use anyhow::{Context, Result};
 use clap::Args;
 use lcec::io::frame::{write_frame, FrameContents};
@@ -24,6 +25,18 @@ pub struct SimArgs {
     /// times; the picture is taken at the window's centre.
     #[arg(long, default_value_t = 0.0)]
     pub speed: f64,
+    /// Write a recording of a drive instead of one frame, `--seconds` long
+    /// [default 4.8]: `lidar.pcap` (the LiDAR's point packets, real SDK1/SDK2
+    /// bytes), `camera/` (10 Hz JPEG frames with `timestamps.txt`),
+    /// `camera.yaml` and `extrinsic_gt.json` — what `lcecd` replays with
+    /// `[lidar] replay` (mid70 and mid360 only).
+    #[arg(long)]
+    pub recording: bool,
+    /// With `--recording`: drive this far forward and back again (m) instead
+    /// of at `--speed`, at rest at both ends; the period must be a multiple
+    /// of 2.4 s (Mid-70) or 1.2 s (Mid-360), so that a looped replay is seamless.
+    #[arg(long, requires = "recording", conflicts_with = "speed")]
+    pub shuttle: Option<f64>,
 }
 
 /// Writes a simulated frame as a frame directory with its `extrinsic_gt.json`.
@@ -48,6 +61,9 @@ pub fn check_speed(speed_mps: f64) -> Result<()> {
 }
 
 pub fn run(args: &SimArgs) -> Result<()> {
+    if args.recording {
+        return record(args);
+    }
     if let Some(s) = args.seconds {
         anyhow::ensure!(s.is_finite() && s > 0.0 && s <= 60.0, "--seconds must be in (0, 60], got {s}");
     }
@@ -69,6 +85,27 @@ pub fn run(args: &SimArgs) -> Result<()> {
         params.capture_seconds(),
         frame.camera.width,
         frame.camera.height
+    );
+    Ok(())
+}
+
+fn record(args: &SimArgs) -> Result<()> {
+    check_speed(args.speed)?;
+    let drive = match args.shuttle {
+        Some(length_m) => Drive::Shuttle { length_m },
+        None => Drive::Straight { speed_mps: args.speed },
+    };
+    let params = RecordingParams { seed: args.seed, lidar: args.lidar, seconds: args.seconds.unwrap_or(4.8), drive };
+    let written = write_recording(&args.out_dir, &params)
+        .with_context(|| format!("writing the recording {}", args.out_dir.display()))?;
+    say!(
+        "wrote {}: {:.1} s of {} ({} packets, {} points) and {} camera frames, extrinsic_gt.json",
+        args.out_dir.display(),
+        params.seconds,
+        args.lidar,
+        written.packets,
+        written.points,
+        written.frames
     );
     Ok(())
 }
