@@ -81,6 +81,14 @@ impl PointBatch {
         (!self.is_empty()).then(|| self.time_ns(self.len() - 1))
     }
 
+    /// Moves every point's time `ns` later: a looped replay's later passes,
+    /// whose sensor time runs on.
+    pub fn delay(&mut self, ns: u64) {
+        for run in &mut self.runs {
+            run.t0_ns += ns;
+        }
+    }
+
     /// The time runs (for consumers that want packet-level timing).
     pub fn time_runs(&self) -> &[TimeRun] {
         &self.runs
