@@ -34,8 +34,22 @@ pub enum Pace {
 pub enum Stamp {
     /// The recorded time (for offline work on a recording).
     Recorded,
-    /// The time of delivery, so a replay can stand in for a live camera next to live sensors.
+    /// The time of delivery, so a replay can stand in for a live camera next
+    /// to live sensors: at the recorded pace, the instant the frame was due
+    /// (a live camera's frame is stamped at exposure, not when a reader
+    /// happens to take it), else when it was handed over.
     Arrival,
+}
+
+/// Where a replay at the recorded pace stands: the frame recorded at
+/// `recorded` (a directory's timestamps: since the Unix epoch) is due at
+/// `at`. Replays of one recording — its camera frames here, its LiDAR
+/// packets in `lcec-livox` — given one origin stay in step, however long
+/// each takes to open.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ReplayOrigin {
+    pub at: Instant,
+    pub recorded: Duration,
 }
 
 /// Options shared by every replay source.
@@ -47,11 +61,14 @@ pub struct ReplayOptions {
     pub stamp: Stamp,
     /// Frame rate assumed when a directory has no timestamps.
     pub fps: f64,
+    /// At the recorded pace: when each frame is due; `None` paces from the
+    /// first frame, delivered as soon as it is asked for.
+    pub origin: Option<ReplayOrigin>,
 }
 
 impl Default for ReplayOptions {
     fn default() -> Self {
-        Self { pace: Pace::Recorded { speed: 1.0 }, looping: false, stamp: Stamp::Recorded, fps: 10.0 }
+        Self { pace: Pace::Recorded { speed: 1.0 }, looping: false, stamp: Stamp::Recorded, fps: 10.0, origin: None }
     }
 }
 
@@ -206,19 +223,25 @@ impl CameraSource for ReplaySource {
         }
         let index = self.next;
         let recorded = self.times[index] - self.times[0] + self.loop_span * pass as u32;
-        if let Pace::Recorded { speed } = self.options.pace {
-            let started = *self.started.get_or_insert_with(Instant::now);
-            let due = started + recorded.div_f64(speed);
-            if let Some(wait) = due.checked_duration_since(Instant::now()) {
-                std::thread::sleep(wait);
-            }
-        }
-        let image = self.load(index)?;
-        let received = SystemTime::now();
         let sensor = self.times[0] + recorded;
-        let capture = match self.options.stamp {
-            Stamp::Recorded => UNIX_EPOCH + sensor,
-            Stamp::Arrival => received,
+        // Decoded before the wait, so that it is handed over when due.
+        let image = self.load(index)?;
+        let due = match self.options.pace {
+            Pace::Recorded { speed } => Some(match self.options.origin {
+                Some(origin) if sensor >= origin.recorded => origin.at + (sensor - origin.recorded).div_f64(speed),
+                Some(origin) => origin.at.checked_sub((origin.recorded - sensor).div_f64(speed)).unwrap_or(origin.at),
+                None => *self.started.get_or_insert_with(Instant::now) + recorded.div_f64(speed),
+            }),
+            Pace::AsFastAsPossible => None,
+        };
+        if let Some(wait) = due.and_then(|due| due.checked_duration_since(Instant::now())) {
+            std::thread::sleep(wait);
+        }
+        let received = SystemTime::now();
+        let capture = match (self.options.stamp, due) {
+            (Stamp::Recorded, _) => UNIX_EPOCH + sensor,
+            (Stamp::Arrival, Some(due)) => received - Instant::now().saturating_duration_since(due),
+            (Stamp::Arrival, None) => received,
         };
         let frame = Frame {
             image,
@@ -411,7 +434,36 @@ mod tests {
         // Three intervals of 40 ms at double speed: 60 ms.
         assert!(elapsed >= Duration::from_millis(60) && elapsed < Duration::from_millis(400), "{elapsed:?}");
         let spacing = frames[3].time.capture.duration_since(frames[0].time.capture).unwrap();
-        assert!(spacing >= Duration::from_millis(60), "arrival stamps follow the pace: {spacing:?}");
+        // Stamped when due: the pace itself, whatever the sleeps overshot.
+        let off = spacing.as_secs_f64() - 0.060;
+        assert!(off.abs() < 1e-3, "arrival stamps follow the pace: {spacing:?}");
+    }
+
+    #[test]
+    fn an_origin_sets_when_each_frame_is_due_and_stamped() {
+        let images = vec![RgbImage::new(2, 2); 3];
+        // Frames recorded at 0, 50 and 100 ms; recorded time 50 ms falls 80 ms
+        // from now: the first frame is a past one (due 30 ms from now), the
+        // others 80 and 130 ms from now.
+        let (now, wall) = (Instant::now(), SystemTime::now());
+        let origin = ReplayOrigin { at: now + Duration::from_millis(80), recorded: Duration::from_millis(50) };
+        let options = ReplayOptions { stamp: Stamp::Arrival, origin: Some(origin), ..Default::default() };
+        let mut source = ReplaySource::from_images("seq:origin", images, Duration::from_millis(50), options).unwrap();
+        for due_ms in [30, 80, 130] {
+            let frame = source.next_frame().unwrap();
+            let delivered = now.elapsed();
+            assert!(delivered >= Duration::from_millis(due_ms), "delivered at {delivered:?}, due at {due_ms} ms");
+            let stamp = frame.time.capture.duration_since(wall).unwrap().as_secs_f64() * 1e3;
+            assert!((stamp - due_ms as f64).abs() < 5.0, "stamped {stamp:.1} ms, due at {due_ms} ms");
+        }
+        // Asked for late, a frame is handed over at once, stamped when it was due.
+        std::thread::sleep(Duration::from_millis(100));
+        let mut late =
+            ReplaySource::from_images("seq:late", vec![RgbImage::new(2, 2)], Duration::from_millis(50), options)
+                .unwrap();
+        let frame = late.next_frame().unwrap();
+        let stamp = frame.time.capture.duration_since(wall).unwrap().as_secs_f64() * 1e3;
+        assert!((stamp - 30.0).abs() < 5.0, "a late frame stamped {stamp:.1} ms, due at 30 ms");
     }
 
     #[test]
