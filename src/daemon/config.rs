@@ -55,7 +55,8 @@ pub enum LidarModel {
 #[serde(deny_unknown_fields)]
 pub struct LidarConfig {
     pub model: LidarModel,
-    /// This computer's address on the sensor network.
+    /// This computer's address on the sensor network (unused by a replay).
+    #[serde(default = "unspecified")]
     pub host_ip: Ipv4Addr,
     /// The LiDAR's address (Mid-70: this or `broadcast_code`; Mid-360: required).
     #[serde(default)]
@@ -90,6 +91,17 @@ pub struct LidarConfig {
     /// the field; it grows by ~1.5 MB/s for a Mid-70). Replaced at each start.
     #[serde(default)]
     pub record: Option<PathBuf>,
+    /// Replay this recording of the LiDAR's datagrams (pcap or pcapng: what
+    /// `record` writes, a `tcpdump`, `lcec sim --recording`) instead of
+    /// listening on the network: its packets at their recorded pace, and the
+    /// camera — a `dir:` replay recorded beside it — in step with them, both
+    /// stamped onto the present. The daemon stops when it ends.
+    #[serde(default)]
+    pub replay: Option<PathBuf>,
+    /// With `replay`: start again after the last packet, the sensor's clock
+    /// running on (the camera's `replay_loop` must say the same).
+    #[serde(default)]
+    pub replay_loop: bool,
     /// Points accumulated per drift-scoring window (s).
     #[serde(default = "default_window")]
     pub window_s: f64,
@@ -100,6 +112,9 @@ pub struct LidarConfig {
 
 fn default_true() -> bool {
     true
+}
+fn unspecified() -> Ipv4Addr {
+    Ipv4Addr::UNSPECIFIED
 }
 fn default_broadcast_port() -> u16 {
     55000
@@ -376,8 +391,9 @@ impl Config {
         })?;
         let mut config = Self::parse(&text).map_err(|(key, reason)| ConfigError { file, key, reason })?;
         let base = path.parent().unwrap_or(Path::new("."));
-        let optional =
-            config.lidar.record.iter_mut().chain(&mut config.segmenter.model_dir).chain(&mut config.segmenter.runtime);
+        let optional = (config.lidar.record.iter_mut().chain(&mut config.lidar.replay))
+            .chain(&mut config.segmenter.model_dir)
+            .chain(&mut config.segmenter.runtime);
         for p in [&mut config.camera.intrinsics, &mut config.extrinsic.initial, &mut config.state.dir]
             .into_iter()
             .chain(optional)
@@ -406,17 +422,12 @@ impl Config {
         Ok(config)
     }
 
-    fn validate(&self) -> Result<(), (String, String)> {
+    /// The LiDAR on the network: what each model needs to be found.
+    fn validate_network(&self) -> Result<(), (String, String)> {
         let bad = |key: &str, reason: String| Err((key.to_string(), reason));
-        let positive = |key: &str, value: f64| {
-            if value.is_finite() && value > 0.0 {
-                Ok(())
-            } else {
-                bad(key, format!("must be a positive number, got {value}"))
-            }
-        };
-        positive("lidar.window_s", self.lidar.window_s)?;
-        positive("lidar.calibration_window_s", self.lidar.calibration_window_s)?;
+        if self.lidar.host_ip.is_unspecified() {
+            return bad("lidar.host_ip", "name this computer's address on the sensor network".into());
+        }
         if self.lidar.model == LidarModel::Mid360 && self.lidar.ip.is_none() {
             return bad("lidar.ip", "a Mid-360 streams to its stored destination; name its address".into());
         }
@@ -438,6 +449,49 @@ impl Config {
             if code.len() != 15 || !code.is_ascii() {
                 return bad("lidar.broadcast_code", format!("{code:?} is not the 15-character code on the device"));
             }
+        }
+        if self.lidar.replay_loop {
+            return bad("lidar.replay_loop", "only a replay loops (set lidar.replay)".into());
+        }
+        Ok(())
+    }
+
+    /// A LiDAR replay: the camera must be the recording's too, looping alike.
+    fn validate_replay(&self) -> Result<(), (String, String)> {
+        let bad = |key: &str, reason: String| Err((key.to_string(), reason));
+        if self.lidar.record.is_some() {
+            return bad("lidar.record", "a replay is not recorded again (unset record or replay)".into());
+        }
+        if !self.camera.source.starts_with("dir:") {
+            let reason =
+                format!("{}: a LiDAR replay pairs with the camera recorded beside it (dir:PATH)", self.camera.source);
+            return bad("camera.source", reason);
+        }
+        if self.camera.replay_loop != self.lidar.replay_loop {
+            let reason = format!(
+                "must match lidar.replay_loop ({}): the two replays of one recording loop as one",
+                self.lidar.replay_loop
+            );
+            return bad("camera.replay_loop", reason);
+        }
+        Ok(())
+    }
+
+    fn validate(&self) -> Result<(), (String, String)> {
+        let bad = |key: &str, reason: String| Err((key.to_string(), reason));
+        let positive = |key: &str, value: f64| {
+            if value.is_finite() && value > 0.0 {
+                Ok(())
+            } else {
+                bad(key, format!("must be a positive number, got {value}"))
+            }
+        };
+        positive("lidar.window_s", self.lidar.window_s)?;
+        positive("lidar.calibration_window_s", self.lidar.calibration_window_s)?;
+        if self.lidar.replay.is_some() {
+            self.validate_replay()?;
+        } else {
+            self.validate_network()?;
         }
         if let Err(reason) = self.camera.source.parse::<lcec_camera::SourceSpec>() {
             return bad("camera.source", reason);
@@ -637,6 +691,38 @@ dir = "state"
     }
 
     #[test]
+    fn a_replay_needs_no_network_but_the_recorded_camera_looping_alike() {
+        let replay = MINIMAL.replace("host_ip = \"127.0.0.1\"\nip = \"127.0.0.1\"", "replay = \"drive/lidar.pcap\"");
+        let config = Config::parse(&replay).unwrap();
+        assert_eq!(config.lidar.replay, Some(PathBuf::from("drive/lidar.pcap")));
+        assert!(!config.lidar.replay_loop);
+        let looped = |lidar: bool, camera: bool| {
+            replay
+                .replace("replay = \"drive/lidar.pcap\"", &format!("replay = \"x.pcap\"\nreplay_loop = {lidar}"))
+                .replace(
+                    "intrinsics = \"camera.yaml\"",
+                    &format!("intrinsics = \"camera.yaml\"\nreplay_loop = {camera}"),
+                )
+        };
+        assert!(Config::parse(&looped(true, true)).unwrap().lidar.replay_loop);
+        let err = Config::parse(&looped(true, false)).unwrap_err();
+        assert_eq!(err.0, "camera.replay_loop", "{err:?}");
+        assert!(err.1.contains("must match lidar.replay_loop (true)"), "{err:?}");
+        let err = Config::parse(&replay.replace("dir:frames", "v4l2:/dev/video0")).unwrap_err();
+        assert_eq!(err.0, "camera.source", "{err:?}");
+        assert!(err.1.contains("the camera recorded beside it"), "{err:?}");
+        let err = Config::parse(&replay.replace("lidar.pcap\"", "lidar.pcap\"\nrecord = \"again.pcap\"")).unwrap_err();
+        assert_eq!(err.0, "lidar.record", "{err:?}");
+        // Live, the network keys are required again, and only a replay loops.
+        let err = Config::parse(&MINIMAL.replace("host_ip = \"127.0.0.1\"\n", "")).unwrap_err();
+        assert_eq!(err.0, "lidar.host_ip", "{err:?}");
+        let err =
+            Config::parse(&MINIMAL.replace("ip = \"127.0.0.1\"\n\n", "ip = \"127.0.0.1\"\nreplay_loop = true\n\n"))
+                .unwrap_err();
+        assert_eq!(err.0, "lidar.replay_loop", "{err:?}");
+    }
+
+    #[test]
     fn relative_paths_are_taken_from_the_file() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("lcecd.toml");
@@ -647,6 +733,8 @@ dir = "state"
         std::fs::write(&path, format!("{MINIMAL}\n[segmenter]\nkind = \"sam\"\nmodel_dir = \"models\"")).unwrap();
         let config = Config::load(&path).unwrap();
         assert_eq!(config.segmenter.model_dir, Some(dir.path().join("models")));
+        std::fs::write(&path, MINIMAL.replace("ip = \"127.0.0.1\"\n\n", "replay = \"drive.pcap\"\n\n")).unwrap();
+        assert_eq!(Config::load(&path).unwrap().lidar.replay, Some(dir.path().join("drive.pcap")));
         let err = Config::load(&dir.path().join("missing.toml")).unwrap_err().to_string();
         assert!(err.contains("missing.toml: -:"), "{err}");
     }

@@ -144,6 +144,7 @@ fn extrinsic_at_start(store: Option<&(StateStore, Restore)>, initial: Extrinsic)
 fn run(config_path: &Path) -> Result<()> {
     let config = Config::load(config_path)?;
     let inputs = load_inputs(&config)?;
+    let recording = config.lidar.replay.as_deref().map(sensors::LidarRecording::load).transpose()?;
     info!(config = %config_path.display(), lidar = ?config.lidar.model, camera = %config.camera.source, "starting");
     let telemetry = Arc::new(Telemetry::new(Arc::default()));
     let store = match StateStore::open(&config.state.dir) {
@@ -186,11 +187,14 @@ fn run(config_path: &Path) -> Result<()> {
             manual: manual_tx,
         };
         let http = http::serve(config.health.bind, live, shutdown.clone()).await?;
+        let ended = Arc::new(tokio::sync::Notify::new());
         let sensors = tokio::spawn(sensors::run(
             config.clone(),
+            recording,
             Arc::clone(&pairs),
             Arc::clone(&telemetry),
             Arc::clone(&first_pair),
+            Arc::clone(&ended),
             shutdown.clone(),
         ));
         let notifier = tokio::spawn(systemd::run(
@@ -200,8 +204,10 @@ fn run(config_path: &Path) -> Result<()> {
             Arc::clone(&telemetry),
             shutdown.clone(),
         ));
-        wait_for_signal().await;
-        info!("stopping");
+        tokio::select! {
+            () = wait_for_signal() => info!("stopping"),
+            () = ended.notified() => info!("the LiDAR recording ended; stopping"),
+        }
         systemd::stopping();
         let _ = shutdown_tx.send(true);
         let _ = tokio::time::timeout(Duration::from_secs(3), async {

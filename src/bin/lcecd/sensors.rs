@@ -5,8 +5,13 @@
 //! and counts), pairing → core ([`DropOldest`]). A sensor that fails to open
 //! is retried every [`RETRY`] with its reason on health; one that goes silent is
 //! noticed by the core from the ages below.
+//!
+//! A LiDAR recording (`[lidar] replay`) stands in for the network: its
+//! packets and the camera's recorded frames are paced from one origin, so
+//! they reach the pairing as they did when recorded, stamped onto the present.
 
 use std::net::SocketAddrV4;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime};
@@ -19,10 +24,11 @@ use lcec::daemon::queue::DropOldest;
 use lcec::daemon::supervisor::Pair;
 use lcec::daemon::sync::Synchroniser;
 use lcec_camera::frame::DeviceClockMap;
-use lcec_camera::replay::{Pace, ReplayOptions, Stamp};
+use lcec_camera::replay::{Pace, ReplayOptions, ReplayOrigin, Stamp};
 use lcec_camera::{Frame, FrameStream, SourceSettings, SourceSpec};
 use lcec_livox::accumulate::{Accumulator, Window, WindowEnd};
 use lcec_livox::net::{self, DriverMessage, Sdk1Sockets, Sdk2Destinations};
+use lcec_livox::replay::{self as lidar_replay, TimedPacket};
 use lcec_livox::session::{LidarSelector, SessionConfig};
 use lcec_livox::PointBatch;
 use nalgebra::Point3;
@@ -38,20 +44,93 @@ async fn stopped(shutdown: &mut watch::Receiver<bool>) {
     let _ = shutdown.wait_for(|stop| *stop).await;
 }
 
-/// Runs the sensors and the pairing until shutdown.
+/// A recording of the LiDAR's datagrams replayed instead of the network.
+pub struct LidarRecording {
+    path: PathBuf,
+    /// In capture order.
+    packets: Vec<TimedPacket>,
+}
+
+impl LidarRecording {
+    /// Reads `[lidar] replay` at start: a recording that cannot be read stops
+    /// the daemon with its path, as a bad configuration does.
+    pub fn load(path: &Path) -> Result<Self> {
+        let what = || format!("lidar.replay = {}", path.display());
+        let bytes = std::fs::read(path).with_context(what)?;
+        let (datagrams, _) = lcec_livox::capture::read_capture(&bytes).with_context(what)?;
+        let mut packets: Vec<TimedPacket> =
+            datagrams.into_iter().map(|d| TimedPacket { at_ns: d.capture_ns, payload: d.payload }).collect();
+        anyhow::ensure!(!packets.is_empty(), "{}: the capture holds no UDP datagrams", what());
+        packets.sort_by_key(|p| p.at_ns);
+        Ok(Self { path: path.to_path_buf(), packets })
+    }
+
+    /// Recorded time (capture clock, ns) of the first datagram: where both replays start.
+    fn first_ns(&self) -> u64 {
+        self.packets[0].at_ns
+    }
+}
+
+/// Runs the sensors and the pairing until shutdown; a replayed LiDAR
+/// recording that ends without looping notifies `ended`.
 pub async fn run(
     config: Config,
+    recording: Option<LidarRecording>,
     pairs: Arc<DropOldest<Pair>>,
     telemetry: Arc<Telemetry>,
     first_pair: Arc<Notify>,
+    ended: Arc<Notify>,
     shutdown: watch::Receiver<bool>,
 ) {
     let (lidar_tx, lidar_rx) = mpsc::channel(1024);
     let (camera_tx, camera_rx) = mpsc::channel(4);
-    let lidar = tokio::spawn(lidar_loop(config.clone(), lidar_tx, Arc::clone(&telemetry), shutdown.clone()));
-    let camera = tokio::spawn(camera_loop(config.camera.clone(), camera_tx, Arc::clone(&telemetry), shutdown.clone()));
+    let (lidar, camera_origin) = match recording {
+        Some(recording) => {
+            let (at, recorded_ns) = (Instant::now(), recording.first_ns());
+            let origin = lidar_replay::Origin { at: at.into(), recorded_ns };
+            let replay = replay_lidar(recording, config.lidar.replay_loop, origin, lidar_tx, Arc::clone(&telemetry));
+            let lidar = tokio::spawn(until_shutdown(replay, ended, shutdown.clone()));
+            (lidar, Some(ReplayOrigin { at, recorded: Duration::from_nanos(recorded_ns) }))
+        }
+        None => (tokio::spawn(lidar_loop(config.clone(), lidar_tx, Arc::clone(&telemetry), shutdown.clone())), None),
+    };
+    let camera = tokio::spawn(camera_loop(
+        config.camera.clone(),
+        camera_origin,
+        camera_tx,
+        Arc::clone(&telemetry),
+        shutdown.clone(),
+    ));
     pairing(&config, lidar_rx, camera_rx, pairs, telemetry, first_pair, shutdown).await;
     let _ = tokio::join!(lidar, camera);
+}
+
+/// Runs `replay` until it ends (then notifies `ended`) or shutdown.
+async fn until_shutdown(
+    replay: impl std::future::Future<Output = ()>,
+    ended: Arc<Notify>,
+    mut shutdown: watch::Receiver<bool>,
+) {
+    tokio::select! {
+        () = replay => ended.notify_one(),
+        () = stopped(&mut shutdown) => {}
+    }
+}
+
+/// Replays the recording into the pairing, paced from `origin`.
+async fn replay_lidar(
+    recording: LidarRecording,
+    looping: bool,
+    origin: lidar_replay::Origin,
+    out: mpsc::Sender<DriverMessage>,
+    telemetry: Arc<Telemetry>,
+) {
+    let span_s = (recording.packets[recording.packets.len() - 1].at_ns - recording.first_ns()) as f64 * 1e-9;
+    info!(path = %recording.path.display(), datagrams = recording.packets.len(), span_s, looping, "lidar: replaying");
+    let pace = lidar_replay::Pace::Recorded { speed: 1.0, origin: Some(origin) };
+    let options = lidar_replay::ReplayOptions { pace, looping };
+    let (sent, errors) = lidar_replay::replay(&recording.packets, options, &out, &telemetry.lidar).await;
+    info!(sent, errors, "lidar: the recording ended");
 }
 
 async fn lidar_loop(
@@ -169,7 +248,8 @@ async fn run_lidar(
     Ok(())
 }
 
-fn camera_settings(camera: &CameraConfig) -> SourceSettings {
+/// `origin`: a replay's, when the LiDAR is replayed from a recording too.
+fn camera_settings(camera: &CameraConfig, origin: Option<ReplayOrigin>) -> SourceSettings {
     SourceSettings {
         size: camera.size.map(|[w, h]| (w, h)),
         format: camera.format.as_deref().and_then(|f| f.parse().ok()),
@@ -183,18 +263,21 @@ fn camera_settings(camera: &CameraConfig) -> SourceSettings {
             .and_then(|t| t.parse().ok())
             .unwrap_or(lcec_camera::genicam::Trigger::FreeRun),
         timeout: Duration::from_secs(2),
-        // A replay stands in for a live camera next to live LiDAR data: stamped on delivery.
+        // A replay stands in for a live camera next to live (or replayed) LiDAR
+        // data: stamped on delivery.
         replay: ReplayOptions {
             pace: Pace::Recorded { speed: 1.0 },
             looping: camera.replay_loop,
             stamp: Stamp::Arrival,
             fps: camera.fps.unwrap_or(10.0),
+            origin,
         },
     }
 }
 
 async fn camera_loop(
     camera: CameraConfig,
+    origin: Option<ReplayOrigin>,
     out: mpsc::Sender<Frame>,
     telemetry: Arc<Telemetry>,
     mut shutdown: watch::Receiver<bool>,
@@ -206,7 +289,7 @@ async fn camera_loop(
             return;
         }
     };
-    let settings = camera_settings(&camera);
+    let settings = camera_settings(&camera, origin);
     loop {
         let (spec, settings) = (spec.clone(), settings.clone());
         let opened = tokio::task::spawn_blocking(move || lcec_camera::spec::open(&spec, &settings)).await;
