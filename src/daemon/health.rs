@@ -171,6 +171,18 @@ pub struct Telemetry {
     live_frame: Mutex<Option<Arc<LiveFrame>>>,
 }
 
+/// The odometry on health: windows registered or not, and the rig's motion
+/// (speed, turn rate) between the last two registered; `None` without odometry.
+fn odometry_json(core: &Snapshot) -> Option<serde_json::Value> {
+    let counts = core.odometry?;
+    Some(serde_json::json!({
+        "registered": counts.registered,
+        "failed": counts.failed,
+        "speed_mps": core.velocity.map(|v| v.linear.norm()),
+        "turn_rate_dps": core.velocity.map(|v| v.angular.norm().to_degrees()),
+    }))
+}
+
 impl Telemetry {
     pub fn new(lidar: Arc<LidarCounters>) -> Self {
         Self {
@@ -229,7 +241,6 @@ impl Telemetry {
         body["decisions"] = serde_json::json!(*self.decisions.lock().unwrap_or_else(|p| p.into_inner()));
         if let Some(core) = self.core() {
             body["recalibrations"] = serde_json::json!(core.recalibrations);
-            body["odometry"] = serde_json::json!(core.odometry);
         }
         body
     }
@@ -270,6 +281,7 @@ impl Telemetry {
             "lidar_time_base": io.lidar_time_base,
             "camera_frame_age_s": age(io.last_camera_frame),
             "sync": io.sync,
+            "odometry": core.as_ref().and_then(odometry_json),
         });
         (faults.is_empty(), body)
     }
@@ -403,6 +415,20 @@ impl Telemetry {
                     "LiDAR windows the odometry registered, or could not (their sightings end by signature).",
                     "result",
                     &[("registered", odometry.registered as f64), ("failed", odometry.failed as f64)],
+                );
+            }
+            if let Some(velocity) = core.velocity {
+                e.metric(
+                    "odometry_speed_mps",
+                    "gauge",
+                    "The rig's speed between the last two windows the odometry registered.",
+                    &[("", velocity.linear.norm())],
+                );
+                e.metric(
+                    "odometry_turn_rate_dps",
+                    "gauge",
+                    "The rig's turn rate between the last two windows the odometry registered (°/s).",
+                    &[("", velocity.angular.norm().to_degrees())],
                 );
             }
             let r = core.recalibrations;

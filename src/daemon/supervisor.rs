@@ -209,6 +209,9 @@ pub struct Snapshot {
     pub counts: MonitorCounts,
     /// `None` without odometry (sightings end by signature alone).
     pub odometry: Option<FollowCounts>,
+    /// The rig's velocity between the last two windows the odometry
+    /// registered (what the next pair is deskewed by), if it has one.
+    pub velocity: Option<RigVelocity>,
     pub rate_limited: u64,
     pub recalibrations: RecalibrationCounts,
     /// Why the last candidate was accepted or rejected.
@@ -396,6 +399,7 @@ impl Supervisor {
             baseline_learnt,
             counts: self.monitor.counts(),
             odometry: self.follower.as_ref().map(RigFollower::counts),
+            velocity: self.follower.as_ref().and_then(RigFollower::velocity),
             rate_limited: self.rate_limited,
             recalibrations: self.recalibrations,
             last_verdict: self.last_verdict.clone(),
