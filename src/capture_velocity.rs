@@ -259,6 +259,27 @@ pub fn refined_velocity(
     Ok(velocity)
 }
 
+/// How well a capture's windows agree where they are placed: the median
+/// distance of its points (downsampled as the joint stage's) from the planes
+/// of the nearest points of *other* windows — the joint stage's pairing, of
+/// a cloud already in one frame. `placed` holds the capture's points (in its
+/// order) however they were brought into one frame, `capture` their times.
+/// Lower is sharper: where one velocity fits the capture, deskewing by it
+/// brings its windows together better than any pair-by-pair placement;
+/// where the rig's speed changed, one velocity smears them apart. `None`
+/// where no point finds another window's surface.
+pub fn cross_window_spread(placed: &PointCloud, capture: &PointCloud, params: &CaptureVelocityParams) -> Option<f64> {
+    let times = capture.time.as_deref().filter(|times| times.len() == placed.len())?;
+    let span = capture.time_span()?;
+    let span = (span.0, 0.5 * (span.0 + span.1));
+    let source = downsampled(placed, times, span, params.voxel_m, params);
+    let map = PlacedMap::new(downsampled(placed, times, span, 0.5 * params.voxel_m, params), params.voxel_m);
+    let mut distances: Vec<f64> =
+        source.par_iter().filter_map(|timed| map.pair(timed, params).map(|(residual, _)| residual.abs())).collect();
+    distances.sort_by(f64::total_cmp);
+    distances.get(distances.len() / 2).copied()
+}
+
 /// The capture's map points placed by the current velocity, hashed by
 /// voxel, with each occupied voxel's plane (that of the points in the 27
 /// voxels around it, where they are flat).

@@ -9,7 +9,8 @@
 //! ([`MergedWindow`]): at 10 m/s a second's pairs would otherwise smear the
 //! scene over 10 m. Placed pair by pair, every 0.1 s registration's error
 //! stays in the window; so a window also keeps its pairs as measured, to be
-//! deskewed as one capture by one velocity refined over all of them.
+//! deskewed as one capture by one velocity refined over all of them — where
+//! the rig held one velocity: its pairs then agree better than placed.
 //!
 //! One follower, so that the daemon's supervisor and `lcec bench accuracy
 //! --deskew streaming`, which measures how well a capture cut into such
@@ -19,7 +20,7 @@ use nalgebra::Isometry3;
 use serde::Serialize;
 use thiserror::Error;
 
-use crate::capture_velocity::{refined_velocity, CaptureVelocityParams, VelocityError};
+use crate::capture_velocity::{cross_window_spread, refined_velocity, CaptureVelocityParams, VelocityError};
 use crate::cloud::PointCloud;
 use crate::deskew::{deskew, RigVelocity};
 use crate::odometry::{LidarOdometry, Motion, OdometryParams};
@@ -117,6 +118,13 @@ pub enum JointDeskewError {
     Untimed,
     #[error(transparent)]
     Velocity(#[from] VelocityError),
+    /// Placed pair by pair, the window's pairs agree better than deskewed
+    /// by the one velocity: the rig's speed or turn changed over it.
+    #[error(
+        "placed pair by pair its pairs agree to {placed_m:.3} m, deskewed by one velocity to {jointly_m:.3} m \
+         (the rig's speed or turn changed over the window)"
+    )]
+    NotSteady { placed_m: f64, jointly_m: f64 },
 }
 
 /// A calibration window merged from consecutive pairs of a moving rig, kept
@@ -185,14 +193,14 @@ impl MergedWindow {
     }
 
     fn append_timed(&mut self, measured: &PointCloud, centre_ns: u64) {
+        // In integers first: sensor clocks count nanoseconds since an epoch decades back.
+        let from_first_ns = i128::from(centre_ns) - i128::from(self.first_centre_ns);
+        let offset_s = from_first_ns as f64 * 1e-9 - self.skew_s;
         let Some((timed, _)) = &mut self.timed else { return };
         let (Some(times), Some(into)) = (&measured.time, &mut timed.time) else {
             self.timed = None;
             return;
         };
-        // In integers first: sensor clocks count nanoseconds since an epoch decades back.
-        let from_first_ns = i128::from(centre_ns) - i128::from(self.first_centre_ns);
-        let offset_s = from_first_ns as f64 * 1e-9 - self.skew_s;
         into.extend(times.iter().map(|t| t + offset_s));
         timed.points.extend_from_slice(&measured.points);
         extend_channel(&mut timed.intensity, &measured.intensity);
@@ -206,12 +214,24 @@ impl MergedWindow {
     /// The whole window deskewed into the LiDAR frame of its first pair's
     /// picture by one velocity: the odometry's at the first pair, refined by
     /// the joint stage of [`crate::capture_velocity`] over every pair
-    /// ([`refined_velocity`]). Where that cannot be measured the caller has
-    /// [`MergedWindow::placed`].
+    /// ([`refined_velocity`]) — where the rig held it. Deskewed so, a steady
+    /// drive's pairs agree better than placed one by one (each 0.1 s
+    /// registration's error stays in its pair); a rig that braked, sped up
+    /// or turned unevenly over the window has no one velocity, and its
+    /// pairs placed by the odometry agree better ([`cross_window_spread`]:
+    /// braking at 2 m/s² from 10 m/s, 2.5 cm median off the scene placed,
+    /// 10 cm deskewed by one velocity; the follower's tests). Where it cannot
+    /// be deskewed so, the caller has [`MergedWindow::placed`].
     pub fn deskewed_jointly(&self, params: &CaptureVelocityParams) -> Result<PointCloud, JointDeskewError> {
         let (timed, streaming) = self.timed.as_ref().ok_or(JointDeskewError::Untimed)?;
         let velocity = refined_velocity(timed, *streaming, params)?;
-        deskew(timed, &velocity, 0.0).map_err(|_| JointDeskewError::Untimed)
+        let jointly = deskew(timed, &velocity, 0.0).map_err(|_| JointDeskewError::Untimed)?;
+        let spread = |cloud: &PointCloud| cross_window_spread(cloud, timed, params).unwrap_or(f64::INFINITY);
+        let (placed_m, jointly_m) = (spread(&self.placed), spread(&jointly));
+        if placed_m < jointly_m {
+            return Err(JointDeskewError::NotSteady { placed_m, jointly_m });
+        }
+        Ok(jointly)
     }
 
     /// The window [deskewed jointly](MergedWindow::deskewed_jointly) where
@@ -254,7 +274,7 @@ pub(crate) fn window_of(time_s: f64, first_s: f64, window_s: f64) -> i64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::lidar::{scan_driving, LidarNoise};
+    use crate::sim::lidar::{scan_along, scan_driving, LidarNoise};
     use crate::sim::scene::Scene;
     use crate::sim::LidarModel;
     use nalgebra::{Point3, Vector3};
@@ -262,8 +282,13 @@ mod tests {
     /// Window `k` (0.1 s) of a Mid-70 driving through `scene` at `speed_mps`,
     /// its times from its centre, and its centre (ns).
     fn drive_window(scene: &Scene, k: usize, speed_mps: f64) -> (PointCloud, u64) {
+        drive_window_along(scene, k, |t| speed_mps * t)
+    }
+
+    /// [`drive_window`] of a rig `travel(t)` metres on at time `t`.
+    fn drive_window_along(scene: &Scene, k: usize, travel: impl Fn(f64) -> f64) -> (PointCloud, u64) {
         let start_s = 0.1 * k as f64;
-        let mut cloud = scan_driving(scene, LidarModel::Mid70, start_s, 0.1, &LidarNoise::default(), 3, speed_mps);
+        let mut cloud = scan_along(scene, LidarModel::Mid70, start_s, 0.1, &LidarNoise::default(), 3, travel);
         cloud.time.iter_mut().flatten().for_each(|t| *t -= start_s + 0.05);
         (cloud, ((start_s + 0.05) * 1e9).round() as u64)
     }
@@ -373,20 +398,18 @@ mod tests {
         assert_eq!(follower.counts(), FollowCounts { registered: 5, failed: 1 });
     }
 
-    #[test]
-    fn a_window_of_pairs_is_deskewed_as_one_capture_from_the_odometrys_velocity() {
-        let (scene, speed) = (Scene::generate(3), 10.0);
-        let pair = |k: usize| drive_window(&scene, k, speed);
+    /// Ten pairs after `lead_in` of a Mid-70 rig `travel(t)` metres on at
+    /// time `t`, followed from pair 0 and merged into one window, each pair's
+    /// picture `skew_s` after its centre.
+    fn merged_window(scene: &Scene, travel: impl Fn(f64) -> f64 + Copy, skew_s: f64, lead_in: usize) -> MergedWindow {
         let mut follower = RigFollower::new(OdometryParams::default());
-        for k in 0..3 {
-            let (mut cloud, centre_ns) = pair(k);
+        for k in 0..lead_in {
+            let (mut cloud, centre_ns) = drive_window_along(scene, k, travel);
             follower.follow(&mut cloud, centre_ns, 0.0).expect("lead-in registered");
         }
-        // Ten pairs from the fourth on, the picture at the first one's centre plus 20 ms.
-        let skew_s = 0.02;
         let mut window: Option<(MergedWindow, Isometry3<f64>)> = None;
-        for k in 3..13 {
-            let (measured, centre_ns) = pair(k);
+        for k in lead_in..lead_in + 10 {
+            let (measured, centre_ns) = drive_window_along(scene, k, travel);
             let mut placed = measured.clone();
             let pose = follower.follow(&mut placed, centre_ns, skew_s).expect("registered").pose;
             match &mut window {
@@ -397,7 +420,16 @@ mod tests {
                 Some((merged, first)) => merged.add(&placed, &(first.inverse() * pose), Some(&measured), centre_ns),
             }
         }
-        let (window, _) = window.expect("a window");
+        window.expect("a window").0
+    }
+
+    #[test]
+    fn a_window_of_pairs_is_deskewed_as_one_capture_from_the_odometrys_velocity() {
+        let (scene, speed) = (Scene::generate(3), 10.0);
+        let pair = |k: usize| drive_window(&scene, k, speed);
+        // Ten pairs from the fourth on, the picture at the first one's centre plus 20 ms.
+        let skew_s = 0.02;
+        let window = merged_window(&scene, |t| speed * t, skew_s, 3);
         let at_picture = scene.driven(speed * (0.35 + skew_s));
         let jointly = window.deskewed_jointly(&CaptureVelocityParams::default()).expect("deskewed as one capture");
         assert_eq!(jointly.len(), window.placed().len());
@@ -420,6 +452,29 @@ mod tests {
             unmoving.deskewed_jointly(&CaptureVelocityParams::default()).unwrap_err(),
             JointDeskewError::Untimed
         );
+    }
+
+    #[test]
+    fn a_braking_rigs_window_is_taken_as_placed_not_deskewed_by_one_velocity() {
+        // Braking at 2 m/s² from 10 m/s: over the window's second the speed
+        // falls from 9.3 to 7.3 m/s, and no one velocity places all its pairs.
+        let scene = Scene::generate(3);
+        let travel = |t: f64| 10.0 * t - t * t;
+        // From a standing start the odometry locks on over five windows.
+        let window = merged_window(&scene, travel, 0.0, 6);
+        let params = CaptureVelocityParams::default();
+        let (cloud, why) = window.deskewed_else_placed(&params);
+        let Some(JointDeskewError::NotSteady { placed_m, jointly_m }) = why else {
+            panic!("a braking rig's window deskewed by one velocity: {why:?}")
+        };
+        assert!(placed_m < jointly_m, "{placed_m} m, {jointly_m} m");
+        assert_eq!(cloud.points, window.placed().points);
+        // Rightly: the pairs as placed lie nearer the scene than the capture deskewed by one velocity.
+        let (timed, streaming) = window.timed.as_ref().expect("a capture");
+        let one_velocity = deskew(timed, &refined_velocity(timed, *streaming, &params).unwrap(), 0.0).unwrap();
+        let at_picture = scene.driven(travel(0.65));
+        let (placed, jointly) = (at_picture.median_off_surface(&cloud), at_picture.median_off_surface(&one_velocity));
+        assert!(placed < jointly, "median off the scene: placed {placed:.4} m, by one velocity {jointly:.4} m");
     }
 
     #[test]
