@@ -1,8 +1,10 @@
 //! End-to-end tests of `lcecd` on loopback: the Livox emulator (`lcec livox
 //! emulate`, real SDK1/SDK2 bytes over UDP) and a replay camera of the same
-//! synthetic scene feed the real daemon; the test subscribes over real
-//! iceoryx2 shared memory, reads `/healthz` over TCP and systemd's notify
-//! protocol on a Unix datagram socket of its own.
+//! synthetic scene feed the real daemon — or, for a rig on the move, a
+//! recording of a simulated drive (`lcec sim --recording`) replayed by the
+//! daemon itself; the test subscribes over real iceoryx2 shared memory,
+//! reads `/healthz` over TCP and systemd's notify protocol on a Unix
+//! datagram socket of its own.
 //!
 //! The scenarios share two cores, so they run one at a time.
 
@@ -27,11 +29,22 @@ static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 const SEED: u64 = 3;
 const LIVE_TOKEN: &str = "live-token-123";
 
+/// Where a rig's sensor data comes from.
+#[derive(Clone, Copy, PartialEq)]
+enum Sensors {
+    /// A standing rig: the emulated LiDAR and a looped camera image of one frame.
+    Emulated,
+    /// A rig driving 3 m forward and back every 4.8 s, replayed from a recording
+    /// (looped or not).
+    Recorded { looping: bool },
+}
+
 /// A rig: a simulated frame (camera image, intrinsics, truth), ports and a configuration.
 struct Rig {
     dir: tempfile::TempDir,
     truth: Extrinsic,
     model: &'static str,
+    sensors: Cell<Sensors>,
     broadcast_port: u16,
     /// The emulated LiDAR's command port: 0 until its first start announces the
     /// port it bound, the same port on a restart.
@@ -46,16 +59,27 @@ struct Rig {
 
 impl Rig {
     fn new(model: &'static str, initial: impl Fn(&Extrinsic) -> Extrinsic) -> Self {
+        Self::with(model, Sensors::Emulated, initial)
+    }
+
+    fn with(model: &'static str, sensors: Sensors, initial: impl Fn(&Extrinsic) -> Extrinsic) -> Self {
         let dir = tempfile::tempdir().unwrap();
         let frame = dir.path().join("frame");
+        let sim = match sensors {
+            Sensors::Emulated => vec!["--seconds", "0.2"],
+            Sensors::Recorded { .. } => vec!["--recording", "--shuttle", "3", "--lidar", model],
+        };
         let status = Command::new(env!("CARGO_BIN_EXE_lcec"))
-            .args(["sim", "--seed", &SEED.to_string(), "--seconds", "0.2"])
+            .args(["sim", "--seed", &SEED.to_string()])
+            .args(sim)
             .arg(&frame)
             .stdout(Stdio::null())
             .status()
             .unwrap();
         assert!(status.success());
-        std::fs::remove_file(frame.join("cloud.pcd")).unwrap();
+        if sensors == Sensors::Emulated {
+            std::fs::remove_file(frame.join("cloud.pcd")).unwrap();
+        }
         let truth = read_extrinsic_json(&frame.join("extrinsic_gt.json")).unwrap();
         write_extrinsic_json(&dir.path().join("initial.json"), &initial(&truth), None).unwrap();
         let service = format!("lcec/test-{}-{}", std::process::id(), free_udp_port());
@@ -63,6 +87,7 @@ impl Rig {
             dir,
             truth,
             model,
+            sensors: Cell::new(sensors),
             broadcast_port: free_udp_port(),
             lidar_port: Cell::new(0),
             data_port: free_udp_port(),
@@ -88,13 +113,14 @@ impl Rig {
     /// Writes `lcecd.toml` from the rig's current settings.
     fn save_config(&self) {
         let (lidar_port, extra) = (self.lidar_port.get(), self.extra.borrow());
-        let lidar = match self.model {
-            "mid70" => format!("broadcast_port = {}\nlidar_command_port = {lidar_port}", self.broadcast_port),
-            _ => format!("data_port = {}\nlidar_command_port = {lidar_port}", self.data_port),
-        };
-        let config = format!(
-            r#"
-[lidar]
+        let sensors = match (self.sensors.get(), self.model) {
+            (Sensors::Emulated, model) => {
+                let lidar = match model {
+                    "mid70" => format!("broadcast_port = {}\nlidar_command_port = {lidar_port}", self.broadcast_port),
+                    _ => format!("data_port = {}\nlidar_command_port = {lidar_port}", self.data_port),
+                };
+                format!(
+                    r#"[lidar]
 model = "{model}"
 host_ip = "127.0.0.1"
 ip = "127.0.0.1"
@@ -104,7 +130,30 @@ ip = "127.0.0.1"
 source = "dir:frame"
 intrinsics = "frame/camera.yaml"
 fps = 10.0
-replay_loop = true
+replay_loop = true"#
+                )
+            }
+            (Sensors::Recorded { looping }, model) => format!(
+                r#"[lidar]
+model = "{model}"
+replay = "frame/lidar.pcap"
+replay_loop = {looping}
+
+[camera]
+source = "dir:frame/camera"
+intrinsics = "frame/camera.yaml"
+replay_loop = {looping}"#
+            ),
+        };
+        // The emulator and the camera loop one scene, as a fixed installation sees
+        // it; the recorded rig drives a 3 m stretch, seen anew every 0.3 m.
+        let monitor = match self.sensors.get() {
+            Sensors::Emulated => "fixed_scene = true",
+            Sensors::Recorded { .. } => "sighting_distance_m = 0.3\nlearn_frames = 20",
+        };
+        let config = format!(
+            r#"
+{sensors}
 
 [extrinsic]
 initial = "initial.json"
@@ -127,12 +176,10 @@ token = "{LIVE_TOKEN}"
 [systemd]
 ready_timeout_s = 20.0
 
-# The emulator and the camera loop one scene, as a fixed installation sees it.
 [monitor]
-fixed_scene = true
+{monitor}
 {extra}
 "#,
-            model = self.model,
             service = self.service,
             health = self.health_port,
             recalibrate = self.recalibrate.get(),
@@ -420,6 +467,56 @@ fn dead_iceoryx2_nodes() -> usize {
     })
     .unwrap();
     dead
+}
+
+#[test]
+fn a_drifted_extrinsic_is_recalibrated_while_the_rig_drives_and_a_replay_ends_the_daemon() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let drift = |t: &Extrinsic| perturb_in_lidar_frame(t, [1.0, -0.8, 0.75], [0.06, -0.06, 0.05]);
+    let rig = Rig::with("mid70", Sensors::Recorded { looping: true }, drift);
+    let (daemon, notify) = rig.daemon();
+    wait_ready(&notify, &rig, Duration::from_secs(30));
+
+    // The daemon follows the rig (up to 1.96 m/s mid-way, at rest at either end),
+    // detects the drift, and recalibrates from windows taken while it drives.
+    let mut watch = Watch::new(&rig.service);
+    let (mut fastest, mut last_health) = (0.0f64, Instant::now());
+    let corrected = watch.until(Duration::from_secs(90), |w| {
+        if last_health.elapsed() > Duration::from_millis(300) {
+            last_health = Instant::now();
+            fastest = fastest.max(rig.health().1["odometry"]["speed_mps"].as_f64().unwrap_or(0.0));
+        }
+        w.messages.iter().any(|m| m.origin() == Some(Origin::Auto))
+    });
+    assert!(corrected.is_some(), "no corrected extrinsic within 90 s; events {:?}\n{}", watch.events, rig.log());
+    let accepted = *watch.messages.iter().find(|m| m.origin() == Some(Origin::Auto)).unwrap();
+    let error = extrinsic_errors(&accepted.extrinsic(), &rig.truth);
+    assert!(error.e_r_deg <= 0.3 && error.e_t_m <= 0.05, "corrected extrinsic is off by {error:?}\n{}", rig.log());
+    for kind in [EventKind::DriftDetected, EventKind::RecalibrationStarted, EventKind::RecalibrationAccepted] {
+        assert!(watch.has_event(kind), "no {kind:?} in {:?}", watch.events);
+    }
+    let (_, health) = rig.health();
+    let (odometry, pairs) = (&health["odometry"], health["sync"]["pairs"].as_u64().unwrap());
+    assert_eq!(odometry["failed"], 0, "{health}");
+    assert!(odometry["registered"].as_u64().unwrap() + 2 >= pairs, "every pair followed: {health}");
+    assert!((1.5..2.2).contains(&fastest), "fastest speed on health {fastest} m/s, the drive's 1.96 m/s");
+    drop(daemon);
+
+    // Not looping, the replay ends after its 4.8 s, and the daemon with it.
+    rig.sensors.set(Sensors::Recorded { looping: false });
+    rig.save_config();
+    let (mut daemon, notify) = rig.daemon();
+    wait_ready(&notify, &rig, Duration::from_secs(30));
+    let started = Instant::now();
+    let status = loop {
+        if let Some(status) = daemon.0.try_wait().unwrap() {
+            break status;
+        }
+        assert!(started.elapsed() < Duration::from_secs(20), "still running 20 s after READY\n{}", rig.log());
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert!(status.success(), "{status}\n{}", rig.log());
+    assert!(rig.log().contains("the LiDAR recording ended; stopping"), "{}", rig.log());
 }
 
 #[test]
