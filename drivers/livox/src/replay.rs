@@ -78,9 +78,13 @@ pub async fn replay(
                 let offset = (packet.at_ns + shift_ns).saturating_sub(t0) as f64 / speed.max(1e-6);
                 tokio::time::sleep_until(start + Duration::from_nanos(offset as u64)).await;
             }
-            match decode(&packet.payload, shift_ns, &mut tracker) {
+            let decoded = decode(&packet.payload, shift_ns, &mut tracker);
+            if decoded.is_some() {
+                counters.packets.fetch_add(1, Ordering::Relaxed);
+            }
+            match decoded {
                 Some(Ok(message)) => {
-                    count(counters, &message);
+                    count_samples(counters, &message);
                     if out.send(message).await.is_err() {
                         return (sent, errors);
                     }
@@ -101,13 +105,14 @@ pub async fn replay(
     (sent, errors)
 }
 
-fn count(counters: &Counters, message: &DriverMessage) {
-    counters.packets.fetch_add(1, Ordering::Relaxed);
-    match message {
-        DriverMessage::Points(timed) => counters.points.fetch_add(timed.points.len() as u64, Ordering::Relaxed),
-        DriverMessage::Imu(samples) => counters.imu_samples.fetch_add(samples.len() as u64, Ordering::Relaxed),
-        _ => 0,
+/// A decoded packet's points or IMU samples, counted as the live driver counts them.
+fn count_samples(counters: &Counters, message: &DriverMessage) {
+    let (counter, n) = match message {
+        DriverMessage::Points(timed) => (&counters.points, timed.points.len()),
+        DriverMessage::Imu(samples) => (&counters.imu_samples, samples.len()),
+        _ => return,
     };
+    counter.fetch_add(n as u64, Ordering::Relaxed);
 }
 
 /// What one pass of a loop adds to the times: first to last packet plus the
@@ -257,7 +262,7 @@ mod tests {
         drop(tx);
         assert_eq!((sent, errors), (4, 1));
         let n = |c: &std::sync::atomic::AtomicU64| c.load(Ordering::Relaxed);
-        assert_eq!((n(&counters.packets), n(&counters.points), n(&counters.decode_errors)), (4, 4 * 96, 1));
+        assert_eq!((n(&counters.packets), n(&counters.points), n(&counters.decode_errors)), (5, 4 * 96, 1));
         assert!(started.elapsed() < Duration::from_millis(1));
         let mut n = 0;
         while rx.recv().await.is_some() {
