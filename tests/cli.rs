@@ -98,7 +98,7 @@ fn sim_records_a_drive_that_livox_info_reads() {
     }
     // A shuttle loops: its period holds whole packets and whole frames.
     let out = lcec(&["sim", "x", "--recording", "--shuttle", "3", "--seconds", "5"], dir.path());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("must be a multiple of 2.4 s"), "{out:?}");
+    assert!(String::from_utf8_lossy(&out.stderr).contains("must be a multiple of 0.6 s"), "{out:?}");
     let out = lcec(&["sim", "x", "--recording", "--lidar", "spin64"], dir.path());
     assert!(String::from_utf8_lossy(&out.stderr).contains("only the Livox models"), "{out:?}");
     assert!(!lcec(&["sim", "x", "--shuttle", "3"], dir.path()).status.success(), "--shuttle without --recording");

@@ -82,17 +82,26 @@ fn check_length(params: &RecordingParams, packet_ns: u64) -> Result<(usize, usiz
             length_m.is_finite() && length_m > 0.0 && length_m <= 20.0,
             "--shuttle must be in (0, 20] m, got {length_m}"
         );
-        let whole = |n: usize, interval_s: f64| (n as f64 * interval_s - seconds).abs() < 1e-9;
-        let step_ms = if params.lidar == LidarModel::Mid70 { 2400 } else { 1200 };
+        let frame_ns = (1e9 / CAMERA_HZ) as u64;
+        let step_ns = packet_ns / gcd(packet_ns, frame_ns) * frame_ns;
+        let period_ns = (seconds * 1e9).round() as u64;
         anyhow::ensure!(
-            whole(packets, packet_ns as f64 * 1e-9) && whole(frames, 1.0 / CAMERA_HZ),
+            period_ns % step_ns == 0,
             "--seconds {seconds}: a {} shuttle's period must be a multiple of {} s (whole packets and whole \
              camera frames), so that its looped replay stays in step",
             params.lidar,
-            step_ms as f64 / 1e3
+            step_ns as f64 / 1e9
         );
     }
     Ok((packets, frames))
+}
+
+fn gcd(a: u64, b: u64) -> u64 {
+    if b == 0 {
+        a
+    } else {
+        gcd(b, a % b)
+    }
 }
 
 /// A cloud point as a Livox return (integer millimetres, reflectivity 0–255).

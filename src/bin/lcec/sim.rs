@@ -34,7 +34,7 @@ pub struct SimArgs {
     pub recording: bool,
     /// With `--recording`: drive this far forward and back again (m) instead
     /// of at `--speed`, at rest at both ends; the period must be a multiple
-    /// of 2.4 s (Mid-70) or 1.2 s (Mid-360), so that a looped replay is seamless.
+    /// of 0.6 s (Mid-70) or 0.3 s (Mid-360), so that a looped replay is seamless.
     #[arg(long, requires = "recording", conflicts_with = "speed")]
     pub shuttle: Option<f64>,
 }
