@@ -495,10 +495,13 @@ fn a_drifted_extrinsic_is_recalibrated_while_the_rig_drives_and_a_replay_ends_th
     for kind in [EventKind::DriftDetected, EventKind::RecalibrationStarted, EventKind::RecalibrationAccepted] {
         assert!(watch.has_event(kind), "no {kind:?} in {:?}", watch.events);
     }
-    let (_, health) = rig.health();
-    let (odometry, pairs) = (&health["odometry"], health["sync"]["pairs"].as_u64().unwrap());
-    assert_eq!(odometry["failed"], 0, "{health}");
-    assert!(odometry["registered"].as_u64().unwrap() + 2 >= pairs, "every pair followed: {health}");
+    // Every pair the core took (those it fell behind on are dropped and counted) was followed.
+    let (_, live) = http_get(rig.health_port, "/api/live");
+    let live: serde_json::Value = serde_json::from_str(&live).unwrap();
+    let (odometry, pairs) = (&live["odometry"], live["sync"]["pairs"].as_u64().unwrap());
+    let dropped = live["counters"]["pairs_dropped"].as_u64().unwrap();
+    assert_eq!(odometry["failed"], 0, "{live}");
+    assert!(odometry["registered"].as_u64().unwrap() + dropped + 2 >= pairs, "every pair followed: {live}");
     assert!((1.5..2.2).contains(&fastest), "fastest speed on health {fastest} m/s, the drive's 1.96 m/s");
     drop(daemon);
 
