@@ -265,9 +265,9 @@ pub fn refined_velocity(
 /// a cloud already in one frame. `placed` holds the capture's points (in its
 /// order) however they were brought into one frame, `capture` their times.
 /// Lower is sharper: where one velocity fits the capture, deskewing by it
-/// brings its windows together better than any pair-by-pair placement;
-/// where the rig's speed changed, one velocity smears them apart. `None`
-/// where no point finds another window's surface.
+/// brings its windows together better than a registration of each window
+/// does; where the rig's speed changed, one velocity smears them apart.
+/// `None` where no point finds another window's surface.
 pub fn cross_window_spread(placed: &PointCloud, capture: &PointCloud, params: &CaptureVelocityParams) -> Option<f64> {
     let times = capture.time.as_deref().filter(|times| times.len() == placed.len())?;
     let span = capture.time_span()?;

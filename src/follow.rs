@@ -193,14 +193,14 @@ impl MergedWindow {
     }
 
     fn append_timed(&mut self, measured: &PointCloud, centre_ns: u64) {
-        // In integers first: sensor clocks count nanoseconds since an epoch decades back.
-        let from_first_ns = i128::from(centre_ns) - i128::from(self.first_centre_ns);
-        let offset_s = from_first_ns as f64 * 1e-9 - self.skew_s;
         let Some((timed, _)) = &mut self.timed else { return };
         let (Some(times), Some(into)) = (&measured.time, &mut timed.time) else {
             self.timed = None;
             return;
         };
+        // In integers first: sensor clocks count nanoseconds since an epoch decades back.
+        let from_first_ns = i128::from(centre_ns) - i128::from(self.first_centre_ns);
+        let offset_s = from_first_ns as f64 * 1e-9 - self.skew_s;
         into.extend(times.iter().map(|t| t + offset_s));
         timed.points.extend_from_slice(&measured.points);
         extend_channel(&mut timed.intensity, &measured.intensity);
