@@ -594,4 +594,11 @@ fn check_config_names_the_bad_key() {
     let bad = run(&rig.path("lcecd.toml"));
     let stderr = String::from_utf8_lossy(&bad.stderr);
     assert!(stderr.contains("extrinsic.initial") && stderr.contains("initial.json"), "{stderr}");
+    // A recording to replay that is not there (this rig has none).
+    write_extrinsic_json(&rig.path("initial.json"), &rig.truth, None).unwrap();
+    rig.sensors.set(Sensors::Recorded { looping: false });
+    rig.save_config();
+    let bad = run(&rig.path("lcecd.toml"));
+    let stderr = String::from_utf8_lossy(&bad.stderr);
+    assert!(!bad.status.success() && stderr.contains("lidar.replay") && stderr.contains("lidar.pcap"), "{stderr}");
 }

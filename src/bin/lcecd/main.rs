@@ -35,7 +35,7 @@ struct Args {
     /// Configuration file (see config/lcecd.toml).
     #[arg(long, short, default_value = "/etc/lcec/lcecd.toml")]
     config: PathBuf,
-    /// Validate FILE (and the intrinsics and extrinsic it names) and exit.
+    /// Validate FILE (and the intrinsics, extrinsic and LiDAR recording it names) and exit.
     #[arg(long, value_name = "FILE")]
     check_config: Option<PathBuf>,
     /// Log level: error, warn, info, debug, trace.
@@ -48,6 +48,8 @@ struct Inputs {
     camera: CameraModel,
     initial: Extrinsic,
     calibrator: Arc<Calibrator>,
+    /// `[lidar] replay`'s recording, read whole at start.
+    recording: Option<sensors::LidarRecording>,
 }
 
 fn load_inputs(config: &Config) -> Result<Inputs> {
@@ -55,7 +57,8 @@ fn load_inputs(config: &Config) -> Result<Inputs> {
         .with_context(|| format!("camera.intrinsics = {}", config.camera.intrinsics.display()))?;
     let initial = lcec::io::extrinsic::read_extrinsic_json(&config.extrinsic.initial)
         .with_context(|| format!("extrinsic.initial = {}", config.extrinsic.initial.display()))?;
-    Ok(Inputs { camera, initial, calibrator: Arc::new(calibrator(config)?) })
+    let recording = config.lidar.replay.as_deref().map(sensors::LidarRecording::load).transpose()?;
+    Ok(Inputs { camera, initial, calibrator: Arc::new(calibrator(config)?), recording })
 }
 
 /// The calibrator recalibrations use, with the configured segmenter loaded
@@ -144,7 +147,6 @@ fn extrinsic_at_start(store: Option<&(StateStore, Restore)>, initial: Extrinsic)
 fn run(config_path: &Path) -> Result<()> {
     let config = Config::load(config_path)?;
     let inputs = load_inputs(&config)?;
-    let recording = config.lidar.replay.as_deref().map(sensors::LidarRecording::load).transpose()?;
     info!(config = %config_path.display(), lidar = ?config.lidar.model, camera = %config.camera.source, "starting");
     let telemetry = Arc::new(Telemetry::new(Arc::default()));
     let store = match StateStore::open(&config.state.dir) {
@@ -190,7 +192,7 @@ fn run(config_path: &Path) -> Result<()> {
         let ended = Arc::new(tokio::sync::Notify::new());
         let sensors = tokio::spawn(sensors::run(
             config.clone(),
-            recording,
+            inputs.recording,
             Arc::clone(&pairs),
             Arc::clone(&telemetry),
             Arc::clone(&first_pair),
