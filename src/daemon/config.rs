@@ -379,6 +379,11 @@ impl Default for SystemdConfig {
     }
 }
 
+/// A validation error: the dotted key and why.
+fn bad(key: &str, reason: String) -> Result<(), (String, String)> {
+    Err((key.to_string(), reason))
+}
+
 impl Config {
     /// Reads and validates a configuration file. Relative paths inside it are taken
     /// from the file's directory.
@@ -424,7 +429,6 @@ impl Config {
 
     /// The LiDAR on the network: what each model needs to be found.
     fn validate_network(&self) -> Result<(), (String, String)> {
-        let bad = |key: &str, reason: String| Err((key.to_string(), reason));
         if self.lidar.host_ip.is_unspecified() {
             return bad("lidar.host_ip", "name this computer's address on the sensor network".into());
         }
@@ -458,7 +462,6 @@ impl Config {
 
     /// A LiDAR replay: the camera must be the recording's too, looping alike.
     fn validate_replay(&self) -> Result<(), (String, String)> {
-        let bad = |key: &str, reason: String| Err((key.to_string(), reason));
         if self.lidar.record.is_some() {
             return bad("lidar.record", "a replay is not recorded again (unset record or replay)".into());
         }
@@ -478,7 +481,6 @@ impl Config {
     }
 
     fn validate(&self) -> Result<(), (String, String)> {
-        let bad = |key: &str, reason: String| Err((key.to_string(), reason));
         let positive = |key: &str, value: f64| {
             if value.is_finite() && value > 0.0 {
                 Ok(())

@@ -172,13 +172,12 @@ pub fn write_recording(dir: &Path, params: &RecordingParams) -> Result<Written> 
     let slots = shot_slots(&cloud, params.lidar, shots);
     let (lidar_at, host_at) = endpoints(params.lidar);
     let mut pcap = pcap_header();
-    let mut payload = Vec::new();
+    let mut datagram = Datagram { capture_ns: 0, source: lidar_at, destination: host_at, payload: Vec::new() };
     for (k, returns) in slots.chunks(POINTS_PER_PACKET).enumerate() {
         let sensor_ns = k as u64 * packet_ns;
-        point_packet(params.lidar, k, sensor_ns, returns, &mut payload);
+        point_packet(params.lidar, k, sensor_ns, returns, &mut datagram.payload);
         let last_point_ns = sensor_ns + packet_ns * (POINTS_PER_PACKET as u64 - 1) / POINTS_PER_PACKET as u64;
-        let capture_ns = RECORDING_EPOCH_S * 1_000_000_000 + last_point_ns + NETWORK_DELAY_NS;
-        let datagram = Datagram { capture_ns, source: lidar_at, destination: host_at, payload: payload.clone() };
+        datagram.capture_ns = RECORDING_EPOCH_S * 1_000_000_000 + last_point_ns + NETWORK_DELAY_NS;
         append_pcap_record(&datagram, &mut pcap);
     }
     let pcap_path = dir.join("lidar.pcap");
