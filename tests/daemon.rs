@@ -508,8 +508,27 @@ fn a_drifted_extrinsic_is_recalibrated_while_the_rig_drives_and_a_replay_ends_th
     // Not looping, the replay ends after its 4.8 s, and the daemon with it.
     rig.sensors.set(Sensors::Recorded { looping: false });
     rig.save_config();
+    replay_once(&rig);
+    let log = rig.log();
+    assert!(log.contains("lidar: the recording ended") && log.contains("the recording ended; stopping"), "{log}");
+
+    // A camera recording that ends first (its frames of the first 2 s kept)
+    // ends the replay once the LiDAR has passed its last frame.
+    for k in 20..48 {
+        std::fs::remove_file(rig.path(&format!("frame/camera/{k:06}.jpg"))).unwrap();
+    }
+    let daemon_log = || std::fs::read_to_string(rig.path("lcecd.log")).unwrap();
+    let before = daemon_log().len();
+    replay_once(&rig);
+    let log = &daemon_log()[before..];
+    assert!(log.contains("camera: its recording's last frame has had its windows"), "{log}");
+    assert!(!log.contains("lidar: the recording ended") && log.contains("the recording ended; stopping"), "{log}");
+}
+
+/// Runs the daemon on the rig's recording, not looped, until it ends by itself (exit 0).
+fn replay_once(rig: &Rig) {
     let (mut daemon, notify) = rig.daemon();
-    wait_ready(&notify, &rig, Duration::from_secs(30));
+    wait_ready(&notify, rig, Duration::from_secs(30));
     let started = Instant::now();
     let status = loop {
         if let Some(status) = daemon.0.try_wait().unwrap() {
@@ -519,7 +538,6 @@ fn a_drifted_extrinsic_is_recalibrated_while_the_rig_drives_and_a_replay_ends_th
         std::thread::sleep(Duration::from_millis(100));
     };
     assert!(status.success(), "{status}\n{}", rig.log());
-    assert!(rig.log().contains("the LiDAR recording ended; stopping"), "{}", rig.log());
 }
 
 #[test]
@@ -601,4 +619,38 @@ fn check_config_names_the_bad_key() {
     let bad = run(&rig.path("lcecd.toml"));
     let stderr = String::from_utf8_lossy(&bad.stderr);
     assert!(!bad.status.success() && stderr.contains("lidar.replay") && stderr.contains("lidar.pcap"), "{stderr}");
+}
+
+#[test]
+fn check_config_names_a_camera_recording_out_of_step_with_the_lidars() {
+    // A short recording (0.6 s) written over the standing rig's frame is enough to check.
+    let rig = Rig::new("mid70", |t| *t);
+    let status = Command::new(env!("CARGO_BIN_EXE_lcec"))
+        .args(["sim", "--recording", "--seconds", "0.6", "--seed", &SEED.to_string()])
+        .arg(rig.path("frame"))
+        .stdout(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(status.success());
+    rig.sensors.set(Sensors::Recorded { looping: true });
+    rig.save_config();
+    let run = || Command::new(env!("CARGO_BIN_EXE_lcecd")).arg("--check-config").arg(rig.path("lcecd.toml")).output();
+    let ok = run().unwrap();
+    assert!(ok.status.success(), "{}", String::from_utf8_lossy(&ok.stderr));
+    // The camera's times an hour later: nothing would pair.
+    let listing = rig.path("frame/camera/timestamps.txt");
+    let shifted: String = std::fs::read_to_string(&listing)
+        .unwrap()
+        .lines()
+        .map(|line| {
+            let (name, seconds) = line.split_once(' ').unwrap();
+            format!("{name} {:.6}\n", seconds.parse::<f64>().unwrap() + 3600.0)
+        })
+        .collect();
+    std::fs::write(&listing, shifted).unwrap();
+    let bad = run().unwrap();
+    let stderr = String::from_utf8_lossy(&bad.stderr);
+    assert_eq!(bad.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("camera.source = dir:") && stderr.contains("none would pair"), "{stderr}");
+    assert!(stderr.contains("lidar.replay = ") && stderr.contains("lidar.pcap"), "{stderr}");
 }

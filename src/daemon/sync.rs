@@ -6,9 +6,10 @@
 //! work the same). A LiDAR window is paired when it closes, with the received
 //! camera frame nearest to the window's centre, if that frame lies within
 //! `max_skew`. The frame is consumed, and frames older than it can never be nearer
-//! to a later window, so they are dropped and counted as *unpaired frames*. A
-//! window with no frame within the skew is dropped and counted as an *unpaired
-//! window*. At most `capacity` frames wait; the oldest beyond that is dropped and
+//! to a later window, so they are dropped and counted as *unpaired frames*, as
+//! are frames more than `max_skew` before any window's centre, paired or not
+//! (so a camera that has ended leaves nothing waiting). A window with no frame
+//! within the skew is dropped and counted as an *unpaired window*. At most `capacity` frames wait; the oldest beyond that is dropped and
 //! counted too, so a stalled LiDAR never makes camera frames pile up.
 
 use std::collections::VecDeque;
@@ -61,8 +62,14 @@ impl<F> Synchroniser<F> {
         }
     }
 
-    /// The frame for a LiDAR window centred at `centre`, if one is within the skew.
+    /// The frame for a LiDAR window centred at `centre`, if one is within the
+    /// skew. Windows come in time order, so frames more than the skew before
+    /// this one's centre can pair with none: they are dropped either way.
     pub fn pair(&mut self, centre: SystemTime) -> Option<Paired<F>> {
+        let max_skew_s = self.max_skew.as_secs_f64();
+        let expired = self.frames.iter().take_while(|(t, _)| signed_seconds(*t, centre) < -max_skew_s).count();
+        self.counts.unpaired_frames += expired as u64;
+        self.frames.drain(..expired);
         let nearest = self
             .frames
             .iter()
@@ -72,7 +79,7 @@ impl<F> Synchroniser<F> {
             })
             .map(|(i, (t, _))| (i, signed_seconds(*t, centre)));
         match nearest {
-            Some((index, skew_s)) if skew_s.abs() <= self.max_skew.as_secs_f64() => {
+            Some((index, skew_s)) if skew_s.abs() <= max_skew_s => {
                 self.counts.unpaired_frames += index as u64;
                 self.frames.drain(..index);
                 let (_, frame) = self.frames.pop_front()?;
@@ -120,6 +127,19 @@ mod tests {
         assert_eq!(sync.counts().unpaired_windows, 1);
         assert_eq!(sync.pair(at(190)).unwrap().frame, "c");
         assert_eq!(sync.waiting(), 0);
+    }
+
+    #[test]
+    fn a_frame_too_old_for_a_window_is_dropped_even_when_none_pairs() {
+        let mut sync = Synchroniser::new(Duration::from_millis(30), 8);
+        sync.push_frame(at(0), "a");
+        sync.push_frame(at(200), "b");
+        assert!(sync.pair(at(100)).is_none());
+        // "a" lies 100 ms before that window and so before every later one.
+        assert_eq!(sync.waiting(), 1);
+        assert_eq!(sync.counts(), SyncCounts { pairs: 0, unpaired_frames: 1, unpaired_windows: 1 });
+        assert!(sync.pair(at(300)).is_none());
+        assert_eq!(sync.waiting(), 0, "so can nothing now");
     }
 
     #[test]

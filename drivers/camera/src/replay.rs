@@ -50,6 +50,10 @@ pub enum Stamp {
 pub struct ReplayOrigin {
     pub at: Instant,
     pub recorded: Duration,
+    /// The other replay's loop span: a looping replay in step with it loops
+    /// on that span instead of its own, so that every pass stays in step
+    /// however the two recordings' first and last times differ.
+    pub loop_span: Option<Duration>,
 }
 
 /// Options shared by every replay source.
@@ -167,7 +171,8 @@ impl ReplaySource {
             [.., a, b] => (*b - *a).max(Duration::from_micros(1)),
             _ => Duration::from_secs_f64(1.0 / options.fps),
         };
-        let loop_span = times[times.len() - 1] - times[0] + interval;
+        let own_span = times[times.len() - 1] - times[0] + interval;
+        let loop_span = options.origin.and_then(|origin| origin.loop_span).unwrap_or(own_span);
         Self { name, frames, times, options, loop_span, next: 0, delivered: 0, started: None }
     }
 
@@ -179,6 +184,11 @@ impl ReplaySource {
     /// Whether a pass holds no frames (never true for a source that opened).
     pub fn is_empty(&self) -> bool {
         self.frames.len() == 0
+    }
+
+    /// Each frame's recorded time, in order (a directory's timestamps: since the Unix epoch).
+    pub fn recorded_times(&self) -> &[Duration] {
+        &self.times
     }
 
     fn load(&self, index: usize) -> Result<RgbImage, CameraError> {
@@ -423,6 +433,19 @@ mod tests {
     }
 
     #[test]
+    fn a_replay_in_step_with_another_loops_on_its_span() {
+        // Three frames 100 ms apart would loop every 300 ms; in step with a
+        // recording that spans 450 ms they loop every 450 ms.
+        let images = vec![RgbImage::new(2, 2); 3];
+        let origin =
+            ReplayOrigin { at: Instant::now(), recorded: Duration::ZERO, loop_span: Some(Duration::from_millis(450)) };
+        let options = ReplayOptions { looping: true, origin: Some(origin), ..fast() };
+        let mut source = ReplaySource::from_images("seq:in-step", images, Duration::from_millis(100), options).unwrap();
+        let sensor: Vec<u128> = (0..7).map(|_| source.next_frame().unwrap().time.sensor.unwrap().as_millis()).collect();
+        assert_eq!(sensor, [0, 100, 200, 450, 550, 650, 900]);
+    }
+
+    #[test]
     fn recorded_pace_waits_between_frames() {
         let images = vec![RgbImage::new(2, 2); 4];
         let options =
@@ -446,7 +469,8 @@ mod tests {
         // from now: the first frame is a past one (due 30 ms from now), the
         // others 80 and 130 ms from now.
         let (now, wall) = (Instant::now(), SystemTime::now());
-        let origin = ReplayOrigin { at: now + Duration::from_millis(80), recorded: Duration::from_millis(50) };
+        let origin =
+            ReplayOrigin { at: now + Duration::from_millis(80), recorded: Duration::from_millis(50), loop_span: None };
         let options = ReplayOptions { stamp: Stamp::Arrival, origin: Some(origin), ..Default::default() };
         let mut source = ReplaySource::from_images("seq:origin", images, Duration::from_millis(50), options).unwrap();
         for due_ms in [30, 80, 130] {

@@ -116,8 +116,9 @@ fn count_samples(counters: &Counters, message: &DriverMessage) {
 }
 
 /// What one pass of a loop adds to the times: first to last packet plus the
-/// last interval (1 ms for a recording of one packet).
-fn loop_span_ns(packets: &[TimedPacket]) -> u64 {
+/// last interval (1 ms for a recording of one packet). Another replay in
+/// step with this one loops on it too.
+pub fn loop_span_ns(packets: &[TimedPacket]) -> u64 {
     match packets {
         [first, .., before_last, last] => {
             last.at_ns.saturating_sub(first.at_ns) + last.at_ns.saturating_sub(before_last.at_ns).max(1)

@@ -48,7 +48,7 @@ struct Inputs {
     camera: CameraModel,
     initial: Extrinsic,
     calibrator: Arc<Calibrator>,
-    /// `[lidar] replay`'s recording, read whole at start.
+    /// `[lidar] replay`'s recording, read whole at start (the camera's checked against it).
     recording: Option<sensors::LidarRecording>,
 }
 
@@ -57,7 +57,7 @@ fn load_inputs(config: &Config) -> Result<Inputs> {
         .with_context(|| format!("camera.intrinsics = {}", config.camera.intrinsics.display()))?;
     let initial = lcec::io::extrinsic::read_extrinsic_json(&config.extrinsic.initial)
         .with_context(|| format!("extrinsic.initial = {}", config.extrinsic.initial.display()))?;
-    let recording = config.lidar.replay.as_deref().map(sensors::LidarRecording::load).transpose()?;
+    let recording = sensors::LidarRecording::load(config)?;
     Ok(Inputs { camera, initial, calibrator: Arc::new(calibrator(config)?), recording })
 }
 
@@ -208,7 +208,7 @@ fn run(config_path: &Path) -> Result<()> {
         ));
         tokio::select! {
             () = wait_for_signal() => info!("stopping"),
-            () = ended.notified() => info!("the LiDAR recording ended; stopping"),
+            () = ended.notified() => info!("the recording ended; stopping"),
         }
         systemd::stopping();
         let _ = shutdown_tx.send(true);

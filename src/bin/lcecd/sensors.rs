@@ -24,8 +24,8 @@ use lcec::daemon::queue::DropOldest;
 use lcec::daemon::supervisor::Pair;
 use lcec::daemon::sync::Synchroniser;
 use lcec_camera::frame::DeviceClockMap;
-use lcec_camera::replay::{Pace, ReplayOptions, ReplayOrigin, Stamp};
-use lcec_camera::{Frame, FrameStream, SourceSettings, SourceSpec};
+use lcec_camera::replay::{Pace, ReplayOptions, ReplayOrigin, ReplaySource, Stamp};
+use lcec_camera::{CameraError, Frame, FrameStream, SourceSettings, SourceSpec};
 use lcec_livox::accumulate::{Accumulator, Window, WindowEnd};
 use lcec_livox::net::{self, DriverMessage, Sdk1Sockets, Sdk2Destinations};
 use lcec_livox::replay::{self as lidar_replay, TimedPacket};
@@ -49,12 +49,16 @@ pub struct LidarRecording {
     path: PathBuf,
     /// In capture order.
     packets: Vec<TimedPacket>,
+    looping: bool,
 }
 
 impl LidarRecording {
-    /// Reads `[lidar] replay` at start: a recording that cannot be read stops
+    /// Reads `[lidar] replay` at start, and the timestamps of the camera
+    /// frames recorded beside it: a recording that cannot be read, or a
+    /// camera recording that could not be replayed in step with it, stops
     /// the daemon with its path, as a bad configuration does.
-    pub fn load(path: &Path) -> Result<Self> {
+    pub fn load(config: &Config) -> Result<Option<Self>> {
+        let Some(path) = config.lidar.replay.as_deref() else { return Ok(None) };
         let what = || format!("lidar.replay = {}", path.display());
         let bytes = std::fs::read(path).with_context(what)?;
         let (datagrams, _) = lcec_livox::capture::read_capture(&bytes).with_context(what)?;
@@ -62,17 +66,54 @@ impl LidarRecording {
             datagrams.into_iter().map(|d| TimedPacket { at_ns: d.capture_ns, payload: d.payload }).collect();
         anyhow::ensure!(!packets.is_empty(), "{}: the capture holds no UDP datagrams", what());
         packets.sort_by_key(|p| p.at_ns);
-        Ok(Self { path: path.to_path_buf(), packets })
+        let recording = Self { path: path.to_path_buf(), packets, looping: config.lidar.replay_loop };
+        let source = &config.camera.source;
+        let dir =
+            source.strip_prefix("dir:").with_context(|| format!("camera.source = {source}: not a dir: replay"))?;
+        let camera = ReplaySource::open_dir(Path::new(dir), ReplayOptions::default())
+            .with_context(|| format!("camera.source = {source}"))?;
+        camera_in_step(camera.recorded_times(), recording.first(), recording.loop_span(), recording.looping)
+            .map_err(|reason| anyhow::anyhow!("camera.source = {source}: {reason} ({})", what()))?;
+        Ok(Some(recording))
     }
 
-    /// Recorded time (capture clock, ns) of the first datagram: where both replays start.
-    fn first_ns(&self) -> u64 {
-        self.packets[0].at_ns
+    /// Recorded time (capture clock) of the first datagram: where both replays start.
+    fn first(&self) -> Duration {
+        Duration::from_nanos(self.packets[0].at_ns)
+    }
+
+    /// What one pass of a looped replay adds to the recorded times.
+    fn loop_span(&self) -> Duration {
+        Duration::from_nanos(lidar_replay::loop_span_ns(&self.packets))
     }
 }
 
-/// Runs the sensors and the pairing until shutdown; a replayed LiDAR
-/// recording that ends without looping notifies `ended`.
+/// Whether camera frames recorded at `frames` can be replayed in step with a
+/// LiDAR recording of `span` from `first`: some must fall inside it (else
+/// none would pair), and in a loop all of them (a pass repeats the LiDAR's
+/// span, and a frame beyond it would be due after the next pass's first).
+fn camera_in_step(frames: &[Duration], first: Duration, span: Duration, looping: bool) -> Result<(), String> {
+    let inside = |t: &Duration| (first..first + span).contains(t);
+    let seconds = |t: Duration| format!("{:.3} s", t.as_secs_f64());
+    let lidar = format!("the LiDAR recording's {} to {}", seconds(first), seconds(first + span));
+    match frames.iter().find(|t| !inside(t)) {
+        None => Ok(()),
+        Some(_) if !frames.iter().any(inside) => {
+            let (a, b) = (frames[0], frames[frames.len() - 1]);
+            Err(format!("its frames, recorded {} to {}, lie outside {lidar}: none would pair", seconds(a), seconds(b)))
+        }
+        Some(&outside) if looping => Err(format!(
+            "a frame recorded at {} lies outside {lidar}, which a looped replay repeats: trim the camera's \
+             recording to it, or replay once",
+            seconds(outside)
+        )),
+        Some(_) => Ok(()),
+    }
+}
+
+/// Runs the sensors and the pairing until shutdown; a replay that ends (not
+/// looping) notifies `ended`: the LiDAR's at its last datagram, the camera's
+/// once the LiDAR has passed its last frame.
 pub async fn run(
     config: Config,
     recording: Option<LidarRecording>,
@@ -86,11 +127,12 @@ pub async fn run(
     let (camera_tx, camera_rx) = mpsc::channel(4);
     let (lidar, camera_origin) = match recording {
         Some(recording) => {
-            let (at, recorded_ns) = (Instant::now(), recording.first_ns());
-            let origin = lidar_replay::Origin { at: at.into(), recorded_ns };
-            let replay = replay_lidar(recording, config.lidar.replay_loop, origin, lidar_tx, Arc::clone(&telemetry));
-            let lidar = tokio::spawn(until_shutdown(replay, ended, shutdown.clone()));
-            (lidar, Some(ReplayOrigin { at, recorded: Duration::from_nanos(recorded_ns) }))
+            let (at, recorded) = (Instant::now(), recording.first());
+            let loop_span = recording.looping.then(|| recording.loop_span());
+            let origin = lidar_replay::Origin { at: at.into(), recorded_ns: recorded.as_nanos() as u64 };
+            let replay = replay_lidar(recording, origin, lidar_tx, Arc::clone(&telemetry));
+            let lidar = tokio::spawn(until_shutdown(replay, Arc::clone(&ended), shutdown.clone()));
+            (lidar, Some(ReplayOrigin { at, recorded, loop_span }))
         }
         None => (tokio::spawn(lidar_loop(config.clone(), lidar_tx, Arc::clone(&telemetry), shutdown.clone())), None),
     };
@@ -101,36 +143,44 @@ pub async fn run(
         Arc::clone(&telemetry),
         shutdown.clone(),
     ));
-    pairing(&config, lidar_rx, camera_rx, pairs, telemetry, first_pair, shutdown).await;
+    let inputs = Inputs { lidar: lidar_rx, camera: camera_rx, camera_replayed: camera_origin.is_some() };
+    if pairing(&config, inputs, pairs, telemetry, first_pair, shutdown).await == PairingEnd::CameraRecordingEnded {
+        ended.notify_one();
+    }
     let _ = tokio::join!(lidar, camera);
 }
 
-/// Runs `replay` until it ends (then notifies `ended`) or shutdown.
+/// Runs `replay` until it stops or shutdown; one that stops because its
+/// recording ended (`true`) notifies `ended`.
 async fn until_shutdown(
-    replay: impl std::future::Future<Output = ()>,
+    replay: impl std::future::Future<Output = bool>,
     ended: Arc<Notify>,
     mut shutdown: watch::Receiver<bool>,
 ) {
     tokio::select! {
-        () = replay => ended.notify_one(),
+        recording_ended = replay => if recording_ended { ended.notify_one() },
         () = stopped(&mut shutdown) => {}
     }
 }
 
-/// Replays the recording into the pairing, paced from `origin`.
+/// Replays the recording into the pairing, paced from `origin`: `true` when
+/// the recording ended, `false` when the pairing stopped taking it.
 async fn replay_lidar(
     recording: LidarRecording,
-    looping: bool,
     origin: lidar_replay::Origin,
     out: mpsc::Sender<DriverMessage>,
     telemetry: Arc<Telemetry>,
-) {
-    let span_s = (recording.packets[recording.packets.len() - 1].at_ns - recording.first_ns()) as f64 * 1e-9;
+) -> bool {
+    let (span_s, looping) = (recording.loop_span().as_secs_f64(), recording.looping);
     info!(path = %recording.path.display(), datagrams = recording.packets.len(), span_s, looping, "lidar: replaying");
     let pace = lidar_replay::Pace::Recorded { speed: 1.0, origin: Some(origin) };
     let options = lidar_replay::ReplayOptions { pace, looping };
     let (sent, errors) = lidar_replay::replay(&recording.packets, options, &out, &telemetry.lidar).await;
+    if out.is_closed() {
+        return false;
+    }
     info!(sent, errors, "lidar: the recording ended");
+    true
 }
 
 async fn lidar_loop(
@@ -300,6 +350,13 @@ async fn camera_loop(
                 if *shutdown.borrow() {
                     return;
                 }
+                if origin.is_some() {
+                    // In step with a LiDAR recording: its end is the recording's, not a fault to retry.
+                    info!(camera = %camera.source, "camera: the recording ended");
+                    return;
+                }
+                warn!(camera = %camera.source, "camera source ended; reopening");
+                telemetry.io().last_camera_error = Some(format!("{}: source ended", camera.source));
             }
             Ok(Err(err)) => {
                 telemetry.camera_errors.fetch_add(1, Ordering::Relaxed);
@@ -344,16 +401,14 @@ async fn stream_camera(
                     telemetry.camera_overflow.fetch_add(1, Ordering::Relaxed);
                 }
             }
+            // A replay's end, not an error; the end of the stream follows.
+            Some(Err(CameraError::Ended { .. })) => {}
             Some(Err(err)) => {
                 telemetry.camera_errors.fetch_add(1, Ordering::Relaxed);
                 warn!("{err}");
                 telemetry.io().last_camera_error = Some(err.to_string());
             }
-            None => {
-                warn!(camera = stream.name(), "camera source ended; reopening");
-                telemetry.io().last_camera_error = Some(format!("{}: source ended", stream.name()));
-                return;
-            }
+            None => return,
         }
     }
 }
@@ -372,17 +427,37 @@ fn window_cloud(points: &PointBatch, centre_ns: u64) -> PointCloud {
     }
 }
 
+/// What the pairing reads.
+struct Inputs {
+    lidar: mpsc::Receiver<DriverMessage>,
+    camera: mpsc::Receiver<Frame>,
+    /// The camera is a recording replayed in step with the LiDAR's: when it
+    /// ends, the LiDAR's windows still pair with the frames it left waiting.
+    camera_replayed: bool,
+}
+
+/// Why the pairing stopped.
+#[derive(Debug, PartialEq, Eq)]
+enum PairingEnd {
+    Shutdown,
+    /// A sensor task went away (the LiDAR's replay ended, or a camera source could not be parsed).
+    InputClosed,
+    /// The camera's recording ended, and the last frame it left has had every window it could pair with.
+    CameraRecordingEnded,
+}
+
 /// Accumulates LiDAR windows, maps their sensor time onto the host clock and pairs
 /// them with camera frames; pairs go to the core.
 async fn pairing(
     config: &Config,
-    mut lidar: mpsc::Receiver<DriverMessage>,
-    mut camera: mpsc::Receiver<Frame>,
+    inputs: Inputs,
     pairs: Arc<DropOldest<Pair>>,
     telemetry: Arc<Telemetry>,
     first_pair: Arc<Notify>,
     mut shutdown: watch::Receiver<bool>,
-) {
+) -> PairingEnd {
+    let Inputs { mut lidar, mut camera, camera_replayed } = inputs;
+    let mut camera_ended = false;
     let mut accumulator = Accumulator::new((config.lidar.window_s * 1e9) as u64);
     // Sensor time of any base (free-running, PTP, GPS) onto the host clock; a jump of
     // more than a second (LiDAR restarted, time source changed) starts a new estimate.
@@ -418,17 +493,22 @@ async fn pairing(
                     if let Some(last) = batch.last_time_ns() {
                         clock.capture_time(Duration::from_nanos(last), SystemTime::now());
                     }
+                    if camera_ended && sync.waiting() == 0 {
+                        info!("camera: its recording's last frame has had its windows; ending the replay");
+                        return PairingEnd::CameraRecordingEnded;
+                    }
                 }
                 Some(DriverMessage::Imu(_)) => {}
                 Some(DriverMessage::Event(event)) => info!(?event, "lidar"),
                 Some(DriverMessage::State(state)) => info!(?state, "lidar session"),
-                None => return,
+                None => return PairingEnd::InputClosed,
             },
-            frame = camera.recv() => match frame {
+            frame = camera.recv(), if !camera_ended => match frame {
                 Some(frame) => sync.push_frame(frame.time.capture, frame),
-                None => return,
+                None if camera_replayed => camera_ended = true,
+                None => return PairingEnd::InputClosed,
             },
-            _ = stopped(&mut shutdown) => return,
+            _ = stopped(&mut shutdown) => return PairingEnd::Shutdown,
         }
     }
 }
@@ -459,4 +539,31 @@ fn pair_window(
         sensor_time_ns: centre_ns,
         skew_s: paired.skew_s,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(ms: u64) -> Duration {
+        Duration::from_millis(1_800_000_000_000 + ms)
+    }
+
+    #[test]
+    fn a_camera_recording_must_overlap_the_lidars_and_lie_inside_it_to_loop() {
+        let span = Duration::from_millis(4800);
+        let frames: Vec<Duration> = (0..48).map(|k| at(50 + 100 * k)).collect();
+        assert_eq!(camera_in_step(&frames, at(0), span, true), Ok(()));
+        // Shorter, or running on past the LiDAR's end: once is fine, a loop is not.
+        assert_eq!(camera_in_step(&frames[..20], at(0), span, true), Ok(()));
+        let longer: Vec<Duration> = (0..60).map(|k| at(50 + 100 * k)).collect();
+        assert_eq!(camera_in_step(&longer, at(0), span, false), Ok(()));
+        let err = camera_in_step(&longer, at(0), span, true).unwrap_err();
+        assert!(err.starts_with("a frame recorded at 1800000004.850 s lies outside the LiDAR recording's"), "{err}");
+        // Recorded on another clock, or another day: nothing would pair.
+        let elsewhere: Vec<Duration> = frames.iter().map(|t| *t + Duration::from_secs(3600)).collect();
+        let err = camera_in_step(&elsewhere, at(0), span, false).unwrap_err();
+        assert!(err.contains("recorded 1800003600.050 s to 1800003604.750 s, lie outside"), "{err}");
+        assert!(err.ends_with("1800000000.000 s to 1800000004.800 s: none would pair"), "{err}");
+    }
 }
