@@ -119,6 +119,8 @@ pub struct Pair {
 /// core thread, handling a pair every 0.1 s, cannot spare.
 #[derive(Debug, Clone)]
 pub struct CalibrationJob {
+    /// Windows to calibrate on; none for a manual check (a person gave the
+    /// candidate), whose job is only to deskew `validation`.
     pub frames: Vec<(MergedWindow, RgbImage)>,
     /// The gate's windows; their images stay with the supervisor.
     pub validation: Vec<MergedWindow>,
@@ -156,8 +158,9 @@ impl CalibrationJob {
 /// What came of a [`CalibrationJob`], for [`Supervisor::on_calibration`].
 #[derive(Debug, Clone)]
 pub struct CalibrationReport {
-    /// The calibration, or why none came.
-    pub result: Result<Calibration, String>,
+    /// The calibration, or why none came; `None` where the job asked for
+    /// none ([`CalibrationJob::frames`] empty).
+    pub result: Option<Result<Calibration, String>>,
     /// The job's validation windows as deskewed ([`DeskewedJob::validation`]).
     pub validation: Vec<PointCloud>,
 }
@@ -165,7 +168,7 @@ pub struct CalibrationReport {
 impl CalibrationReport {
     /// No calibration came, for `reason`.
     pub fn failed(reason: impl Into<String>) -> Self {
-        Self { result: Err(reason.into()), validation: Vec::new() }
+        Self { result: Some(Err(reason.into())), validation: Vec::new() }
     }
 }
 
@@ -183,7 +186,8 @@ pub enum Output {
     Persist(Persisted),
     /// Append to the history.
     Record(Box<Decision>),
-    /// Run this calibration off the caller's thread and report with [`Supervisor::on_calibration`].
+    /// Run this job (a calibration, or a manual check's deskew) off the
+    /// caller's thread and report with [`Supervisor::on_calibration`].
     Calibrate(Box<CalibrationJob>),
 }
 
@@ -226,6 +230,16 @@ enum Purpose {
     Recalibration,
     /// A person proposed this extrinsic: gate it.
     Manual(Extrinsic),
+}
+
+impl Purpose {
+    /// Whose decision it ends in.
+    fn origin(self) -> Origin {
+        match self {
+            Self::Recalibration => Origin::Auto,
+            Self::Manual(_) => Origin::Manual,
+        }
+    }
 }
 
 /// A pair as the LiDAR measured it, before [`RigFollower::follow`] deskewed
@@ -335,8 +349,11 @@ enum Phase {
     Monitoring,
     /// Boxed: the windows are the bulk of the phase.
     Collecting(Box<Collection>),
+    /// Waiting for the worker: a calibration and its gate's windows, or a
+    /// manual check's windows alone, deskewed.
     Calibrating {
         started: Instant,
+        purpose: Purpose,
         /// The validation windows' images, waiting for their clouds from the worker.
         validation_images: Vec<MonitorImage>,
     },
@@ -417,7 +434,7 @@ impl Supervisor {
             Phase::Monitoring => self.monitor_pair(now, &pair, motion.map(|motion| motion.pose)),
             Phase::Collecting(collection) => {
                 if collection.add(pair, motion, measured, &self.params) {
-                    return self.windows_collected(now);
+                    return self.windows_collected();
                 }
                 Vec::new()
             }
@@ -523,36 +540,29 @@ impl Supervisor {
         MonitorImage::new(image, &self.camera, &self.params.drift)
     }
 
-    fn windows_collected(&mut self, now: Instant) -> Vec<Output> {
+    fn windows_collected(&mut self) -> Vec<Output> {
         let Phase::Collecting(collection) = std::mem::replace(&mut self.phase, Phase::Monitoring) else {
             return Vec::new();
         };
         let Collection { started, purpose, windows, .. } = *collection;
-        match purpose {
-            Purpose::Manual(extrinsic) => {
-                // As placed by the odometry: a person's check has no worker to deskew on.
-                let validation: Vec<ValidationFrame> = (windows.iter())
-                    .map(|(window, image)| ValidationFrame {
-                        image: self.monitor_image(image),
-                        cloud: window.placed().clone(),
-                    })
-                    .collect();
-                self.decide(now, Origin::Manual, Candidate::manual(extrinsic), None, &validation, json!({}))
-            }
+        let (frames, gate_windows) = match purpose {
+            // Its windows are all the gate's, deskewed by the worker as a recalibration's are.
+            Purpose::Manual(_) => (Vec::new(), windows),
             Purpose::Recalibration => {
                 let mut frames = windows;
                 let gate_windows = frames.split_off(self.params.calibration_frames);
-                let images = gate_windows.iter().map(|(_, image)| self.monitor_image(image)).collect();
-                let validation = gate_windows.into_iter().map(|(window, _)| window).collect();
-                self.phase = Phase::Calibrating { started, validation_images: images };
-                vec![Output::Calibrate(Box::new(CalibrationJob {
-                    frames,
-                    validation,
-                    initial: self.service.extrinsic,
-                    camera: self.camera,
-                }))]
+                (frames, gate_windows)
             }
-        }
+        };
+        let validation_images = gate_windows.iter().map(|(_, image)| self.monitor_image(image)).collect();
+        let validation = gate_windows.into_iter().map(|(window, _)| window).collect();
+        self.phase = Phase::Calibrating { started, purpose, validation_images };
+        vec![Output::Calibrate(Box::new(CalibrationJob {
+            frames,
+            validation,
+            initial: self.service.extrinsic,
+            camera: self.camera,
+        }))]
     }
 
     /// Ends a recalibration that outlived its time budget; call it regularly.
@@ -567,11 +577,10 @@ impl Supervisor {
         }
         let (what, origin) = match &self.phase {
             Phase::Collecting(collection) => {
-                let origin = match collection.purpose {
-                    Purpose::Manual(_) => Origin::Manual,
-                    Purpose::Recalibration => Origin::Auto,
-                };
-                (format!("collecting windows: {}", collection.progress()), origin)
+                (format!("collecting windows: {}", collection.progress()), collection.purpose.origin())
+            }
+            Phase::Calibrating { purpose: Purpose::Manual(_), .. } => {
+                ("deskewing its windows".to_string(), Origin::Manual)
             }
             _ => ("calibrating".to_string(), Origin::Auto),
         };
@@ -582,40 +591,47 @@ impl Supervisor {
 
     /// What came of the last [`Output::Calibrate`].
     pub fn on_calibration(&mut self, now: Instant, report: CalibrationReport) -> Vec<Output> {
-        let Phase::Calibrating { validation_images: images, .. } =
+        let Phase::Calibrating { purpose, validation_images: images, .. } =
             std::mem::replace(&mut self.phase, Phase::Monitoring)
         else {
             // Abandoned at its time budget: a late result is not trusted.
             return Vec::new();
         };
-        let calibration = match report.result {
-            Ok(calibration) => calibration,
-            Err(reason) => {
-                return self.reject(now, Origin::Auto, format!("calibration failed: {reason}"), None, json!({}))
+        let origin = purpose.origin();
+        let (candidate, covariance, details) = match (purpose, report.result) {
+            (Purpose::Manual(_), Some(Err(reason))) => {
+                return self.reject(now, origin, format!("deskewing its windows failed: {reason}"), None, json!({}));
+            }
+            (Purpose::Manual(extrinsic), _) => (Candidate::manual(extrinsic), None, json!({})),
+            (Purpose::Recalibration, Some(Ok(calibration))) => {
+                let details = json!({
+                    "inliers": calibration.inliers,
+                    "correspondences": calibration.correspondences,
+                    "mean_error_px": calibration.mean_error_px,
+                    "rotation_sigma_deg": calibration.rotation_sigma_deg,
+                    "translation_sigma_m": calibration.translation_sigma_m,
+                    "start_nid": calibration.start_nid,
+                    "final_nid": calibration.final_nid,
+                });
+                (Candidate::computed(&calibration), Some(calibration.covariance), details)
+            }
+            (Purpose::Recalibration, result) => {
+                let reason = result.and_then(Result::err).unwrap_or_else(|| "the worker ran none".into());
+                return self.reject(now, origin, format!("calibration failed: {reason}"), None, json!({}));
             }
         };
         if report.validation.len() != images.len() {
             let reason = format!(
-                "the calibration came back with {} validation windows for {}",
+                "the worker came back with {} validation windows for {}",
                 report.validation.len(),
                 images.len()
             );
-            return self.reject(now, Origin::Auto, reason, None, json!({}));
+            return self.reject(now, origin, reason, None, json!({}));
         }
         let validation: Vec<ValidationFrame> = (images.into_iter().zip(report.validation))
             .map(|(image, cloud)| ValidationFrame { image, cloud })
             .collect();
-        let details = json!({
-            "inliers": calibration.inliers,
-            "correspondences": calibration.correspondences,
-            "mean_error_px": calibration.mean_error_px,
-            "rotation_sigma_deg": calibration.rotation_sigma_deg,
-            "translation_sigma_m": calibration.translation_sigma_m,
-            "start_nid": calibration.start_nid,
-            "final_nid": calibration.final_nid,
-        });
-        let candidate = Candidate::computed(&calibration);
-        self.decide(now, Origin::Auto, candidate, Some(calibration.covariance), &validation, details)
+        self.decide(now, origin, candidate, covariance, &validation, details)
     }
 
     /// Gates `candidate` and carries out the verdict.
@@ -831,6 +847,24 @@ mod tests {
         panic!("no calibration requested in 40 pairs; events {events:?}")
     }
 
+    /// `outputs`, with each manual check's job run as the worker runs it
+    /// (its windows deskewed, nothing calibrated) and what the supervisor
+    /// made of the report in its place.
+    fn with_checks_run(supervisor: &mut Supervisor, now: Instant, outputs: Vec<Output>) -> Vec<Output> {
+        let mut done = Vec::new();
+        for output in outputs {
+            match output {
+                Output::Calibrate(job) => {
+                    assert!(job.frames.is_empty(), "a manual check calibrates nothing");
+                    let validation = job.deskewed(&CaptureVelocityParams::default()).validation;
+                    done.extend(supervisor.on_calibration(now, CalibrationReport { result: None, validation }));
+                }
+                other => done.push(other),
+            }
+        }
+        done
+    }
+
     /// The drifted extrinsic in service that the recalibration tests start from.
     fn drifted() -> Extrinsic {
         perturb_in_lidar_frame(&rig().0.truth, [1.0, -0.8, 0.7], [0.06, -0.06, 0.05])
@@ -892,7 +926,7 @@ mod tests {
         assert_eq!(deskewed.frames[1], *job.frames[1].0.placed());
         assert_eq!(deskewed.validation, [job.validation[0].placed().clone()]);
         let answer = || Ok(Calibration::answer(frame.truth, 0.05));
-        let report = CalibrationReport { result: answer(), validation: deskewed.validation };
+        let report = CalibrationReport { result: Some(answer()), validation: deskewed.validation };
         let outputs = supervisor.on_calibration(Instant::now(), report);
         assert!(
             outputs.iter().any(|o| matches!(o, Output::Persist(p) if p.extrinsic == frame.truth)),
@@ -901,10 +935,10 @@ mod tests {
         // A report short of the gate's windows is not gated on fewer.
         let (mut supervisor, _) = recalibrating();
         let outputs =
-            supervisor.on_calibration(Instant::now(), CalibrationReport { result: answer(), validation: vec![] });
+            supervisor.on_calibration(Instant::now(), CalibrationReport { result: Some(answer()), validation: vec![] });
         let recorded = outputs.iter().find_map(|o| if let Output::Record(d) = o { Some(d) } else { None }).unwrap();
         assert_eq!(recorded.decision, "rejected");
-        assert!(recorded.why.contains("came back with 0 validation windows for 1"), "{}", recorded.why);
+        assert!(recorded.why.contains("worker came back with 0 validation windows for 1"), "{}", recorded.why);
     }
 
     #[test]
@@ -915,11 +949,12 @@ mod tests {
         let mut supervisor = Supervisor::new(params, frame.camera, service(frame.truth));
         let start = Instant::now();
         let feed = |supervisor: &mut Supervisor, from: u64| -> Vec<Output> {
-            pairs()
+            let outputs = pairs()
                 .take(4)
                 .enumerate()
                 .flat_map(|(i, pair)| supervisor.on_pair(start + Duration::from_millis(100 * (from + i as u64)), pair))
-                .collect()
+                .collect();
+            with_checks_run(supervisor, start, outputs)
         };
         // A worse extrinsic than the one in service is refused and recorded as manual.
         supervisor.on_manual(start, drifted).unwrap();
@@ -941,6 +976,21 @@ mod tests {
         );
         let s = supervisor.snapshot();
         assert_eq!((s.service.extrinsic, s.service.origin), (frame.truth, Origin::Manual));
+
+        // A check whose worker died is refused, saying so, and the service stands.
+        let mut supervisor = Supervisor::new(params, frame.camera, service(drifted));
+        supervisor.on_manual(start, frame.truth).unwrap();
+        let jobs: Vec<Output> = pairs()
+            .take(4)
+            .enumerate()
+            .flat_map(|(i, pair)| supervisor.on_pair(start + Duration::from_millis(100 * i as u64), pair))
+            .collect();
+        assert!(jobs.iter().any(|o| matches!(o, Output::Calibrate(_))), "{jobs:?}");
+        let outputs = supervisor.on_calibration(start, CalibrationReport::failed("the thread died"));
+        let recorded = outputs.iter().find_map(|o| if let Output::Record(d) = o { Some(d) } else { None }).unwrap();
+        assert_eq!((recorded.decision, recorded.origin), ("rejected", Origin::Manual));
+        assert!(recorded.why.contains("deskewing its windows failed: the thread died"), "{}", recorded.why);
+        assert_eq!(supervisor.snapshot().service.extrinsic, drifted);
     }
 
     #[test]
@@ -1103,6 +1153,7 @@ mod tests {
             .enumerate()
             .flat_map(|(i, pair)| supervisor.on_pair(at(40 + i), pair))
             .collect();
+        let outputs = with_checks_run(&mut supervisor, at(42), outputs);
         assert!(outputs.iter().any(|o| matches!(o, Output::Persist(p) if p.origin == Origin::Manual)), "{outputs:?}");
         assert_eq!(supervisor.snapshot().service.extrinsic, frame.truth);
 

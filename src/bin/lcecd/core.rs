@@ -245,10 +245,13 @@ impl Core {
             }
         };
         self.calibration = None;
-        self.telemetry.stages().calibrate.add(took.as_secs_f64());
         match &report.result {
-            Ok(c) => info!(took_s = took.as_secs_f64(), inliers = c.inliers, "calibration finished"),
-            Err(reason) => warn!(took_s = took.as_secs_f64(), "calibration failed: {reason}"),
+            Some(Ok(c)) => info!(took_s = took.as_secs_f64(), inliers = c.inliers, "calibration finished"),
+            Some(Err(reason)) => warn!(took_s = took.as_secs_f64(), "calibration failed: {reason}"),
+            None => info!(took_s = took.as_secs_f64(), "manual check: its windows deskewed"),
+        }
+        if report.result.is_some() {
+            self.telemetry.stages().calibrate.add(took.as_secs_f64());
         }
         let outputs = self.supervisor.on_calibration(Instant::now(), report);
         self.carry_out(outputs);
@@ -395,7 +398,7 @@ impl Core {
     }
 }
 
-/// Runs a calibration on its own thread; the result comes back on the channel.
+/// Runs a calibration (or a manual check's deskew) on its own thread; the result comes back on the channel.
 fn start_calibration(calibrator: Arc<Calibrator>, job: CalibrationJob) -> mpsc::Receiver<CalibrationResult> {
     let (done, results) = mpsc::sync_channel(1);
     let spawned = std::thread::Builder::new().name("lcecd calibration".into()).spawn(move || {
@@ -408,7 +411,8 @@ fn start_calibration(calibrator: Arc<Calibrator>, job: CalibrationJob) -> mpsc::
             .zip(&job.frames)
             .map(|(cloud, (_, image))| FrameInput::new(cloud, image, &job.camera))
             .collect();
-        let result = calibrator.calibrate(&inputs, &job.initial).map_err(|e| e.to_string());
+        let calibrate = || calibrator.calibrate(&inputs, &job.initial).map_err(|e| e.to_string());
+        let result = (!job.frames.is_empty()).then(calibrate);
         let report = CalibrationReport { result, validation: deskewed.validation };
         let _ = done.send((report, started.elapsed()));
     });
