@@ -55,6 +55,19 @@ impl RigVelocity {
         Some(Self { linear: rho / period_s, angular: phi / period_s })
     }
 
+    /// The velocity `ahead_s` after this one's instant, where it changes
+    /// at the rate it changed from `earlier`, measured `apart_s` before
+    /// (a constant acceleration, turning or along the way; each part of the
+    /// twist extrapolated on its own, which is exact while the axis of turn
+    /// holds, as a vehicle's does).
+    pub fn extrapolated(&self, earlier: &Self, apart_s: f64, ahead_s: f64) -> Self {
+        let k = ahead_s / apart_s;
+        Self {
+            linear: self.linear + (self.linear - earlier.linear) * k,
+            angular: self.angular + (self.angular - earlier.angular) * k,
+        }
+    }
+
     /// Where the LiDAR frame is `dt_s` after the reference instant (before
     /// it for negative `dt_s`), in the reference's LiDAR frame.
     pub fn pose_after(&self, dt_s: f64) -> Isometry3<f64> {
@@ -136,6 +149,18 @@ mod tests {
         assert_eq!(straight.angular, Vector3::zeros());
         assert_eq!(RigVelocity::from_motion(&motion, 0.0), None);
         assert_eq!(RigVelocity::from_motion(&motion, f64::NAN), None);
+    }
+
+    #[test]
+    fn a_velocity_changing_steadily_is_extrapolated_at_its_rate() {
+        let earlier = RigVelocity { linear: Vector3::new(8.0, 0.0, 0.0), angular: Vector3::new(0.0, 0.0, 0.1) };
+        let later = RigVelocity { linear: Vector3::new(9.0, 0.0, 0.0), angular: Vector3::new(0.0, 0.0, 0.3) };
+        // 0.2 s apart, 0.1 s on: half the change again.
+        let ahead = later.extrapolated(&earlier, 0.2, 0.1);
+        assert!((ahead.linear - Vector3::new(9.5, 0.0, 0.0)).norm() < 1e-12, "{ahead:?}");
+        assert!((ahead.angular - Vector3::new(0.0, 0.0, 0.4)).norm() < 1e-12, "{ahead:?}");
+        // A steady velocity stays as it is.
+        assert_eq!(later.extrapolated(&later, 0.1, 0.05), later);
     }
 
     #[test]
