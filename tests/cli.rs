@@ -102,6 +102,21 @@ fn sim_records_a_drive_that_livox_info_reads() {
     let out = lcec(&["sim", "x", "--recording", "--lidar", "spin64"], dir.path());
     assert!(String::from_utf8_lossy(&out.stderr).contains("only the Livox models"), "{out:?}");
     assert!(!lcec(&["sim", "x", "--shuttle", "3"], dir.path()).status.success(), "--shuttle without --recording");
+    // A weaving shuttle: its path at most 45° off the line.
+    let weave = |m: &str| {
+        lcec(
+            &["sim", "w", "--recording", "--lidar", "mid360", "--seconds", "0.3", "--shuttle", "1", "--weave", m],
+            dir.path(),
+        )
+    };
+    let out = weave("0.1");
+    assert!(out.status.success() && stdout(&out).contains("3 camera frames"), "{out:?}");
+    let out = weave("0.2");
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--weave must be in [0, 0.159] m"), "{out:?}");
+    assert!(
+        !lcec(&["sim", "x", "--recording", "--weave", "0.1"], dir.path()).status.success(),
+        "--weave without --shuttle"
+    );
 }
 
 #[test]

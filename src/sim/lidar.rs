@@ -4,7 +4,7 @@
 
 use super::scene::Scene;
 use crate::cloud::PointCloud;
-use nalgebra::{Point3, Vector3};
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, Normal};
 use rand_pcg::Pcg64Mcg;
@@ -174,21 +174,23 @@ pub fn scan_driving(
     seed: u64,
     speed_mps: f64,
 ) -> PointCloud {
-    scan_along(scene, model, start_s, seconds, noise, seed, |t| speed_mps * t)
+    scan_from(scene, model, start_s, seconds, noise, seed, |t| Isometry3::translation(speed_mps * t, 0.0, 0.0))
 }
 
-/// [`scan`] from a rig that has moved `travel(t)` metres forward (along
-/// LiDAR x, negative: back) of where `scene` has it at time `t`: any
-/// straight-line drive, such as [`shuttle`]'s. Each point is in the LiDAR
-/// frame of its own shot's moment.
-pub fn scan_along(
+/// [`scan`] from a rig whose LiDAR frame lies at `rig(t)` at time `t`, in
+/// the frame `scene` has the rig in (x forward: a drive is a translation
+/// along x, a turn a rotation about z; [`shuttle`], [`weaving_shuttle`]).
+/// Each shot leaves from where the rig then is, in the direction its
+/// pattern then points, and each point is in the LiDAR frame of its own
+/// shot's moment.
+pub fn scan_from(
     scene: &Scene,
     model: LidarModel,
     start_s: f64,
     seconds: f64,
     noise: &LidarNoise,
     seed: u64,
-    travel: impl Fn(f64) -> f64,
+    rig: impl Fn(f64) -> Isometry3<f64>,
 ) -> PointCloud {
     let first = (start_s.max(0.0) * model.point_rate()).round() as u64;
     let shots = (seconds.max(0.0) * model.point_rate()).round() as u64;
@@ -205,8 +207,9 @@ pub fn scan_along(
     };
     for index in first..first + shots {
         let shot = shot(model, index);
-        let origin = Point3::new(travel(shot.time), 0.0, 0.0);
-        let Some(hit) = scene.intersect(&origin, &shot.direction) else { continue };
+        let pose = rig(shot.time);
+        let (origin, direction) = (Point3::from(pose.translation.vector), pose.rotation * shot.direction);
+        let Some(hit) = scene.intersect(&origin, &direction) else { continue };
         if hit.distance > noise.max_range {
             continue;
         }
@@ -217,7 +220,7 @@ pub fn scan_along(
         }
         let range = hit.distance + range_noise.sample(&mut rng);
         let point = shot.direction * range;
-        let incidence = hit.normal.dot(&-shot.direction).clamp(0.0, 1.0);
+        let incidence = hit.normal.dot(&-direction).clamp(0.0, 1.0);
         let intensity =
             (255.0 * reflectivity * (0.75 + 0.25 * incidence) + intensity_noise.sample(&mut rng)).clamp(0.0, 255.0);
         cloud.points.push(Point3::new(point.x as f32, point.y as f32, point.z as f32));
@@ -238,9 +241,55 @@ pub fn shuttle(length_m: f64, period_s: f64) -> impl Fn(f64) -> f64 {
     move |t| length_m / 2.0 * (1.0 - (TAU * t / period_s).cos())
 }
 
+/// A [`shuttle`] along a path that curves `weave_m` to the left and back
+/// (y = w · (1 − cos 2πx/L): out 2w at the far end), the rig heading along
+/// it (ψ = atan(2πw/L · sin 2πx/L)) — forward, then reversing over the
+/// same path: its turn rate changes all the time, and reverses with the
+/// drive. The rig's pose at `t` for [`scan_from`].
+pub fn weaving_shuttle(length_m: f64, weave_m: f64, period_s: f64) -> impl Fn(f64) -> Isometry3<f64> {
+    let travel = shuttle(length_m, period_s);
+    move |t| {
+        let x = travel(t);
+        let phase = TAU * x / length_m;
+        let heading = (TAU * weave_m / length_m * phase.sin()).atan();
+        Isometry3::from_parts(
+            Translation3::new(x, weave_m * (1.0 - phase.cos()), 0.0),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), heading),
+        )
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_weaving_shuttle_heads_along_its_path_and_loops_seamlessly() {
+        let (length, weave, period) = (3.0, 0.1, 4.8);
+        let rig = weaving_shuttle(length, weave, period);
+        let straight = shuttle(length, period);
+        for i in 0..48 {
+            let t = 0.1 * i as f64 + 0.01;
+            let pose = rig(t);
+            // Along the shuttle as it goes, out to the side as the path curves.
+            assert!((pose.translation.x - straight(t)).abs() < 1e-12);
+            assert!((0.0..=2.0 * weave + 1e-12).contains(&pose.translation.y));
+            // Heading along the path, forward or reversing: the tangent of a small step.
+            let ahead = rig(t + 1e-6).translation.vector - pose.translation.vector;
+            if ahead.norm() > 1e-9 {
+                let along = pose.rotation * Vector3::x();
+                assert!(along.cross(&ahead.normalize()).norm() < 1e-4, "t {t}: heading {along:?}, moving {ahead:?}");
+            }
+        }
+        let end = rig(period);
+        assert!((end.translation.vector - rig(0.0).translation.vector).norm() < 1e-9 && end.rotation.angle() < 1e-9);
+        // The steepest heading: atan(2πw/L), a quarter of the way along.
+        let steepest = rig(period / 6.0).rotation.angle();
+        assert!((steepest - (TAU * weave / length).atan()).abs() < 1e-9, "{steepest}");
+        // No weave: the straight shuttle.
+        let flat = weaving_shuttle(length, 0.0, period)(1.3);
+        assert_eq!(flat, Isometry3::translation(straight(1.3), 0.0, 0.0));
+    }
 
     fn angles(model: LidarModel, n: u64) -> Vec<(f64, f64)> {
         (0..n)

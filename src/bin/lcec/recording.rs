@@ -20,6 +20,7 @@ use lcec::io::intrinsics::write_camera_yaml;
 use lcec::sim::{default_camera, lidar, random_mounting, render, LidarModel, RenderParams, Scene};
 use lcec_livox::capture::{append_pcap_record, pcap_header, Datagram};
 use lcec_livox::{sdk1, sdk2, RawReturn};
+use nalgebra::Isometry3;
 use rayon::prelude::*;
 
 /// The host clock's reading at the recording's start (2027-01-15 08:00 UTC):
@@ -38,8 +39,10 @@ const JPEG_QUALITY: u8 = 90;
 pub enum Drive {
     /// Straight ahead at this speed (m/s).
     Straight { speed_mps: f64 },
-    /// Forward this far (m) and back again over the recording ([`lidar::shuttle`]).
-    Shuttle { length_m: f64 },
+    /// Forward `length_m` and back again over the recording
+    /// ([`lidar::shuttle`]), along a path that curves `weave_m` to the left
+    /// and back, heading along it ([`lidar::weaving_shuttle`]; 0: straight).
+    Shuttle { length_m: f64, weave_m: f64 },
 }
 
 /// What `lcec sim --recording` writes.
@@ -77,10 +80,17 @@ fn check_length(params: &RecordingParams, packet_ns: u64) -> Result<(usize, usiz
     );
     let packets = (seconds * 1e9 / packet_ns as f64).round() as usize;
     let frames = (seconds * CAMERA_HZ).round() as usize;
-    if let Drive::Shuttle { length_m } = params.drive {
+    if let Drive::Shuttle { length_m, weave_m } = params.drive {
         anyhow::ensure!(
             length_m.is_finite() && length_m > 0.0 && length_m <= 20.0,
             "--shuttle must be in (0, 20] m, got {length_m}"
+        );
+        // Beyond L/2π the path would head more than 45° off the shuttle's line.
+        let max_weave_m = length_m / std::f64::consts::TAU;
+        anyhow::ensure!(
+            weave_m.is_finite() && (0.0..=max_weave_m).contains(&weave_m),
+            "--weave must be in [0, {max_weave_m:.3}] m for a {length_m} m shuttle (at most 45° off its line), \
+             got {weave_m}"
         );
         let frame_ns = (1e9 / CAMERA_HZ) as u64;
         let step_ns = packet_ns / gcd(packet_ns, frame_ns) * frame_ns;
@@ -156,9 +166,9 @@ fn endpoints(model: LidarModel) -> (([u8; 4], u16), ([u8; 4], u16)) {
 pub fn write_recording(dir: &Path, params: &RecordingParams) -> Result<Written> {
     let packet_ns = packet_interval_ns(params.lidar)?;
     let (packets, frames) = check_length(params, packet_ns)?;
-    let travel = move |t: f64| match params.drive {
-        Drive::Straight { speed_mps } => speed_mps * t,
-        Drive::Shuttle { length_m } => lidar::shuttle(length_m, params.seconds)(t),
+    let rig = move |t: f64| match params.drive {
+        Drive::Straight { speed_mps } => Isometry3::translation(speed_mps * t, 0.0, 0.0),
+        Drive::Shuttle { length_m, weave_m } => lidar::weaving_shuttle(length_m, weave_m, params.seconds)(t),
     };
     let scene = Scene::generate(params.seed);
     let (camera, truth) = (default_camera(), random_mounting(params.seed));
@@ -168,7 +178,7 @@ pub fn write_recording(dir: &Path, params: &RecordingParams) -> Result<Written> 
     let shots = packets * POINTS_PER_PACKET;
     let seconds = shots as f64 / params.lidar.point_rate();
     let noise = lidar::LidarNoise::default();
-    let cloud = lidar::scan_along(&scene, params.lidar, 0.0, seconds, &noise, params.seed, travel);
+    let cloud = lidar::scan_from(&scene, params.lidar, 0.0, seconds, &noise, params.seed, rig);
     let slots = shot_slots(&cloud, params.lidar, shots);
     let (lidar_at, host_at) = endpoints(params.lidar);
     let mut pcap = pcap_header();
@@ -185,10 +195,11 @@ pub fn write_recording(dir: &Path, params: &RecordingParams) -> Result<Written> 
 
     let frame_times: Vec<f64> = (0..frames).map(|k| (k as f64 + 0.5) / CAMERA_HZ).collect();
     frame_times.par_iter().enumerate().try_for_each(|(k, &t)| -> Result<()> {
+        // The camera where the rig then is: T_camera_scene = T_camera_lidar · (the rig's pose at t)⁻¹.
         let image = render::render_camera(
-            &scene.driven(travel(t)),
+            &scene,
             &camera,
-            &truth,
+            &(truth * rig(t).inverse()),
             &RenderParams::default(),
             params.seed ^ k as u64,
         );

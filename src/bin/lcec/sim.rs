@@ -37,6 +37,11 @@ pub struct SimArgs {
     /// of 0.6 s (Mid-70) or 0.3 s (Mid-360), so that a looped replay is seamless.
     #[arg(long, requires = "recording", conflicts_with = "speed")]
     pub shuttle: Option<f64>,
+    /// With `--shuttle`: the shuttle's path curves this far to the left and
+    /// back (m; y = M·(1 − cos 2πx/L) over its length L), the rig heading
+    /// along it, so that its turn rate changes all the time; at most L/2π.
+    #[arg(long, requires = "shuttle", default_value_t = 0.0)]
+    pub weave: f64,
 }
 
 /// Writes a simulated frame as a frame directory with its `extrinsic_gt.json`.
@@ -92,7 +97,7 @@ pub fn run(args: &SimArgs) -> Result<()> {
 fn record(args: &SimArgs) -> Result<()> {
     check_speed(args.speed)?;
     let drive = match args.shuttle {
-        Some(length_m) => Drive::Shuttle { length_m },
+        Some(length_m) => Drive::Shuttle { length_m, weave_m: args.weave },
         None => Drive::Straight { speed_mps: args.speed },
     };
     let params = RecordingParams { seed: args.seed, lidar: args.lidar, seconds: args.seconds.unwrap_or(4.8), drive };
