@@ -16,7 +16,7 @@
 //! --deskew streaming`, which measures how well a capture cut into such
 //! pairs ([`cut_into_windows`]) calibrates, run the same steps.
 
-use nalgebra::Isometry3;
+use nalgebra::{Isometry3, UnitQuaternion};
 use serde::Serialize;
 use thiserror::Error;
 
@@ -150,7 +150,20 @@ pub enum JointDeskewError {
          (the rig's speed or turn changed over the window)"
     )]
     NotSteady { placed_m: f64, jointly_m: f64 },
+    /// One velocity turns the window otherwise than the odometry measured.
+    #[error(
+        "one velocity's heading departs {departed_deg:.2}° from the odometry's over the window \
+         (the rig's turn changed over it)"
+    )]
+    TurnDeparted { departed_deg: f64 },
 }
+
+/// How far (°) one velocity's heading may depart from the odometry's at any
+/// pair of a window deskewed by it. Measured: windows of a steady 10 m/s
+/// drive 0.15° (the follower's test) and 0.37° (the supervisor's); of the
+/// 3 m shuttle weaving 0.05 and 0.1 m (turning at up to 25 and 49°/s),
+/// 1.9–36°, where the one velocity had settled at all.
+const MAX_TURN_DEPARTURE_DEG: f64 = 1.0;
 
 /// A calibration window merged from consecutive pairs of a moving rig, kept
 /// two ways: each pair deskewed and placed by the odometry's poses in the
@@ -167,6 +180,10 @@ pub struct MergedWindow {
     placed: PointCloud,
     /// The measured points and the velocity the odometry measured at the first pair.
     timed: Option<(PointCloud, RigVelocity)>,
+    /// Each pair's picture instant on the timed capture's axis (s) and the
+    /// odometry's rotation of its frame in the first pair's: the turn one
+    /// velocity must follow.
+    turns: Vec<(f64, UnitQuaternion<f64>)>,
     /// The first pair's centre on the sensor's clock (ns) and its picture's
     /// offset from it (s): the instant the timed capture's times count from.
     first_centre_ns: u64,
@@ -186,7 +203,8 @@ impl MergedWindow {
         centre_ns: u64,
         skew_s: f64,
     ) -> Self {
-        let mut window = Self { placed, timed: None, first_centre_ns: centre_ns, skew_s };
+        let turns = vec![(0.0, UnitQuaternion::identity())];
+        let mut window = Self { placed, timed: None, turns, first_centre_ns: centre_ns, skew_s };
         if let (Some(measured), Some(velocity)) = (measured, velocity) {
             let timed = PointCloud {
                 intensity: measured.intensity.as_ref().map(|_| Vec::new()),
@@ -211,6 +229,8 @@ impl MergedWindow {
         centre_ns: u64,
     ) {
         append_placed(&mut self.placed, placed, to_first);
+        let from_first_ns = i128::from(centre_ns) - i128::from(self.first_centre_ns);
+        self.turns.push((from_first_ns as f64 * 1e-9, to_first.rotation));
         match measured {
             Some(measured) => self.append_timed(measured, centre_ns),
             None => self.timed = None,
@@ -250,6 +270,19 @@ impl MergedWindow {
     pub fn deskewed_jointly(&self, params: &CaptureVelocityParams) -> Result<PointCloud, JointDeskewError> {
         let (timed, streaming) = self.timed.as_ref().ok_or(JointDeskewError::Untimed)?;
         let velocity = refined_velocity(timed, *streaming, params)?;
+        // The joint stage pairs each pair's points with the others', which
+        // a wrong velocity can still bring together where the pairs overlap
+        // little (a Mid-70's petals): on a weaving drive, pairs 3–5 mm apart
+        // lay 9–22 cm off the scene, 2 cm placed. The odometry's heading is
+        // good to a tenth of a degree; one velocity that turns otherwise is
+        // not the rig's.
+        let departed_deg = (self.turns.iter())
+            .map(|(t, odometry)| (velocity.pose_after(*t).rotation.inverse() * odometry).angle())
+            .fold(0.0, f64::max)
+            .to_degrees();
+        if departed_deg > MAX_TURN_DEPARTURE_DEG {
+            return Err(JointDeskewError::TurnDeparted { departed_deg });
+        }
         let jointly = deskew(timed, &velocity, 0.0).map_err(|_| JointDeskewError::Untimed)?;
         let spread = |cloud: &PointCloud| cross_window_spread(cloud, timed, params).unwrap_or(f64::INFINITY);
         let (placed_m, jointly_m) = (spread(&self.placed), spread(&jointly));
@@ -312,8 +345,12 @@ mod tests {
 
     /// [`drive_window`] of a rig `travel(t)` metres on at time `t`.
     fn drive_window_along(scene: &Scene, k: usize, travel: impl Fn(f64) -> f64) -> (PointCloud, u64) {
+        drive_window_from(scene, k, |t| Isometry3::translation(travel(t), 0.0, 0.0))
+    }
+
+    /// [`drive_window`] of a rig whose LiDAR frame is at `rig(t)` at time `t`.
+    fn drive_window_from(scene: &Scene, k: usize, rig: impl Fn(f64) -> Isometry3<f64>) -> (PointCloud, u64) {
         let start_s = 0.1 * k as f64;
-        let rig = |t: f64| Isometry3::translation(travel(t), 0.0, 0.0);
         let mut cloud = scan_from(scene, LidarModel::Mid70, start_s, 0.1, &LidarNoise::default(), 3, rig);
         cloud.time.iter_mut().flatten().for_each(|t| *t -= start_s + 0.05);
         (cloud, ((start_s + 0.05) * 1e9).round() as u64)
@@ -461,14 +498,24 @@ mod tests {
     /// time `t`, followed from pair 0 and merged into one window, each pair's
     /// picture `skew_s` after its centre.
     fn merged_window(scene: &Scene, travel: impl Fn(f64) -> f64 + Copy, skew_s: f64, lead_in: usize) -> MergedWindow {
+        merged_window_from(scene, move |t| Isometry3::translation(travel(t), 0.0, 0.0), skew_s, lead_in)
+    }
+
+    /// [`merged_window`] of a rig whose LiDAR frame is at `rig(t)` at time `t`.
+    fn merged_window_from(
+        scene: &Scene,
+        rig: impl Fn(f64) -> Isometry3<f64> + Copy,
+        skew_s: f64,
+        lead_in: usize,
+    ) -> MergedWindow {
         let mut follower = RigFollower::new(OdometryParams::default());
         for k in 0..lead_in {
-            let (mut cloud, centre_ns) = drive_window_along(scene, k, travel);
+            let (mut cloud, centre_ns) = drive_window_from(scene, k, rig);
             follower.follow(&mut cloud, centre_ns, 0.0).expect("lead-in registered");
         }
         let mut window: Option<(MergedWindow, Isometry3<f64>)> = None;
         for k in lead_in..lead_in + 10 {
-            let (measured, centre_ns) = drive_window_along(scene, k, travel);
+            let (measured, centre_ns) = drive_window_from(scene, k, rig);
             let mut placed = measured.clone();
             let pose = follower.follow(&mut placed, centre_ns, skew_s).expect("registered").pose;
             match &mut window {
@@ -534,6 +581,44 @@ mod tests {
         let at_picture = scene.driven(travel(0.65));
         let (placed, jointly) = (at_picture.median_off_surface(&cloud), at_picture.median_off_surface(&one_velocity));
         assert!(placed < jointly, "median off the scene: placed {placed:.4} m, by one velocity {jointly:.4} m");
+    }
+
+    #[test]
+    fn a_weaving_rigs_window_is_taken_as_placed_its_one_velocity_turning_otherwise() {
+        // The 3 m shuttle weaving 0.05 m to the side (headings to ±6°,
+        // turning at up to 25°/s), as `lcec sim --recording --weave` drives
+        // it: the joint stage brings the window's pairs within 5 mm of each
+        // other by a velocity that turns 11° from the odometry's heading, its
+        // points 12 cm off the scene where the pairs as placed lie 2 cm off.
+        let (scene, params) = (Scene::generate(3), CaptureVelocityParams::default());
+        let rig = crate::sim::lidar::weaving_shuttle(3.0, 0.05, 4.8);
+        let window = merged_window_from(&scene, &rig, 0.0, 5);
+        let (cloud, why) = window.deskewed_else_placed(&params);
+        let Some(JointDeskewError::TurnDeparted { departed_deg }) = why else {
+            panic!("a weaving rig's window deskewed by one velocity: {why:?}")
+        };
+        assert!(departed_deg > 2.0 * MAX_TURN_DEPARTURE_DEG, "{departed_deg}°");
+        assert_eq!(cloud.points, window.placed().points);
+        let (timed, streaming) = window.timed.as_ref().expect("a capture");
+        let one_velocity = deskew(timed, &refined_velocity(timed, *streaming, &params).unwrap(), 0.0).unwrap();
+        // The first pair's picture: its centre, 0.55 s into the drive.
+        let at_picture = rig(0.55);
+        let origin = Point3::from(at_picture.translation.vector);
+        let off_scene = |cloud: &PointCloud| {
+            let mut off: Vec<f64> = (cloud.points.iter())
+                .filter_map(|p| {
+                    let ray = at_picture * p.cast::<f64>() - origin;
+                    Some((scene.intersect(&origin, &ray.normalize())?.distance - ray.norm()).abs())
+                })
+                .collect();
+            off.sort_by(f64::total_cmp);
+            off[off.len() / 2]
+        };
+        let (placed, jointly) = (off_scene(&cloud), off_scene(&one_velocity));
+        assert!(
+            placed < 0.03 && jointly > 3.0 * placed,
+            "median off the scene: placed {placed:.4} m, by one velocity {jointly:.4} m"
+        );
     }
 
     #[test]
