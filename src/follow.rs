@@ -265,7 +265,9 @@ impl MergedWindow {
     /// or turned unevenly over the window has no one velocity, and its
     /// pairs placed by the odometry agree better ([`cross_window_spread`]:
     /// braking at 2 m/s² from 10 m/s, 2.5 cm median off the scene placed,
-    /// 10 cm deskewed by one velocity; the follower's tests). Where it cannot
+    /// 10 cm deskewed by one velocity; the follower's tests), or one
+    /// velocity turns otherwise than the odometry's heading
+    /// ([`JointDeskewError::TurnDeparted`]: a weaving rig's). Where it cannot
     /// be deskewed so, the caller has [`MergedWindow::placed`].
     pub fn deskewed_jointly(&self, params: &CaptureVelocityParams) -> Result<PointCloud, JointDeskewError> {
         let (timed, streaming) = self.timed.as_ref().ok_or(JointDeskewError::Untimed)?;
