@@ -604,18 +604,7 @@ mod tests {
         let (timed, streaming) = window.timed.as_ref().expect("a capture");
         let one_velocity = deskew(timed, &refined_velocity(timed, *streaming, &params).unwrap(), 0.0).unwrap();
         // The first pair's picture: its centre, 0.55 s into the drive.
-        let at_picture = rig(0.55);
-        let origin = Point3::from(at_picture.translation.vector);
-        let off_scene = |cloud: &PointCloud| {
-            let mut off: Vec<f64> = (cloud.points.iter())
-                .filter_map(|p| {
-                    let ray = at_picture * p.cast::<f64>() - origin;
-                    Some((scene.intersect(&origin, &ray.normalize())?.distance - ray.norm()).abs())
-                })
-                .collect();
-            off.sort_by(f64::total_cmp);
-            off[off.len() / 2]
-        };
+        let off_scene = |cloud: &PointCloud| scene.median_off_surface_from(&rig(0.55), cloud);
         let (placed, jointly) = (off_scene(&cloud), off_scene(&one_velocity));
         assert!(
             placed < 0.03 && jointly > 3.0 * placed,

@@ -192,11 +192,24 @@ impl Scene {
     /// LiDAR frame where this scene has the rig should show as none.
     #[cfg(test)]
     pub(crate) fn median_off_surface(&self, cloud: &crate::cloud::PointCloud) -> f64 {
+        self.median_off_surface_from(&nalgebra::Isometry3::identity(), cloud)
+    }
+
+    /// [`Scene::median_off_surface`] of a cloud in the LiDAR frame of a rig
+    /// at `rig` (its pose in the frame this scene has the rig in, as
+    /// `sim::lidar::scan_from` takes it).
+    #[cfg(test)]
+    pub(crate) fn median_off_surface_from(
+        &self,
+        rig: &nalgebra::Isometry3<f64>,
+        cloud: &crate::cloud::PointCloud,
+    ) -> f64 {
+        let origin = Point3::from(rig.translation.vector);
         let mut off: Vec<f64> = (cloud.points.iter())
             .filter_map(|p| {
-                let p = p.cast::<f64>().coords;
-                let hit = self.intersect(&Point3::origin(), &Unit::new_normalize(p))?;
-                Some((hit.distance - p.norm()).abs())
+                let ray = rig * p.cast::<f64>() - origin;
+                let hit = self.intersect(&origin, &Unit::new_normalize(ray))?;
+                Some((hit.distance - ray.norm()).abs())
             })
             .collect();
         off.sort_by(f64::total_cmp);
