@@ -241,11 +241,12 @@ pub fn shuttle(length_m: f64, period_s: f64) -> impl Fn(f64) -> f64 {
     move |t| length_m / 2.0 * (1.0 - (TAU * t / period_s).cos())
 }
 
-/// A [`shuttle`] along a path that curves `weave_m` to the left and back
-/// (y = w · (1 − cos 2πx/L): out 2w at the far end), the rig heading along
-/// it (ψ = atan(2πw/L · sin 2πx/L)) — forward, then reversing over the
-/// same path: its turn rate changes all the time, and reverses with the
-/// drive. The rig's pose at `t` for [`scan_from`].
+/// A [`shuttle`] along a path that curves to the left and back
+/// (y = w · (1 − cos 2πx/L), w = `weave_m`: 2w out mid-way, on the line
+/// again at either end), the rig heading along it (ψ = atan(2πw/L ·
+/// sin 2πx/L)) — forward, then reversing over the same path: its turn rate
+/// changes all the time, and reverses with the drive. The rig's pose at `t`
+/// for [`scan_from`].
 pub fn weaving_shuttle(length_m: f64, weave_m: f64, period_s: f64) -> impl Fn(f64) -> Isometry3<f64> {
     let travel = shuttle(length_m, period_s);
     move |t| {

@@ -40,8 +40,9 @@ pub enum Drive {
     /// Straight ahead at this speed (m/s).
     Straight { speed_mps: f64 },
     /// Forward `length_m` and back again over the recording
-    /// ([`lidar::shuttle`]), along a path that curves `weave_m` to the left
-    /// and back, heading along it ([`lidar::weaving_shuttle`]; 0: straight).
+    /// ([`lidar::shuttle`]), along a path that curves to the left and back,
+    /// `2 · weave_m` out mid-way, heading along it
+    /// ([`lidar::weaving_shuttle`]; 0: straight).
     Shuttle { length_m: f64, weave_m: f64 },
 }
 

@@ -37,9 +37,9 @@ pub struct SimArgs {
     /// of 0.6 s (Mid-70) or 0.3 s (Mid-360), so that a looped replay is seamless.
     #[arg(long, requires = "recording", conflicts_with = "speed")]
     pub shuttle: Option<f64>,
-    /// With `--shuttle`: the shuttle's path curves this far to the left and
-    /// back (m; y = M·(1 − cos 2πx/L) over its length L), the rig heading
-    /// along it, so that its turn rate changes all the time; at most L/2π.
+    /// With `--shuttle`: the shuttle's path curves to the left and back
+    /// (m; y = W·(1 − cos 2πx/L) over its length L: 2W out mid-way), the rig
+    /// heading along it, so that its turn rate changes all the time; at most L/2π.
     #[arg(long, requires = "shuttle", default_value_t = 0.0)]
     pub weave: f64,
 }
