@@ -9,8 +9,9 @@
 //! to a later window, so they are dropped and counted as *unpaired frames*, as
 //! are frames more than `max_skew` before any window's centre, paired or not
 //! (so a camera that has ended leaves nothing waiting). A window with no frame
-//! within the skew is dropped and counted as an *unpaired window*. At most `capacity` frames wait; the oldest beyond that is dropped and
-//! counted too, so a stalled LiDAR never makes camera frames pile up.
+//! within the skew is dropped and counted as an *unpaired window*. At most
+//! `capacity` frames wait; the oldest beyond that is dropped and counted too,
+//! so a stalled LiDAR never makes camera frames pile up.
 
 use std::collections::VecDeque;
 use std::time::{Duration, SystemTime};
