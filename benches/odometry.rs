@@ -1,11 +1,14 @@
 //! LiDAR odometry (`lcec::odometry`) over a synthetic drive at 10 m/s: the
-//! cost of registering one 0.1 s window, which `lcecd` pays for every pair;
-//! and of measuring a timed capture's own velocity (`lcec::capture_velocity`),
-//! which `lcec calibrate --velocity odometry` pays once a cloud.
+//! cost of registering one 0.1 s window; of following a weaving rig window
+//! by window (`lcec::follow`: each deskewed and registered twice), which
+//! `lcecd` pays for every pair; and of measuring a timed capture's own
+//! velocity (`lcec::capture_velocity`), which `lcec calibrate --velocity
+//! odometry` pays once a cloud.
 use criterion::{criterion_group, criterion_main, Criterion};
 use lcec::capture_velocity::{measured_velocity, CaptureVelocityParams};
+use lcec::follow::RigFollower;
 use lcec::odometry::{LidarOdometry, OdometryParams};
-use lcec::sim::lidar::{scan, scan_driving, LidarNoise};
+use lcec::sim::lidar::{scan, scan_driving, scan_from, weaving_shuttle, LidarNoise};
 use lcec::sim::scene::Scene;
 use lcec::sim::LidarModel;
 
@@ -29,6 +32,32 @@ fn registration(c: &mut Criterion) {
     }
 }
 
+fn following(c: &mut Criterion) {
+    // The 3 m shuttle weaving 0.1 m (turning at up to 49°/s), as `lcecd`'s
+    // driving test replays it: twelve pairs from 0.5 s in, times from each
+    // pair's centre.
+    let scene = Scene::generate(3);
+    let rig = weaving_shuttle(3.0, 0.1, 4.8);
+    let pairs: Vec<_> = (5..17)
+        .map(|k| {
+            let start_s = 0.1 * k as f64;
+            let mut cloud = scan_from(&scene, LidarModel::Mid70, start_s, 0.1, &LidarNoise::default(), 3, &rig);
+            cloud.time.iter_mut().flatten().for_each(|t| *t -= start_s + 0.05);
+            (cloud, ((start_s + 0.05) * 1e9).round() as u64)
+        })
+        .collect();
+    c.bench_function("follower, mid70, 12 pairs of a weaving drive", |b| {
+        b.iter(|| {
+            let mut follower = RigFollower::new(OdometryParams::default());
+            let mut registered = 0;
+            for (cloud, centre_ns) in &pairs {
+                registered += usize::from(follower.follow(&mut cloud.clone(), *centre_ns, 0.0).is_some());
+            }
+            registered
+        })
+    });
+}
+
 fn capture_velocity(c: &mut Criterion) {
     let scene = Scene::generate(3);
     let capture = scan_driving(&scene, LidarModel::Mid70, 0.0, 1.0, &LidarNoise::default(), 3, 10.0);
@@ -37,5 +66,5 @@ fn capture_velocity(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, registration, capture_velocity);
+criterion_group!(benches, registration, following, capture_velocity);
 criterion_main!(benches);

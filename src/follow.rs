@@ -3,8 +3,10 @@
 //! Each window is first deskewed (`crate::deskew`) into the LiDAR frame of
 //! its picture's instant by the velocity the odometry measured between the
 //! windows before (KISS-ICP's constant velocity), then registered
-//! (`crate::odometry`), and the registration's step sets the velocity the
-//! next window is deskewed by ([`RigFollower`]). The poses so measured
+//! (`crate::odometry`), deskewed again by the velocity that registration
+//! implies at the window's centre and registered once more; the step so measured
+//! sets the velocity the next window is deskewed by ([`RigFollower`]).
+//! The poses so measured
 //! place a calibration window's pairs in the LiDAR frame of one of them
 //! ([`MergedWindow`]): at 10 m/s a second's pairs would otherwise smear the
 //! scene over 10 m. Placed pair by pair, every 0.1 s registration's error
@@ -23,7 +25,15 @@ use thiserror::Error;
 use crate::capture_velocity::{cross_window_spread, refined_velocity, CaptureVelocityParams, VelocityError};
 use crate::cloud::PointCloud;
 use crate::deskew::{deskew, RigVelocity};
-use crate::odometry::{LidarOdometry, Motion, OdometryParams};
+use crate::odometry::{LidarOdometry, Motion, OdometryParams, Registered};
+
+/// The most a vehicle's velocity changes by in a second (m/s², about 1 g).
+/// Two steps further apart are the odometry still locking on (restarted at
+/// 30 m/s it measures 17, then 32 m/s, 7 m/s of it to the side), whose
+/// extrapolated velocity would deskew a window worse than the step before
+/// alone: such a window is registered once, and left deskewed by the step
+/// before.
+const MAX_ACCELERATION_MPS2: f64 = 10.0;
 
 /// Windows the odometry registered, and those it could not (too sparse, or
 /// nothing to match: the drift monitor falls back on the scene signature
@@ -62,35 +72,46 @@ impl RigFollower {
     /// register. A window without times, or after one the odometry lost, is
     /// registered as it is; a lost window also forgets the velocity.
     ///
-    /// A window registered is deskewed again, by the velocity at its centre
-    /// extrapolated from the step it ended and the one before: the step
-    /// just measured is centred half a period before the window's centre,
-    /// the one it was registered by one and a half — a lag that leaves a
-    /// changing turn or speed in the window (a ±15° weave over 4 s: median
-    /// smear 1.6 cm deskewed by the step before, 0.6 cm by the step just
-    /// measured, 0.4 cm extrapolated; test below). The pose is the
-    /// registration's: deskewed by the step before, the smear is nearly
-    /// symmetric about the centre, which the pose is of.
+    /// A window is registered twice ([`LidarOdometry::register_refined`]):
+    /// first deskewed by the step between the two windows before, centred
+    /// one and a half periods before its own centre; then deskewed by the
+    /// velocity at its centre, extrapolated from the step that registration
+    /// ended and the one before, and registered again from there. The lag
+    /// leaves a changing turn in the window, and registered once, the
+    /// smear placed a weaving rig's pairs up to 11 cm to the side (2.1 cm
+    /// registered again; by the step just ended, not extrapolated, 2.8 cm;
+    /// tests below). `cloud` ends as the window the pose is of (on the
+    /// ±15° weave of the tests below, each window's median smear under
+    /// 1.5 cm).
+    /// Not so where the two steps differ by more than a vehicle's
+    /// ([`MAX_ACCELERATION_MPS2`]).
     pub fn follow(&mut self, cloud: &mut PointCloud, centre_ns: u64, skew_s: f64) -> Option<Motion> {
         let deskewed = self.step.and_then(|(velocity, _)| deskew(cloud, &velocity, skew_s).ok());
-        match self.odometry.register(deskewed.as_ref().unwrap_or(cloud)) {
-            Ok(motion) => {
+        let period_s = self.last_registered_ns.map(|t| centre_ns.saturating_sub(t) as f64 * 1e-9);
+        let before = self.step;
+        // The velocity at the window's centre, extrapolated from the step a
+        // registration ends and the one before, where the two are a vehicle's.
+        let at_centre = |motion: &Motion| {
+            let (period_s, (earlier, earlier_period_s)) = (period_s?, before?);
+            let velocity = RigVelocity::from_motion(&motion.delta, period_s)?;
+            let apart_s = (period_s + earlier_period_s) / 2.0;
+            let acceleration = (velocity.linear - earlier.linear).norm() / apart_s;
+            (acceleration <= MAX_ACCELERATION_MPS2).then(|| velocity.extrapolated(&earlier, apart_s, period_s / 2.0))
+        };
+        // The step before, over the time since the last window registered:
+        // pairs the daemon dropped lie between.
+        let predicted = self.step.zip(period_s).map(|((velocity, _), period_s)| velocity.pose_after(period_s));
+        let registered = self.odometry.register_refined(deskewed.as_ref().unwrap_or(cloud), predicted, |first| {
+            deskew(cloud, &at_centre(first)?, skew_s).ok()
+        });
+        match registered {
+            Ok(Registered { motion, refined }) => {
                 self.counts.registered += 1;
-                let period_s = self.last_registered_ns.map(|t| centre_ns.saturating_sub(t) as f64 * 1e-9);
-                let before = self.step;
                 self.step =
                     period_s.and_then(|period_s| Some((RigVelocity::from_motion(&motion.delta, period_s)?, period_s)));
                 self.last_registered_ns = Some(centre_ns);
-                let at_centre = self.step.map(|(velocity, period_s)| match before {
-                    Some((earlier, earlier_period_s)) => {
-                        velocity.extrapolated(&earlier, (period_s + earlier_period_s) / 2.0, period_s / 2.0)
-                    }
-                    None => velocity,
-                });
-                if let Some(again) = at_centre.and_then(|velocity| deskew(cloud, &velocity, skew_s).ok()) {
-                    *cloud = again;
-                } else if let Some(deskewed) = deskewed {
-                    *cloud = deskewed;
+                if let Some(registered) = refined.or(deskewed) {
+                    *cloud = registered;
                 }
                 Some(motion)
             }
@@ -162,7 +183,7 @@ pub enum JointDeskewError {
 /// pair of a window deskewed by it. Measured: windows of a steady 10 m/s
 /// drive 0.15° (the follower's test) and 0.37° (the supervisor's); of the
 /// 3 m shuttle weaving 0.05 and 0.1 m (turning at up to 25 and 49°/s),
-/// 1.9–36°, where the one velocity had settled at all.
+/// 1.7–36°, where the one velocity had settled at all.
 const MAX_TURN_DEPARTURE_DEG: f64 = 1.0;
 
 /// A calibration window merged from consecutive pairs of a moving rig, kept
@@ -461,6 +482,65 @@ mod tests {
     }
 
     #[test]
+    fn a_weaving_rigs_pairs_are_placed_where_it_was_over_a_window() {
+        // The 3 m shuttle weaving 0.1 m to the side (headings to ±12°,
+        // turning at up to 49°/s, the rate changing by up to 200°/s²), as
+        // `lcecd`'s weaving drive: each pair of a second's window placed
+        // by the odometry against where it truly was. Registered once,
+        // deskewed by the step before, the turn's smear placed pairs up
+        // to 11 cm to the side and 0.38° off; registered again deskewed
+        // anew, 2.1 cm and 0.1°.
+        let scene = Scene::generate(3);
+        let rig = crate::sim::lidar::weaving_shuttle(3.0, 0.1, 4.8);
+        let mut follower = RigFollower::new(OdometryParams::default());
+        let poses: Vec<Isometry3<f64>> = (0..45)
+            .map(|k| {
+                let (mut cloud, centre_ns) = drive_window_from(&scene, k, &rig);
+                follower.follow(&mut cloud, centre_ns, 0.0).unwrap_or_else(|| panic!("pair {k} registered")).pose
+            })
+            .collect();
+        let centre = |k: usize| 0.1 * k as f64 + 0.05;
+        for first in [5, 15, 25, 35] {
+            for k in first + 1..first + 10 {
+                let measured = poses[first].inverse() * poses[k];
+                let truth = rig(centre(first)).inverse() * rig(centre(k));
+                let error = truth.inverse() * measured;
+                let (off_m, off_deg) = (error.translation.vector.norm(), error.rotation.angle().to_degrees());
+                assert!(
+                    off_m < 0.03 && off_deg < 0.2,
+                    "pair {k} in the window from {first}: {off_m:.3} m, {off_deg:.2}°"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_rig_is_followed_across_the_pairs_a_daemon_fell_behind_on() {
+        // `lcecd`'s core thread drops pairs it falls behind on (while the
+        // worker calibrates): here one in four, on the weaving shuttle. Each
+        // pair after a gap is predicted on by the time passed, not by one
+        // step of the last motion, as it was until now: then pair 14 was
+        // placed 2.1 m off, past the second gap. (Three dropped in a row
+        // still lose the rig here: 2.6 m off.)
+        let scene = Scene::generate(3);
+        let rig = crate::sim::lidar::weaving_shuttle(3.0, 0.1, 4.8);
+        let centre = |k: usize| 0.1 * k as f64 + 0.05;
+        let mut follower = RigFollower::new(OdometryParams::default());
+        let mut locked_on = Isometry3::identity();
+        for k in (0..6).chain((6..45).filter(|k| k % 4 != 0)) {
+            let (mut cloud, centre_ns) = drive_window_from(&scene, k, &rig);
+            let pose =
+                follower.follow(&mut cloud, centre_ns, 0.0).unwrap_or_else(|| panic!("pair {k} registered")).pose;
+            if k == 5 {
+                locked_on = pose;
+            }
+            let truth = rig(centre(5)).inverse() * rig(centre(k));
+            let off_m = (truth.inverse() * (locked_on.inverse() * pose)).translation.vector.norm();
+            assert!(k < 5 || off_m < 0.05, "pair {k} placed {off_m:.3} m off");
+        }
+    }
+
+    #[test]
     fn a_rig_already_at_thirty_metres_a_second_is_locked_onto_within_four_windows() {
         // `lcecd` restarted on the road: the first motion is predicted as none, 3 m short.
         // (On 1 m voxels this drive is lost after three windows.) Six windows, 18 m: the
@@ -589,12 +669,12 @@ mod tests {
     fn a_weaving_rigs_window_is_taken_as_placed_its_one_velocity_turning_otherwise() {
         // The 3 m shuttle weaving 0.05 m to the side (headings to ±6°,
         // turning at up to 25°/s), as `lcec sim --recording --weave` drives
-        // it: the joint stage brings the window's pairs within 5 mm of each
-        // other by a velocity that turns 11° from the odometry's heading, its
-        // points 12 cm off the scene where the pairs as placed lie 2 cm off.
+        // it: from 1.15 s in, the joint stage settles on a velocity that
+        // turns 6° from the odometry's heading, its points 21 cm off the
+        // scene where the pairs as placed lie 1.6 cm off.
         let (scene, params) = (Scene::generate(3), CaptureVelocityParams::default());
         let rig = crate::sim::lidar::weaving_shuttle(3.0, 0.05, 4.8);
-        let window = merged_window_from(&scene, &rig, 0.0, 5);
+        let window = merged_window_from(&scene, &rig, 0.0, 11);
         let (cloud, why) = window.deskewed_else_placed(&params);
         let Some(JointDeskewError::TurnDeparted { departed_deg }) = why else {
             panic!("a weaving rig's window deskewed by one velocity: {why:?}")
@@ -603,11 +683,11 @@ mod tests {
         assert_eq!(cloud.points, window.placed().points);
         let (timed, streaming) = window.timed.as_ref().expect("a capture");
         let one_velocity = deskew(timed, &refined_velocity(timed, *streaming, &params).unwrap(), 0.0).unwrap();
-        // The first pair's picture: its centre, 0.55 s into the drive.
-        let off_scene = |cloud: &PointCloud| scene.median_off_surface_from(&rig(0.55), cloud);
+        // The first pair's picture: its centre, 1.15 s into the drive.
+        let off_scene = |cloud: &PointCloud| scene.median_off_surface_from(&rig(1.15), cloud);
         let (placed, jointly) = (off_scene(&cloud), off_scene(&one_velocity));
         assert!(
-            placed < 0.03 && jointly > 3.0 * placed,
+            placed < 0.02 && jointly > 5.0 * placed,
             "median off the scene: placed {placed:.4} m, by one velocity {jointly:.4} m"
         );
     }

@@ -18,7 +18,9 @@
 //! map points around the nearest one), see [`LidarOdometry::align`]'s note.
 //! It registers windows as it is given them: `lcecd`'s supervisor deskews
 //! each one first (`crate::deskew`) with the velocity measured between the
-//! windows before, as KISS-ICP does; where a window carries no times it
+//! windows before, as KISS-ICP does, and again by the motion the first
+//! registration measured, then registers it once more
+//! ([`LidarOdometry::register_refined`]); where a window carries no times it
 //! stays smeared along the motion (1 m in 0.1 s at 10 m/s), but consecutive
 //! windows are smeared alike, and the monitor reads only how far apart
 //! they are.
@@ -91,6 +93,15 @@ pub struct Motion {
     pub pose: Isometry3<f64>,
 }
 
+/// A window registered by [`LidarOdometry::register_refined`].
+#[derive(Debug, Clone)]
+pub struct Registered {
+    pub motion: Motion,
+    /// The refined window, where it was registered and mapped in the
+    /// window's stead; its pose is `motion`'s.
+    pub refined: Option<PointCloud>,
+}
+
 /// The estimator: feed it consecutive windows.
 #[derive(Debug, Clone)]
 pub struct LidarOdometry {
@@ -154,7 +165,79 @@ impl LidarOdometry {
     /// ([`LidarOdometry::pose`]); points that are not finite or out of range
     /// are left out.
     pub fn register(&mut self, cloud: &PointCloud) -> Result<Motion, OdometryError> {
+        self.register_refined(cloud, None, |_| None).map(|registered| registered.motion)
+    }
+
+    /// Registers the next window as [`LidarOdometry::register`] does, then,
+    /// where `refine` gives the window anew for the motion first measured
+    /// (deskewed by it: `crate::follow`), registers that from the pose first
+    /// found and maps it in the window's stead. Why twice: a window deskewed
+    /// by the velocity of the windows before keeps whatever the rig's turn
+    /// rate changed by since, and its registration turns that smear into a
+    /// step to the side — the 3 m shuttle weaving to ±12° at up to 49°/s
+    /// had its pairs placed up to 11 cm aside within a second, re-deskewed
+    /// and registered again 2.1 cm (`crate::follow`'s tests), for a second
+    /// registration that starts where the first ended. Where the refined
+    /// window does not register, the first registration stands.
+    ///
+    /// `predicted`, where given, is the window's pose in the frame of the
+    /// last one registered, in place of the constant-velocity prediction (the
+    /// last step once more): a caller that knows the windows' times predicts
+    /// across windows it dropped: `lcecd`'s core thread drops pairs while the
+    /// worker calibrates, and predicted one step on where the rig had driven
+    /// two or more, its odometry read 10–80 m/s on a 2 m/s weaving drive.
+    pub fn register_refined(
+        &mut self,
+        cloud: &PointCloud,
+        predicted: Option<Isometry3<f64>>,
+        refine: impl FnOnce(&Motion) -> Option<PointCloud>,
+    ) -> Result<Registered, OdometryError> {
         let p = self.params;
+        let (for_map, source) = self.downsampled(cloud);
+        if source.len() < p.min_points {
+            self.lose_the_window();
+            return Err(OdometryError::TooFewPoints { points: source.len(), needed: p.min_points });
+        }
+        if self.map.is_empty() {
+            self.lost_in_a_row = 0;
+            self.map.add(&for_map, &self.pose, &p);
+            return Ok(Registered { motion: Motion { delta: Isometry3::identity(), pose: self.pose }, refined: None });
+        }
+        let sigma = self.threshold.value(&p);
+        let prediction = self.pose * predicted.unwrap_or(self.velocity);
+        let first = match self.align(&source, &prediction, sigma) {
+            Ok(pose) => renormalised(pose),
+            Err(error) => {
+                self.lose_the_window();
+                return Err(error);
+            }
+        };
+        let refined = refine(&Motion { delta: self.pose.inverse() * first, pose: first }).and_then(|again| {
+            let (for_map, source) = self.downsampled(&again);
+            if source.len() < p.min_points {
+                return None;
+            }
+            let pose = self.align(&source, &first, sigma).ok()?;
+            Some((renormalised(pose), for_map, again))
+        });
+        let (pose, for_map, refined) = match refined {
+            Some((pose, for_map, again)) => (pose, for_map, Some(again)),
+            None => (first, for_map, None),
+        };
+        self.lost_in_a_row = 0;
+        self.threshold.learn(&(prediction.inverse() * pose), &self.params);
+        let delta = self.pose.inverse() * pose;
+        self.pose = pose;
+        self.velocity = delta;
+        self.map.add(&for_map, &pose, &self.params);
+        self.map.forget_beyond(&pose.translation.vector.into(), self.params.max_range_m);
+        Ok(Registered { motion: Motion { delta, pose }, refined })
+    }
+
+    /// `cloud`'s points within range, downsampled for the map and, coarser,
+    /// for the registration.
+    fn downsampled(&self, cloud: &PointCloud) -> (Vec<Point3<f64>>, Vec<Point3<f64>>) {
+        let p = &self.params;
         let (min2, max2) = (p.min_range_m.powi(2), p.max_range_m.powi(2));
         let in_range: Vec<Point3<f64>> = cloud
             .points
@@ -164,32 +247,7 @@ impl LidarOdometry {
             .collect();
         let for_map = voxel_downsample(&in_range, 0.5 * p.voxel_m);
         let source = voxel_downsample(&for_map, 1.5 * p.voxel_m);
-        if source.len() < p.min_points {
-            self.lose_the_window();
-            return Err(OdometryError::TooFewPoints { points: source.len(), needed: p.min_points });
-        }
-        if self.map.is_empty() {
-            self.lost_in_a_row = 0;
-            self.map.add(&for_map, &self.pose, &p);
-            return Ok(Motion { delta: Isometry3::identity(), pose: self.pose });
-        }
-        let sigma = self.threshold.value(&p);
-        let prediction = self.pose * self.velocity;
-        let pose = match self.align(&source, &prediction, sigma) {
-            Ok(pose) => renormalised(pose),
-            Err(error) => {
-                self.lose_the_window();
-                return Err(error);
-            }
-        };
-        self.lost_in_a_row = 0;
-        self.threshold.learn(&(prediction.inverse() * pose), &self.params);
-        let delta = self.pose.inverse() * pose;
-        self.pose = pose;
-        self.velocity = delta;
-        self.map.add(&for_map, &pose, &self.params);
-        self.map.forget_beyond(&pose.translation.vector.into(), self.params.max_range_m);
-        Ok(Motion { delta, pose })
+        (for_map, source)
     }
 
     /// A window that did not register: the rig coasts on a step, its map
