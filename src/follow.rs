@@ -75,28 +75,34 @@ impl RigFollower {
     /// A window is registered twice ([`LidarOdometry::register_refined`]):
     /// first deskewed by the step between the two windows before, centred
     /// one and a half periods before its own centre; then deskewed by the
-    /// velocity at its centre, extrapolated from the step that registration
-    /// ended and the one before, and registered again from there. The lag
-    /// leaves a changing turn in the window, and registered once, the
-    /// smear placed a weaving rig's pairs up to 11 cm to the side (2.1 cm
-    /// registered again; by the step just ended, not extrapolated, 2.8 cm;
-    /// tests below). `cloud` ends as the window the pose is of (on the
-    /// ±15° weave of the tests below, each window's median smear under
+    /// step that registration ended, its turn rate extrapolated to the
+    /// window's centre from that step and the one before, and registered
+    /// again from there. The lag leaves a changing turn in the window, and
+    /// registered once, the smear placed a weaving rig's pairs up to 11 cm
+    /// to the side (2.2 cm registered again; by the step just ended, the
+    /// turn not extrapolated, 2.8 cm; tests below). The linear velocity is
+    /// not extrapolated: a Mid-70's 0.1 s steps are noisy sideways (up to
+    /// 1 m/s at 10 m/s), and extrapolating half a step ahead amplifies that
+    /// noise — on `bench accuracy --deskew streaming`'s straight 10 m/s
+    /// drives, 25 of 40 calibrated within so, 27 as here (28 registered
+    /// once). Where the two steps differ by more than a vehicle's
+    /// ([`MAX_ACCELERATION_MPS2`]), or there is no step before, the window
+    /// is registered once. `cloud` ends as the window the pose is of (on
+    /// the ±15° weave of the tests below, each window's median smear under
     /// 1.5 cm).
-    /// Not so where the two steps differ by more than a vehicle's
-    /// ([`MAX_ACCELERATION_MPS2`]).
     pub fn follow(&mut self, cloud: &mut PointCloud, centre_ns: u64, skew_s: f64) -> Option<Motion> {
         let deskewed = self.step.and_then(|(velocity, _)| deskew(cloud, &velocity, skew_s).ok());
         let period_s = self.last_registered_ns.map(|t| centre_ns.saturating_sub(t) as f64 * 1e-9);
         let before = self.step;
-        // The velocity at the window's centre, extrapolated from the step a
-        // registration ends and the one before, where the two are a vehicle's.
+        // The step a registration ends, its turn rate extrapolated to the
+        // window's centre from it and the one before, where the two are a vehicle's.
         let at_centre = |motion: &Motion| {
             let (period_s, (earlier, earlier_period_s)) = (period_s?, before?);
             let velocity = RigVelocity::from_motion(&motion.delta, period_s)?;
             let apart_s = (period_s + earlier_period_s) / 2.0;
             let acceleration = (velocity.linear - earlier.linear).norm() / apart_s;
-            (acceleration <= MAX_ACCELERATION_MPS2).then(|| velocity.extrapolated(&earlier, apart_s, period_s / 2.0))
+            let turning = velocity.extrapolated(&earlier, apart_s, period_s / 2.0);
+            (acceleration <= MAX_ACCELERATION_MPS2).then_some(RigVelocity { angular: turning.angular, ..velocity })
         };
         // The step before, over the time since the last window registered:
         // pairs the daemon dropped lie between.
@@ -489,7 +495,7 @@ mod tests {
         // by the odometry against where it truly was. Registered once,
         // deskewed by the step before, the turn's smear placed pairs up
         // to 11 cm to the side and 0.38° off; registered again deskewed
-        // anew, 2.1 cm and 0.1°.
+        // anew, 2.2 cm and 0.15°.
         let scene = Scene::generate(3);
         let rig = crate::sim::lidar::weaving_shuttle(3.0, 0.1, 4.8);
         let mut follower = RigFollower::new(OdometryParams::default());

@@ -176,7 +176,7 @@ impl LidarOdometry {
     /// rate changed by since, and its registration turns that smear into a
     /// step to the side — the 3 m shuttle weaving to ±12° at up to 49°/s
     /// had its pairs placed up to 11 cm aside within a second, re-deskewed
-    /// and registered again 2.1 cm (`crate::follow`'s tests), for a second
+    /// and registered again 2.2 cm (`crate::follow`'s tests), for a second
     /// registration that starts where the first ended. Where the refined
     /// window does not register, the first registration stands.
     ///
