@@ -499,17 +499,18 @@ mod tests {
         let scene = Scene::generate(3);
         let rig = crate::sim::lidar::weaving_shuttle(3.0, 0.1, 4.8);
         let mut follower = RigFollower::new(OdometryParams::default());
-        let poses: Vec<Isometry3<f64>> = (0..45)
+        // Each pair's pose and the true pose at its centre.
+        let poses: Vec<(Isometry3<f64>, Isometry3<f64>)> = (0..45)
             .map(|k| {
                 let (mut cloud, centre_ns) = drive_window_from(&scene, k, &rig);
-                follower.follow(&mut cloud, centre_ns, 0.0).unwrap_or_else(|| panic!("pair {k} registered")).pose
+                let motion = follower.follow(&mut cloud, centre_ns, 0.0);
+                (motion.unwrap_or_else(|| panic!("pair {k} registered")).pose, rig(centre_ns as f64 * 1e-9))
             })
             .collect();
-        let centre = |k: usize| 0.1 * k as f64 + 0.05;
         for first in [5, 15, 25, 35] {
             for k in first + 1..first + 10 {
-                let measured = poses[first].inverse() * poses[k];
-                let truth = rig(centre(first)).inverse() * rig(centre(k));
+                let measured = poses[first].0.inverse() * poses[k].0;
+                let truth = poses[first].1.inverse() * poses[k].1;
                 let error = truth.inverse() * measured;
                 let (off_m, off_deg) = (error.translation.vector.norm(), error.rotation.angle().to_degrees());
                 assert!(
@@ -530,18 +531,19 @@ mod tests {
         // still lose the rig here: 2.6 m off.)
         let scene = Scene::generate(3);
         let rig = crate::sim::lidar::weaving_shuttle(3.0, 0.1, 4.8);
-        let centre = |k: usize| 0.1 * k as f64 + 0.05;
         let mut follower = RigFollower::new(OdometryParams::default());
-        let mut locked_on = Isometry3::identity();
+        // The pose measured and the true pose at pair 5, once locked on.
+        let mut locked_on = (Isometry3::identity(), Isometry3::identity());
         for k in (0..6).chain((6..45).filter(|k| k % 4 != 0)) {
             let (mut cloud, centre_ns) = drive_window_from(&scene, k, &rig);
             let pose =
                 follower.follow(&mut cloud, centre_ns, 0.0).unwrap_or_else(|| panic!("pair {k} registered")).pose;
+            let true_pose = rig(centre_ns as f64 * 1e-9);
             if k == 5 {
-                locked_on = pose;
+                locked_on = (pose, true_pose);
             }
-            let truth = rig(centre(5)).inverse() * rig(centre(k));
-            let off_m = (truth.inverse() * (locked_on.inverse() * pose)).translation.vector.norm();
+            let truth = locked_on.1.inverse() * true_pose;
+            let off_m = (truth.inverse() * (locked_on.0.inverse() * pose)).translation.vector.norm();
             assert!(k < 5 || off_m < 0.05, "pair {k} placed {off_m:.3} m off");
         }
     }
