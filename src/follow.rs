@@ -18,6 +18,8 @@
 //! --deskew streaming`, which measures how well a capture cut into such
 //! pairs ([`cut_into_windows`]) calibrates, run the same steps.
 
+use std::cell::Cell;
+
 use nalgebra::{Isometry3, UnitQuaternion};
 use serde::Serialize;
 use thiserror::Error;
@@ -49,10 +51,13 @@ pub struct FollowCounts {
 pub struct RigFollower {
     odometry: LidarOdometry,
     /// The velocity between the last two windows registered and the time
-    /// between them (s): what the next window is deskewed by.
+    /// between their centres (s): what the next window is deskewed by.
     step: Option<(RigVelocity, f64)>,
-    /// The last window registered's time (ns).
+    /// The centre (ns) of the last window registered.
     last_registered_ns: Option<u64>,
+    /// The last window's picture's pose in the LiDAR frame of its centre,
+    /// which the odometry registered it at.
+    to_last_picture: Isometry3<f64>,
     counts: FollowCounts,
 }
 
@@ -62,14 +67,21 @@ impl RigFollower {
             odometry: LidarOdometry::new(params),
             step: None,
             last_registered_ns: None,
+            to_last_picture: Isometry3::identity(),
             counts: FollowCounts::default(),
         }
     }
 
-    /// Deskews `cloud` (times in seconds from the window's centre, which the
-    /// sensor timed at `centre_ns`) into the LiDAR frame `skew_s` after its
-    /// centre, then registers it; its pose, or `None` where it did not
-    /// register. A window without times, or after one the odometry lost, is
+    /// Registers `cloud` (times in seconds from the window's centre, which
+    /// the sensor timed at `centre_ns`) deskewed to that centre, and then
+    /// moves it, and its pose, into the LiDAR frame `skew_s` after the
+    /// centre — its picture's instant — by the velocity it was deskewed by;
+    /// that pose, or `None` where it did not register. The odometry's steps
+    /// are timed centre to centre, by the LiDAR alone: registered at its
+    /// picture, a window lay mostly on one side of its pose's instant, and
+    /// the steps fed back on themselves (32–45 ms early, the speed read
+    /// 0.9–70 m/s off), and a free-running camera's changing skew timed
+    /// them wrong (tests below). A window without times, or after one the odometry lost, is
     /// registered as it is; a lost window also forgets the velocity.
     ///
     /// A window is registered twice ([`LidarOdometry::register_refined`]):
@@ -91,9 +103,9 @@ impl RigFollower {
     /// the ±15° weave of the tests below, each window's median smear under
     /// 1.5 cm).
     pub fn follow(&mut self, cloud: &mut PointCloud, centre_ns: u64, skew_s: f64) -> Option<Motion> {
-        let deskewed = self.step.and_then(|(velocity, _)| deskew(cloud, &velocity, skew_s).ok());
-        let period_s = self.last_registered_ns.map(|t| centre_ns.saturating_sub(t) as f64 * 1e-9);
         let before = self.step;
+        let deskewed = before.and_then(|(velocity, _)| deskew(cloud, &velocity, 0.0).ok());
+        let period_s = self.last_registered_ns.map(|t| centre_ns.saturating_sub(t) as f64 * 1e-9);
         // The step a registration ends, its turn rate extrapolated to the
         // window's centre from it and the one before, where the two are a vehicle's.
         let at_centre = |motion: &Motion| {
@@ -106,30 +118,37 @@ impl RigFollower {
         };
         // The step before, over the time since the last window registered:
         // pairs the daemon dropped lie between.
-        let predicted = self.step.zip(period_s).map(|((velocity, _), period_s)| velocity.pose_after(period_s));
+        let predicted = before.zip(period_s).map(|((velocity, _), period_s)| velocity.pose_after(period_s));
+        let refined_by = Cell::new(None);
         let registered = self.odometry.register_refined(deskewed.as_ref().unwrap_or(cloud), predicted, |first| {
-            deskew(cloud, &at_centre(first)?, skew_s).ok()
+            let velocity = at_centre(first)?;
+            refined_by.set(Some(velocity));
+            deskew(cloud, &velocity, 0.0).ok()
         });
-        match registered {
-            Ok(Registered { motion, refined }) => {
-                self.counts.registered += 1;
-                self.step =
-                    period_s.and_then(|period_s| Some((RigVelocity::from_motion(&motion.delta, period_s)?, period_s)));
-                self.last_registered_ns = Some(centre_ns);
-                if let Some(registered) = refined.or(deskewed) {
-                    *cloud = registered;
-                }
-                Some(motion)
+        let Ok(Registered { motion, refined }) = registered else {
+            self.counts.failed += 1;
+            (self.step, self.last_registered_ns, self.to_last_picture) = (None, None, Isometry3::identity());
+            if let Some(deskewed) = before.and_then(|(velocity, _)| deskew(cloud, &velocity, skew_s).ok()) {
+                *cloud = deskewed;
             }
-            Err(_) => {
-                self.counts.failed += 1;
-                (self.step, self.last_registered_ns) = (None, None);
-                if let Some(deskewed) = deskewed {
-                    *cloud = deskewed;
-                }
-                None
+            return None;
+        };
+        self.counts.registered += 1;
+        self.step = period_s.and_then(|period_s| Some((RigVelocity::from_motion(&motion.delta, period_s)?, period_s)));
+        self.last_registered_ns = Some(centre_ns);
+        // To the picture's instant, by the velocity the window was registered deskewed by.
+        let deskewed_by = if refined.is_some() { refined_by.get() } else { before.map(|(velocity, _)| velocity) };
+        let at_picture = deskewed_by.and_then(|velocity| Some((deskew(cloud, &velocity, skew_s).ok()?, velocity)));
+        let to_picture = match at_picture {
+            Some((at_picture, velocity)) => {
+                *cloud = at_picture;
+                velocity.pose_after(skew_s)
             }
-        }
+            None => Isometry3::identity(),
+        };
+        let delta = self.to_last_picture.inverse() * motion.delta * to_picture;
+        self.to_last_picture = to_picture;
+        Some(Motion { delta, pose: motion.pose * to_picture })
     }
 
     /// The velocity the next window will be deskewed by, once two windows in a row registered.
@@ -516,6 +535,79 @@ mod tests {
                 assert!(
                     off_m < 0.03 && off_deg < 0.2,
                     "pair {k} in the window from {first}: {off_m:.3} m, {off_deg:.2}°"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_free_running_cameras_pairs_are_followed_at_their_pictures_instants() {
+        // A camera at 10.3 Hz beside the LiDAR's 10 Hz windows: each window
+        // pairs with the nearest picture, up to 49 ms before or after its
+        // centre; the skew shrinks 3 ms a pair and wraps by a picture's
+        // period every 3.3 s (here at pair 16). Each pair's pose is of its
+        // picture's instant. Registered there, a step taken as the windows'
+        // 0.1 s, the speed read 3 % low before the wrap, 9.6 and then
+        // 2.7 m/s after it, and the pairs after it were placed up to 25 cm
+        // off; registered at the windows' centres and moved to the
+        // pictures, within 1.9 cm, the speed read 4.93–5.08 m/s (timed
+        // picture to picture instead, 1.5 cm and 4.92–5.14 m/s, but see the
+        // next test). (From pair 24 on, 12 m down the
+        // courtyard, the drive is poorly held sideways, skew or none: pairs
+        // placed up to 12 cm to the side.)
+        let (scene, speed) = (Scene::generate(3), 5.0);
+        let mut follower = RigFollower::new(OdometryParams::default());
+        let picture_period = 1.0 / 10.3;
+        let mut first = None;
+        for k in 0..24 {
+            let (mut cloud, centre_ns) = drive_window(&scene, k, speed);
+            let centre_s = centre_ns as f64 * 1e-9;
+            let picture_s = ((centre_s - 0.048) / picture_period).round() * picture_period + 0.048;
+            let skew_s = picture_s - centre_s;
+            let pose = follower.follow(&mut cloud, centre_ns, skew_s).unwrap_or_else(|| panic!("pair {k}")).pose;
+            if k < 5 {
+                continue;
+            }
+            let &mut (first_pose, first_s) = first.get_or_insert((pose, picture_s));
+            let travelled = (first_pose.inverse() * pose).translation.vector;
+            let off_m = (travelled - Vector3::x() * speed * (picture_s - first_s)).norm();
+            assert!(off_m < 0.03, "pair {k} (skew {skew_s:+.3} s) placed {off_m:.3} m off");
+            let read = follower.velocity().map(|v| v.linear.norm());
+            assert!(
+                read.is_some_and(|v| (v - speed).abs() < 0.2),
+                "pair {k} (skew {skew_s:+.3} s): speed read {read:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_weaving_rig_is_followed_as_steadily_whatever_its_cameras_skew() {
+        // `lcecd`'s weaving drive, its recording of one period looped (as
+        // the daemon test replays it) three times, its pictures 45 ms before
+        // or after the windows' centres. The follower registers each window
+        // at its centre and then moves it to its picture: deskewed to the
+        // picture and registered there, most of a window lay on one side of
+        // the instant its pose was of, and the step that deskewed the next
+        // window fed back on itself: 45 ms early, over six loops, the speed
+        // read swung up to 70 m/s off the rig's (32 ms early, 0.9 m/s off);
+        // here it stays within 0.1 m/s of the rig's, skew or none.
+        let scene = Scene::generate(3);
+        let rig = crate::sim::lidar::weaving_shuttle(3.0, 0.1, 4.8);
+        let windows: Vec<(PointCloud, u64)> = (0..48).map(|k| drive_window_from(&scene, k, &rig)).collect();
+        for skew_s in [-0.045, 0.045] {
+            let mut follower = RigFollower::new(OdometryParams::default());
+            for n in 0..48 * 4 {
+                let (measured, centre_ns) = &windows[n % 48];
+                let centre_ns = centre_ns + (n / 48) as u64 * 4_800_000_000;
+                let motion = follower.follow(&mut measured.clone(), centre_ns, skew_s);
+                assert!(motion.is_some(), "skew {skew_s} s: pair {n} registered");
+                let centre_s = centre_ns as f64 * 1e-9;
+                let stepped = (rig(centre_s).translation.vector - rig(centre_s - 0.1).translation.vector).norm();
+                let read = follower.velocity().map_or(0.0, |v| v.linear.norm());
+                assert!(
+                    n < 3 || (read - stepped / 0.1).abs() < 0.1,
+                    "skew {skew_s} s: pair {n}, speed read {read:.3} m/s for {:.3}",
+                    stepped / 0.1
                 );
             }
         }
