@@ -1,6 +1,6 @@
 //! The core thread: drives the [`Supervisor`] with the pairs the sensors
-//! deliver, runs calibrations on a worker thread (the supervisor enforces the
-//! time budget), and carries out its outputs — publish over iceoryx2, persist,
+//! deliver, runs calibrations on a pool of nicer threads (the supervisor
+//! enforces the time budget; see [`background`](crate::background)), and carries out its outputs — publish over iceoryx2, persist,
 //! record, emit events. Every heartbeat it publishes the status, retries
 //! writes that failed (disk full), and raises or clears faults from the
 //! sensors' ages. It never blocks on I/O for longer than one queue wait, so the
@@ -12,6 +12,7 @@ use std::sync::{mpsc, Arc};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
+use crate::background::calibration_pool;
 use anyhow::{Context, Result};
 use lcec::calibrate::{Calibrator, FrameInput};
 use lcec::capture_velocity::CaptureVelocityParams;
@@ -115,9 +116,10 @@ fn supervisor_params(config: &Config) -> SupervisorParams {
 pub fn spawn(setup: CoreSetup) -> Result<CoreHandle> {
     let progress = Progress::new();
     let core_progress = progress.clone();
+    let calibrations = calibration_pool().context("starting the calibration threads")?;
     let thread = std::thread::Builder::new()
         .name("lcecd core".into())
-        .spawn(move || Core::new(setup, core_progress).run())
+        .spawn(move || Core::new(setup, calibrations, core_progress).run())
         .context("starting the core thread")?;
     Ok(CoreHandle { thread, progress })
 }
@@ -127,6 +129,7 @@ type CalibrationResult = (CalibrationReport, Duration);
 struct Core {
     supervisor: Supervisor,
     calibrator: Arc<Calibrator>,
+    calibrations: rayon::ThreadPool,
     config: Config,
     telemetry: Arc<Telemetry>,
     pairs: Arc<DropOldest<Pair>>,
@@ -149,11 +152,12 @@ fn wall_ns() -> u64 {
 }
 
 impl Core {
-    fn new(setup: CoreSetup, progress: Progress) -> Self {
+    fn new(setup: CoreSetup, calibrations: rayon::ThreadPool, progress: Progress) -> Self {
         let supervisor = Supervisor::new(supervisor_params(&setup.config), setup.camera, setup.service);
         Self {
             supervisor,
             calibrator: setup.calibrator,
+            calibrations,
             config: setup.config,
             telemetry: setup.telemetry,
             pairs: setup.pairs,
@@ -276,7 +280,7 @@ impl Core {
                     self.save();
                 }
                 Output::Calibrate(job) => {
-                    self.calibration = Some(start_calibration(Arc::clone(&self.calibrator), *job))
+                    self.calibration = Some(start_calibration(&self.calibrations, Arc::clone(&self.calibrator), *job))
                 }
             }
         }
@@ -398,10 +402,15 @@ impl Core {
     }
 }
 
-/// Runs a calibration (or a manual check's deskew) on its own thread; the result comes back on the channel.
-fn start_calibration(calibrator: Arc<Calibrator>, job: CalibrationJob) -> mpsc::Receiver<CalibrationResult> {
+/// Runs a calibration (or a manual check's deskew) on the calibration pool;
+/// the result comes back on the channel.
+fn start_calibration(
+    pool: &rayon::ThreadPool,
+    calibrator: Arc<Calibrator>,
+    job: CalibrationJob,
+) -> mpsc::Receiver<CalibrationResult> {
     let (done, results) = mpsc::sync_channel(1);
-    let spawned = std::thread::Builder::new().name("lcecd calibration".into()).spawn(move || {
+    pool.spawn(move || {
         let started = Instant::now();
         let deskewed = job.deskewed(&CaptureVelocityParams::default());
         for why in &deskewed.placed {
@@ -416,8 +425,5 @@ fn start_calibration(calibrator: Arc<Calibrator>, job: CalibrationJob) -> mpsc::
         let report = CalibrationReport { result, validation: deskewed.validation };
         let _ = done.send((report, started.elapsed()));
     });
-    if let Err(err) = spawned {
-        warn!("starting a calibration thread: {err}");
-    }
     results
 }

@@ -5,6 +5,7 @@
 //! ([`core`]), `/healthz` and `/metrics` over HTTP ([`http`]), and systemd's
 //! readiness and watchdog protocol ([`systemd`]).
 
+mod background;
 mod core;
 mod http;
 mod sensors;
