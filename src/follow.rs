@@ -18,8 +18,6 @@
 //! --deskew streaming`, which measures how well a capture cut into such
 //! pairs ([`cut_into_windows`]) calibrates, run the same steps.
 
-use std::cell::Cell;
-
 use nalgebra::{Isometry3, UnitQuaternion};
 use serde::Serialize;
 use thiserror::Error;
@@ -27,7 +25,7 @@ use thiserror::Error;
 use crate::capture_velocity::{cross_window_spread, refined_velocity, CaptureVelocityParams, VelocityError};
 use crate::cloud::PointCloud;
 use crate::deskew::{deskew, RigVelocity};
-use crate::odometry::{LidarOdometry, Motion, OdometryParams, Registered};
+use crate::odometry::{LidarOdometry, Motion, OdometryParams};
 
 /// The most a vehicle's velocity changes by in a second (m/s², about 1 g).
 /// Two steps further apart are the odometry still locking on (restarted at
@@ -119,13 +117,10 @@ impl RigFollower {
         // The step before, over the time since the last window registered:
         // pairs the daemon dropped lie between.
         let predicted = before.zip(period_s).map(|((velocity, _), period_s)| velocity.pose_after(period_s));
-        let refined_by = Cell::new(None);
         let registered = self.odometry.register_refined(deskewed.as_ref().unwrap_or(cloud), predicted, |first| {
-            let velocity = at_centre(first)?;
-            refined_by.set(Some(velocity));
-            deskew(cloud, &velocity, 0.0).ok()
+            deskew(cloud, &at_centre(first)?, 0.0).ok()
         });
-        let Ok(Registered { motion, refined }) = registered else {
+        let Ok(motion) = registered else {
             self.counts.failed += 1;
             (self.step, self.last_registered_ns, self.to_last_picture) = (None, None, Isometry3::identity());
             if let Some(deskewed) = before.and_then(|(velocity, _)| deskew(cloud, &velocity, skew_s).ok()) {
@@ -136,9 +131,13 @@ impl RigFollower {
         self.counts.registered += 1;
         self.step = period_s.and_then(|period_s| Some((RigVelocity::from_motion(&motion.delta, period_s)?, period_s)));
         self.last_registered_ns = Some(centre_ns);
-        // To the picture's instant, by the velocity the window was registered deskewed by.
-        let deskewed_by = if refined.is_some() { refined_by.get() } else { before.map(|(velocity, _)| velocity) };
-        let at_picture = deskewed_by.and_then(|velocity| Some((deskew(cloud, &velocity, skew_s).ok()?, velocity)));
+        // To the picture's instant, by the velocity at the centre that the
+        // registration measured (the turn extrapolated from the step it
+        // ended), else the step before: 32 ms off, a weaving rig's pairs
+        // 2.7 cm and 0.27° off, against 3.8 cm and 0.31° by the velocity
+        // the window was registered deskewed by (test below).
+        let velocity = at_centre(&motion).or(before.map(|(velocity, _)| velocity));
+        let at_picture = velocity.and_then(|velocity| Some((deskew(cloud, &velocity, skew_s).ok()?, velocity)));
         let to_picture = match at_picture {
             Some((at_picture, velocity)) => {
                 *cloud = at_picture;
@@ -511,32 +510,45 @@ mod tests {
         // The 3 m shuttle weaving 0.1 m to the side (headings to ±12°,
         // turning at up to 49°/s, the rate changing by up to 200°/s²), as
         // `lcecd`'s weaving drive: each pair of a second's window placed
-        // by the odometry against where it truly was. Registered once,
-        // deskewed by the step before, the turn's smear placed pairs up
-        // to 11 cm to the side and 0.38° off; registered again deskewed
-        // anew, 2.2 cm and 0.15°.
+        // by the odometry against where it truly was at its picture, the
+        // pictures on time, 32 ms early (as the daemon test's recording's)
+        // or late. Registered once, deskewed by the step before, the
+        // turn's smear placed pairs up to 11 cm to the side and 0.38° off;
+        // registered again deskewed anew, 2.2 cm and 0.15° (pictures on
+        // time). Registered at the pictures, 32 ms early 13 cm and 0.64°
+        // (late, 3.7 cm and 0.44°); at the windows' centres and moved to
+        // the pictures by the velocity the pair was registered deskewed
+        // by, 2.8 cm and 0.18° (3.8 cm, 0.31°); moved by the velocity at
+        // the centre that the registration measured, as here, 2.6 cm and
+        // 0.16° (2.7 cm, 0.27°).
         let scene = Scene::generate(3);
         let rig = crate::sim::lidar::weaving_shuttle(3.0, 0.1, 4.8);
-        let mut follower = RigFollower::new(OdometryParams::default());
-        // Each pair's pose and the true pose at its centre.
-        let poses: Vec<(Isometry3<f64>, Isometry3<f64>)> = (0..45)
-            .map(|k| {
-                let (mut cloud, centre_ns) = drive_window_from(&scene, k, &rig);
-                let motion = follower.follow(&mut cloud, centre_ns, 0.0);
-                (motion.unwrap_or_else(|| panic!("pair {k} registered")).pose, rig(centre_ns as f64 * 1e-9))
-            })
-            .collect();
-        for first in [5, 15, 25, 35] {
-            for k in first + 1..first + 10 {
-                let measured = poses[first].0.inverse() * poses[k].0;
-                let truth = poses[first].1.inverse() * poses[k].1;
-                let error = truth.inverse() * measured;
-                let (off_m, off_deg) = (error.translation.vector.norm(), error.rotation.angle().to_degrees());
-                assert!(
-                    off_m < 0.03 && off_deg < 0.2,
-                    "pair {k} in the window from {first}: {off_m:.3} m, {off_deg:.2}°"
-                );
+        let windows: Vec<(PointCloud, u64)> = (0..45).map(|k| drive_window_from(&scene, k, &rig)).collect();
+        for skew_s in [0.0, -0.032, 0.032] {
+            let mut follower = RigFollower::new(OdometryParams::default());
+            // Each pair's pose and the true pose at its picture.
+            let poses: Vec<(Isometry3<f64>, Isometry3<f64>)> = (windows.iter().enumerate())
+                .map(|(k, (measured, centre_ns))| {
+                    let motion = follower.follow(&mut measured.clone(), *centre_ns, skew_s);
+                    let picture_s = *centre_ns as f64 * 1e-9 + skew_s;
+                    (motion.unwrap_or_else(|| panic!("pair {k} registered")).pose, rig(picture_s))
+                })
+                .collect();
+            let (mut worst_m, mut worst_deg) = (0.0f64, 0.0f64);
+            for first in [5, 15, 25, 35] {
+                for k in first + 1..first + 10 {
+                    let measured = poses[first].0.inverse() * poses[k].0;
+                    let truth = poses[first].1.inverse() * poses[k].1;
+                    let error = truth.inverse() * measured;
+                    worst_m = worst_m.max(error.translation.vector.norm());
+                    worst_deg = worst_deg.max(error.rotation.angle().to_degrees());
+                }
             }
+            let max_deg = if skew_s == 0.0 { 0.2 } else { 0.3 };
+            assert!(
+                worst_m < 0.03 && worst_deg < max_deg,
+                "pictures {skew_s:+} s off the windows' centres: pairs placed up to {worst_m:.3} m, {worst_deg:.2}° off"
+            );
         }
     }
 
@@ -550,7 +562,7 @@ mod tests {
         // 0.1 s, the speed read 3 % low before the wrap, 9.6 and then
         // 2.7 m/s after it, and the pairs after it were placed up to 25 cm
         // off; registered at the windows' centres and moved to the
-        // pictures, within 1.9 cm, the speed read 4.93–5.08 m/s (timed
+        // pictures, within 2.0 cm, the speed read 4.93–5.08 m/s (timed
         // picture to picture instead, 1.5 cm and 4.92–5.14 m/s, but see the
         // next test). (From pair 24 on, 12 m down the
         // courtyard, the drive is poorly held sideways, skew or none: pairs

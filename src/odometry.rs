@@ -93,15 +93,6 @@ pub struct Motion {
     pub pose: Isometry3<f64>,
 }
 
-/// A window registered by [`LidarOdometry::register_refined`].
-#[derive(Debug, Clone)]
-pub struct Registered {
-    pub motion: Motion,
-    /// The refined window, where it was registered and mapped in the
-    /// window's stead; its pose is `motion`'s.
-    pub refined: Option<PointCloud>,
-}
-
 /// The estimator: feed it consecutive windows.
 #[derive(Debug, Clone)]
 pub struct LidarOdometry {
@@ -165,7 +156,7 @@ impl LidarOdometry {
     /// ([`LidarOdometry::pose`]); points that are not finite or out of range
     /// are left out.
     pub fn register(&mut self, cloud: &PointCloud) -> Result<Motion, OdometryError> {
-        self.register_refined(cloud, None, |_| None).map(|registered| registered.motion)
+        self.register_refined(cloud, None, |_| None)
     }
 
     /// Registers the next window as [`LidarOdometry::register`] does, then,
@@ -191,7 +182,7 @@ impl LidarOdometry {
         cloud: &PointCloud,
         predicted: Option<Isometry3<f64>>,
         refine: impl FnOnce(&Motion) -> Option<PointCloud>,
-    ) -> Result<Registered, OdometryError> {
+    ) -> Result<Motion, OdometryError> {
         let p = self.params;
         let (for_map, source) = self.downsampled(cloud);
         if source.len() < p.min_points {
@@ -201,7 +192,7 @@ impl LidarOdometry {
         if self.map.is_empty() {
             self.lost_in_a_row = 0;
             self.map.add(&for_map, &self.pose, &p);
-            return Ok(Registered { motion: Motion { delta: Isometry3::identity(), pose: self.pose }, refined: None });
+            return Ok(Motion { delta: Isometry3::identity(), pose: self.pose });
         }
         let sigma = self.threshold.value(&p);
         let prediction = self.pose * predicted.unwrap_or(self.velocity);
@@ -218,12 +209,9 @@ impl LidarOdometry {
                 return None;
             }
             let pose = self.align(&source, &first, sigma).ok()?;
-            Some((renormalised(pose), for_map, again))
+            Some((renormalised(pose), for_map))
         });
-        let (pose, for_map, refined) = match refined {
-            Some((pose, for_map, again)) => (pose, for_map, Some(again)),
-            None => (first, for_map, None),
-        };
+        let (pose, for_map) = refined.unwrap_or((first, for_map));
         self.lost_in_a_row = 0;
         self.threshold.learn(&(prediction.inverse() * pose), &self.params);
         let delta = self.pose.inverse() * pose;
@@ -231,7 +219,7 @@ impl LidarOdometry {
         self.velocity = delta;
         self.map.add(&for_map, &pose, &self.params);
         self.map.forget_beyond(&pose.translation.vector.into(), self.params.max_range_m);
-        Ok(Registered { motion: Motion { delta, pose }, refined })
+        Ok(Motion { delta, pose })
     }
 
     /// `cloud`'s points within range, downsampled for the map and, coarser,

@@ -34,8 +34,9 @@ const LIVE_TOKEN: &str = "live-token-123";
 enum Sensors {
     /// A standing rig: the emulated LiDAR and a looped camera image of one frame.
     Emulated,
-    /// A rig driving 3 m forward and back every 4.8 s, replayed from a recording
-    /// (looped or not).
+    /// A rig driving 3 m forward and back every 4.8 s, weaving 0.1 m to the
+    /// side (headings to ±12°, turning at up to 49°/s), replayed from a
+    /// recording (looped or not).
     Recorded { looping: bool },
 }
 
@@ -67,7 +68,7 @@ impl Rig {
         let frame = dir.path().join("frame");
         let sim = match sensors {
             Sensors::Emulated => vec!["--seconds", "0.2"],
-            Sensors::Recorded { .. } => vec!["--recording", "--shuttle", "3", "--lidar", model],
+            Sensors::Recorded { .. } => vec!["--recording", "--shuttle", "3", "--weave", "0.1", "--lidar", model],
         };
         let status = Command::new(env!("CARGO_BIN_EXE_lcec"))
             .args(["sim", "--seed", &SEED.to_string()])
@@ -477,7 +478,8 @@ fn a_drifted_extrinsic_is_recalibrated_while_the_rig_drives_and_a_replay_ends_th
     let (daemon, notify) = rig.daemon();
     wait_ready(&notify, &rig, Duration::from_secs(30));
 
-    // The daemon follows the rig (up to 1.96 m/s mid-way, at rest at either end),
+    // The daemon follows the weaving rig (up to 1.96 m/s mid-way, at rest at
+    // either end, its pictures 32–36 ms before the windows' centres),
     // detects the drift, and recalibrates from windows taken while it drives.
     let mut watch = Watch::new(&rig.service);
     let (mut fastest, mut last_health) = (0.0f64, Instant::now());
