@@ -73,14 +73,15 @@ impl RigFollower {
     /// Registers `cloud` (times in seconds from the window's centre, which
     /// the sensor timed at `centre_ns`) deskewed to that centre, and then
     /// moves it, and its pose, into the LiDAR frame `skew_s` after the
-    /// centre — its picture's instant — by the velocity it was deskewed by;
-    /// that pose, or `None` where it did not register. The odometry's steps
-    /// are timed centre to centre, by the LiDAR alone: registered at its
-    /// picture, a window lay mostly on one side of its pose's instant, and
-    /// the steps fed back on themselves (32–45 ms early, the speed read
-    /// 0.9–70 m/s off), and a free-running camera's changing skew timed
-    /// them wrong (tests below). A window without times, or after one the odometry lost, is
-    /// registered as it is; a lost window also forgets the velocity.
+    /// centre — its picture's instant — by the velocity at the centre that
+    /// the registration measured; that pose, or `None` where it did not
+    /// register. The odometry's steps are timed centre to centre, by the
+    /// LiDAR alone: registered at its picture, a window lay mostly on one
+    /// side of its pose's instant, and the steps fed back on themselves
+    /// (32–45 ms early, the speed read 0.9–70 m/s off), and a free-running
+    /// camera's changing skew timed them wrong (tests below). A window
+    /// without times, or after one the odometry lost, is registered as it
+    /// is; a lost window also forgets the velocity.
     ///
     /// A window is registered twice ([`LidarOdometry::register_refined`]):
     /// first deskewed by the step between the two windows before, centred

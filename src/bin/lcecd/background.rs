@@ -6,7 +6,7 @@
 //! registration has to bridge by prediction. A calibration, on the other hand,
 //! has seconds. On a two-core computer a calibration at the same priority took
 //! both cores, and the core thread, sharing them, fell behind the 10 Hz pairs
-//! and dropped some — three in a row lose a weaving rig. Nicer, the
+//! and dropped some — two or three in a row can lose a weaving rig. Nicer, the
 //! calibration has what the core thread leaves, which is most of the CPU.
 
 use std::io;

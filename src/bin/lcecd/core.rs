@@ -1,6 +1,7 @@
 //! The core thread: drives the [`Supervisor`] with the pairs the sensors
-//! deliver, runs calibrations on a pool of nicer threads (the supervisor
-//! enforces the time budget; see [`background`](crate::background)), and carries out its outputs — publish over iceoryx2, persist,
+//! deliver, runs calibrations on a pool of nicer threads
+//! ([`background`](crate::background); the supervisor enforces the time
+//! budget), and carries out its outputs — publish over iceoryx2, persist,
 //! record, emit events. Every heartbeat it publishes the status, retries
 //! writes that failed (disk full), and raises or clears faults from the
 //! sensors' ages. It never blocks on I/O for longer than one queue wait, so the
@@ -12,7 +13,6 @@ use std::sync::{mpsc, Arc};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use crate::background::calibration_pool;
 use anyhow::{Context, Result};
 use lcec::calibrate::{Calibrator, FrameInput};
 use lcec::capture_velocity::CaptureVelocityParams;
@@ -27,6 +27,8 @@ use lcec::geometry::{CameraModel, Extrinsic};
 use lcec::publish::{EventKind, EventMessage, ExtrinsicMessage, ExtrinsicPublisher};
 use tokio::sync::watch;
 use tracing::{debug, error, info, warn};
+
+use crate::background::calibration_pool;
 
 /// A sensor with no data for this long is a fault.
 const SILENT_AFTER: Duration = Duration::from_secs(2);
