@@ -8,7 +8,7 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use lcec::capture_velocity::{measured_velocity, CaptureVelocityParams};
 use lcec::follow::RigFollower;
 use lcec::odometry::{LidarOdometry, OdometryParams};
-use lcec::sim::lidar::{scan, scan_driving, scan_from, weaving_shuttle, LidarNoise};
+use lcec::sim::lidar::{scan, scan_driving, timed_window, weaving_shuttle, LidarNoise};
 use lcec::sim::scene::Scene;
 use lcec::sim::LidarModel;
 
@@ -39,12 +39,7 @@ fn following(c: &mut Criterion) {
     let scene = Scene::generate(3);
     let rig = weaving_shuttle(3.0, 0.1, 4.8);
     let pairs: Vec<_> = (5..17)
-        .map(|k| {
-            let start_s = 0.1 * k as f64;
-            let mut cloud = scan_from(&scene, LidarModel::Mid70, start_s, 0.1, &LidarNoise::default(), 3, &rig);
-            cloud.time.iter_mut().flatten().for_each(|t| *t -= start_s + 0.05);
-            (cloud, ((start_s + 0.05) * 1e9).round() as u64)
-        })
+        .map(|k| timed_window(&scene, LidarModel::Mid70, 0.1 * k as f64, 0.1, &LidarNoise::default(), 3, &rig))
         .collect();
     c.bench_function("follower, mid70, 12 pairs of a weaving drive", |b| {
         b.iter(|| {

@@ -380,7 +380,7 @@ pub(crate) fn window_of(time_s: f64, first_s: f64, window_s: f64) -> i64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::lidar::{scan_driving, scan_from, LidarNoise};
+    use crate::sim::lidar::{scan_driving, timed_window, LidarNoise};
     use crate::sim::scene::Scene;
     use crate::sim::LidarModel;
     use nalgebra::{Point3, Vector3};
@@ -398,10 +398,7 @@ mod tests {
 
     /// [`drive_window`] of a rig whose LiDAR frame is at `rig(t)` at time `t`.
     fn drive_window_from(scene: &Scene, k: usize, rig: impl Fn(f64) -> Isometry3<f64>) -> (PointCloud, u64) {
-        let start_s = 0.1 * k as f64;
-        let mut cloud = scan_from(scene, LidarModel::Mid70, start_s, 0.1, &LidarNoise::default(), 3, rig);
-        cloud.time.iter_mut().flatten().for_each(|t| *t -= start_s + 0.05);
-        (cloud, ((start_s + 0.05) * 1e9).round() as u64)
+        timed_window(scene, LidarModel::Mid70, 0.1 * k as f64, 0.1, &LidarNoise::default(), 3, rig)
     }
 
     #[test]

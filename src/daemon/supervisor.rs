@@ -1027,11 +1027,10 @@ mod tests {
         // Window k as a Livox on a rig at 10 m/s measures it, its times from
         // the window's centre, where the picture is taken.
         let pair = |k: usize| {
-            let start_s = k as f64 * window_s;
-            let mut cloud = lidar::scan_driving(&frame.scene, LidarModel::Mid70, start_s, window_s, &noise, 3, speed);
-            let centre_s = start_s + window_s / 2.0;
-            cloud.time.iter_mut().flatten().for_each(|t| *t -= centre_s);
-            Pair { cloud, image: frame.image.clone(), sensor_time_ns: (centre_s * 1e9).round() as u64, skew_s: 0.0 }
+            let driving = |t| Isometry3::translation(speed * t, 0.0, 0.0);
+            let (cloud, sensor_time_ns) =
+                lidar::timed_window(&frame.scene, LidarModel::Mid70, k as f64 * window_s, window_s, &noise, 3, driving);
+            Pair { cloud, image: frame.image.clone(), sensor_time_ns, skew_s: 0.0 }
         };
         // How far a pair's points lie from the scene's surfaces as the LiDAR
         // sees them from where the rig is at the picture (median, m).

@@ -177,6 +177,24 @@ pub fn scan_driving(
     scan_from(scene, model, start_s, seconds, noise, seed, |t| Isometry3::translation(speed_mps * t, 0.0, 0.0))
 }
 
+/// One window of [`scan_from`], `window_s` from `start_s`, as a LiDAR
+/// driver hands it on: its points timed in seconds from the window's
+/// centre; and that centre (ns).
+pub fn timed_window(
+    scene: &Scene,
+    model: LidarModel,
+    start_s: f64,
+    window_s: f64,
+    noise: &LidarNoise,
+    seed: u64,
+    rig: impl Fn(f64) -> Isometry3<f64>,
+) -> (PointCloud, u64) {
+    let centre_s = start_s + window_s / 2.0;
+    let mut cloud = scan_from(scene, model, start_s, window_s, noise, seed, rig);
+    cloud.time.iter_mut().flatten().for_each(|t| *t -= centre_s);
+    (cloud, (centre_s * 1e9).round() as u64)
+}
+
 /// [`scan`] from a rig whose LiDAR frame lies at `rig(t)` at time `t`, in
 /// the frame `scene` has the rig in (x forward: a drive is a translation
 /// along x, a turn a rotation about z; [`shuttle`], [`weaving_shuttle`]).
