@@ -562,9 +562,9 @@ mod tests {
         // off; registered at the windows' centres and moved to the
         // pictures, within 2.0 cm, the speed read 4.93–5.08 m/s (timed
         // picture to picture instead, 1.5 cm and 4.92–5.14 m/s, but see the
-        // next test). (From pair 24 on, 12 m down the
-        // courtyard, the drive is poorly held sideways, skew or none: pairs
-        // placed up to 12 cm to the side.)
+        // next test). (From pair 24 on, 12 m down the courtyard, the drive
+        // is poorly held sideways, skew or none: pairs placed up to 12 cm
+        // to the side.)
         let (scene, speed) = (Scene::generate(3), 5.0);
         let mut follower = RigFollower::new(OdometryParams::default());
         let picture_period = 1.0 / 10.3;
@@ -593,7 +593,7 @@ mod tests {
     #[test]
     fn a_weaving_rig_is_followed_as_steadily_whatever_its_cameras_skew() {
         // `lcecd`'s weaving drive, its recording of one period looped (as
-        // the daemon test replays it) three times, its pictures 45 ms before
+        // the daemon test replays it) four times, its pictures 45 ms before
         // or after the windows' centres. The follower registers each window
         // at its centre and then moves it to its picture: deskewed to the
         // picture and registered there, most of a window lay on one side of
