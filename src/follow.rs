@@ -18,7 +18,7 @@
 //! --deskew streaming`, which measures how well a capture cut into such
 //! pairs ([`cut_into_windows`]) calibrates, run the same steps.
 
-use nalgebra::{Isometry3, UnitQuaternion};
+use nalgebra::{Isometry3, UnitQuaternion, UnitVector3};
 use serde::Serialize;
 use thiserror::Error;
 
@@ -34,6 +34,24 @@ use crate::odometry::{LidarOdometry, Motion, OdometryParams};
 /// alone: such a window is registered once, and left deskewed by the step
 /// before.
 const MAX_ACCELERATION_MPS2: f64 = 10.0;
+
+/// The most a rig's turn rate changes by in a second (rad/s², 150°/s²):
+/// the weave of the daemon's driving test reaches 144°/s², a car's slalom
+/// about 60°/s². What a prediction's turn may be off by across a gap.
+const MAX_TURN_ACCELERATION_RADPS2: f64 = 150.0 * std::f64::consts::PI / 180.0;
+
+/// Turns a gap's predictions are swept by (rad, 1.5°): at 20 m a point
+/// moves 0.5 m, the registration's reach.
+const TURN_SWEEP_STEP_RAD: f64 = 1.5 * std::f64::consts::PI / 180.0;
+
+/// The widest turn a gap's predictions are swept to (rad, 24°): four pairs
+/// dropped in a row at [`MAX_TURN_ACCELERATION_RADPS2`] may be off by
+/// 22.5°. Past it the rig is as good as lost, and a sweep of more than 33
+/// turns costs more than the pair itself.
+const MAX_TURN_SWEEP_RAD: f64 = 24.0 * std::f64::consts::PI / 180.0;
+
+/// A step's turn from which its axis is taken as the rig's vertical (rad, 0.2°).
+const MIN_TURN_RAD: f64 = 0.2 * std::f64::consts::PI / 180.0;
 
 /// Windows the odometry registered, and those it could not (too sparse, or
 /// nothing to match: the drift monitor falls back on the scene signature
@@ -56,6 +74,10 @@ pub struct RigFollower {
     /// The last window's picture's pose in the LiDAR frame of its centre,
     /// which the odometry registered it at.
     to_last_picture: Isometry3<f64>,
+    /// The axis of the last step that turned by [`MIN_TURN_RAD`] or more:
+    /// the rig's vertical, in the LiDAR's frame, which a gap's turns are
+    /// swept about.
+    turn_axis: Option<UnitVector3<f64>>,
     counts: FollowCounts,
 }
 
@@ -66,6 +88,7 @@ impl RigFollower {
             step: None,
             last_registered_ns: None,
             to_last_picture: Isometry3::identity(),
+            turn_axis: None,
             counts: FollowCounts::default(),
         }
     }
@@ -117,8 +140,11 @@ impl RigFollower {
         };
         // The step before, over the time since the last window registered:
         // pairs the daemon dropped lie between.
-        let predicted = before.zip(period_s).map(|((velocity, _), period_s)| velocity.pose_after(period_s));
-        let registered = self.odometry.register_refined(deskewed.as_ref().unwrap_or(cloud), predicted, |first| {
+        let predicted: Vec<Isometry3<f64>> = before
+            .zip(period_s)
+            .map(|((velocity, step_s), period_s)| self.turns_it_may_have_made(&velocity, step_s, period_s))
+            .unwrap_or_default();
+        let registered = self.odometry.register_refined(deskewed.as_ref().unwrap_or(cloud), &predicted, |first| {
             deskew(cloud, &at_centre(first)?, 0.0).ok()
         });
         let Ok(motion) = registered else {
@@ -130,6 +156,9 @@ impl RigFollower {
             return None;
         };
         self.counts.registered += 1;
+        if let Some(axis) = UnitVector3::try_new(motion.delta.rotation.scaled_axis(), MIN_TURN_RAD) {
+            self.turn_axis = Some(axis);
+        }
         self.step = period_s.and_then(|period_s| Some((RigVelocity::from_motion(&motion.delta, period_s)?, period_s)));
         self.last_registered_ns = Some(centre_ns);
         // To the picture's instant, by the velocity at the centre that the
@@ -149,6 +178,31 @@ impl RigFollower {
         let delta = self.to_last_picture.inverse() * motion.delta * to_picture;
         self.to_last_picture = to_picture;
         Some(Motion { delta, pose: motion.pose * to_picture })
+    }
+
+    /// Where the rig may be `period_s` after the last window registered,
+    /// which it left at `velocity`, the mean of a step `step_s` long: that
+    /// velocity's pose then, and where pairs were dropped between (more
+    /// than one and a half steps passed), that pose turned about the rig's
+    /// last turn axis by every [`TURN_SWEEP_STEP_RAD`] within what its turn
+    /// may be off by. The rate was measured half a step before the last
+    /// window, so at [`MAX_TURN_ACCELERATION_RADPS2`] (α) the turn over
+    /// `period_s` (T) is off by up to α·T·(T + step)/2. Why: a dropped pair
+    /// or two later, the turn is what the prediction knows least. The
+    /// weave of the daemon's driving test, at its heading's peak, turns
+    /// 4.8° one way in 0.3 s where its rate before predicts 3.8° the other;
+    /// from 8.6° off, the registration slid 4.9 m aside, and the rig was
+    /// lost (tests below).
+    fn turns_it_may_have_made(&self, velocity: &RigVelocity, step_s: f64, period_s: f64) -> Vec<Isometry3<f64>> {
+        let predicted = velocity.pose_after(period_s);
+        let spread = MAX_TURN_ACCELERATION_RADPS2 * period_s * (period_s + step_s) / 2.0;
+        let Some(axis) = self.turn_axis.filter(|_| period_s > 1.5 * step_s) else {
+            return vec![predicted];
+        };
+        let steps = (spread.min(MAX_TURN_SWEEP_RAD) / TURN_SWEEP_STEP_RAD).round() as i32;
+        (-steps..=steps)
+            .map(|k| predicted * UnitQuaternion::from_axis_angle(&axis, f64::from(k) * TURN_SWEEP_STEP_RAD))
+            .collect()
     }
 
     /// The velocity the next window will be deskewed by, once two windows in a row registered.
@@ -628,9 +682,8 @@ mod tests {
         // `lcecd`'s core thread drops pairs it falls behind on (while the
         // worker calibrates): here one in four, on the weaving shuttle. Each
         // pair after a gap is predicted on by the time passed, not by one
-        // step of the last motion, as it was until now: then pair 14 was
-        // placed 2.1 m off, past the second gap. (Three dropped in a row
-        // still lose the rig here: 2.6 m off.)
+        // step of the last motion, as it was until stop 40: then pair 14
+        // was placed 2.1 m off, past the second gap.
         let scene = Scene::generate(3);
         let rig = crate::sim::lidar::weaving_shuttle(3.0, 0.1, 4.8);
         let mut follower = RigFollower::new(OdometryParams::default());
@@ -647,6 +700,36 @@ mod tests {
             let truth = locked_on.1.inverse() * true_pose;
             let off_m = (truth.inverse() * (locked_on.0.inverse() * pose)).translation.vector.norm();
             assert!(k < 5 || off_m < 0.05, "pair {k} placed {off_m:.3} m off");
+        }
+    }
+
+    #[test]
+    fn a_weaving_rig_is_followed_across_two_to_four_pairs_dropped_in_a_row() {
+        // Gaps where the weave's turn rate changes most (its heading at a
+        // peak, from pairs 8 and 32) and least (crossing the line, from
+        // pair 14). Predicted by the turn rate before the gap alone, the
+        // turn came out up to 8.6° wrong, and the registration slid up to
+        // 8.4 m: the rig was lost in 8 of these 9 gaps. Swept over the turns
+        // it may have made, every pair stays placed within 5 cm (measured
+        // up to 4.2 cm).
+        let scene = Scene::generate(3);
+        let rig = crate::sim::lidar::weaving_shuttle(3.0, 0.1, 4.8);
+        let windows: Vec<(PointCloud, u64)> = (0..48).map(|k| drive_window_from(&scene, k, &rig)).collect();
+        for (gap, from) in [2, 3, 4].into_iter().flat_map(|gap| [8, 14, 32].map(|from| (gap, from))) {
+            let mut follower = RigFollower::new(OdometryParams::default());
+            let mut locked_on = (Isometry3::identity(), Isometry3::identity());
+            for k in (0..48).filter(|k| !(from..from + gap).contains(k)) {
+                let (cloud, centre_ns) = &windows[k];
+                let motion = follower.follow(&mut cloud.clone(), *centre_ns, 0.0);
+                let pose = motion.unwrap_or_else(|| panic!("{gap} dropped from {from}: pair {k} registered")).pose;
+                let true_pose = rig(*centre_ns as f64 * 1e-9);
+                if k == 5 {
+                    locked_on = (pose, true_pose);
+                }
+                let truth = locked_on.1.inverse() * true_pose;
+                let off_m = (truth.inverse() * (locked_on.0.inverse() * pose)).translation.vector.norm();
+                assert!(k < 5 || off_m < 0.05, "{gap} dropped from {from}: pair {k} placed {off_m:.3} m off");
+            }
         }
     }
 

@@ -113,6 +113,12 @@ pub struct LidarOdometry {
 /// starts its map again.
 const MAX_COASTED_WINDOWS: usize = 3;
 
+/// Points of a window that [`LidarOdometry::fitness`] reads: a fifth of a
+/// Mid-70 window's ~1200, which chose the same prediction as all of them on
+/// every gap of `crate::follow`'s tests, at a quarter of the cost (a sweep
+/// of 31 turns 14–22 → 3–5 ms in the test build, 1.9 ms in release).
+const FITNESS_POINTS: usize = 250;
+
 impl LidarOdometry {
     pub fn new(params: OdometryParams) -> Self {
         Self {
@@ -156,7 +162,7 @@ impl LidarOdometry {
     /// ([`LidarOdometry::pose`]); points that are not finite or out of range
     /// are left out.
     pub fn register(&mut self, cloud: &PointCloud) -> Result<Motion, OdometryError> {
-        self.register_refined(cloud, None, |_| None)
+        self.register_refined(cloud, &[], |_| None)
     }
 
     /// Registers the next window as [`LidarOdometry::register`] does, then,
@@ -171,16 +177,19 @@ impl LidarOdometry {
     /// registration that starts where the first ended. Where the refined
     /// window does not register, the first registration stands.
     ///
-    /// `predicted`, where given, is the window's pose in the frame of the
-    /// last one registered, in place of the constant-velocity prediction (the
-    /// last step once more): a caller that knows the windows' times predicts
-    /// across windows it dropped: `lcecd`'s core thread drops pairs while the
-    /// worker calibrates, and predicted one step on where the rig had driven
-    /// two or more, its odometry read 10–80 m/s on a 2 m/s weaving drive.
+    /// `predicted`, where not empty, are poses the window may lie at in the
+    /// frame of the last one registered, in place of the constant-velocity
+    /// prediction (the last step once more); the registration starts from
+    /// the one the map fits best ([`LidarOdometry::fitness`]). A caller that
+    /// knows the windows' times predicts across windows it dropped: `lcecd`'s
+    /// core thread drops pairs while the worker calibrates, and predicted one
+    /// step on where the rig had driven two or more, its odometry read
+    /// 10–80 m/s on a 2 m/s weaving drive. Why several: across a gap the
+    /// turn is what a prediction knows least (`crate::follow`).
     pub fn register_refined(
         &mut self,
         cloud: &PointCloud,
-        predicted: Option<Isometry3<f64>>,
+        predicted: &[Isometry3<f64>],
         refine: impl FnOnce(&Motion) -> Option<PointCloud>,
     ) -> Result<Motion, OdometryError> {
         let p = self.params;
@@ -195,7 +204,17 @@ impl LidarOdometry {
             return Ok(Motion { delta: Isometry3::identity(), pose: self.pose });
         }
         let sigma = self.threshold.value(&p);
-        let prediction = self.pose * predicted.unwrap_or(self.velocity);
+        let prediction = match predicted {
+            [] => self.pose * self.velocity,
+            [only] => self.pose * only,
+            [first, others @ ..] => {
+                let fitted = |delta: &Isometry3<f64>| {
+                    let pose = self.pose * delta;
+                    (self.fitness(&source, &pose), pose)
+                };
+                others.iter().map(fitted).fold(fitted(first), |best, next| if next.0 > best.0 { next } else { best }).1
+            }
+        };
         let first = match self.align(&source, &prediction, sigma) {
             Ok(pose) => renormalised(pose),
             Err(error) => {
@@ -220,6 +239,22 @@ impl LidarOdometry {
         self.map.add(&for_map, &pose, &self.params);
         self.map.forget_beyond(&pose.translation.vector.into(), self.params.max_range_m);
         Ok(Motion { delta, pose })
+    }
+
+    /// How well the map fits `source` placed at `pose`: each point whose
+    /// nearest map point lies within a voxel's edge counts 1 − (d/edge)².
+    /// Point to point, unlike the registration: the ground's plane fits
+    /// every turn of the rig about its vertical, its walls' points do not.
+    /// Read on [`FITNESS_POINTS`] of them, evenly strided.
+    fn fitness(&self, source: &[Point3<f64>], pose: &Isometry3<f64>) -> f64 {
+        let reach = self.params.voxel_m;
+        source
+            .iter()
+            .step_by(source.len().div_ceil(FITNESS_POINTS).max(1))
+            .map(|point| pose * point)
+            .filter_map(|moved| self.map.nearest(&moved, reach, reach).map(|near| (near - moved).norm_squared()))
+            .map(|d2| 1.0 - d2 / (reach * reach))
+            .sum()
     }
 
     /// `cloud`'s points within range, downsampled for the map and, coarser,
@@ -547,6 +582,30 @@ mod tests {
         assert!((held - (0.5 + 0.5 * MAX_COASTED_WINDOWS as f64)).abs() < 0.1, "{held:.3} m after the gap");
         let restarted = odometry.register(&drive[2]).unwrap();
         assert_eq!((restarted.delta, restarted.pose.translation.x), (Isometry3::identity(), held));
+    }
+
+    #[test]
+    fn of_several_predictions_the_registration_starts_from_the_one_the_map_fits() {
+        // A rig standing, then turned 30° in one window: predicted standing
+        // (or turned 60°), the registration stays about 30° off; offered
+        // 0°, 30° and 60°, it starts from the 30° the map fits and lands there.
+        let drive = windows(LidarModel::Mid70, 3, &[0.0; 3]);
+        let turn = 30.0_f64.to_radians();
+        let back = nalgebra::UnitQuaternion::from_euler_angles(0.0, 0.0, -turn).cast::<f32>();
+        let turned = PointCloud { points: drive[2].points.iter().map(|p| back * p).collect(), ..drive[2].clone() };
+        let yawed = |degrees: f64| Isometry3::rotation(Vector3::z() * degrees.to_radians());
+        let degrees_off = |predicted: &[Isometry3<f64>]| {
+            let mut odometry = LidarOdometry::new(OdometryParams::default());
+            odometry.register(&drive[0]).unwrap();
+            odometry.register(&drive[1]).unwrap();
+            let motion = odometry.register_refined(&turned, predicted, |_| None).unwrap();
+            (motion.delta.rotation.euler_angles().2 - turn).abs().to_degrees()
+        };
+        for wrong in [&[][..], &[yawed(60.0)]] {
+            assert!(degrees_off(wrong) > 20.0, "from {wrong:?}: {:.2}° off", degrees_off(wrong));
+        }
+        let swept = degrees_off(&[yawed(0.0), yawed(30.0), yawed(60.0)]);
+        assert!(swept < 0.2, "{swept:.2}° off");
     }
 
     #[test]
