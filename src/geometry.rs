@@ -112,22 +112,17 @@ impl PoseProjector {
     /// reads first — independent loads close together, which the processor
     /// overlaps — instead of waiting out each one between two projections.
     #[inline]
-    pub fn project_in_batches<'p, V: Copy + Default>(
+    pub fn project_in_batches<'p, V>(
         &self,
         points: impl Iterator<Item = (&'p Point3<f64>, V)>,
         mut visit: impl FnMut(&[(Point2<f64>, V)]),
     ) {
-        let mut landed = [(Point2::origin(), V::default()); PROJECTION_BATCH];
+        let mut landed = Vec::with_capacity(PROJECTION_BATCH);
         let mut points = points.peekable();
         while points.peek().is_some() {
-            let mut n = 0;
-            for (p, value) in points.by_ref().take(PROJECTION_BATCH) {
-                if let Some(pixel) = self.pixel(p) {
-                    landed[n] = (pixel, value);
-                    n += 1;
-                }
-            }
-            visit(&landed[..n]);
+            landed.clear();
+            landed.extend(points.by_ref().take(PROJECTION_BATCH).filter_map(|(p, value)| Some((self.pixel(p)?, value))));
+            visit(&landed);
         }
     }
 
