@@ -148,17 +148,23 @@ fn window_by_window(cloud: &PointCloud, params: &CaptureVelocityParams) -> Resul
         // Each pass's first registration starts from the last pass's motion.
         let mut odometry = LidarOdometry::new(params.odometry).predicting(velocity.pose_after(window_s));
         let (mut sum, mut steps, mut lost) = (RigVelocity::default(), 0, None);
+        // Windows since the last one registered: a motion's delta spans those lost between.
+        let mut since_registered = 1;
         for (from_s, points) in &windows {
             let deskewed = deskew(points, &velocity, from_s + window_s / 2.0).map_err(|_| VelocityError::NoTimes)?;
             let measures_a_step = odometry.has_map();
             match odometry.register(&deskewed) {
                 Ok(motion) if measures_a_step => {
-                    let step = RigVelocity::from_motion(&motion.delta, window_s).unwrap_or_default();
+                    let spanned_s = window_s * f64::from(since_registered);
+                    let step = RigVelocity::from_motion(&motion.delta, spanned_s).unwrap_or_default();
                     (sum.linear, sum.angular) = (sum.linear + step.linear, sum.angular + step.angular);
-                    steps += 1;
+                    (steps, since_registered) = (steps + 1, 1);
                 }
-                Ok(_) => {}
-                Err(reason) => lost = Some(VelocityError::Lost { from_s: *from_s, reason }),
+                Ok(_) => since_registered = 1,
+                Err(reason) => {
+                    lost = Some(VelocityError::Lost { from_s: *from_s, reason });
+                    since_registered += 1;
+                }
             }
         }
         if steps == 0 {

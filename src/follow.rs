@@ -103,8 +103,12 @@ impl RigFollower {
     /// side of its pose's instant, and the steps fed back on themselves
     /// (32–45 ms early, the speed read 0.9–70 m/s off), and a free-running
     /// camera's changing skew timed them wrong (tests below). A window
-    /// without times, or after one the odometry lost, is registered as it
-    /// is; a lost window also forgets the velocity.
+    /// without times is registered as it is. A lost window keeps the
+    /// velocity: the next is predicted across it from the last window
+    /// registered, as across pairs the daemon dropped (until stop 45 it
+    /// forgot it, and one lost right after a gap lost a weaving rig, 2.7–19 m
+    /// off); once the odometry gives up (more than three in a row) and
+    /// starts its map again, the follower starts again too.
     ///
     /// A window is registered twice ([`LidarOdometry::register_refined`]):
     /// first deskewed by the step between the two windows before, centred
@@ -127,7 +131,9 @@ impl RigFollower {
     pub fn follow(&mut self, cloud: &mut PointCloud, centre_ns: u64, skew_s: f64) -> Option<Motion> {
         let before = self.step;
         let deskewed = before.and_then(|(velocity, _)| deskew(cloud, &velocity, 0.0).ok());
-        let period_s = self.last_registered_ns.map(|t| centre_ns.saturating_sub(t) as f64 * 1e-9);
+        // No step is measured where the odometry starts its map again.
+        let period_s = (self.last_registered_ns.filter(|_| self.odometry.has_map()))
+            .map(|t| centre_ns.saturating_sub(t) as f64 * 1e-9);
         // The step a registration ends, its turn rate extrapolated to the
         // window's centre from it and the one before, where the two are a vehicle's.
         let at_centre = |motion: &Motion| {
@@ -142,14 +148,19 @@ impl RigFollower {
         // pairs the daemon dropped lie between.
         let predicted: Vec<Isometry3<f64>> = before
             .zip(period_s)
-            .map(|((velocity, step_s), period_s)| self.turns_it_may_have_made(&velocity, step_s, period_s))
+            .map(|((velocity, step_s), period_s)| {
+                let window_s = cloud.time_span().map_or(step_s, |(first_s, last_s)| last_s - first_s);
+                self.turns_it_may_have_made(&velocity, step_s, window_s, period_s)
+            })
             .unwrap_or_default();
         let registered = self.odometry.register_refined(deskewed.as_ref().unwrap_or(cloud), &predicted, |first| {
             deskew(cloud, &at_centre(first)?, 0.0).ok()
         });
         let Ok(motion) = registered else {
             self.counts.failed += 1;
-            (self.step, self.last_registered_ns, self.to_last_picture) = (None, None, Isometry3::identity());
+            if !self.odometry.has_map() {
+                (self.step, self.last_registered_ns, self.to_last_picture) = (None, None, Isometry3::identity());
+            }
             if let Some(deskewed) = before.and_then(|(velocity, _)| deskew(cloud, &velocity, skew_s).ok()) {
                 *cloud = deskewed;
             }
@@ -182,8 +193,9 @@ impl RigFollower {
 
     /// Where the rig may be `period_s` after the last window registered,
     /// which it left at `velocity`, the mean of a step `step_s` long: that
-    /// velocity's pose then, and where pairs were dropped between (more
-    /// than one and a half steps passed), that pose turned about the rig's
+    /// velocity's pose then, and where windows were dropped or lost between
+    /// (more than one and a half windows of `window_s` passed; not steps,
+    /// since the step before may have spanned a gap too), that pose turned about the rig's
     /// last turn axis by every [`TURN_SWEEP_STEP_RAD`] within what its turn
     /// may be off by. The rate was measured half a step before the last
     /// window, so at [`MAX_TURN_ACCELERATION_RADPS2`] (α) the turn over
@@ -193,10 +205,16 @@ impl RigFollower {
     /// 4.8° one way in 0.3 s where its rate before predicts 3.8° the other;
     /// from 8.6° off, the registration slid 4.9 m aside, and the rig was
     /// lost (tests below).
-    fn turns_it_may_have_made(&self, velocity: &RigVelocity, step_s: f64, period_s: f64) -> Vec<Isometry3<f64>> {
+    fn turns_it_may_have_made(
+        &self,
+        velocity: &RigVelocity,
+        step_s: f64,
+        window_s: f64,
+        period_s: f64,
+    ) -> Vec<Isometry3<f64>> {
         let predicted = velocity.pose_after(period_s);
         let spread = MAX_TURN_ACCELERATION_RADPS2 * period_s * (period_s + step_s) / 2.0;
-        let Some(axis) = self.turn_axis.filter(|_| period_s > 1.5 * step_s) else {
+        let Some(axis) = self.turn_axis.filter(|_| period_s > 1.5 * window_s) else {
             return vec![predicted];
         };
         let steps = (spread.min(MAX_TURN_SWEEP_RAD) / TURN_SWEEP_STEP_RAD).round() as i32;
@@ -734,6 +752,47 @@ mod tests {
     }
 
     #[test]
+    fn a_window_lost_after_dropped_pairs_is_predicted_across_as_they_are() {
+        // The weave's pairs dropped two or three in a row, and the window
+        // after the gap, or the one after that, lost (too few points). Until
+        // the follower kept its velocity across a lost window, the next was
+        // predicted by the odometry's last step from the coasted pose, and
+        // these lost the rig: 19 m, 4.6 m and 15.6 m off; the sweep needs
+        // windows, not steps, to tell a gap (the step before spanned one):
+        // 2.2 m. Each pair stays within 5 cm here (measured up to 4.1 cm).
+        let scene = Scene::generate(3);
+        let rig = crate::sim::lidar::weaving_shuttle(3.0, 0.1, 4.8);
+        let windows: Vec<(PointCloud, u64)> = (0..48).map(|k| drive_window_from(&scene, k, &rig)).collect();
+        for (gap, from, lost) in [(2, 8, 10), (2, 8, 11), (3, 14, 18), (3, 20, 24)] {
+            let mut follower = RigFollower::new(OdometryParams::default());
+            let mut locked_on = (Isometry3::identity(), Isometry3::identity());
+            for k in (0..48).filter(|k| !(from..from + gap).contains(k)) {
+                let (cloud, centre_ns) = &windows[k];
+                let mut cloud = cloud.clone();
+                if k == lost {
+                    cloud = PointCloud { points: cloud.points[..20].to_vec(), ..PointCloud::default() };
+                }
+                let motion = follower.follow(&mut cloud, *centre_ns, 0.0);
+                if k == lost {
+                    assert!(motion.is_none(), "{gap} dropped from {from}: the sparse pair {k} registered");
+                    continue;
+                }
+                let pose = motion.unwrap_or_else(|| panic!("{gap} dropped from {from}: pair {k} registered")).pose;
+                let true_pose = rig(*centre_ns as f64 * 1e-9);
+                if k == 5 {
+                    locked_on = (pose, true_pose);
+                }
+                let truth = locked_on.1.inverse() * true_pose;
+                let off_m = (truth.inverse() * (locked_on.0.inverse() * pose)).translation.vector.norm();
+                assert!(
+                    k < 5 || off_m < 0.05,
+                    "{gap} dropped from {from}, {lost} lost: pair {k} placed {off_m:.3} m off"
+                );
+            }
+        }
+    }
+
+    #[test]
     fn a_rig_already_at_thirty_metres_a_second_is_locked_onto_within_four_windows() {
         // `lcecd` restarted on the road: the first motion is predicted as none, 3 m short.
         // (On 1 m voxels this drive is lost after three windows.) Six windows, 18 m: the
@@ -752,7 +811,7 @@ mod tests {
     }
 
     #[test]
-    fn a_lost_window_is_counted_and_forgets_the_velocity() {
+    fn a_lost_window_is_counted_and_predicted_across_until_the_odometry_gives_up() {
         let scene = Scene::generate(3);
         let mut follower = RigFollower::new(OdometryParams::default());
         // From a standing start the first motions are measured from no prediction: five windows in.
@@ -762,11 +821,23 @@ mod tests {
         }
         let velocity = follower.velocity().expect("a velocity after four motions");
         assert!((velocity.linear - Vector3::new(10.0, 0.0, 0.0)).norm() < 1.0, "{velocity:?}");
-        // A window with too few points to register.
-        let mut sparse = PointCloud { points: vec![Point3::new(5.0, 0.0, 0.0); 3], ..Default::default() };
-        assert!(follower.follow(&mut sparse, 550_000_000, 0.0).is_none());
-        assert_eq!(follower.velocity(), None);
+        // A window with too few points to register: counted, the velocity kept, and the
+        // next window's motion measured across it from the last one registered.
+        let sparse = || PointCloud { points: vec![Point3::new(5.0, 0.0, 0.0); 3], ..Default::default() };
+        assert!(follower.follow(&mut sparse(), 550_000_000, 0.0).is_none());
+        assert_eq!(follower.velocity(), Some(velocity));
         assert_eq!(follower.counts(), FollowCounts { registered: 5, failed: 1 });
+        let (mut window, centre_ns) = drive_window(&scene, 6, 10.0);
+        let motion = follower.follow(&mut window, centre_ns, 0.0).expect("the window after the lost one");
+        assert!((motion.delta.translation.vector - Vector3::new(2.0, 0.0, 0.0)).norm() < 0.2, "{motion:?}");
+        let velocity = follower.velocity().expect("a velocity across the lost window");
+        assert!((velocity.linear - Vector3::new(10.0, 0.0, 0.0)).norm() < 1.0, "{velocity:?}");
+        // Four lost in a row: the odometry starts its map again, and the follower its velocity.
+        for k in 7..11 {
+            assert!(follower.follow(&mut sparse(), 50_000_000 + k * 100_000_000, 0.0).is_none());
+        }
+        assert_eq!(follower.velocity(), None);
+        assert_eq!(follower.counts(), FollowCounts { registered: 6, failed: 5 });
     }
 
     /// Ten pairs after `lead_in` of a Mid-70 rig `travel(t)` metres on at

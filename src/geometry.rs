@@ -121,7 +121,8 @@ impl PoseProjector {
         let mut points = points.peekable();
         while points.peek().is_some() {
             landed.clear();
-            landed.extend(points.by_ref().take(PROJECTION_BATCH).filter_map(|(p, value)| Some((self.pixel(p)?, value))));
+            landed
+                .extend(points.by_ref().take(PROJECTION_BATCH).filter_map(|(p, value)| Some((self.pixel(p)?, value))));
             visit(&landed);
         }
     }

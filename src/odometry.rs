@@ -36,6 +36,7 @@ use nalgebra::{Isometry3, Matrix3, Matrix6, Point3, Vector3, Vector6};
 use thiserror::Error;
 
 use crate::cloud::PointCloud;
+use crate::deskew::RigVelocity;
 
 /// Parameters of the registration (KISS-ICP's, scaled for a 100 m LiDAR).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -87,7 +88,9 @@ pub enum OdometryError {
 /// One registered window.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Motion {
-    /// The rig's pose at this window in the frame of the window before.
+    /// The rig's pose at this window in the frame of the last window
+    /// registered: the window before, unless windows were lost between
+    /// (a coasted pose is a guess, not a measurement to step from).
     pub delta: Isometry3<f64>,
     /// The rig's pose at this window in the odometry frame (see [`LidarOdometry::pose`]).
     pub pose: Isometry3<f64>,
@@ -98,8 +101,12 @@ pub struct Motion {
 pub struct LidarOdometry {
     params: OdometryParams,
     map: VoxelMap,
-    /// The latest registered window's pose in the odometry frame.
+    /// The latest window's pose in the odometry frame (coasted, where it
+    /// was lost).
     pose: Isometry3<f64>,
+    /// The pose of the last window registered (or where the map started):
+    /// what a caller's predictions, and each motion's delta, are from.
+    registered: Isometry3<f64>,
     /// The last motion between windows: the constant-velocity prediction.
     velocity: Isometry3<f64>,
     threshold: AdaptiveThreshold,
@@ -125,6 +132,7 @@ impl LidarOdometry {
             params,
             map: VoxelMap::default(),
             pose: Isometry3::identity(),
+            registered: Isometry3::identity(),
             velocity: Isometry3::identity(),
             threshold: AdaptiveThreshold::default(),
             lost_in_a_row: 0,
@@ -181,7 +189,8 @@ impl LidarOdometry {
     /// frame of the last one registered, in place of the constant-velocity
     /// prediction (the last step once more); the registration starts from
     /// the one the map fits best ([`LidarOdometry::fitness`]). A caller that
-    /// knows the windows' times predicts across windows it dropped: `lcecd`'s
+    /// knows the windows' times predicts across windows it dropped, or that
+    /// the odometry lost: `lcecd`'s
     /// core thread drops pairs while the worker calibrates, and predicted one
     /// step on where the rig had driven two or more, its odometry read
     /// 10–80 m/s on a 2 m/s weaving drive. Why several: across a gap the
@@ -200,16 +209,17 @@ impl LidarOdometry {
         }
         if self.map.is_empty() {
             self.lost_in_a_row = 0;
+            self.registered = self.pose;
             self.map.add(&for_map, &self.pose, &p);
             return Ok(Motion { delta: Isometry3::identity(), pose: self.pose });
         }
         let sigma = self.threshold.value(&p);
         let prediction = match predicted {
             [] => self.pose * self.velocity,
-            [only] => self.pose * only,
+            [only] => self.registered * only,
             [first, others @ ..] => {
                 let fitted = |delta: &Isometry3<f64>| {
-                    let pose = self.pose * delta;
+                    let pose = self.registered * delta;
                     (self.fitness(&source, &pose), pose)
                 };
                 others.iter().map(fitted).fold(fitted(first), |best, next| if next.0 > best.0 { next } else { best }).1
@@ -222,7 +232,7 @@ impl LidarOdometry {
                 return Err(error);
             }
         };
-        let refined = refine(&Motion { delta: self.pose.inverse() * first, pose: first }).and_then(|again| {
+        let refined = refine(&Motion { delta: self.registered.inverse() * first, pose: first }).and_then(|again| {
             let (for_map, source) = self.downsampled(&again);
             if source.len() < p.min_points {
                 return None;
@@ -231,11 +241,13 @@ impl LidarOdometry {
             Some((renormalised(pose), for_map))
         });
         let (pose, for_map) = refined.unwrap_or((first, for_map));
+        let windows = (self.lost_in_a_row + 1) as f64;
         self.lost_in_a_row = 0;
         self.threshold.learn(&(prediction.inverse() * pose), &self.params);
-        let delta = self.pose.inverse() * pose;
-        self.pose = pose;
-        self.velocity = delta;
+        let delta = self.registered.inverse() * pose;
+        (self.pose, self.registered) = (pose, pose);
+        // One window's step of the motion since the last registered.
+        self.velocity = RigVelocity::from_motion(&delta, windows).map_or(delta, |v| v.pose_after(1.0));
         self.map.add(&for_map, &pose, &self.params);
         self.map.forget_beyond(&pose.translation.vector.into(), self.params.max_range_m);
         Ok(Motion { delta, pose })
@@ -562,12 +574,14 @@ mod tests {
         assert!(matches!(error, OdometryError::TooFewPoints { needed: 50, .. }), "{error}");
         assert!(error.to_string().contains("registration needs 50"), "{error}");
         // The lost window lies a step of the last motion on, and the next one registers
-        // against the map as it was.
+        // against the map as it was, its motion measured from the last window registered
+        // (two steps), and the step it predicts the next by one window's.
         assert!((x(&odometry) - 1.0).abs() < 0.1, "{:.3} m at the lost window", x(&odometry));
         let after = odometry.register(&drive[3]).unwrap();
-        assert!((after.delta.translation.x - 0.5).abs() < 0.1, "{after:?}");
+        assert!((after.delta.translation.x - 1.0).abs() < 0.1, "{after:?}");
         assert!((after.pose.translation.x - 1.5).abs() < 0.1, "the distance driven kept: {after:?}");
         let motion = odometry.register(&drive[4]).unwrap();
+        assert!((motion.delta.translation.x - 0.5).abs() < 0.1, "{motion:?}");
         assert!((motion.pose.translation.x - 2.0).abs() < 0.1, "{motion:?}");
 
         // Beyond three lost windows in a row the rig's motion is no longer known: it holds,
