@@ -250,6 +250,12 @@ pub struct RecalibrationConfig {
     pub validation_frames: usize,
     /// Give up a recalibration after this long (s).
     pub time_budget_s: f64,
+    /// How many steps nicer (lower in the scheduler's priority, 0–19) than
+    /// the daemon the calibration threads run: 0 shares the CPU evenly
+    /// with everything else; at 10 a calibration takes what the daemon
+    /// and the other processes leave, and on a computer kept busy by them
+    /// it may run out of `time_budget_s`.
+    pub nicer_by: i32,
     /// The candidate's NID must beat the extrinsic in service by this much on the
     /// validation windows.
     pub min_gain: f64,
@@ -267,6 +273,7 @@ impl Default for RecalibrationConfig {
             frames: 3,
             validation_frames: 2,
             time_budget_s: 60.0,
+            nicer_by: 10,
             min_gain: 0.002,
             max_rotation_sigma_deg: 0.5,
             max_translation_sigma_m: 0.05,
@@ -534,6 +541,9 @@ impl Config {
             return bad("recalibration.frames", "frames and validation_frames must be at least 1".into());
         }
         positive("recalibration.time_budget_s", r.time_budget_s)?;
+        if !(0..=19).contains(&r.nicer_by) {
+            return bad("recalibration.nicer_by", format!("must be a niceness step of 0–19, got {}", r.nicer_by));
+        }
         positive("recalibration.max_rotation_sigma_deg", r.max_rotation_sigma_deg)?;
         positive("recalibration.max_translation_sigma_m", r.max_translation_sigma_m)?;
         positive("recalibration.retry_after_s", r.retry_after_s)?;
@@ -652,6 +662,7 @@ dir = "state"
         let example = include_str!("../../config/lcecd.toml");
         let config = Config::parse(example).unwrap_or_else(|e| panic!("config/lcecd.toml: {e:?}"));
         assert_eq!(config.publish.service, "lcec/extrinsic");
+        assert_eq!(config.recalibration, RecalibrationConfig::default(), "the example states the defaults");
         let minimal = Config::parse(MINIMAL).unwrap();
         assert_eq!(minimal.monitor, MonitorConfig::default());
         assert_eq!(minimal.health.bind.to_string(), "127.0.0.1:8090");
@@ -670,6 +681,11 @@ dir = "state"
         assert!(reason.contains("invalid socket address"), "{reason}");
         let (key, _) = with("[recalibration]\nframes = \"three\"");
         assert_eq!(key, "recalibration.frames");
+        let (key, reason) = with("[recalibration]\nnicer_by = 20");
+        assert_eq!(
+            (key.as_str(), reason.as_str()),
+            ("recalibration.nicer_by", "must be a niceness step of 0–19, got 20")
+        );
         let err = Config::parse(&MINIMAL.replace("mid70", "mid40")).unwrap_err();
         assert_eq!(err.0, "lidar.model");
         let err = Config::parse(

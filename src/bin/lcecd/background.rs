@@ -13,22 +13,20 @@ use std::io;
 
 use tracing::warn;
 
-/// How much nicer than the daemon a calibration thread runs. At 10 steps the
-/// scheduler weighs the core thread about nine times as heavily as one
-/// calibration thread when both want a core.
-const CALIBRATION_NICER_BY: i32 = 10;
 /// The nicest a thread can be (Linux, POSIX).
 const NICEST: i32 = 19;
 
-/// A pool for calibrations, its threads [`CALIBRATION_NICER_BY`] nicer than
-/// the thread that builds it. A thread that cannot be made nicer (an OS that
-/// refuses) still runs, with a warning.
-pub fn calibration_pool() -> io::Result<rayon::ThreadPool> {
+/// A pool for calibrations, its threads `nicer_by` steps nicer than the
+/// thread that builds it (`recalibration.nicer_by`; at the default 10 the
+/// scheduler weighs the core thread about nine times as heavily as one
+/// calibration thread when both want a core). A thread that cannot be made
+/// nicer (an OS that refuses) still runs, with a warning.
+pub fn calibration_pool(nicer_by: i32) -> io::Result<rayon::ThreadPool> {
     let niceness = rustix::process::getpriority_process(None)?;
     rayon::ThreadPoolBuilder::new()
         .thread_name(|k| format!("lcecd calibration {k}"))
         .start_handler(move |_| {
-            if let Err(err) = set_thread_niceness((niceness + CALIBRATION_NICER_BY).min(NICEST)) {
+            if let Err(err) = set_thread_niceness((niceness + nicer_by).min(NICEST)) {
                 warn!("a calibration thread runs at the daemon's priority: {err}");
             }
         })
@@ -59,13 +57,14 @@ mod tests {
     #[test]
     fn a_calibration_runs_nicer_than_the_thread_that_built_its_pool() {
         let builder = thread_niceness();
-        let pool = calibration_pool().unwrap();
-        let expected = (builder + CALIBRATION_NICER_BY).min(NICEST);
+        let pool = calibration_pool(10).unwrap();
+        let expected = (builder + 10).min(NICEST);
         assert_eq!(pool.install(thread_niceness), expected);
         // Every thread of the pool, not only the first.
         let all: Vec<i32> = pool.broadcast(|_| thread_niceness());
         assert_eq!(all, vec![expected; pool.current_num_threads()]);
-        // The builder itself is left as it was.
+        // The builder itself is left as it was; a pool 0 steps nicer runs at its priority.
         assert_eq!(thread_niceness(), builder);
+        assert_eq!(calibration_pool(0).unwrap().install(thread_niceness), builder);
     }
 }

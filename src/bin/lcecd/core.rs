@@ -118,7 +118,8 @@ fn supervisor_params(config: &Config) -> SupervisorParams {
 pub fn spawn(setup: CoreSetup) -> Result<CoreHandle> {
     let progress = Progress::new();
     let core_progress = progress.clone();
-    let calibrations = calibration_pool().context("starting the calibration threads")?;
+    let nicer_by = setup.config.recalibration.nicer_by;
+    let calibrations = calibration_pool(nicer_by).context("starting the calibration threads")?;
     let thread = std::thread::Builder::new()
         .name("lcecd core".into())
         .spawn(move || Core::new(setup, calibrations, core_progress).run())
