@@ -194,10 +194,10 @@ impl RigFollower {
     /// Where the rig may be `period_s` after the last window registered,
     /// which it left at `velocity`, the mean of a step `step_s` long: that
     /// velocity's pose then, and where windows were dropped or lost between
-    /// (more than one and a half windows of `window_s` passed; not steps,
-    /// since the step before may have spanned a gap too), that pose turned about the rig's
-    /// last turn axis by every [`TURN_SWEEP_STEP_RAD`] within what its turn
-    /// may be off by. The rate was measured half a step before the last
+    /// (more than one and a half windows of `window_s` passed; windows, not
+    /// steps, since the step before may have spanned a gap too), that pose
+    /// turned about the rig's last turn axis by every
+    /// [`TURN_SWEEP_STEP_RAD`] within what its turn may be off by. The rate was measured half a step before the last
     /// window, so at [`MAX_TURN_ACCELERATION_RADPS2`] (α) the turn over
     /// `period_s` (T) is off by up to α·T·(T + step)/2. Why: a dropped pair
     /// or two later, the turn is what the prediction knows least. The
@@ -757,7 +757,8 @@ mod tests {
         // after the gap, or the one after that, lost (too few points). Until
         // the follower kept its velocity across a lost window, the next was
         // predicted by the odometry's last step from the coasted pose, and
-        // these lost the rig: 19 m, 4.6 m and 15.6 m off; the sweep needs
+        // these lost the rig: 19 m, 4.6 m and 15.6 m off (the second 0.21
+        // m); the sweep needs
         // windows, not steps, to tell a gap (the step before spanned one):
         // 2.2 m. Each pair stays within 5 cm here (measured up to 4.1 cm).
         let scene = Scene::generate(3);

@@ -107,7 +107,8 @@ pub struct LidarOdometry {
     /// The pose of the last window registered (or where the map started):
     /// what a caller's predictions, and each motion's delta, are from.
     registered: Isometry3<f64>,
-    /// The last motion between windows: the constant-velocity prediction.
+    /// One window's step of the last motion measured (over the windows
+    /// lost before it, if any): the constant-velocity prediction.
     velocity: Isometry3<f64>,
     threshold: AdaptiveThreshold,
     /// Windows lost in a row since the last one registered.
@@ -190,11 +191,11 @@ impl LidarOdometry {
     /// prediction (the last step once more); the registration starts from
     /// the one the map fits best ([`LidarOdometry::fitness`]). A caller that
     /// knows the windows' times predicts across windows it dropped, or that
-    /// the odometry lost: `lcecd`'s
-    /// core thread drops pairs while the worker calibrates, and predicted one
-    /// step on where the rig had driven two or more, its odometry read
-    /// 10–80 m/s on a 2 m/s weaving drive. Why several: across a gap the
-    /// turn is what a prediction knows least (`crate::follow`).
+    /// the odometry lost: `lcecd`'s core thread drops pairs while the worker
+    /// calibrates, and predicted one step on where the rig had driven two or
+    /// more, its odometry read 10–80 m/s on a 2 m/s weaving drive. Why
+    /// several: across a gap the turn is what a prediction knows least
+    /// (`crate::follow`).
     pub fn register_refined(
         &mut self,
         cloud: &PointCloud,

@@ -6,8 +6,11 @@
 //! registration has to bridge by prediction. A calibration, on the other hand,
 //! has seconds. On a two-core computer a calibration at the same priority took
 //! both cores, and the core thread, sharing them, fell behind the 10 Hz pairs
-//! and dropped some — two or three in a row can lose a weaving rig. Nicer, the
-//! calibration has what the core thread leaves, which is most of the CPU.
+//! and dropped some — which the follower bridges by prediction (sweeping the
+//! turn, `lcec::follow`), but a gap is a guess where a pair is a measurement.
+//! Nicer, the calibration has what the core thread leaves, which is most of
+//! the CPU, unless other processes keep the cores busy too
+//! (`recalibration.nicer_by`).
 
 use std::io;
 
