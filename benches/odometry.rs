@@ -1,9 +1,10 @@
 //! LiDAR odometry (`lcec::odometry`) over a synthetic drive at 10 m/s: the
 //! cost of registering one 0.1 s window; of following a weaving rig window
 //! by window (`lcec::follow`: each deskewed and registered twice), which
-//! `lcecd` pays for every pair; and of measuring a timed capture's own
-//! velocity (`lcec::capture_velocity`), which `lcec calibrate --velocity
-//! odometry` pays once a cloud.
+//! `lcecd` pays for every pair; of registering a window after a gap from
+//! the one prediction or from the turns the follower sweeps; and of
+//! measuring a timed capture's own velocity (`lcec::capture_velocity`),
+//! which `lcec calibrate --velocity odometry` pays once a cloud.
 use criterion::{criterion_group, criterion_main, Criterion};
 use lcec::capture_velocity::{measured_velocity, CaptureVelocityParams};
 use lcec::follow::RigFollower;
@@ -11,6 +12,7 @@ use lcec::odometry::{LidarOdometry, OdometryParams};
 use lcec::sim::lidar::{scan, scan_driving, timed_window, weaving_shuttle, LidarNoise};
 use lcec::sim::scene::Scene;
 use lcec::sim::LidarModel;
+use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 
 fn registration(c: &mut Criterion) {
     let scene = Scene::generate(3);
@@ -53,6 +55,28 @@ fn following(c: &mut Criterion) {
     });
 }
 
+fn gap_sweep(c: &mut Criterion) {
+    // What a gap's turn sweep adds to a registration (`lcec::follow`): the
+    // weave's pair 10 registered after pairs 0-7 (8 and 9 dropped), from the
+    // one prediction or from 31 turns of it, which the odometry fits first.
+    let scene = Scene::generate(3);
+    let rig = weaving_shuttle(3.0, 0.1, 4.8);
+    let pair =
+        |k: usize| timed_window(&scene, LidarModel::Mid70, 0.1 * k as f64, 0.1, &LidarNoise::default(), 3, &rig).0;
+    let mut before = LidarOdometry::new(OdometryParams::default());
+    (0..8).for_each(|k| _ = before.register(&pair(k)));
+    let after_the_gap = pair(10);
+    let one = [rig(0.75).inverse() * rig(1.05)];
+    let turned: Vec<Isometry3<f64>> = (-15..=15)
+        .map(|k| one[0] * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), f64::from(k) * 1.5_f64.to_radians()))
+        .collect();
+    for (what, predicted) in [("1 prediction", &one[..]), ("31 turns", &turned[..])] {
+        c.bench_function(&format!("odometry, mid70, a window after a gap, from {what}"), |b| {
+            b.iter(|| before.clone().register_refined(&after_the_gap, predicted, |_| None).is_ok())
+        });
+    }
+}
+
 fn capture_velocity(c: &mut Criterion) {
     let scene = Scene::generate(3);
     let capture = scan_driving(&scene, LidarModel::Mid70, 0.0, 1.0, &LidarNoise::default(), 3, 10.0);
@@ -61,5 +85,5 @@ fn capture_velocity(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, registration, following, capture_velocity);
+criterion_group!(benches, registration, following, gap_sweep, capture_velocity);
 criterion_main!(benches);
