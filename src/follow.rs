@@ -695,30 +695,56 @@ mod tests {
         }
     }
 
-    #[test]
-    fn a_rig_is_followed_across_the_pairs_a_daemon_fell_behind_on() {
-        // `lcecd`'s core thread drops pairs it falls behind on (while the
-        // worker calibrates): here one in four, on the weaving shuttle. Each
-        // pair after a gap is predicted on by the time passed, not by one
-        // step of the last motion, as it was until stop 40: then pair 14
-        // was placed 2.1 m off, past the second gap.
+    /// The weaving shuttle's first 48 pairs, as `lcecd`'s driving test replays them.
+    fn weave() -> (Vec<(PointCloud, u64)>, impl Fn(f64) -> Isometry3<f64>) {
         let scene = Scene::generate(3);
         let rig = crate::sim::lidar::weaving_shuttle(3.0, 0.1, 4.8);
+        ((0..48).map(|k| drive_window_from(&scene, k, &rig)).collect(), rig)
+    }
+
+    /// Follows the pairs `taken` of `windows` (the rest dropped, as `lcecd`
+    /// drops those it falls behind on), the pair `lost` cut to 20 points so
+    /// that it cannot register, and asserts that every other pair from the
+    /// fifth on is placed within 5 cm of where `rig` was, relative to pair
+    /// 5; `what` names the case.
+    fn assert_followed_within_5_cm(
+        windows: &[(PointCloud, u64)],
+        rig: &impl Fn(f64) -> Isometry3<f64>,
+        taken: impl Iterator<Item = usize>,
+        lost: Option<usize>,
+        what: &str,
+    ) {
         let mut follower = RigFollower::new(OdometryParams::default());
         // The pose measured and the true pose at pair 5, once locked on.
         let mut locked_on = (Isometry3::identity(), Isometry3::identity());
-        for k in (0..6).chain((6..45).filter(|k| k % 4 != 0)) {
-            let (mut cloud, centre_ns) = drive_window_from(&scene, k, &rig);
-            let pose =
-                follower.follow(&mut cloud, centre_ns, 0.0).unwrap_or_else(|| panic!("pair {k} registered")).pose;
-            let true_pose = rig(centre_ns as f64 * 1e-9);
+        for k in taken {
+            let (cloud, centre_ns) = &windows[k];
+            let mut cloud = cloud.clone();
+            if Some(k) == lost {
+                cloud = PointCloud { points: cloud.points[..20].to_vec(), ..PointCloud::default() };
+                assert!(follower.follow(&mut cloud, *centre_ns, 0.0).is_none(), "{what}: the sparse pair registered");
+                continue;
+            }
+            let motion = follower.follow(&mut cloud, *centre_ns, 0.0);
+            let pose = motion.unwrap_or_else(|| panic!("{what}: pair {k} registered")).pose;
+            let true_pose = rig(*centre_ns as f64 * 1e-9);
             if k == 5 {
                 locked_on = (pose, true_pose);
             }
             let truth = locked_on.1.inverse() * true_pose;
             let off_m = (truth.inverse() * (locked_on.0.inverse() * pose)).translation.vector.norm();
-            assert!(k < 5 || off_m < 0.05, "pair {k} placed {off_m:.3} m off");
+            assert!(k < 5 || off_m < 0.05, "{what}: pair {k} placed {off_m:.3} m off");
         }
+    }
+
+    #[test]
+    fn a_rig_is_followed_across_the_pairs_a_daemon_fell_behind_on() {
+        // One pair in four dropped. Each pair after a gap is predicted on by
+        // the time passed, not by one step of the last motion, as it was
+        // until stop 40: then pair 14 was placed 2.1 m off, past the second gap.
+        let (windows, rig) = weave();
+        let taken = (0..6).chain((6..45).filter(|k| k % 4 != 0));
+        assert_followed_within_5_cm(&windows, &rig, taken, None, "one in four dropped");
     }
 
     #[test]
@@ -730,24 +756,10 @@ mod tests {
         // 8.4 m: the rig was lost in 8 of these 9 gaps. Swept over the turns
         // it may have made, every pair stays placed within 5 cm (measured
         // up to 4.2 cm).
-        let scene = Scene::generate(3);
-        let rig = crate::sim::lidar::weaving_shuttle(3.0, 0.1, 4.8);
-        let windows: Vec<(PointCloud, u64)> = (0..48).map(|k| drive_window_from(&scene, k, &rig)).collect();
+        let (windows, rig) = weave();
         for (gap, from) in [2, 3, 4].into_iter().flat_map(|gap| [8, 14, 32].map(|from| (gap, from))) {
-            let mut follower = RigFollower::new(OdometryParams::default());
-            let mut locked_on = (Isometry3::identity(), Isometry3::identity());
-            for k in (0..48).filter(|k| !(from..from + gap).contains(k)) {
-                let (cloud, centre_ns) = &windows[k];
-                let motion = follower.follow(&mut cloud.clone(), *centre_ns, 0.0);
-                let pose = motion.unwrap_or_else(|| panic!("{gap} dropped from {from}: pair {k} registered")).pose;
-                let true_pose = rig(*centre_ns as f64 * 1e-9);
-                if k == 5 {
-                    locked_on = (pose, true_pose);
-                }
-                let truth = locked_on.1.inverse() * true_pose;
-                let off_m = (truth.inverse() * (locked_on.0.inverse() * pose)).translation.vector.norm();
-                assert!(k < 5 || off_m < 0.05, "{gap} dropped from {from}: pair {k} placed {off_m:.3} m off");
-            }
+            let taken = (0..48).filter(|k| !(from..from + gap).contains(k));
+            assert_followed_within_5_cm(&windows, &rig, taken, None, &format!("{gap} dropped from {from}"));
         }
     }
 
@@ -757,39 +769,15 @@ mod tests {
         // after the gap, or the one after that, lost (too few points). Until
         // the follower kept its velocity across a lost window, the next was
         // predicted by the odometry's last step from the coasted pose, and
-        // these lost the rig: 19 m, 4.6 m and 15.6 m off (the second 0.21
-        // m); the sweep needs
-        // windows, not steps, to tell a gap (the step before spanned one):
-        // 2.2 m. Each pair stays within 5 cm here (measured up to 4.1 cm).
-        let scene = Scene::generate(3);
-        let rig = crate::sim::lidar::weaving_shuttle(3.0, 0.1, 4.8);
-        let windows: Vec<(PointCloud, u64)> = (0..48).map(|k| drive_window_from(&scene, k, &rig)).collect();
+        // these lost the rig: 19 m, 4.6 m and 15.6 m off (the second 0.21 m);
+        // the sweep needs windows, not steps, to tell a gap (the step before
+        // spanned one): 2.2 m. Each pair stays within 5 cm here (measured up
+        // to 4.1 cm).
+        let (windows, rig) = weave();
         for (gap, from, lost) in [(2, 8, 10), (2, 8, 11), (3, 14, 18), (3, 20, 24)] {
-            let mut follower = RigFollower::new(OdometryParams::default());
-            let mut locked_on = (Isometry3::identity(), Isometry3::identity());
-            for k in (0..48).filter(|k| !(from..from + gap).contains(k)) {
-                let (cloud, centre_ns) = &windows[k];
-                let mut cloud = cloud.clone();
-                if k == lost {
-                    cloud = PointCloud { points: cloud.points[..20].to_vec(), ..PointCloud::default() };
-                }
-                let motion = follower.follow(&mut cloud, *centre_ns, 0.0);
-                if k == lost {
-                    assert!(motion.is_none(), "{gap} dropped from {from}: the sparse pair {k} registered");
-                    continue;
-                }
-                let pose = motion.unwrap_or_else(|| panic!("{gap} dropped from {from}: pair {k} registered")).pose;
-                let true_pose = rig(*centre_ns as f64 * 1e-9);
-                if k == 5 {
-                    locked_on = (pose, true_pose);
-                }
-                let truth = locked_on.1.inverse() * true_pose;
-                let off_m = (truth.inverse() * (locked_on.0.inverse() * pose)).translation.vector.norm();
-                assert!(
-                    k < 5 || off_m < 0.05,
-                    "{gap} dropped from {from}, {lost} lost: pair {k} placed {off_m:.3} m off"
-                );
-            }
+            let taken = (0..48).filter(|k| !(from..from + gap).contains(k));
+            let what = format!("{gap} dropped from {from}, {lost} lost");
+            assert_followed_within_5_cm(&windows, &rig, taken, Some(lost), &what);
         }
     }
 
