@@ -60,6 +60,10 @@ const MIN_TURN_RAD: f64 = 0.2 * std::f64::consts::PI / 180.0;
 pub struct FollowCounts {
     pub registered: u64,
     pub failed: u64,
+    /// Of those registered, the windows registered across a gap (pairs
+    /// dropped or windows lost since the last one registered), their turn
+    /// swept: each one a prediction bridged rather than a step measured.
+    pub across_gaps: u64,
 }
 
 /// The rig followed window by window (module docs).
@@ -146,11 +150,16 @@ impl RigFollower {
         };
         // The step before, over the time since the last window registered:
         // pairs the daemon dropped lie between.
+        // Windows were dropped or lost since where more than one and a half
+        // windows passed (windows, not steps: the step before may have
+        // spanned a gap too).
+        let window_s = cloud.time_span().map(|(first_s, last_s)| last_s - first_s);
+        let across_a_gap =
+            before.zip(period_s).is_some_and(|((_, step_s), period_s)| period_s > 1.5 * window_s.unwrap_or(step_s));
         let predicted: Vec<Isometry3<f64>> = before
             .zip(period_s)
             .map(|((velocity, step_s), period_s)| {
-                let window_s = cloud.time_span().map_or(step_s, |(first_s, last_s)| last_s - first_s);
-                self.turns_it_may_have_made(&velocity, step_s, window_s, period_s)
+                self.turns_it_may_have_made(&velocity, step_s, period_s, across_a_gap)
             })
             .unwrap_or_default();
         let registered = self.odometry.register_refined(deskewed.as_ref().unwrap_or(cloud), &predicted, |first| {
@@ -167,6 +176,7 @@ impl RigFollower {
             return None;
         };
         self.counts.registered += 1;
+        self.counts.across_gaps += u64::from(across_a_gap);
         if let Some(axis) = UnitVector3::try_new(motion.delta.rotation.scaled_axis(), MIN_TURN_RAD) {
             self.turn_axis = Some(axis);
         }
@@ -193,10 +203,8 @@ impl RigFollower {
 
     /// Where the rig may be `period_s` after the last window registered,
     /// which it left at `velocity`, the mean of a step `step_s` long: that
-    /// velocity's pose then, and where windows were dropped or lost between
-    /// (more than one and a half windows of `window_s` passed; windows, not
-    /// steps, since the step before may have spanned a gap too), that pose
-    /// turned about the rig's last turn axis by every
+    /// velocity's pose then, and `across_a_gap` (windows dropped or lost
+    /// between), that pose turned about the rig's last turn axis by every
     /// [`TURN_SWEEP_STEP_RAD`] within what its turn may be off by. The rate was measured half a step before the last
     /// window, so at [`MAX_TURN_ACCELERATION_RADPS2`] (α) the turn over
     /// `period_s` (T) is off by up to α·T·(T + step)/2. Why: a dropped pair
@@ -209,12 +217,12 @@ impl RigFollower {
         &self,
         velocity: &RigVelocity,
         step_s: f64,
-        window_s: f64,
         period_s: f64,
+        across_a_gap: bool,
     ) -> Vec<Isometry3<f64>> {
         let predicted = velocity.pose_after(period_s);
         let spread = MAX_TURN_ACCELERATION_RADPS2 * period_s * (period_s + step_s) / 2.0;
-        let Some(axis) = self.turn_axis.filter(|_| period_s > 1.5 * window_s) else {
+        let Some(axis) = self.turn_axis.filter(|_| across_a_gap) else {
             return vec![predicted];
         };
         let steps = (spread.min(MAX_TURN_SWEEP_RAD) / TURN_SWEEP_STEP_RAD).round() as i32;
@@ -706,14 +714,14 @@ mod tests {
     /// drops those it falls behind on), the pair `lost` cut to 20 points so
     /// that it cannot register, and asserts that every other pair from the
     /// fifth on is placed within 5 cm of where `rig` was, relative to pair
-    /// 5; `what` names the case.
+    /// 5; `what` names the case. The follower's counts at the end.
     fn assert_followed_within_5_cm(
         windows: &[(PointCloud, u64)],
         rig: &impl Fn(f64) -> Isometry3<f64>,
         taken: impl Iterator<Item = usize>,
         lost: Option<usize>,
         what: &str,
-    ) {
+    ) -> FollowCounts {
         let mut follower = RigFollower::new(OdometryParams::default());
         // The pose measured and the true pose at pair 5, once locked on.
         let mut locked_on = (Isometry3::identity(), Isometry3::identity());
@@ -735,6 +743,7 @@ mod tests {
             let off_m = (truth.inverse() * (locked_on.0.inverse() * pose)).translation.vector.norm();
             assert!(k < 5 || off_m < 0.05, "{what}: pair {k} placed {off_m:.3} m off");
         }
+        follower.counts()
     }
 
     #[test]
@@ -744,7 +753,9 @@ mod tests {
         // until stop 40: then pair 14 was placed 2.1 m off, past the second gap.
         let (windows, rig) = weave();
         let taken = (0..6).chain((6..45).filter(|k| k % 4 != 0));
-        assert_followed_within_5_cm(&windows, &rig, taken, None, "one in four dropped");
+        let counts = assert_followed_within_5_cm(&windows, &rig, taken, None, "one in four dropped");
+        // Pairs 8, 12, …, 40 dropped with a pair after them: nine gaps bridged.
+        assert_eq!(counts, FollowCounts { registered: 35, failed: 0, across_gaps: 9 });
     }
 
     #[test]
@@ -759,7 +770,9 @@ mod tests {
         let (windows, rig) = weave();
         for (gap, from) in [2, 3, 4].into_iter().flat_map(|gap| [8, 14, 32].map(|from| (gap, from))) {
             let taken = (0..48).filter(|k| !(from..from + gap).contains(k));
-            assert_followed_within_5_cm(&windows, &rig, taken, None, &format!("{gap} dropped from {from}"));
+            let counts =
+                assert_followed_within_5_cm(&windows, &rig, taken, None, &format!("{gap} dropped from {from}"));
+            assert_eq!(counts.across_gaps, 1, "{gap} dropped from {from}");
         }
     }
 
@@ -777,7 +790,8 @@ mod tests {
         for (gap, from, lost) in [(2, 8, 10), (2, 8, 11), (3, 14, 18), (3, 20, 24)] {
             let taken = (0..48).filter(|k| !(from..from + gap).contains(k));
             let what = format!("{gap} dropped from {from}, {lost} lost");
-            assert_followed_within_5_cm(&windows, &rig, taken, Some(lost), &what);
+            let counts = assert_followed_within_5_cm(&windows, &rig, taken, Some(lost), &what);
+            assert_eq!(counts.failed, 1, "{what}");
         }
     }
 
@@ -815,9 +829,10 @@ mod tests {
         let sparse = || PointCloud { points: vec![Point3::new(5.0, 0.0, 0.0); 3], ..Default::default() };
         assert!(follower.follow(&mut sparse(), 550_000_000, 0.0).is_none());
         assert_eq!(follower.velocity(), Some(velocity));
-        assert_eq!(follower.counts(), FollowCounts { registered: 5, failed: 1 });
+        assert_eq!(follower.counts(), FollowCounts { registered: 5, failed: 1, across_gaps: 0 });
         let (mut window, centre_ns) = drive_window(&scene, 6, 10.0);
         let motion = follower.follow(&mut window, centre_ns, 0.0).expect("the window after the lost one");
+        assert_eq!(follower.counts(), FollowCounts { registered: 6, failed: 1, across_gaps: 1 });
         assert!((motion.delta.translation.vector - Vector3::new(2.0, 0.0, 0.0)).norm() < 0.2, "{motion:?}");
         let velocity = follower.velocity().expect("a velocity across the lost window");
         assert!((velocity.linear - Vector3::new(10.0, 0.0, 0.0)).norm() < 1.0, "{velocity:?}");
@@ -826,7 +841,7 @@ mod tests {
             assert!(follower.follow(&mut sparse(), 50_000_000 + k * 100_000_000, 0.0).is_none());
         }
         assert_eq!(follower.velocity(), None);
-        assert_eq!(follower.counts(), FollowCounts { registered: 6, failed: 5 });
+        assert_eq!(follower.counts(), FollowCounts { registered: 6, failed: 5, across_gaps: 1 });
     }
 
     /// Ten pairs after `lead_in` of a Mid-70 rig `travel(t)` metres on at

@@ -504,6 +504,8 @@ fn a_drifted_extrinsic_is_recalibrated_while_the_rig_drives_and_a_replay_ends_th
     let dropped = live["counters"]["pairs_dropped"].as_u64().unwrap();
     assert_eq!(odometry["failed"], 0, "{live}");
     assert!(odometry["registered"].as_u64().unwrap() + dropped + 2 >= pairs, "every pair followed: {live}");
+    // A gap bridged is a pair registered after one or more dropped.
+    assert!(odometry["across_gaps"].as_u64().unwrap() <= dropped, "{live}");
     assert!((1.5..2.2).contains(&fastest), "fastest speed on health {fastest} m/s, the drive's 1.96 m/s");
     drop(daemon);
 

@@ -178,6 +178,7 @@ fn odometry_json(core: &Snapshot) -> Option<serde_json::Value> {
     Some(serde_json::json!({
         "registered": counts.registered,
         "failed": counts.failed,
+        "across_gaps": counts.across_gaps,
         "speed_mps": core.velocity.map(|v| v.linear.norm()),
         "turn_rate_dps": core.velocity.map(|v| v.angular.norm().to_degrees()),
     }))
@@ -415,6 +416,12 @@ impl Telemetry {
                     "LiDAR windows the odometry registered, or could not (their sightings end by signature).",
                     "result",
                     &[("registered", odometry.registered as f64), ("failed", odometry.failed as f64)],
+                );
+                e.metric(
+                    "odometry_gaps_bridged_total",
+                    "counter",
+                    "Of the windows registered, those registered across dropped pairs or lost windows, their turn swept.",
+                    &[("", odometry.across_gaps as f64)],
                 );
             }
             if let Some(velocity) = core.velocity {

@@ -825,7 +825,7 @@ mod tests {
         let s = supervisor.snapshot();
         assert_eq!((s.state, s.baseline_learnt, s.counts.scored), (DriftState::Ok, false, 600));
         assert_eq!(s.counts.sightings, 1, "standing: one sighting");
-        assert_eq!(s.odometry, Some(FollowCounts { registered: 600, failed: 0 }));
+        assert_eq!(s.odometry, Some(FollowCounts { registered: 600, failed: 0, across_gaps: 0 }));
     }
 
     /// Feeds the rig's pairs from `start` until the supervisor asks for a
