@@ -148,14 +148,14 @@ impl RigFollower {
             let turning = velocity.extrapolated(&earlier, apart_s, period_s / 2.0);
             (acceleration <= MAX_ACCELERATION_MPS2).then_some(RigVelocity { angular: turning.angular, ..velocity })
         };
-        // The step before, over the time since the last window registered:
-        // pairs the daemon dropped lie between.
-        // Windows were dropped or lost since where more than one and a half
-        // windows passed (windows, not steps: the step before may have
-        // spanned a gap too).
+        // Windows were dropped or lost since the last one registered where
+        // more than one and a half windows passed (windows, not steps: the
+        // step before may have spanned a gap too).
         let window_s = cloud.time_span().map(|(first_s, last_s)| last_s - first_s);
         let across_a_gap =
             before.zip(period_s).is_some_and(|((_, step_s), period_s)| period_s > 1.5 * window_s.unwrap_or(step_s));
+        // The step before, over the time since the last window registered,
+        // and across a gap the turns the rig may have made meanwhile.
         let predicted: Vec<Isometry3<f64>> = before
             .zip(period_s)
             .map(|((velocity, step_s), period_s)| {
@@ -205,9 +205,10 @@ impl RigFollower {
     /// which it left at `velocity`, the mean of a step `step_s` long: that
     /// velocity's pose then, and `across_a_gap` (windows dropped or lost
     /// between), that pose turned about the rig's last turn axis by every
-    /// [`TURN_SWEEP_STEP_RAD`] within what its turn may be off by. The rate was measured half a step before the last
-    /// window, so at [`MAX_TURN_ACCELERATION_RADPS2`] (α) the turn over
-    /// `period_s` (T) is off by up to α·T·(T + step)/2. Why: a dropped pair
+    /// [`TURN_SWEEP_STEP_RAD`] within what its turn may be off by. The rate
+    /// was measured half a step before the last window, so at
+    /// [`MAX_TURN_ACCELERATION_RADPS2`] (α) the turn over `period_s` (T) is
+    /// off by up to α·T·(T + step)/2. Why: a dropped pair
     /// or two later, the turn is what the prediction knows least. The
     /// weave of the daemon's driving test, at its heading's peak, turns
     /// 4.8° one way in 0.3 s where its rate before predicts 3.8° the other;
