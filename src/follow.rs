@@ -36,8 +36,9 @@ use crate::odometry::{LidarOdometry, Motion, OdometryParams};
 const MAX_ACCELERATION_MPS2: f64 = 10.0;
 
 /// The most a rig's turn rate changes by in a second (rad/s², 150°/s²):
-/// the weave of the daemon's driving test reaches 144°/s², a car's slalom
-/// about 60°/s². What a prediction's turn may be off by across a gap.
+/// the weave of the daemon's driving test reaches 146°/s² at its heading's
+/// peaks, where a gap's turn went wrong, and 166°/s² at most; a car's
+/// slalom about 60°/s². What a prediction's turn may be off by across a gap.
 const MAX_TURN_ACCELERATION_RADPS2: f64 = 150.0 * std::f64::consts::PI / 180.0;
 
 /// Turns a gap's predictions are swept by (rad, 1.5°): at 20 m a point
@@ -587,7 +588,7 @@ mod tests {
     #[test]
     fn a_weaving_rigs_pairs_are_placed_where_it_was_over_a_window() {
         // The 3 m shuttle weaving 0.1 m to the side (headings to ±12°,
-        // turning at up to 49°/s, the rate changing by up to 200°/s²), as
+        // turning at up to 49°/s, the rate changing by up to 166°/s²), as
         // `lcecd`'s weaving drive: each pair of a second's window placed
         // by the odometry against where it truly was at its picture, the
         // pictures on time, 32 ms early (as the daemon test's recording's)
