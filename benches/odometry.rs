@@ -7,6 +7,7 @@
 //! which `lcec calibrate --velocity odometry` pays once a cloud.
 use criterion::{criterion_group, criterion_main, Criterion};
 use lcec::capture_velocity::{measured_velocity, CaptureVelocityParams};
+use lcec::cloud::PointCloud;
 use lcec::follow::RigFollower;
 use lcec::odometry::{LidarOdometry, OdometryParams};
 use lcec::sim::lidar::{scan, scan_driving, timed_window, weaving_shuttle, LidarNoise};
@@ -34,15 +35,21 @@ fn registration(c: &mut Criterion) {
     }
 }
 
+/// The 3 m shuttle weaving 0.1 m (turning at up to 49°/s) that `lcecd`'s
+/// driving test replays: the rig's pose at a time.
+fn weave() -> impl Fn(f64) -> Isometry3<f64> {
+    weaving_shuttle(3.0, 0.1, 4.8)
+}
+
+/// The k-th 0.1 s pair of [`weave`], its times from its centre.
+fn weave_pair(scene: &Scene, k: usize) -> (PointCloud, u64) {
+    timed_window(scene, LidarModel::Mid70, 0.1 * k as f64, 0.1, &LidarNoise::default(), 3, weave())
+}
+
 fn following(c: &mut Criterion) {
-    // The 3 m shuttle weaving 0.1 m (turning at up to 49°/s), as `lcecd`'s
-    // driving test replays it: twelve pairs from 0.5 s in, times from each
-    // pair's centre.
+    // Twelve pairs of the weave from 0.5 s in.
     let scene = Scene::generate(3);
-    let rig = weaving_shuttle(3.0, 0.1, 4.8);
-    let pairs: Vec<_> = (5..17)
-        .map(|k| timed_window(&scene, LidarModel::Mid70, 0.1 * k as f64, 0.1, &LidarNoise::default(), 3, &rig))
-        .collect();
+    let pairs: Vec<_> = (5..17).map(|k| weave_pair(&scene, k)).collect();
     c.bench_function("follower, mid70, 12 pairs of a weaving drive", |b| {
         b.iter(|| {
             let mut follower = RigFollower::new(OdometryParams::default());
@@ -60,12 +67,10 @@ fn gap_sweep(c: &mut Criterion) {
     // weave's pair 10 registered after pairs 0-7 (8 and 9 dropped), from the
     // one prediction or from 31 turns of it, which the odometry fits first.
     let scene = Scene::generate(3);
-    let rig = weaving_shuttle(3.0, 0.1, 4.8);
-    let pair =
-        |k: usize| timed_window(&scene, LidarModel::Mid70, 0.1 * k as f64, 0.1, &LidarNoise::default(), 3, &rig).0;
     let mut before = LidarOdometry::new(OdometryParams::default());
-    (0..8).for_each(|k| _ = before.register(&pair(k)));
-    let after_the_gap = pair(10);
+    (0..8).for_each(|k| _ = before.register(&weave_pair(&scene, k).0));
+    let after_the_gap = weave_pair(&scene, 10).0;
+    let rig = weave();
     let one = [rig(0.75).inverse() * rig(1.05)];
     let turned: Vec<Isometry3<f64>> = (-15..=15)
         .map(|k| one[0] * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), f64::from(k) * 1.5_f64.to_radians()))

@@ -483,6 +483,13 @@ mod tests {
         timed_window(scene, LidarModel::Mid70, 0.1 * k as f64, 0.1, &LidarNoise::default(), 3, rig)
     }
 
+    /// The weaving shuttle's first 48 pairs, as `lcecd`'s driving test replays them.
+    fn weave() -> (Vec<(PointCloud, u64)>, impl Fn(f64) -> Isometry3<f64>) {
+        let scene = Scene::generate(3);
+        let rig = crate::sim::lidar::weaving_shuttle(3.0, 0.1, 4.8);
+        ((0..48).map(|k| drive_window_from(&scene, k, &rig)).collect(), rig)
+    }
+
     #[test]
     fn a_capture_is_cut_into_windows_in_time_order() {
         let capture = scan_driving(&Scene::generate(3), LidarModel::Mid70, 0.0, 0.35, &LidarNoise::default(), 3, 0.0);
@@ -601,13 +608,11 @@ mod tests {
         // by, 2.8 cm and 0.18° (3.8 cm, 0.31°); moved by the velocity at
         // the centre that the registration measured, as here, 2.6 cm and
         // 0.16° (2.7 cm, 0.27°).
-        let scene = Scene::generate(3);
-        let rig = crate::sim::lidar::weaving_shuttle(3.0, 0.1, 4.8);
-        let windows: Vec<(PointCloud, u64)> = (0..45).map(|k| drive_window_from(&scene, k, &rig)).collect();
+        let (windows, rig) = weave();
         for skew_s in [0.0, -0.032, 0.032] {
             let mut follower = RigFollower::new(OdometryParams::default());
             // Each pair's pose and the true pose at its picture.
-            let poses: Vec<(Isometry3<f64>, Isometry3<f64>)> = (windows.iter().enumerate())
+            let poses: Vec<(Isometry3<f64>, Isometry3<f64>)> = (windows.iter().take(45).enumerate())
                 .map(|(k, (measured, centre_ns))| {
                     let motion = follower.follow(&mut measured.clone(), *centre_ns, skew_s);
                     let picture_s = *centre_ns as f64 * 1e-9 + skew_s;
@@ -683,9 +688,7 @@ mod tests {
         // window fed back on itself: 45 ms early, over six loops, the speed
         // read swung up to 70 m/s off the rig's (32 ms early, 0.9 m/s off);
         // here it stays within 0.1 m/s of the rig's, skew or none.
-        let scene = Scene::generate(3);
-        let rig = crate::sim::lidar::weaving_shuttle(3.0, 0.1, 4.8);
-        let windows: Vec<(PointCloud, u64)> = (0..48).map(|k| drive_window_from(&scene, k, &rig)).collect();
+        let (windows, rig) = weave();
         for skew_s in [-0.045, 0.045] {
             let mut follower = RigFollower::new(OdometryParams::default());
             for n in 0..48 * 4 {
@@ -703,13 +706,6 @@ mod tests {
                 );
             }
         }
-    }
-
-    /// The weaving shuttle's first 48 pairs, as `lcecd`'s driving test replays them.
-    fn weave() -> (Vec<(PointCloud, u64)>, impl Fn(f64) -> Isometry3<f64>) {
-        let scene = Scene::generate(3);
-        let rig = crate::sim::lidar::weaving_shuttle(3.0, 0.1, 4.8);
-        ((0..48).map(|k| drive_window_from(&scene, k, &rig)).collect(), rig)
     }
 
     /// Follows the pairs `taken` of `windows` (the rest dropped, as `lcecd`
