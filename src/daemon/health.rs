@@ -90,7 +90,13 @@ impl StageTime {
 /// Stage latencies.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Stages {
+    /// A pair followed and scored by the drift monitor.
     pub prepare_and_score: StageTime,
+    /// A pair not scored: followed (deskewed and registered), and added to
+    /// a calibration window while one is collected. What the core spends
+    /// on every pair, so what decides whether it keeps up with the LiDAR
+    /// or drops pairs.
+    pub follow: StageTime,
     pub calibrate: StageTime,
 }
 
@@ -448,7 +454,7 @@ impl Telemetry {
             );
         }
         let stages = *self.stages();
-        let stages = [("score", stages.prepare_and_score), ("calibrate", stages.calibrate)];
+        let stages = [("score", stages.prepare_and_score), ("follow", stages.follow), ("calibrate", stages.calibrate)];
         let last: Vec<(&str, f64)> = stages.iter().map(|(name, t)| (*name, t.last_s)).collect();
         e.by("stage_last_seconds", "gauge", "Latency of the last run of each core stage.", "stage", &last);
         let _ =
@@ -492,10 +498,15 @@ mod tests {
         let telemetry = Telemetry::new(Arc::default());
         telemetry.lidar.packets.fetch_add(7, Ordering::Relaxed);
         telemetry.faults.set("camera", Some("unplugged".into()));
+        telemetry.stages().follow.add(0.012);
+        telemetry.stages().follow.add(0.018);
         let text = telemetry.prometheus();
         assert!(text.contains("# TYPE lcecd_lidar_packets_total counter\nlcecd_lidar_packets_total 7\n"), "{text}");
         assert!(text.contains("lcecd_fault{source=\"camera\"} 1\n"), "{text}");
         assert!(text.contains("lcecd_fault{source=\"lidar\"} 0\n"), "{text}");
+        assert!(text.contains("lcecd_stage_last_seconds{stage=\"follow\"} 0.018\n"), "{text}");
+        assert!(text.contains("lcecd_stage_seconds_sum{stage=\"follow\"} 0.03"), "{text}");
+        assert!(text.contains("lcecd_stage_seconds_count{stage=\"follow\"} 2\n"), "{text}");
         for line in text.lines().filter(|l| !l.starts_with('#')) {
             let (name, value) = line.rsplit_once(' ').unwrap();
             assert!(value.parse::<f64>().is_ok(), "{line}");

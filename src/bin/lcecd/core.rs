@@ -194,8 +194,11 @@ impl Core {
                 let scored_before = self.scored();
                 let started = Instant::now();
                 let outputs = self.supervisor.on_pair(Instant::now(), pair);
-                if self.scored() != scored_before {
-                    self.telemetry.stages().prepare_and_score.add(started.elapsed().as_secs_f64());
+                let took = started.elapsed().as_secs_f64();
+                if self.scored() == scored_before {
+                    self.telemetry.stages().follow.add(took);
+                } else {
+                    self.telemetry.stages().prepare_and_score.add(took);
                     let s = self.supervisor.snapshot();
                     if let Some(score) = s.last_score {
                         debug!(
