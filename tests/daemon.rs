@@ -36,8 +36,8 @@ enum Sensors {
     Emulated,
     /// A rig driving 3 m forward and back every 4.8 s, weaving 0.1 m to the
     /// side (headings to ±12°, turning at up to 49°/s), replayed from a
-    /// recording (looped or not).
-    Recorded { looping: bool },
+    /// recording (looped or not) at `speed` times its pace.
+    Recorded { looping: bool, speed: f64 },
 }
 
 /// A rig: a simulated frame (camera image, intrinsics, truth), ports and a configuration.
@@ -134,11 +134,12 @@ fps = 10.0
 replay_loop = true"#
                 )
             }
-            (Sensors::Recorded { looping }, model) => format!(
+            (Sensors::Recorded { looping, speed }, model) => format!(
                 r#"[lidar]
 model = "{model}"
 replay = "frame/lidar.pcap"
 replay_loop = {looping}
+replay_speed = {speed}
 
 [camera]
 source = "dir:frame/camera"
@@ -474,7 +475,7 @@ fn dead_iceoryx2_nodes() -> usize {
 fn a_drifted_extrinsic_is_recalibrated_while_the_rig_drives_and_a_replay_ends_the_daemon() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let drift = |t: &Extrinsic| perturb_in_lidar_frame(t, [1.0, -0.8, 0.75], [0.06, -0.06, 0.05]);
-    let rig = Rig::with("mid70", Sensors::Recorded { looping: true }, drift);
+    let rig = Rig::with("mid70", Sensors::Recorded { looping: true, speed: 1.0 }, drift);
     let (daemon, notify) = rig.daemon();
     wait_ready(&notify, &rig, Duration::from_secs(30));
 
@@ -509,15 +510,17 @@ fn a_drifted_extrinsic_is_recalibrated_while_the_rig_drives_and_a_replay_ends_th
     assert!((1.5..2.2).contains(&fastest), "fastest speed on health {fastest} m/s, the drive's 1.96 m/s");
     drop(daemon);
 
-    // Not looping, the replay ends after its 4.8 s, and the daemon with it.
-    rig.sensors.set(Sensors::Recorded { looping: false });
+    // Not looping, the replay ends after its 4.8 s, and the daemon with it:
+    // at four times the pace, 1.2 s (READY comes at the first pair, 0.1 s in).
+    rig.sensors.set(Sensors::Recorded { looping: false, speed: 4.0 });
     rig.save_config();
-    replay_once(&rig);
+    let took = replay_once(&rig);
+    assert!(took < Duration::from_secs(3), "4.8 s replayed at 4× ended {took:?} after READY\n{}", rig.log());
     let log = rig.log();
     assert!(log.contains("lidar: the recording ended") && log.contains("the recording ended; stopping"), "{log}");
 
     // A camera recording that ends first (its frames of the first 2 s kept)
-    // ends the replay once the LiDAR has passed its last frame.
+    // ends the replay once the LiDAR has passed its last frame (at 4× too).
     for k in 20..48 {
         std::fs::remove_file(rig.path(&format!("frame/camera/{k:06}.jpg"))).unwrap();
     }
@@ -529,8 +532,9 @@ fn a_drifted_extrinsic_is_recalibrated_while_the_rig_drives_and_a_replay_ends_th
     assert!(!log.contains("lidar: the recording ended") && log.contains("the recording ended; stopping"), "{log}");
 }
 
-/// Runs the daemon on the rig's recording, not looped, until it ends by itself (exit 0).
-fn replay_once(rig: &Rig) {
+/// Runs the daemon on the rig's recording, not looped, until it ends by
+/// itself (exit 0); how long after READY.
+fn replay_once(rig: &Rig) -> Duration {
     let (mut daemon, notify) = rig.daemon();
     wait_ready(&notify, rig, Duration::from_secs(30));
     let started = Instant::now();
@@ -542,6 +546,7 @@ fn replay_once(rig: &Rig) {
         std::thread::sleep(Duration::from_millis(100));
     };
     assert!(status.success(), "{status}\n{}", rig.log());
+    started.elapsed()
 }
 
 #[test]
@@ -618,7 +623,7 @@ fn check_config_names_the_bad_key() {
     assert!(stderr.contains("extrinsic.initial") && stderr.contains("initial.json"), "{stderr}");
     // A recording to replay that is not there (this rig has none).
     write_extrinsic_json(&rig.path("initial.json"), &rig.truth, None).unwrap();
-    rig.sensors.set(Sensors::Recorded { looping: false });
+    rig.sensors.set(Sensors::Recorded { looping: false, speed: 1.0 });
     rig.save_config();
     let bad = run(&rig.path("lcecd.toml"));
     let stderr = String::from_utf8_lossy(&bad.stderr);
@@ -636,7 +641,7 @@ fn check_config_names_a_camera_recording_out_of_step_with_the_lidars() {
         .status()
         .unwrap();
     assert!(status.success());
-    rig.sensors.set(Sensors::Recorded { looping: true });
+    rig.sensors.set(Sensors::Recorded { looping: true, speed: 1.0 });
     rig.save_config();
     let run = || Command::new(env!("CARGO_BIN_EXE_lcecd")).arg("--check-config").arg(rig.path("lcecd.toml")).output();
     let ok = run().unwrap();

@@ -10,6 +10,11 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
+/// The fastest a recording is replayed (`lidar.replay_speed`): the pairing
+/// reads the recording's clock from the host's, scaled, which holds while
+/// the replay keeps that pace (measured: README, *Replaying a recorded drive*).
+pub const MAX_REPLAY_SPEED: f64 = 10.0;
+
 /// A configuration that cannot be used.
 #[derive(Debug, thiserror::Error)]
 #[error("{file}: {key}: {reason}")]
@@ -102,6 +107,13 @@ pub struct LidarConfig {
     /// running on (the camera's `replay_loop` must say the same).
     #[serde(default)]
     pub replay_loop: bool,
+    /// With `replay`: how many times faster than recorded both replays run
+    /// (1 = the recorded pace, at most [`MAX_REPLAY_SPEED`]). The pairing,
+    /// the odometry and the drift monitor read the recording's own clock,
+    /// so a drive replayed faster is the same drive, given less time: where
+    /// the core cannot keep up, it drops pairs as on a loaded vehicle.
+    #[serde(default = "default_replay_speed")]
+    pub replay_speed: f64,
     /// Points accumulated per drift-scoring window (s).
     #[serde(default = "default_window")]
     pub window_s: f64,
@@ -118,6 +130,9 @@ fn unspecified() -> Ipv4Addr {
 }
 fn default_broadcast_port() -> u16 {
     55000
+}
+fn default_replay_speed() -> f64 {
+    1.0
 }
 fn default_window() -> f64 {
     0.1
@@ -464,6 +479,9 @@ impl Config {
         if self.lidar.replay_loop {
             return bad("lidar.replay_loop", "only a replay loops (set lidar.replay)".into());
         }
+        if self.lidar.replay_speed != 1.0 {
+            return bad("lidar.replay_speed", "only a replay runs faster (set lidar.replay)".into());
+        }
         Ok(())
     }
 
@@ -483,6 +501,10 @@ impl Config {
                 self.lidar.replay_loop
             );
             return bad("camera.replay_loop", reason);
+        }
+        let speed = self.lidar.replay_speed;
+        if !(speed.is_finite() && speed > 0.0 && speed <= MAX_REPLAY_SPEED) {
+            return bad("lidar.replay_speed", format!("must lie in (0, {MAX_REPLAY_SPEED}], got {speed}"));
         }
         Ok(())
     }
@@ -738,6 +760,23 @@ dir = "state"
             Config::parse(&MINIMAL.replace("ip = \"127.0.0.1\"\n\n", "ip = \"127.0.0.1\"\nreplay_loop = true\n\n"))
                 .unwrap_err();
         assert_eq!(err.0, "lidar.replay_loop", "{err:?}");
+    }
+
+    #[test]
+    fn a_replay_runs_up_to_ten_times_faster_and_only_a_replay_does() {
+        let replay = MINIMAL.replace("host_ip = \"127.0.0.1\"\nip = \"127.0.0.1\"", "replay = \"drive/lidar.pcap\"");
+        assert_eq!(Config::parse(&replay).unwrap().lidar.replay_speed, 1.0);
+        let at = |speed: &str| replay.replace("lidar.pcap\"", &format!("lidar.pcap\"\nreplay_speed = {speed}"));
+        assert_eq!(Config::parse(&at("2.5")).unwrap().lidar.replay_speed, 2.5);
+        assert_eq!(Config::parse(&at("10")).unwrap().lidar.replay_speed, 10.0);
+        for speed in ["0", "-1", "10.5", "nan", "inf"] {
+            let err = Config::parse(&at(speed)).unwrap_err();
+            assert_eq!(err.0, "lidar.replay_speed", "{speed}: {err:?}");
+            assert!(err.1.starts_with("must lie in (0, 10]"), "{speed}: {err:?}");
+        }
+        let live = MINIMAL.replace("ip = \"127.0.0.1\"\n\n", "ip = \"127.0.0.1\"\nreplay_speed = 2\n\n");
+        let err = Config::parse(&live).unwrap_err();
+        assert_eq!(err, ("lidar.replay_speed".into(), "only a replay runs faster (set lidar.replay)".into()));
     }
 
     #[test]

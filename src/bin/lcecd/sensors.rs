@@ -7,8 +7,10 @@
 //! noticed by the core from the ages below.
 //!
 //! A LiDAR recording (`[lidar] replay`) stands in for the network: its
-//! packets and the camera's recorded frames are paced from one origin, so
-//! they reach the pairing as they did when recorded, stamped onto the present.
+//! packets and the camera's recorded frames are paced from one origin, at
+//! the recorded pace or `replay_speed` times faster, and the pairing reads
+//! the recording's own clock ([`RecordingClock`]), so they pair as they did
+//! when recorded.
 
 use std::net::SocketAddrV4;
 use std::path::{Path, PathBuf};
@@ -50,6 +52,32 @@ pub struct LidarRecording {
     /// In capture order.
     packets: Vec<TimedPacket>,
     looping: bool,
+    /// How many times faster than recorded it is replayed.
+    speed: f64,
+}
+
+/// A recording's own clock while it is replayed: the recorded time (since
+/// the Unix epoch, as its camera's timestamps and the LiDAR's capture times
+/// count) that a replay from `recorded` at `at`, `speed` times faster than
+/// recorded, has reached. The pairing maps the LiDAR's sensor time onto it
+/// and a replayed camera's frames carry their recorded times, so windows
+/// pair with frames as recorded at any speed. On the host's clock they
+/// would not, sped up: a window's time is mapped by when its last points
+/// arrive, a frame's by when it is due, and at k times the pace a skew s
+/// reads s/k + (1 − 1/k)·(the window's last point's time after its centre):
+/// at 4×, pictures 34 ms before their 0.1 s windows' centres read 27–28 ms
+/// after them (the test below, wired so).
+#[derive(Debug, Clone, Copy)]
+struct RecordingClock {
+    at: Instant,
+    recorded: Duration,
+    speed: f64,
+}
+
+impl RecordingClock {
+    fn now(&self) -> SystemTime {
+        SystemTime::UNIX_EPOCH + self.recorded + self.at.elapsed().mul_f64(self.speed)
+    }
 }
 
 impl LidarRecording {
@@ -66,7 +94,8 @@ impl LidarRecording {
             datagrams.into_iter().map(|d| TimedPacket { at_ns: d.capture_ns, payload: d.payload }).collect();
         anyhow::ensure!(!packets.is_empty(), "{}: the capture holds no UDP datagrams", what());
         packets.sort_by_key(|p| p.at_ns);
-        let recording = Self { path: path.to_path_buf(), packets, looping: config.lidar.replay_loop };
+        let (looping, speed) = (config.lidar.replay_loop, config.lidar.replay_speed);
+        let recording = Self { path: path.to_path_buf(), packets, looping, speed };
         let source = &config.camera.source;
         let dir =
             source.strip_prefix("dir:").with_context(|| format!("camera.source = {source}: not a dir: replay"))?;
@@ -125,25 +154,29 @@ pub async fn run(
 ) {
     let (lidar_tx, lidar_rx) = mpsc::channel(1024);
     let (camera_tx, camera_rx) = mpsc::channel(4);
-    let (lidar, camera_origin) = match recording {
+    let (lidar, recording_clock, camera_replay) = match recording {
         Some(recording) => {
-            let (at, recorded) = (Instant::now(), recording.first());
+            let clock = RecordingClock { at: Instant::now(), recorded: recording.first(), speed: recording.speed };
             let loop_span = recording.looping.then(|| recording.loop_span());
-            let origin = lidar_replay::Origin { at: at.into(), recorded_ns: recorded.as_nanos() as u64 };
+            let camera_origin = ReplayOrigin { at: clock.at, recorded: clock.recorded, loop_span };
+            let camera = CameraReplay { origin: camera_origin, speed: clock.speed };
+            let origin = lidar_replay::Origin { at: clock.at.into(), recorded_ns: clock.recorded.as_nanos() as u64 };
             let replay = replay_lidar(recording, origin, lidar_tx, Arc::clone(&telemetry));
-            let lidar = tokio::spawn(until_shutdown(replay, Arc::clone(&ended), shutdown.clone()));
-            (lidar, Some(ReplayOrigin { at, recorded, loop_span }))
+            (tokio::spawn(until_shutdown(replay, Arc::clone(&ended), shutdown.clone())), Some(clock), Some(camera))
         }
-        None => (tokio::spawn(lidar_loop(config.clone(), lidar_tx, Arc::clone(&telemetry), shutdown.clone())), None),
+        None => {
+            let live = lidar_loop(config.clone(), lidar_tx, Arc::clone(&telemetry), shutdown.clone());
+            (tokio::spawn(live), None, None)
+        }
     };
     let camera = tokio::spawn(camera_loop(
         config.camera.clone(),
-        camera_origin,
+        camera_replay,
         camera_tx,
         Arc::clone(&telemetry),
         shutdown.clone(),
     ));
-    let inputs = Inputs { lidar: lidar_rx, camera: camera_rx, camera_replayed: camera_origin.is_some() };
+    let inputs = Inputs { lidar: lidar_rx, camera: camera_rx, recording: recording_clock };
     if pairing(&config, inputs, pairs, telemetry, first_pair, shutdown).await == PairingEnd::CameraRecordingEnded {
         ended.notify_one();
     }
@@ -163,17 +196,19 @@ async fn until_shutdown(
     }
 }
 
-/// Replays the recording into the pairing, paced from `origin`: `true` when
-/// the recording ended, `false` when the pairing stopped taking it.
+/// Replays the recording into the pairing, paced from `origin` at its
+/// speed: `true` when the recording ended, `false` when the pairing stopped
+/// taking it.
 async fn replay_lidar(
     recording: LidarRecording,
     origin: lidar_replay::Origin,
     out: mpsc::Sender<DriverMessage>,
     telemetry: Arc<Telemetry>,
 ) -> bool {
-    let (span_s, looping) = (recording.loop_span().as_secs_f64(), recording.looping);
-    info!(path = %recording.path.display(), datagrams = recording.packets.len(), span_s, looping, "lidar: replaying");
-    let pace = lidar_replay::Pace::Recorded { speed: 1.0, origin: Some(origin) };
+    let (span_s, looping, speed) = (recording.loop_span().as_secs_f64(), recording.looping, recording.speed);
+    let datagrams = recording.packets.len();
+    info!(path = %recording.path.display(), datagrams, span_s, looping, speed, "lidar: replaying");
+    let pace = lidar_replay::Pace::Recorded { speed, origin: Some(origin) };
     let options = lidar_replay::ReplayOptions { pace, looping };
     let (sent, errors) = lidar_replay::replay(&recording.packets, options, &out, &telemetry.lidar).await;
     if out.is_closed() {
@@ -298,8 +333,16 @@ async fn run_lidar(
     Ok(())
 }
 
-/// `origin`: a replay's, when the LiDAR is replayed from a recording too.
-fn camera_settings(camera: &CameraConfig, origin: Option<ReplayOrigin>) -> SourceSettings {
+/// A camera recording replayed in step with the LiDAR's: from one origin,
+/// at one speed.
+#[derive(Debug, Clone, Copy)]
+struct CameraReplay {
+    origin: ReplayOrigin,
+    speed: f64,
+}
+
+/// `replay`: where the LiDAR is replayed from a recording too.
+fn camera_settings(camera: &CameraConfig, replay: Option<CameraReplay>) -> SourceSettings {
     SourceSettings {
         size: camera.size.map(|[w, h]| (w, h)),
         format: camera.format.as_deref().and_then(|f| f.parse().ok()),
@@ -313,21 +356,22 @@ fn camera_settings(camera: &CameraConfig, origin: Option<ReplayOrigin>) -> Sourc
             .and_then(|t| t.parse().ok())
             .unwrap_or(lcec_camera::genicam::Trigger::FreeRun),
         timeout: Duration::from_secs(2),
-        // A replay stands in for a live camera next to live (or replayed) LiDAR
-        // data: stamped on delivery.
+        // A replay stands in for a live camera next to live LiDAR data:
+        // stamped on delivery. Next to the LiDAR's recording it keeps its
+        // recorded times, which the pairing reads the replayed LiDAR's on.
         replay: ReplayOptions {
-            pace: Pace::Recorded { speed: 1.0 },
+            pace: Pace::Recorded { speed: replay.map_or(1.0, |replay| replay.speed) },
             looping: camera.replay_loop,
-            stamp: Stamp::Arrival,
+            stamp: if replay.is_some() { Stamp::Recorded } else { Stamp::Arrival },
             fps: camera.fps.unwrap_or(10.0),
-            origin,
+            origin: replay.map(|replay| replay.origin),
         },
     }
 }
 
 async fn camera_loop(
     camera: CameraConfig,
-    origin: Option<ReplayOrigin>,
+    replay: Option<CameraReplay>,
     out: mpsc::Sender<Frame>,
     telemetry: Arc<Telemetry>,
     mut shutdown: watch::Receiver<bool>,
@@ -339,7 +383,7 @@ async fn camera_loop(
             return;
         }
     };
-    let settings = camera_settings(&camera, origin);
+    let settings = camera_settings(&camera, replay);
     loop {
         let (spec, settings) = (spec.clone(), settings.clone());
         let opened = tokio::task::spawn_blocking(move || lcec_camera::spec::open(&spec, &settings)).await;
@@ -350,7 +394,7 @@ async fn camera_loop(
                 if *shutdown.borrow() {
                     return;
                 }
-                if origin.is_some() {
+                if replay.is_some() {
                     // In step with a LiDAR recording: its end is the recording's, not a fault to retry.
                     info!(camera = %camera.source, "camera: the recording ended");
                     return;
@@ -431,9 +475,11 @@ fn window_cloud(points: &PointBatch, centre_ns: u64) -> PointCloud {
 struct Inputs {
     lidar: mpsc::Receiver<DriverMessage>,
     camera: mpsc::Receiver<Frame>,
-    /// The camera is a recording replayed in step with the LiDAR's: when it
-    /// ends, the LiDAR's windows still pair with the frames it left waiting.
-    camera_replayed: bool,
+    /// The clock of the recording both sensors are replayed from, which the
+    /// pairing reads instead of the host's. Its camera's end is the
+    /// recording's: the LiDAR's windows still pair with the frames it left
+    /// waiting.
+    recording: Option<RecordingClock>,
 }
 
 /// Why the pairing stopped.
@@ -446,8 +492,9 @@ enum PairingEnd {
     CameraRecordingEnded,
 }
 
-/// Accumulates LiDAR windows, maps their sensor time onto the host clock and pairs
-/// them with camera frames; pairs go to the core.
+/// Accumulates LiDAR windows, maps their sensor time onto the host clock (a
+/// replay's: the recording's) and pairs them with camera frames; pairs go to
+/// the core.
 async fn pairing(
     config: &Config,
     inputs: Inputs,
@@ -456,7 +503,8 @@ async fn pairing(
     first_pair: Arc<Notify>,
     mut shutdown: watch::Receiver<bool>,
 ) -> PairingEnd {
-    let Inputs { mut lidar, mut camera, camera_replayed } = inputs;
+    let Inputs { mut lidar, mut camera, recording } = inputs;
+    let now = || recording.map_or_else(SystemTime::now, |clock| clock.now());
     let mut camera_ended = false;
     let mut accumulator = Accumulator::new((config.lidar.window_s * 1e9) as u64);
     // Sensor time of any base (free-running, PTP, GPS) onto the host clock; a jump of
@@ -491,7 +539,7 @@ async fn pairing(
                         }
                     }
                     if let Some(last) = batch.last_time_ns() {
-                        clock.capture_time(Duration::from_nanos(last), SystemTime::now());
+                        clock.capture_time(Duration::from_nanos(last), now());
                     }
                     if camera_ended && sync.waiting() == 0 {
                         info!("camera: its recording's last frame has had its windows; ending the replay");
@@ -505,7 +553,7 @@ async fn pairing(
             },
             frame = camera.recv(), if !camera_ended => match frame {
                 Some(frame) => sync.push_frame(frame.time.capture, frame),
-                None if camera_replayed => camera_ended = true,
+                None if recording.is_some() => camera_ended = true,
                 None => return PairingEnd::InputClosed,
             },
             _ = stopped(&mut shutdown) => return PairingEnd::Shutdown,
@@ -544,9 +592,85 @@ fn pair_window(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use image::RgbImage;
+    use lcec_livox::sdk1;
 
     fn at(ms: u64) -> Duration {
         Duration::from_millis(1_800_000_000_000 + ms)
+    }
+
+    /// The recording's capture clock (ns since the Unix epoch) where the
+    /// LiDAR's free-running sensor clock reads 0.
+    const SENSOR_ZERO_NS: u64 = 1_800_000_000_000_000_000;
+    /// Each picture's time before its window's centre (s).
+    const PICTURE_BEFORE_S: f64 = 0.034;
+
+    /// 1.5 s of a Mid-70's SDK1 packets (96 points 10 µs apart, each packet
+    /// captured as its last point is taken) and, beside them, a camera
+    /// directory of ten-a-second frames PICTURE_BEFORE_S before the centres
+    /// of the 0.1 s windows the points fall into.
+    fn recorded_drive(dir: &Path) -> Vec<TimedPacket> {
+        let returns: Vec<sdk1::RawReturn> = (0..96)
+            .map(|i| sdk1::RawReturn { xyz_mm: [5000, i * 10, 0], reflectivity: 40, ..Default::default() })
+            .collect();
+        let packets = (0..1560u64)
+            .map(|k| {
+                let mut payload = Vec::new();
+                sdk1::encode_points(&sdk1::PointHeader::extended_cartesian(k * 960_000), &returns, &[], &mut payload);
+                TimedPacket { at_ns: SENSOR_ZERO_NS + k * 960_000 + 950_000, payload }
+            })
+            .collect();
+        let mut listing = String::new();
+        for j in 0..15 {
+            let name = format!("{j:06}.png");
+            RgbImage::new(4, 4).save(dir.join(&name)).unwrap();
+            let seconds = SENSOR_ZERO_NS as f64 * 1e-9 + 0.05 + 0.1 * f64::from(j) - PICTURE_BEFORE_S;
+            listing.push_str(&format!("{name} {seconds:.6}\n"));
+        }
+        std::fs::write(dir.join("timestamps.txt"), listing).unwrap();
+        packets
+    }
+
+    /// Replays [`recorded_drive`] at `speed` through the sensors and the
+    /// pairing; the pairs, and how long the replay took.
+    fn replayed(speed: f64) -> (Vec<Pair>, Duration) {
+        let dir = tempfile::tempdir().unwrap();
+        let packets = recorded_drive(dir.path());
+        let text = format!(
+            "[lidar]\nmodel = \"mid70\"\nreplay = \"drive.pcap\"\nreplay_speed = {speed}\n\n\
+             [camera]\nsource = \"dir:{}\"\nintrinsics = \"camera.yaml\"\n\n\
+             [extrinsic]\ninitial = \"extrinsic.json\"\n\n[state]\ndir = \"state\"\n",
+            dir.path().display()
+        );
+        let config = Config::parse(&text).unwrap();
+        let recording = LidarRecording { path: "drive.pcap".into(), packets, looping: false, speed };
+        let pairs = Arc::new(DropOldest::new(64));
+        let telemetry = Arc::new(Telemetry::new(Arc::default()));
+        let (_stop, shutdown) = watch::channel(false);
+        let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+        let started = Instant::now();
+        let sensors =
+            run(config, Some(recording), Arc::clone(&pairs), telemetry, Arc::default(), Arc::default(), shutdown);
+        runtime.block_on(sensors);
+        let took = started.elapsed();
+        (std::iter::from_fn(|| pairs.pop_timeout(Duration::ZERO)).collect(), took)
+    }
+
+    #[test]
+    fn a_replay_sped_up_pairs_its_windows_with_their_frames_as_recorded() {
+        for speed in [1.0, 4.0] {
+            let (pairs, took) = replayed(speed);
+            // Fourteen windows close (the fifteenth is left open), each paired.
+            assert_eq!(pairs.len(), 14, "at {speed}×");
+            for pair in &pairs {
+                let centre_s = (pair.sensor_time_ns as f64) * 1e-9;
+                let picture_s = 0.05 + ((centre_s - 0.05) / 0.1).round() * 0.1 - PICTURE_BEFORE_S;
+                // Read on the host's clock, at 4× the skews were +27 to +28 ms.
+                let off_ms = (pair.skew_s - (picture_s - centre_s)) * 1e3;
+                assert!(off_ms.abs() < 3.0, "at {speed}×: a pair at {centre_s:.3} s is skewed {off_ms:.1} ms off");
+            }
+            assert!(took.as_secs_f64() < 1.5 / speed + 0.5, "1.5 s replayed at {speed}× took {took:?}");
+        }
     }
 
     #[test]
