@@ -108,10 +108,13 @@ pub struct LidarConfig {
     #[serde(default)]
     pub replay_loop: bool,
     /// With `replay`: how many times faster than recorded both replays run
-    /// (1 = the recorded pace, at most [`MAX_REPLAY_SPEED`]). The pairing,
-    /// the odometry and the drift monitor read the recording's own clock,
-    /// so a drive replayed faster is the same drive, given less time: where
-    /// the core cannot keep up, it drops pairs as on a loaded vehicle.
+    /// (1 = the recorded pace, at most [`MAX_REPLAY_SPEED`]). The pairing
+    /// and the odometry read the recording's own clock, so a drive replayed
+    /// faster is the same drive, given less time: where the core cannot keep
+    /// up, it drops pairs as on a loaded vehicle. The daemon's timers stay
+    /// the host's: `monitor.rate_hz` scores a k-times replay's pairs at
+    /// 1/k of the recorded rate, and the recalibration's budget and retry
+    /// delay pass k times the recording.
     #[serde(default = "default_replay_speed")]
     pub replay_speed: f64,
     /// Points accumulated per drift-scoring window (s).
