@@ -511,6 +511,7 @@ fn a_drifted_extrinsic_is_recalibrated_while_the_rig_drives_and_a_replay_ends_th
     let unpaired = live["sync"]["unpaired_windows"].as_u64().unwrap();
     assert!(odometry["across_gaps"].as_u64().unwrap() <= dropped + unpaired, "{live}");
     assert!((1.5..2.2).contains(&fastest), "fastest speed on health {fastest} m/s, the drive's 1.96 m/s");
+    assert_eq!(live["replay"]["speed"], 1.0, "a replay at the recorded pace: {live}");
     drop(daemon);
 
     // Not looping, the replay ends after its 4.8 s, and the daemon with it:

@@ -69,6 +69,17 @@ pub struct IoGauges {
     /// The clock of the LiDAR's packet times (`NoSync`, `Ptp`, `Gps`, …).
     pub lidar_time_base: Option<String>,
     pub last_camera_error: Option<String>,
+    /// Where the data is a recording replayed (`[lidar] replay`), not live.
+    pub replay: Option<ReplayGauge>,
+}
+
+/// A replay's pace and how far into the recording it has come.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct ReplayGauge {
+    /// Times faster than recorded (`[lidar] replay_speed`).
+    pub speed: f64,
+    /// Recorded seconds replayed since the first datagram (a loop runs on).
+    pub recorded_s: f64,
 }
 
 /// Durations of the core's stages: the last one, their sum and count.
@@ -286,6 +297,7 @@ impl Telemetry {
             "last_verdict": core.as_ref().and_then(|c| c.last_verdict.clone()),
             "lidar_data_age_s": age(io.last_lidar_data),
             "lidar_time_base": io.lidar_time_base,
+            "replay": io.replay,
             "camera_frame_age_s": age(io.last_camera_frame),
             "sync": io.sync,
             "odometry": core.as_ref().and_then(odometry_json),
@@ -515,5 +527,8 @@ mod tests {
         let (healthy, body) = telemetry.health_json();
         assert!(!healthy);
         assert_eq!(body["faults"]["camera"], "unplugged");
+        assert!(body["replay"].is_null(), "live data: {body}");
+        telemetry.io().replay = Some(ReplayGauge { speed: 4.0, recorded_s: 12.5 });
+        assert_eq!(telemetry.health_json().1["replay"], serde_json::json!({"speed": 4.0, "recorded_s": 12.5}));
     }
 }

@@ -21,7 +21,7 @@ use std::time::{Duration, Instant, SystemTime};
 use anyhow::{Context, Result};
 use lcec::cloud::PointCloud;
 use lcec::daemon::config::{CameraConfig, Config, LidarModel};
-use lcec::daemon::health::Telemetry;
+use lcec::daemon::health::{ReplayGauge, Telemetry};
 use lcec::daemon::queue::DropOldest;
 use lcec::daemon::supervisor::Pair;
 use lcec::daemon::sync::Synchroniser;
@@ -76,7 +76,12 @@ struct RecordingClock {
 
 impl RecordingClock {
     fn now(&self) -> SystemTime {
-        SystemTime::UNIX_EPOCH + self.recorded + self.at.elapsed().mul_f64(self.speed)
+        SystemTime::UNIX_EPOCH + self.recorded + self.replayed()
+    }
+
+    /// The recorded time replayed since the first datagram.
+    fn replayed(&self) -> Duration {
+        self.at.elapsed().mul_f64(self.speed)
     }
 }
 
@@ -520,6 +525,10 @@ async fn pairing(
                         let mut io = telemetry.io();
                         io.last_lidar_data = Some(Instant::now());
                         io.lidar_time_base = Some(format!("{:?}", timed.time.base));
+                        io.replay = recording.map(|clock| ReplayGauge {
+                            speed: clock.speed,
+                            recorded_s: clock.replayed().as_secs_f64(),
+                        });
                     }
                     if let Some(jump) = timed.jump {
                         warn!(?jump, base = ?timed.time.base, "lidar sensor clock jumped");
@@ -632,8 +641,9 @@ mod tests {
     }
 
     /// Replays [`recorded_drive`] at `speed` through the sensors and the
-    /// pairing; the pairs, and how long the replay took.
-    fn replayed(speed: f64) -> (Vec<Pair>, Duration) {
+    /// pairing; the pairs, how long the replay took, and what health last
+    /// said of it.
+    fn replayed(speed: f64) -> (Vec<Pair>, Duration, Option<ReplayGauge>) {
         let dir = tempfile::tempdir().unwrap();
         let packets = recorded_drive(dir.path());
         let text = format!(
@@ -649,17 +659,17 @@ mod tests {
         let (_stop, shutdown) = watch::channel(false);
         let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
         let started = Instant::now();
-        let sensors =
-            run(config, Some(recording), Arc::clone(&pairs), telemetry, Arc::default(), Arc::default(), shutdown);
-        runtime.block_on(sensors);
+        let (output, ended) = (Arc::clone(&pairs), Arc::default());
+        runtime.block_on(run(config, Some(recording), output, Arc::clone(&telemetry), Arc::default(), ended, shutdown));
         let took = started.elapsed();
-        (std::iter::from_fn(|| pairs.pop_timeout(Duration::ZERO)).collect(), took)
+        let replay = telemetry.io().replay;
+        (std::iter::from_fn(|| pairs.pop_timeout(Duration::ZERO)).collect(), took, replay)
     }
 
     #[test]
     fn a_replay_sped_up_pairs_its_windows_with_their_frames_as_recorded() {
         for speed in [1.0, 4.0] {
-            let (pairs, took) = replayed(speed);
+            let (pairs, took, replay) = replayed(speed);
             // Fourteen windows close (the fifteenth is left open), each paired.
             assert_eq!(pairs.len(), 14, "at {speed}×");
             for pair in &pairs {
@@ -670,6 +680,10 @@ mod tests {
                 assert!(off_ms.abs() < 3.0, "at {speed}×: a pair at {centre_s:.3} s is skewed {off_ms:.1} ms off");
             }
             assert!(took.as_secs_f64() < 1.5 / speed + 0.5, "1.5 s replayed at {speed}× took {took:?}");
+            // Health says so, at the last datagram 1.497 s into the recording.
+            let replay = replay.unwrap_or_else(|| panic!("at {speed}×: no replay on health"));
+            assert_eq!(replay.speed, speed);
+            assert!((1.49..1.5 + 0.01 * speed).contains(&replay.recorded_s), "at {speed}×: {replay:?}");
         }
     }
 
