@@ -10,9 +10,11 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
-/// The fastest a recording is replayed (`lidar.replay_speed`): the pairing
-/// reads the recording's clock from the host's, scaled, which holds while
-/// the replay keeps that pace (measured: README, *Replaying a recorded drive*).
+/// The fastest a recording is replayed (`lidar.replay_speed`). The LiDAR's
+/// packets are paced by the host's timer, whose 1 ms resolution is, at 10×,
+/// 10 ms of the recording the pairing reads its clock from: a sixth of its
+/// default 60 ms skew limit. (On this project's 2-core machine the core fell
+/// behind before that: README, *Replayed faster*.)
 pub const MAX_REPLAY_SPEED: f64 = 10.0;
 
 /// A configuration that cannot be used.
