@@ -139,6 +139,8 @@ fn bad_inputs_fail_with_a_message_naming_the_file() {
         ("--baseline-batch", "4,0"),
         ("--sighting-distance", "0,nan"),
         ("--slack-by-distance", "0"),
+        ("--sighting-turn-deg", "20,-5"),
+        ("--turn-deg-per-m", "25"),
     ] {
         let out = lcec(&["bench", "sightings", flag, value], dir.path());
         assert!(!out.status.success());

@@ -22,7 +22,10 @@
 //! each `--learn-frames`, each `--baseline-batch` and each
 //! `--sighting-distance` (sightings that end after that many metres, the
 //! rig's positions measured by LiDAR odometry on the drive's own clouds, at
-//! each `--odometry-voxel`) with each `--slack-by-distance`.
+//! each `--odometry-voxel`) with each `--slack-by-distance` and each
+//! `--sighting-turn-deg`. With `--turn-deg-per-m` the drives follow an arc
+//! instead of a straight line, for the sightings that end by the angle
+//! turned.
 
 use crate::bench_drift::{
     by_axis, false_alarms, learn_baseline, unplaced, Hour, Observed, SyntheticRig, HORIZON, PERTURBATIONS,
@@ -36,11 +39,11 @@ use lcec::drift::{
 use lcec::geometry::Extrinsic;
 use lcec::metrics::perturb_in_lidar_frame;
 use lcec::odometry::{LidarOdometry, OdometryParams};
-use lcec::sim::lidar::{scan, LidarNoise};
+use lcec::sim::lidar::{scan, scan_from, LidarNoise};
 use lcec::sim::render::render_camera;
 use lcec::sim::scene::Scene;
 use lcec::sim::{default_camera, random_mounting, RenderParams};
-use nalgebra::{Isometry3, Translation3, Vector3};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use rayon::prelude::*;
@@ -87,6 +90,15 @@ pub struct SightingsArgs {
     /// [default: the odometry's].
     #[arg(long, value_delimiter = ',')]
     pub odometry_voxel: Vec<f64>,
+    /// Angles turned (°) at which a sighting that ends by distance also
+    /// ends, one row each [default: the monitor's].
+    #[arg(long, value_delimiter = ',')]
+    pub sighting_turn_deg: Vec<f64>,
+    /// How far the drives turn left per metre (°/m, at most 20; negative:
+    /// right): each scene is driven along an arc of radius 57.3/T m rather
+    /// than straight ahead.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pub turn_deg_per_m: f64,
     #[command(flatten)]
     pub synthetic: SyntheticRig,
 }
@@ -98,6 +110,19 @@ const DRIVE_FRAMES: usize = 9;
 /// Distances from a scene's first frame that the table reports (in steps).
 const TABLE_STEPS: [usize; 4] = [1, 2, 4, 8];
 const FRAME_PERIOD_S: f64 = 0.1;
+/// The sharpest `--turn-deg-per-m` (°/m): 160° over a scene's 8 m.
+const MAX_TURN_DEG_PER_M: f64 = 20.0;
+
+/// The rig's pose `s` metres along a drive that turns left by `turn` (rad)
+/// a metre: an arc from the origin, heading along it (straight for 0).
+fn along_the_drive(s: f64, turn: f64) -> Isometry3<f64> {
+    if turn == 0.0 {
+        return Isometry3::translation(s, 0.0, 0.0);
+    }
+    let heading = turn * s;
+    let at = Translation3::new(heading.sin() / turn, (1.0 - heading.cos()) / turn, 0.0);
+    Isometry3::from_parts(at, UnitQuaternion::from_axis_angle(&Vector3::z_axis(), heading))
+}
 
 type Score = Result<FrameScore, Skip>;
 
@@ -151,13 +176,15 @@ struct Road {
     speed: usize,
     stride: usize,
     placed: Option<usize>,
-    /// Where the next drive's first frame lies on the road.
-    next: Vector3<f64>,
+    /// The drives' turn per metre (rad).
+    turn: f64,
+    /// Where the next drive's first frame lies on the road, and its heading.
+    next: Isometry3<f64>,
 }
 
 impl Road {
-    fn new(speed: usize, stride: usize, placed: Option<usize>) -> Self {
-        Self { speed, stride, placed, next: Vector3::zeros() }
+    fn new(speed: usize, stride: usize, placed: Option<usize>, turn: f64) -> Self {
+        Self { speed, stride, placed, turn, next: Isometry3::identity() }
     }
 
     /// Every `stride`-th frame of `frames` (a drive's frames, at the truth or
@@ -168,32 +195,43 @@ impl Road {
             return frames.iter().step_by(self.stride).map(|score| (score, None)).collect();
         };
         let poses = &drive.poses[voxel][self.speed];
-        let offset = Translation3::from(self.next);
-        let last = poses.iter().rev().flatten().next().map_or(Vector3::zeros(), |p| p.translation.vector);
-        self.next += last + Vector3::x() * (self.stride as f64 * STEP_M);
+        let offset = self.next;
+        let last = poses.iter().rev().flatten().next().copied().unwrap_or_else(Isometry3::identity);
+        let step_m = self.stride as f64 * STEP_M;
+        self.next = if self.turn == 0.0 {
+            // A straight road goes on straight (the heading its odometry measured is noise),
+            // its positions summed as before the turning drives, to the bit.
+            let at = offset.translation.vector + (last.translation.vector + Vector3::x() * step_m);
+            Isometry3::from(Translation3::from(at))
+        } else {
+            offset * last * along_the_drive(step_m, self.turn)
+        };
         frames.iter().step_by(self.stride).zip(poses).map(|(score, pose)| (score, pose.map(|p| offset * p))).collect()
     }
 }
 
 /// The rig's poses along `clouds`, taken `stride` frames apart, by LiDAR
 /// odometry on voxels of `voxel_m` (see [`Drive::poses`]), and the
-/// milliseconds each took; with `voxel_m` 0, the frames' true poses (straight ahead).
+/// milliseconds each took; with `voxel_m` 0, the frames' true poses (along
+/// the drive, which turns by `turn` rad a metre).
 /// Each scene's map starts afresh, but the rig is already under way: the
 /// first motion is predicted as the drive's step, as on the road the bench
 /// joins the scenes into, where the odometry would carry its velocity from
 /// the scene before. (Until stop 39 it was predicted as none, a standing
 /// start 2–3 m from the first registration at 20–30 m/s, which 0.5 m
 /// voxels measured as no motion on half the drives.)
-fn odometry_poses(clouds: &[&PointCloud], stride: usize, voxel_m: f64) -> (Vec<Option<Isometry3<f64>>>, Vec<f64>) {
+fn odometry_poses(
+    clouds: &[&PointCloud],
+    stride: usize,
+    voxel_m: f64,
+    turn: f64,
+) -> (Vec<Option<Isometry3<f64>>>, Vec<f64>) {
     let step_m = stride as f64 * STEP_M;
     if voxel_m == 0.0 {
-        return (
-            (0..clouds.len()).map(|k| Some(Isometry3::translation(k as f64 * step_m, 0.0, 0.0))).collect(),
-            Vec::new(),
-        );
+        return ((0..clouds.len()).map(|k| Some(along_the_drive(k as f64 * step_m, turn))).collect(), Vec::new());
     }
     let mut odometry = LidarOdometry::new(OdometryParams { voxel_m, ..OdometryParams::default() })
-        .predicting(Isometry3::translation(step_m, 0.0, 0.0));
+        .predicting(along_the_drive(step_m, turn));
     let mut took_ms = Vec::new();
     let poses = clouds
         .iter()
@@ -246,6 +284,16 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
     if let Some(bad) = slacks.iter().find(|k| !(k.is_finite() && **k > 0.0)) {
         anyhow::bail!("--slack-by-distance must each be a positive number of σ, got {bad}");
     }
+    let turns = given_or(&args.sighting_turn_deg, params.sighting_turn_deg);
+    if let Some(bad) = turns.iter().find(|t| !(t.is_finite() && **t > 0.0)) {
+        anyhow::bail!("--sighting-turn-deg must each be a positive angle in degrees, got {bad}");
+    }
+    let turn_per_m = args.turn_deg_per_m;
+    anyhow::ensure!(
+        turn_per_m.is_finite() && turn_per_m.abs() <= MAX_TURN_DEG_PER_M,
+        "--turn-deg-per-m must lie within ±{MAX_TURN_DEG_PER_M} (°/m), got {turn_per_m}"
+    );
+    let turn = turn_per_m.to_radians();
     // Each row's monitor: a same-scene correlation, the sightings it learns from and their
     // batches, the distance its sightings end at (0: by signature) and the odometry that
     // measures it, and its label (naming what was varied).
@@ -255,11 +303,14 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
         .flat_map(|(correlation, learn_frames)| batches.iter().map(move |&batch| (correlation, learn_frames, batch)))
         .flat_map(|(c, l, b)| distances.iter().map(move |&d| (c, l, b, d)))
         .flat_map(|(c, l, b, d)| {
-            // The slack and the odometry matter only where sightings end by distance.
-            let (slacks, odometries) = if d > 0.0 { (&slacks[..], 0..voxels.len()) } else { (&slacks[..1], 0..1) };
-            slacks.iter().flat_map(move |&k| odometries.clone().map(move |o| (c, l, b, d, k, o)))
+            // The slack, the odometry and the turn matter only where sightings end by distance.
+            let (slacks, odometries, turns) =
+                if d > 0.0 { (&slacks[..], 0..voxels.len(), &turns[..]) } else { (&slacks[..1], 0..1, &turns[..1]) };
+            slacks.iter().flat_map(move |&k| {
+                odometries.clone().flat_map(move |o| turns.iter().map(move |&t| (c, l, b, d, k, o, t)))
+            })
         })
-        .map(|(correlation, learn_frames, baseline_batch, distance, cusum_slack_by_distance, odometry)| {
+        .map(|(correlation, learn_frames, baseline_batch, distance, cusum_slack_by_distance, odometry, turn_deg)| {
             let mut label = if distance > 0.0 {
                 format!("{distance} m by odometry, slack {cusum_slack_by_distance}")
             } else {
@@ -275,6 +326,9 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
             if !args.baseline_batch.is_empty() {
                 label += &format!(", batches of {baseline_batch}");
             }
+            if distance > 0.0 && !args.sighting_turn_deg.is_empty() {
+                label += &format!(" or {turn_deg}° turned");
+            }
             let sighting_distance_m = if distance > 0.0 { distance } else { params.sighting_distance_m };
             Monitor {
                 label,
@@ -284,6 +338,7 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
                     baseline_batch,
                     sighting_distance_m,
                     cusum_slack_by_distance,
+                    sighting_turn_deg: turn_deg,
                     ..params
                 },
                 placed: (distance > 0.0).then_some(odometry),
@@ -292,12 +347,22 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
         .collect();
     let (camera, mounting) = (default_camera(), random_mounting(args.synthetic.rig));
     let drifted = PERTURBATIONS.map(|(_, ypr, shift)| perturb_in_lidar_frame(&mounting, ypr, shift));
-    // The frame of `scene` seen from `driven_m` on, its LiDAR window starting at `window_s`, scored
-    // under each extrinsic in service (the monitor takes its samples around it), and its cloud.
+    // The frame of `scene` seen from `driven_m` along the drive, its LiDAR window starting at
+    // `window_s`, scored under each extrinsic in service (the monitor takes its samples around
+    // it), and its cloud.
+    let (lidar, seconds, noise) = (args.synthetic.lidar, args.synthetic.seconds, LidarNoise::default());
     let score = |scene: &Scene, seed: u64, driven_m: f64, window_s: f64, in_service: &[Extrinsic]| {
-        let scene = scene.driven(driven_m);
-        let image = render_camera(&scene, &camera, &mounting, &RenderParams::default(), seed);
-        let cloud = scan(&scene, args.synthetic.lidar, window_s, args.synthetic.seconds, &LidarNoise::default(), seed);
+        let (image, cloud) = if turn == 0.0 {
+            // Straight ahead, as until the turning drives (the same frames to the bit).
+            let scene = scene.driven(driven_m);
+            let image = render_camera(&scene, &camera, &mounting, &RenderParams::default(), seed);
+            (image, scan(&scene, lidar, window_s, seconds, &noise, seed))
+        } else {
+            // The camera's pose in the scene is the rig's, then the mounting's.
+            let rig = along_the_drive(driven_m, turn);
+            let image = render_camera(scene, &camera, &(mounting * rig.inverse()), &RenderParams::default(), seed);
+            (image, scan_from(scene, lidar, window_s, seconds, &noise, seed, |_| rig))
+        };
         let image = MonitorImage::new(&image, &camera, &params);
         let scores = in_service
             .iter()
@@ -331,7 +396,7 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
                     let (poses, ms): (Vec<_>, Vec<_>) = strides
                         .iter()
                         .map(|&stride| {
-                            odometry_poses(&clouds.iter().step_by(stride).collect::<Vec<_>>(), stride, voxel)
+                            odometry_poses(&clouds.iter().step_by(stride).collect::<Vec<_>>(), stride, voxel, turn)
                         })
                         .unzip();
                     (poses, ms.concat())
@@ -400,7 +465,7 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
         let firsts: Vec<&Score> = held_out.iter().map(|d| &d.frames[0]).collect();
         let firsts = from_scenes.as_ref().map(|m| drawn_independently(m, &firsts, args.synthetic.rig));
         for (speed_index, (&speed, &stride)) in args.speeds.iter().zip(&strides).enumerate() {
-            let road = || Road::new(speed_index, stride, placed);
+            let road = || Road::new(speed_index, stride, placed, turn);
             let learning_road: Vec<Observed> = {
                 let mut road = road();
                 learning.iter().flat_map(|d| road.drive(d, &d.frames)).collect()
