@@ -162,7 +162,10 @@ pub struct DriftParams {
     /// Where the rig's pose is known, a sighting also ends once the rig has
     /// turned this far (°) from its heading at the sighting's start: a rig
     /// turning on the spot sees new ground without moving (a fifth to a
-    /// third of a 60–90° view is new at 20°).
+    /// third of a 60–90° view is new at 20°). Measured on arcs of 10°/m
+    /// (`lcec bench sightings --turn-deg-per-m 10`): 10° ends half again as
+    /// many sightings and raises a third to a half more false alarms; 40°,
+    /// or no turn rule, about as many as 20° but finds a 2 cm shift later.
     pub sighting_turn_deg: f64,
 }
 
