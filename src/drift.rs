@@ -165,7 +165,8 @@ pub struct DriftParams {
     /// third of a 60–90° view is new at 20°). Measured on arcs of 10°/m
     /// (`lcec bench sightings --turn-deg-per-m 10`): 10° ends half again as
     /// many sightings and raises a third to a half more false alarms; 40°,
-    /// or no turn rule, about as many as 20° but finds a 2 cm shift later.
+    /// or no turn rule, about as many as 20°, but on the odometry's poses
+    /// finds a 2 cm shift within 3 s less often (87–94 % against 99 %).
     pub sighting_turn_deg: f64,
 }
 
