@@ -507,7 +507,7 @@ fn a_drifted_extrinsic_is_recalibrated_while_the_rig_drives_and_a_replay_ends_th
     // Up to three pairs are not yet followed: two waiting in the queue, one in hand.
     assert!(odometry["registered"].as_u64().unwrap() + dropped + 3 >= pairs, "every pair followed: {live}");
     // A gap bridged is a pair registered after pairs the core dropped or
-    // windows left without a frame (a frame decoded late; none lost, above).
+    // windows left without a frame (none lost, above).
     let unpaired = live["sync"]["unpaired_windows"].as_u64().unwrap();
     assert!(odometry["across_gaps"].as_u64().unwrap() <= dropped + unpaired, "{live}");
     assert!((1.5..2.2).contains(&fastest), "fastest speed on health {fastest} m/s, the drive's 1.96 m/s");

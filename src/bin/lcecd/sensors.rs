@@ -66,7 +66,8 @@ pub struct LidarRecording {
 /// arrive, a frame's by when it is due, and at k times the pace a skew s
 /// reads s/k + (1 − 1/k)·(the window's last point's time after its centre):
 /// at 4×, pictures 34 ms before their 0.1 s windows' centres read 27–28 ms
-/// after them (the test below, wired so).
+/// after them (measured by the test below, its pairing wired so for the
+/// measurement).
 #[derive(Debug, Clone, Copy)]
 struct RecordingClock {
     at: Instant,
