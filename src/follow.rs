@@ -223,10 +223,10 @@ impl RigFollower {
         across_a_gap: bool,
     ) -> Vec<Isometry3<f64>> {
         let predicted = velocity.pose_after(period_s);
-        let spread = MAX_TURN_ACCELERATION_RADPS2 * period_s * (period_s + step_s) / 2.0;
         let Some(axis) = self.turn_axis.filter(|_| across_a_gap) else {
             return vec![predicted];
         };
+        let spread = MAX_TURN_ACCELERATION_RADPS2 * period_s * (period_s + step_s) / 2.0;
         let steps = (spread.min(MAX_TURN_SWEEP_RAD) / TURN_SWEEP_STEP_RAD).round() as i32;
         (-steps..=steps)
             .map(|k| predicted * UnitQuaternion::from_axis_angle(&axis, f64::from(k) * TURN_SWEEP_STEP_RAD))
