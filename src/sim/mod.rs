@@ -41,7 +41,8 @@ pub struct SimParams {
     /// accumulates (m/s); the camera takes its picture at the window's
     /// centre, and the truth is the extrinsic at that instant. The cloud
     /// is as measured, each point in the LiDAR frame of its own time (see
-    /// [`crate::deskew`]); 0 for a rig standing still.
+    /// [`crate::deskew`]); 0 for a rig standing still. A driving rig's
+    /// scene has a road cleared along its drive ([`Scene::with_road`]).
     pub speed_mps: f64,
 }
 
@@ -94,7 +95,7 @@ pub fn random_mounting(seed: u64) -> Extrinsic {
 
 /// Renders the camera image and scans the LiDAR cloud of one scene.
 pub fn simulate(params: &SimParams) -> SimFrame {
-    let scene = Scene::generate(params.seed);
+    let scene = Scene::generate(params.seed).with_road_ahead(params.speed_mps * params.capture_seconds());
     let truth = params.extrinsic.unwrap_or_else(|| random_mounting(params.seed));
     let seconds = params.capture_seconds();
     let at_picture = scene.driven(params.speed_mps * seconds / 2.0);

@@ -184,9 +184,83 @@ impl Shape {
             }
         }
     }
+
+    /// How far the point (`x`, `y`) lies, horizontally, from the ground the
+    /// shape stands on (0 inside it); `None` for what a vehicle drives over:
+    /// the ground and rectangles lying flat (lane markings).
+    fn footprint_distance(&self, x: f64, y: f64) -> Option<f64> {
+        let at = Vector3::new(x, y, 0.0);
+        match self {
+            Shape::Ground { .. } => None,
+            Shape::Rect { centre, u_axis, v_axis, half_u, half_v } => {
+                // A standing rectangle (its normal horizontal) has for footprint the segment
+                // along its horizontal axis.
+                if u_axis.cross(v_axis).z.abs() > EPSILON {
+                    return None;
+                }
+                let (along, half) = if u_axis.z.abs() < EPSILON { (u_axis, half_u) } else { (v_axis, half_v) };
+                let r = at - Vector3::new(centre.x, centre.y, 0.0);
+                let t = r.dot(along).clamp(-half, *half);
+                Some((r - along * t).xy().norm())
+            }
+            Shape::Cuboid { base_centre, half_extents, yaw } => {
+                let r = at - Vector3::new(base_centre.x, base_centre.y, 0.0);
+                let (sin, cos) = yaw.sin_cos();
+                let local = [cos * r.x + sin * r.y, -sin * r.x + cos * r.y];
+                let outside = [(local[0].abs() - half_extents.x).max(0.0), (local[1].abs() - half_extents.y).max(0.0)];
+                Some(outside[0].hypot(outside[1]))
+            }
+            Shape::Cylinder { base_centre, radius, .. } => {
+                Some(((x - base_centre.x).hypot(y - base_centre.y) - radius).max(0.0))
+            }
+        }
+    }
 }
 
+/// How far apart [`Scene::with_road`] wants its road's points (m): an object
+/// can come at most half of it nearer than asked between two.
+pub const ROAD_SAMPLE_M: f64 = 0.05;
+/// Half a cleared road's width (m): a car's half width, 0.9 m, and 0.6 m to spare.
+pub const ROAD_HALF_WIDTH_M: f64 = 1.5;
+/// How far a road goes on beyond where a drive ends (m): its last views look ahead.
+pub const ROAD_AHEAD_M: f64 = 2.0;
+
 impl Scene {
+    /// The same world with a road cleared along `road` (points of the rig's
+    /// path on the ground, in the scene's layout coordinates, at most
+    /// [`ROAD_SAMPLE_M`] apart): every object standing within
+    /// `half_width_m` of one of them removed. [`Scene::generate`] lays its
+    /// world out around a rig standing at the origin, with objects straight
+    /// ahead from 4 m; a rig driven through it unchanged passes through them,
+    /// and its sensors see a box from inside, or its face filling the view
+    /// from a few centimetres, which no vehicle does.
+    pub fn with_road(&self, road: impl IntoIterator<Item = Point3<f64>>, half_width_m: f64) -> Self {
+        let road: Vec<Point3<f64>> = road.into_iter().collect();
+        let in_the_way =
+            |shape: &Shape| road.iter().any(|p| shape.footprint_distance(p.x, p.y).is_some_and(|d| d < half_width_m));
+        let objects = self.objects.iter().filter(|object| !in_the_way(&object.shape)).cloned().collect();
+        Self { objects, ..self.clone() }
+    }
+
+    /// The world as a rig driving `drive_m` straight ahead (along LiDAR x;
+    /// negative: reversing) from the origin sees it: with a road cleared
+    /// over the drive and [`ROAD_AHEAD_M`] on, [`ROAD_HALF_WIDTH_M`] either
+    /// side; for a rig standing still, as laid out.
+    pub fn with_road_ahead(&self, drive_m: f64) -> Self {
+        if drive_m == 0.0 {
+            return self.clone();
+        }
+        let road = Self::road_along(|s| Point3::new(s, 0.0, 0.0), drive_m + ROAD_AHEAD_M.copysign(drive_m));
+        self.with_road(road, ROAD_HALF_WIDTH_M)
+    }
+
+    /// Points every [`ROAD_SAMPLE_M`] or closer along `path` (its point `s`
+    /// metres along, for `s` in 0..=`length_m`), for [`Scene::with_road`].
+    pub fn road_along(path: impl Fn(f64) -> Point3<f64>, length_m: f64) -> Vec<Point3<f64>> {
+        let samples = (length_m.abs() / ROAD_SAMPLE_M).ceil().max(1.0) as usize;
+        (0..=samples).map(|k| path(length_m * k as f64 / samples as f64)).collect()
+    }
+
     /// How far `cloud`'s points lie from the scene's surfaces along their
     /// rays from the rig's LiDAR (median, m): what a cloud deskewed into the
     /// LiDAR frame where this scene has the rig should show as none.
@@ -465,6 +539,72 @@ mod tests {
         let there = on.intersect(&Point3::origin(), &down).unwrap();
         assert_relative_eq!(there.distance, here.distance, epsilon = 1e-12);
         assert_relative_eq!(there.uv[0] - here.uv[0], 3.0, epsilon = 1e-5);
+    }
+
+    #[test]
+    fn a_road_clears_what_stands_on_it_and_keeps_what_it_drives_over_or_past() {
+        let material =
+            Material { texture: Texture::Uniform([0.5; 3]), reflectivity_gain: 1.0, reflectivity_offset: 0.0 };
+        let shapes = [
+            Shape::Ground { height: -2.0 },
+            // A lane marking lying on the road, driven over.
+            Shape::Rect {
+                centre: Point3::new(5.0, 0.0, -1.998),
+                u_axis: Vector3::x(),
+                v_axis: Vector3::y(),
+                half_u: 5.0,
+                half_v: 0.1,
+            },
+            // A box on the road, turned so that only its corner reaches within 1.5 m of it.
+            Shape::Cuboid {
+                base_centre: Point3::new(4.0, 2.0, -2.0),
+                half_extents: Vector3::new(0.5, 0.5, 1.0),
+                yaw: std::f64::consts::FRAC_PI_4,
+            },
+            // A pole 2 m beside the road, left standing; on the turning road's arc.
+            Shape::Cylinder { base_centre: Point3::new(3.0, -2.0, -2.0), radius: 0.1, height: 4.0 },
+            // A wall across the road's end, and one along it 3 m off.
+            Shape::Rect {
+                centre: Point3::new(9.0, 0.0, 1.0),
+                u_axis: Vector3::y(),
+                v_axis: Vector3::z(),
+                half_u: 4.0,
+                half_v: 3.0,
+            },
+            Shape::Rect {
+                centre: Point3::new(4.0, 3.0, 1.0),
+                u_axis: Vector3::z(),
+                v_axis: Vector3::x(),
+                half_u: 3.0,
+                half_v: 4.0,
+            },
+        ];
+        let scene = Scene {
+            objects: shapes.iter().map(|shape| Object { shape: shape.clone(), material: material.clone() }).collect(),
+            sun: Vector3::z_axis(),
+            ambient: 0.3,
+            driven_m: 0.0,
+        };
+        let kept = |road: &Scene| -> Vec<usize> {
+            road.objects.iter().filter_map(|o| shapes.iter().position(|s| *s == o.shape)).collect()
+        };
+        // The box's corner comes to 2 − √2·0.5 ≈ 1.29 m of the straight road.
+        let ahead = |length| Scene::road_along(|s| Point3::new(s, 0.0, 0.0), length);
+        let straight = scene.with_road(ahead(10.0), 1.5);
+        assert_eq!(kept(&straight), vec![0, 1, 3, 5]);
+        assert_eq!(kept(&scene.with_road(ahead(10.0), 1.2)), vec![0, 1, 2, 3, 5]);
+        // Short of the wall across it, the road leaves the wall.
+        assert_eq!(kept(&scene.with_road(ahead(7.4), 1.5)), vec![0, 1, 3, 4, 5]);
+        // Turning right on a 4 m radius about (0, −4), the road passes the pole and clears it;
+        // the wall along the left is then 3 m and more away.
+        let arc = |s: f64| Point3::new(4.0 * (s / 4.0).sin(), -4.0 + 4.0 * (s / 4.0).cos(), 0.0);
+        let right = scene.with_road(Scene::road_along(arc, 6.0), 1.5);
+        assert_eq!(kept(&right), vec![0, 1, 2, 4, 5]);
+        // A rig driving 8 m keeps the road on for 2 m more, one reversing keeps it behind,
+        // one standing sees the scene as laid out.
+        assert_eq!(scene.with_road_ahead(8.0), straight);
+        assert_eq!(kept(&scene.with_road_ahead(-8.0)), vec![0, 1, 2, 3, 4, 5]);
+        assert_eq!(scene.with_road_ahead(0.0), scene);
     }
 
     #[test]

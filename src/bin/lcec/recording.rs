@@ -10,6 +10,7 @@
 //! last point; camera frames are taken at 10 Hz, mid-way between LiDAR window
 //! boundaries.
 
+use std::f64::consts::TAU;
 use std::path::Path;
 
 use anyhow::{Context, Result};
@@ -17,10 +18,11 @@ use image::codecs::jpeg::JpegEncoder;
 use lcec::cloud::PointCloud;
 use lcec::io::extrinsic::write_extrinsic_json;
 use lcec::io::intrinsics::write_camera_yaml;
+use lcec::sim::scene::{ROAD_HALF_WIDTH_M, ROAD_SAMPLE_M};
 use lcec::sim::{default_camera, lidar, random_mounting, render, LidarModel, RenderParams, Scene};
 use lcec_livox::capture::{append_pcap_record, pcap_header, Datagram};
 use lcec_livox::{sdk1, sdk2, RawReturn};
-use nalgebra::Isometry3;
+use nalgebra::{Isometry3, Point3};
 use rayon::prelude::*;
 
 /// The host clock's reading at the recording's start (2027-01-15 08:00 UTC):
@@ -171,7 +173,18 @@ pub fn write_recording(dir: &Path, params: &RecordingParams) -> Result<Written> 
         Drive::Straight { speed_mps } => Isometry3::translation(speed_mps * t, 0.0, 0.0),
         Drive::Shuttle { length_m, weave_m } => lidar::weaving_shuttle(length_m, weave_m, params.seconds)(t),
     };
-    let scene = Scene::generate(params.seed);
+    let scene = match params.drive {
+        // A driving rig keeps to a road (`Scene::with_road`), a standing one sees the world as laid out.
+        Drive::Straight { speed_mps } => Scene::generate(params.seed).with_road_ahead(speed_mps * params.seconds),
+        // The shuttle goes out and back once a recording, at most π·L a period fast along its
+        // line and, heading at most 45° off it, √2 times that along its path: 2π·L over the
+        // period's samples keeps them within `ROAD_SAMPLE_M`.
+        Drive::Shuttle { length_m, .. } => {
+            let samples = (TAU * length_m / ROAD_SAMPLE_M).ceil() as usize;
+            let at = |k: usize| Point3::from(rig(params.seconds * k as f64 / samples as f64).translation.vector);
+            Scene::generate(params.seed).with_road((0..=samples).map(at), ROAD_HALF_WIDTH_M)
+        }
+    };
     let (camera, truth) = (default_camera(), random_mounting(params.seed));
     let camera_dir = dir.join("camera");
     std::fs::create_dir_all(&camera_dir).with_context(|| format!("creating {}", camera_dir.display()))?;
