@@ -41,7 +41,7 @@ use lcec::metrics::perturb_in_lidar_frame;
 use lcec::odometry::{LidarOdometry, OdometryParams};
 use lcec::sim::lidar::{scan, scan_from, LidarNoise};
 use lcec::sim::render::render_camera;
-use lcec::sim::scene::Scene;
+use lcec::sim::scene::{Scene, ROAD_AHEAD_M, ROAD_HALF_WIDTH_M};
 use lcec::sim::{default_camera, random_mounting, RenderParams};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
@@ -110,6 +110,9 @@ const DRIVE_FRAMES: usize = 9;
 /// Distances from a scene's first frame that the table reports (in steps).
 const TABLE_STEPS: [usize; 4] = [1, 2, 4, 8];
 const FRAME_PERIOD_S: f64 = 0.1;
+/// The road each drive keeps clear (`Scene::with_road`): the drive's 8 m and
+/// the road on.
+const ROAD_LENGTH_M: f64 = (DRIVE_FRAMES - 1) as f64 * STEP_M + ROAD_AHEAD_M;
 /// The sharpest `--turn-deg-per-m` (°/m): 160° over a scene's 8 m.
 const MAX_TURN_DEG_PER_M: f64 = 20.0;
 
@@ -377,7 +380,8 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
         .into_par_iter()
         .map(|s| {
             let seed = 1_000 + s;
-            let scene = Scene::generate(seed);
+            let road = Scene::road_along(|s| along_the_drive(s, turn).translation.vector.into(), ROAD_LENGTH_M);
+            let scene = Scene::generate(seed).with_road(road, ROAD_HALF_WIDTH_M);
             let in_service = if (s as usize) < learn { &held_out_extrinsics[..1] } else { &held_out_extrinsics[..] };
             // A frame every metre, the k-th LiDAR window starting k windows after the first, as
             // the LiDAR streams them: a Livox pattern never repeats, a spinning LiDAR's repeats
