@@ -555,7 +555,7 @@ mod tests {
                 half_u: 5.0,
                 half_v: 0.1,
             },
-            // A box on the road, turned so that only its corner reaches within 1.5 m of it.
+            // A box beside the road, turned so that its corner alone comes within 1.5 m of it.
             Shape::Cuboid {
                 base_centre: Point3::new(4.0, 2.0, -2.0),
                 half_extents: Vector3::new(0.5, 0.5, 1.0),

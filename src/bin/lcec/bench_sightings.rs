@@ -25,7 +25,8 @@
 //! each `--odometry-voxel`) with each `--slack-by-distance` and each
 //! `--sighting-turn-deg`. With `--turn-deg-per-m` the drives follow an arc
 //! instead of a straight line, for the sightings that end by the angle
-//! turned.
+//! turned. Each drive keeps to a road cleared through its scene
+//! (`Scene::with_road`; until stop 47 most drives went through a box).
 
 use crate::bench_drift::{
     by_axis, false_alarms, learn_baseline, unplaced, Hour, Observed, SyntheticRig, HORIZON, PERTURBATIONS,
@@ -39,7 +40,7 @@ use lcec::drift::{
 use lcec::geometry::Extrinsic;
 use lcec::metrics::perturb_in_lidar_frame;
 use lcec::odometry::{LidarOdometry, OdometryParams};
-use lcec::sim::lidar::{scan, scan_from, LidarNoise};
+use lcec::sim::lidar::{scan_from, LidarNoise};
 use lcec::sim::render::render_camera;
 use lcec::sim::scene::{Scene, ROAD_AHEAD_M, ROAD_HALF_WIDTH_M};
 use lcec::sim::{default_camera, random_mounting, RenderParams};
@@ -201,14 +202,7 @@ impl Road {
         let offset = self.next;
         let last = poses.iter().rev().flatten().next().copied().unwrap_or_else(Isometry3::identity);
         let step_m = self.stride as f64 * STEP_M;
-        self.next = if self.turn == 0.0 {
-            // A straight road goes on straight (the heading its odometry measured is noise),
-            // its positions summed as before the turning drives, to the bit.
-            let at = offset.translation.vector + (last.translation.vector + Vector3::x() * step_m);
-            Isometry3::from(Translation3::from(at))
-        } else {
-            offset * last * along_the_drive(step_m, self.turn)
-        };
+        self.next = offset * last * along_the_drive(step_m, self.turn);
         frames.iter().step_by(self.stride).zip(poses).map(|(score, pose)| (score, pose.map(|p| offset * p))).collect()
     }
 }
@@ -355,17 +349,10 @@ pub fn sightings(args: &SightingsArgs) -> Result<()> {
     // it), and its cloud.
     let (lidar, seconds, noise) = (args.synthetic.lidar, args.synthetic.seconds, LidarNoise::default());
     let score = |scene: &Scene, seed: u64, driven_m: f64, window_s: f64, in_service: &[Extrinsic]| {
-        let (image, cloud) = if turn == 0.0 {
-            // Straight ahead, as until the turning drives (the same frames to the bit).
-            let scene = scene.driven(driven_m);
-            let image = render_camera(&scene, &camera, &mounting, &RenderParams::default(), seed);
-            (image, scan(&scene, lidar, window_s, seconds, &noise, seed))
-        } else {
-            // The camera's pose in the scene is the rig's, then the mounting's.
-            let rig = along_the_drive(driven_m, turn);
-            let image = render_camera(scene, &camera, &(mounting * rig.inverse()), &RenderParams::default(), seed);
-            (image, scan_from(scene, lidar, window_s, seconds, &noise, seed, |_| rig))
-        };
+        // The camera's pose in the scene is the rig's, then the mounting's.
+        let rig = along_the_drive(driven_m, turn);
+        let image = render_camera(scene, &camera, &(mounting * rig.inverse()), &RenderParams::default(), seed);
+        let cloud = scan_from(scene, lidar, window_s, seconds, &noise, seed, |_| rig);
         let image = MonitorImage::new(&image, &camera, &params);
         let scores = in_service
             .iter()
