@@ -300,9 +300,12 @@ const MAX_TURN_DEPARTURE_DEG: f64 = 1.0;
 /// points as measured, on one time axis from that picture's instant. The
 /// second is what [`MergedWindow::deskewed_jointly`] deskews as one capture
 /// by one velocity, refined over the whole window: on synthetic 10 m/s
-/// Mid-70 drives, 1 s captures cut into pairs and placed by the streaming
-/// odometry calibrated within 1° / 0.1 m on 11 of 20 seeds, deskewed so on
-/// 17, where the true velocity gives 16 (README, *`lcecd` while driving*).
+/// Mid-70 drives through the scenes' boxes, 1 s captures cut into pairs
+/// and placed by the streaming odometry calibrated within 1° / 0.1 m on 11
+/// of 20 seeds, deskewed so on 17, where the true velocity gives 16; on a
+/// road cleared through them (stop 47) placed 20, jointly 18, the true
+/// velocity 17, and this window's choice between the two 17 (README,
+/// *Calibrating while driving*).
 #[derive(Debug, Clone)]
 pub struct MergedWindow {
     placed: PointCloud,

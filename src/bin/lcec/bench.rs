@@ -7,7 +7,7 @@ use lcec::calibrate::{CalibrateParams, CalibrationError, Calibrator, FrameInput}
 use lcec::capture_velocity::{measured_velocity, refined_velocity, CaptureVelocityParams};
 use lcec::cloud::PointCloud;
 use lcec::deskew::{deskew, RigVelocity};
-use lcec::follow::{append_placed, cut_into_windows, RigFollower};
+use lcec::follow::{append_placed, cut_into_windows, MergedWindow, RigFollower};
 use lcec::geometry::{canonical_extrinsic, Extrinsic};
 use lcec::io::datasets::{self, LabelledFrame};
 use lcec::metrics::{
@@ -86,7 +86,9 @@ pub struct AccuracyArgs {
     /// capture cut into 0.1 s pairs, each deskewed and placed by the
     /// streaming odometry (`lcec::follow`), or the whole capture deskewed by
     /// the velocity the joint stage of `lcec::capture_velocity` refines
-    /// the streaming odometry's to.
+    /// the streaming odometry's to; or as `lcecd` calibrates such a window,
+    /// whichever of the two its pairs agree on better and whose turn
+    /// follows the odometry's (`lcec::follow::MergedWindow`).
     #[arg(long, value_enum, default_value_t = DeskewBy::Truth)]
     pub deskew: DeskewBy,
     /// Voxel edge (m) of the streaming odometry of `--deskew streaming` and
@@ -102,6 +104,7 @@ pub enum DeskewBy {
     Odometry,
     Streaming,
     StreamingJoint,
+    Lcecd,
 }
 
 /// A synthetic capture's cloud, deskewed as `by` says into the picture's
@@ -120,6 +123,7 @@ fn deskewed_capture(
         DeskewBy::Odometry => measured_velocity(&frame.cloud, &CaptureVelocityParams::default())
             .map_err(|e| format!("no velocity measured: {e}"))?,
         DeskewBy::Streaming => return streamed(frame, sim, odometry).map(|(cloud, _)| Some(cloud)),
+        DeskewBy::Lcecd => return merged_as_lcecd(frame, sim, odometry).map(Some),
         DeskewBy::StreamingJoint => {
             let (placed, streaming) = streamed(frame, sim, odometry)?;
             // Where the joint stage cannot measure (a spinning LiDAR's one revolution has
@@ -156,25 +160,15 @@ const LEAD_IN_PAIRS: usize = 3;
 /// the same scene, not merged). A pair the odometry lost is passed over, as
 /// the daemon passes it over.
 fn streamed(frame: &SimFrame, sim: &SimParams, odometry: &OdometryParams) -> Result<(PointCloud, RigVelocity), String> {
-    let seconds = sim.capture_seconds();
-    let picture_s = seconds / 2.0;
-    let lead_in_s = LEAD_IN_PAIRS as f64 * PAIR_S;
-    let behind = frame.scene.driven(-sim.speed_mps * lead_in_s);
-    let mut lead_in =
-        scan_driving(&behind, sim.lidar, 0.0, lead_in_s, &sim.lidar_noise, sim.seed ^ 0x1ead, sim.speed_mps);
-    lead_in.time.iter_mut().flatten().for_each(|t| *t -= lead_in_s);
-    let mut follower = RigFollower::new(*odometry);
-    // A pair timed from its centre and followed: its centre (s, the capture's time axis),
-    // deskewed points and pose, where it registered.
-    let mut follow = |(start_s, mut pair): (f64, PointCloud)| {
-        let centre_s = start_s + PAIR_S / 2.0;
-        pair.time.iter_mut().flatten().for_each(|t| *t -= centre_s);
-        let centre_ns = ((centre_s + lead_in_s) * 1e9).round() as u64;
-        follower.follow(&mut pair, centre_ns, 0.0).map(|motion| (centre_s, pair, motion.pose))
-    };
-    cut_into_windows(&lead_in, -lead_in_s, PAIR_S, LEAD_IN_PAIRS).into_iter().for_each(|pair| _ = follow(pair));
-    let pairs = (seconds / PAIR_S).round() as usize;
-    let followed: Vec<_> = cut_into_windows(&frame.cloud, 0.0, PAIR_S, pairs).into_iter().filter_map(follow).collect();
+    let picture_s = sim.capture_seconds() / 2.0;
+    let (mut follower, pairs) = led_in(frame, sim, odometry);
+    let followed: Vec<_> = pairs
+        .into_iter()
+        .filter_map(|pair| {
+            let (centre_s, centre_ns, mut cloud) = (pair.centre_s, pair.centre_ns, pair.measured);
+            follower.follow(&mut cloud, centre_ns, 0.0).map(|motion| (centre_s, cloud, motion.pose))
+        })
+        .collect();
     let mut nearest: Vec<&(f64, PointCloud, Isometry3<f64>)> = followed.iter().collect();
     nearest.sort_by(|a, b| (a.0 - picture_s).abs().total_cmp(&(b.0 - picture_s).abs()));
     let (picture, between) = match nearest[..] {
@@ -197,6 +191,74 @@ fn streamed(frame: &SimFrame, sim: &SimParams, odometry: &OdometryParams) -> Res
         append_placed(&mut merged, pair, &(picture.inverse() * pose));
     }
     Ok((merged, between))
+}
+
+/// One of a capture's pairs as `lcecd` receives it: its centre on the
+/// capture's time axis (s) and on the sensor's clock (ns), and its points
+/// as measured, timed from that centre.
+struct StreamedPair {
+    centre_s: f64,
+    centre_ns: u64,
+    measured: PointCloud,
+}
+
+/// A follower led in over [`LEAD_IN_PAIRS`] pairs the rig drove just before
+/// `frame`'s capture (scanned from the same scene), and the capture cut into
+/// the pairs that follow them.
+fn led_in(frame: &SimFrame, sim: &SimParams, odometry: &OdometryParams) -> (RigFollower, Vec<StreamedPair>) {
+    let lead_in_s = LEAD_IN_PAIRS as f64 * PAIR_S;
+    let behind = frame.scene.driven(-sim.speed_mps * lead_in_s);
+    let mut lead_in =
+        scan_driving(&behind, sim.lidar, 0.0, lead_in_s, &sim.lidar_noise, sim.seed ^ 0x1ead, sim.speed_mps);
+    lead_in.time.iter_mut().flatten().for_each(|t| *t -= lead_in_s);
+    let as_streamed = |(start_s, mut measured): (f64, PointCloud)| {
+        let centre_s = start_s + PAIR_S / 2.0;
+        measured.time.iter_mut().flatten().for_each(|t| *t -= centre_s);
+        let centre_ns = ((centre_s + lead_in_s) * 1e9).round() as u64;
+        StreamedPair { centre_s, centre_ns, measured }
+    };
+    let mut follower = RigFollower::new(*odometry);
+    for mut pair in cut_into_windows(&lead_in, -lead_in_s, PAIR_S, LEAD_IN_PAIRS).into_iter().map(as_streamed) {
+        follower.follow(&mut pair.measured, pair.centre_ns, 0.0);
+    }
+    let pairs = (sim.capture_seconds() / PAIR_S).round() as usize;
+    (follower, cut_into_windows(&frame.cloud, 0.0, PAIR_S, pairs).into_iter().map(as_streamed).collect())
+}
+
+/// `frame`'s capture as `lcecd` calibrates a window merged while driving
+/// ([`MergedWindow::deskewed_else_placed`]): the pairs followed as the
+/// daemon follows them, the one nearest the picture (the capture's middle)
+/// followed into the picture's instant and beginning the window, the
+/// others merged into it by their poses (passed over where the odometry
+/// lost them); then deskewed as one capture by the velocity refined over
+/// it, where its pairs agree on that better and its turn follows the
+/// odometry's, else as placed. The daemon's window runs on from its first
+/// pair, whose picture it calibrates against; here the pairs lie on both
+/// sides of it, as in [`streamed`].
+fn merged_as_lcecd(frame: &SimFrame, sim: &SimParams, odometry: &OdometryParams) -> Result<PointCloud, String> {
+    let picture_s = sim.capture_seconds() / 2.0;
+    let (mut follower, pairs) = led_in(frame, sim, odometry);
+    let nearest = (0..pairs.len())
+        .min_by(|&a, &b| (pairs[a].centre_s - picture_s).abs().total_cmp(&(pairs[b].centre_s - picture_s).abs()))
+        .ok_or("a capture of no pairs")?;
+    // Each pair followed, with its pose, as measured, and the velocity measured at it.
+    let followed: Vec<_> = (pairs.into_iter().enumerate())
+        .map(|(k, pair)| {
+            let skew_s = if k == nearest { picture_s - pair.centre_s } else { 0.0 };
+            let mut placed = pair.measured.clone();
+            let pose = follower.follow(&mut placed, pair.centre_ns, skew_s).map(|motion| motion.pose);
+            (pair, placed, pose, follower.velocity(), skew_s)
+        })
+        .collect();
+    let (first, placed, pose, velocity, skew_s) = &followed[nearest];
+    let first_pose = pose.ok_or("the streaming odometry lost the pair at the picture")?;
+    let mut window = MergedWindow::begin(placed.clone(), Some(&first.measured), *velocity, first.centre_ns, *skew_s);
+    for (k, (pair, placed, pose, _, _)) in followed.iter().enumerate() {
+        if let (false, Some(pose)) = (k == nearest, pose) {
+            window.add(placed, &(first_pose.inverse() * pose), Some(&pair.measured), pair.centre_ns);
+        }
+    }
+    Ok(window.deskewed_else_placed(&CaptureVelocityParams::default()).0)
 }
 
 #[derive(Args)]
