@@ -51,6 +51,25 @@ impl PointCloud {
     pub fn intensity_at(&self, i: usize) -> f32 {
         self.intensity.as_ref().map_or(0.0, |v| v[i])
     }
+
+    /// Appends `other`'s points as they are (the same frame, the same clock),
+    /// keeping each channel both clouds carry and dropping the others.
+    pub fn extend_from(&mut self, other: &PointCloud) {
+        self.points.extend_from_slice(&other.points);
+        extend_channel(&mut self.intensity, &other.intensity);
+        extend_channel(&mut self.ring, &other.ring);
+        extend_channel(&mut self.time, &other.time);
+        extend_channel(&mut self.tag, &other.tag);
+    }
+}
+
+/// A per-point channel of a merged cloud: extended where both clouds carry
+/// it, dropped where the one added does not.
+pub(crate) fn extend_channel<T: Copy>(into: &mut Option<Vec<T>>, from: &Option<Vec<T>>) {
+    match (into.as_mut(), from) {
+        (Some(a), Some(b)) => a.extend_from_slice(b),
+        _ => *into = None,
+    }
 }
 
 /// The values at `indices`, in that order.
@@ -146,6 +165,24 @@ impl CloudBuilder {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn extending_keeps_the_channels_both_clouds_carry() {
+        let cloud = |n: usize, first: f32, tagged: bool| PointCloud {
+            points: (0..n).map(|i| Point3::new(first + i as f32, 0.0, 1.0)).collect(),
+            intensity: Some(vec![first; n]),
+            ring: None,
+            time: Some((0..n).map(|i| f64::from(first) + i as f64).collect()),
+            tag: tagged.then(|| vec![1; n]),
+        };
+        let mut joined = cloud(2, 0.0, true);
+        joined.extend_from(&cloud(3, 10.0, false));
+        assert_eq!(joined.points.len(), 5);
+        assert_eq!(joined.points[2].x, 10.0);
+        assert_eq!(joined.intensity, Some(vec![0.0, 0.0, 10.0, 10.0, 10.0]));
+        assert_eq!(joined.time, Some(vec![0.0, 1.0, 10.0, 11.0, 12.0]));
+        assert_eq!((joined.ring, joined.tag), (None, None));
+    }
 
     #[test]
     fn select_keeps_every_channel_in_the_given_order() {

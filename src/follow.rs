@@ -23,7 +23,7 @@ use serde::Serialize;
 use thiserror::Error;
 
 use crate::capture_velocity::{cross_window_spread, refined_velocity, CaptureVelocityParams, VelocityError};
-use crate::cloud::PointCloud;
+use crate::cloud::{extend_channel, PointCloud};
 use crate::deskew::{deskew, RigVelocity};
 use crate::odometry::{LidarOdometry, Motion, OdometryParams};
 
@@ -255,15 +255,6 @@ pub fn append_placed(into: &mut PointCloud, from: &PointCloud, to_into: &Isometr
     into.time = None;
 }
 
-/// A per-point channel of a merged cloud: extended where both clouds carry
-/// it, dropped where the one added does not.
-fn extend_channel<T: Copy>(into: &mut Option<Vec<T>>, from: &Option<Vec<T>>) {
-    match (into.as_mut(), from) {
-        (Some(a), Some(b)) => a.extend_from_slice(b),
-        _ => *into = None,
-    }
-}
-
 /// Why a merged window could not be deskewed as one capture.
 #[derive(Debug, Clone, Copy, PartialEq, Error)]
 pub enum JointDeskewError {
@@ -303,9 +294,10 @@ const MAX_TURN_DEPARTURE_DEG: f64 = 1.0;
 /// Mid-70 drives through the scenes' boxes, 1 s captures cut into pairs
 /// and placed by the streaming odometry calibrated within 1° / 0.1 m on 11
 /// of 20 seeds, deskewed so on 17, where the true velocity gives 16; on a
-/// road cleared through them (stop 47) placed 20, jointly 18, the true
-/// velocity 17, and this window's choice between the two 17 (README,
-/// *Calibrating while driving*).
+/// road cleared through them (stop 47), of 80 seeds, placed 72, jointly
+/// 75, the true velocity 75, and this window's choice between the two 72:
+/// alike within what a changed sample moves (README, *Calibrating while
+/// driving*).
 #[derive(Debug, Clone)]
 pub struct MergedWindow {
     placed: PointCloud,

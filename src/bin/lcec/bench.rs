@@ -161,7 +161,7 @@ const LEAD_IN_PAIRS: usize = 3;
 /// the daemon passes it over.
 fn streamed(frame: &SimFrame, sim: &SimParams, odometry: &OdometryParams) -> Result<(PointCloud, RigVelocity), String> {
     let picture_s = sim.capture_seconds() / 2.0;
-    let (mut follower, pairs) = led_in(frame, sim, odometry);
+    let (mut follower, pairs) = led_in(frame, sim, odometry, 0.0);
     let followed: Vec<_> = pairs
         .into_iter()
         .filter_map(|pair| {
@@ -204,56 +204,69 @@ struct StreamedPair {
 
 /// A follower led in over [`LEAD_IN_PAIRS`] pairs the rig drove just before
 /// `frame`'s capture (scanned from the same scene), and the capture cut into
-/// the pairs that follow them.
-fn led_in(frame: &SimFrame, sim: &SimParams, odometry: &OdometryParams) -> (RigFollower, Vec<StreamedPair>) {
+/// the pairs that follow them, the first starting `first_s` into it (the
+/// lead-in's last pair takes the capture's points before).
+fn led_in(
+    frame: &SimFrame,
+    sim: &SimParams,
+    odometry: &OdometryParams,
+    first_s: f64,
+) -> (RigFollower, Vec<StreamedPair>) {
     let lead_in_s = LEAD_IN_PAIRS as f64 * PAIR_S;
     let behind = frame.scene.driven(-sim.speed_mps * lead_in_s);
-    let mut lead_in =
+    let mut drive =
         scan_driving(&behind, sim.lidar, 0.0, lead_in_s, &sim.lidar_noise, sim.seed ^ 0x1ead, sim.speed_mps);
-    lead_in.time.iter_mut().flatten().for_each(|t| *t -= lead_in_s);
-    let as_streamed = |(start_s, mut measured): (f64, PointCloud)| {
-        let centre_s = start_s + PAIR_S / 2.0;
-        measured.time.iter_mut().flatten().for_each(|t| *t -= centre_s);
-        let centre_ns = ((centre_s + lead_in_s) * 1e9).round() as u64;
-        StreamedPair { centre_s, centre_ns, measured }
-    };
+    drive.time.iter_mut().flatten().for_each(|t| *t -= lead_in_s);
+    // The lead-in and the capture on one time axis, as one drive.
+    drive.extend_from(&frame.cloud);
+    let pairs = ((sim.capture_seconds() - first_s) / PAIR_S + 1e-9).floor() as usize;
+    let mut streamed = cut_into_windows(&drive, first_s - lead_in_s, PAIR_S, LEAD_IN_PAIRS + pairs).into_iter().map(
+        |(start_s, mut measured)| {
+            let centre_s = start_s + PAIR_S / 2.0;
+            measured.time.iter_mut().flatten().for_each(|t| *t -= centre_s);
+            let centre_ns = ((centre_s + lead_in_s) * 1e9).round() as u64;
+            StreamedPair { centre_s, centre_ns, measured }
+        },
+    );
     let mut follower = RigFollower::new(*odometry);
-    for mut pair in cut_into_windows(&lead_in, -lead_in_s, PAIR_S, LEAD_IN_PAIRS).into_iter().map(as_streamed) {
+    for mut pair in streamed.by_ref().take(LEAD_IN_PAIRS) {
         follower.follow(&mut pair.measured, pair.centre_ns, 0.0);
     }
-    let pairs = (sim.capture_seconds() / PAIR_S).round() as usize;
-    (follower, cut_into_windows(&frame.cloud, 0.0, PAIR_S, pairs).into_iter().map(as_streamed).collect())
+    (follower, streamed.collect())
 }
 
 /// `frame`'s capture as `lcecd` calibrates a window merged while driving
 /// ([`MergedWindow::deskewed_else_placed`]): the pairs followed as the
-/// daemon follows them, the one nearest the picture (the capture's middle)
-/// followed into the picture's instant and beginning the window, the
-/// others merged into it by their poses (passed over where the odometry
-/// lost them); then deskewed as one capture by the velocity refined over
+/// daemon follows them, the one centred on the picture (the capture's
+/// middle) beginning the window, the others merged into it by their poses
+/// (passed over where the odometry lost them); then deskewed as one capture by the velocity refined over
 /// it, where its pairs agree on that better and its turn follows the
 /// odometry's, else as placed. The daemon's window runs on from its first
 /// pair, whose picture it calibrates against; here the pairs lie on both
 /// sides of it, as in [`streamed`].
 fn merged_as_lcecd(frame: &SimFrame, sim: &SimParams, odometry: &OdometryParams) -> Result<PointCloud, String> {
+    // The pairs cut so that one is centred on the picture, as `lcecd`'s
+    // synchronisation pairs a window with the frame nearest its centre.
     let picture_s = sim.capture_seconds() / 2.0;
-    let (mut follower, pairs) = led_in(frame, sim, odometry);
-    let nearest = (0..pairs.len())
-        .min_by(|&a, &b| (pairs[a].centre_s - picture_s).abs().total_cmp(&(pairs[b].centre_s - picture_s).abs()))
-        .ok_or("a capture of no pairs")?;
+    let first_s = (picture_s - PAIR_S / 2.0).rem_euclid(PAIR_S);
+    let (mut follower, pairs) = led_in(frame, sim, odometry, first_s);
+    let nearest = ((picture_s - first_s) / PAIR_S).floor() as usize;
+    if nearest >= pairs.len() {
+        return Err("a capture too short for a pair at its middle".into());
+    }
     // Each pair followed, with its pose, as measured, and the velocity measured at it.
-    let followed: Vec<_> = (pairs.into_iter().enumerate())
-        .map(|(k, pair)| {
-            let skew_s = if k == nearest { picture_s - pair.centre_s } else { 0.0 };
+    let followed: Vec<_> = pairs
+        .into_iter()
+        .map(|pair| {
             let mut placed = pair.measured.clone();
-            let pose = follower.follow(&mut placed, pair.centre_ns, skew_s).map(|motion| motion.pose);
-            (pair, placed, pose, follower.velocity(), skew_s)
+            let pose = follower.follow(&mut placed, pair.centre_ns, 0.0).map(|motion| motion.pose);
+            (pair, placed, pose, follower.velocity())
         })
         .collect();
-    let (first, placed, pose, velocity, skew_s) = &followed[nearest];
+    let (first, placed, pose, velocity) = &followed[nearest];
     let first_pose = pose.ok_or("the streaming odometry lost the pair at the picture")?;
-    let mut window = MergedWindow::begin(placed.clone(), Some(&first.measured), *velocity, first.centre_ns, *skew_s);
-    for (k, (pair, placed, pose, _, _)) in followed.iter().enumerate() {
+    let mut window = MergedWindow::begin(placed.clone(), Some(&first.measured), *velocity, first.centre_ns, 0.0);
+    for (k, (pair, placed, pose, _)) in followed.iter().enumerate() {
         if let (false, Some(pose)) = (k == nearest, pose) {
             window.add(placed, &(first_pose.inverse() * pose), Some(&pair.measured), pair.centre_ns);
         }
