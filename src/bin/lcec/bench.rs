@@ -164,9 +164,8 @@ fn streamed(frame: &SimFrame, sim: &SimParams, odometry: &OdometryParams) -> Res
     let (mut follower, pairs) = led_in(frame, sim, odometry, 0.0);
     let followed: Vec<_> = pairs
         .into_iter()
-        .filter_map(|pair| {
-            let (centre_s, centre_ns, mut cloud) = (pair.centre_s, pair.centre_ns, pair.measured);
-            follower.follow(&mut cloud, centre_ns, 0.0).map(|motion| (centre_s, cloud, motion.pose))
+        .filter_map(|StreamedPair { centre_s, centre_ns, mut measured }| {
+            follower.follow(&mut measured, centre_ns, 0.0).map(|motion| (centre_s, measured, motion.pose))
         })
         .collect();
     let mut nearest: Vec<&(f64, PointCloud, Isometry3<f64>)> = followed.iter().collect();
@@ -219,6 +218,7 @@ fn led_in(
     drive.time.iter_mut().flatten().for_each(|t| *t -= lead_in_s);
     // The lead-in and the capture on one time axis, as one drive.
     drive.extend_from(&frame.cloud);
+    // Whole pairs only; the nudge keeps 1.0 / 0.1 (9.999…) at ten.
     let pairs = ((sim.capture_seconds() - first_s) / PAIR_S + 1e-9).floor() as usize;
     let mut streamed = cut_into_windows(&drive, first_s - lead_in_s, PAIR_S, LEAD_IN_PAIRS + pairs).into_iter().map(
         |(start_s, mut measured)| {
@@ -239,9 +239,9 @@ fn led_in(
 /// ([`MergedWindow::deskewed_else_placed`]): the pairs followed as the
 /// daemon follows them, the one centred on the picture (the capture's
 /// middle) beginning the window, the others merged into it by their poses
-/// (passed over where the odometry lost them); then deskewed as one capture by the velocity refined over
-/// it, where its pairs agree on that better and its turn follows the
-/// odometry's, else as placed. The daemon's window runs on from its first
+/// (passed over where the odometry lost them); then deskewed as one
+/// capture by the velocity refined over it, where its pairs agree on that
+/// better and its turn follows the odometry's, else as placed. The daemon's window runs on from its first
 /// pair, whose picture it calibrates against; here the pairs lie on both
 /// sides of it, as in [`streamed`].
 fn merged_as_lcecd(frame: &SimFrame, sim: &SimParams, odometry: &OdometryParams) -> Result<PointCloud, String> {
@@ -267,9 +267,8 @@ fn merged_as_lcecd(frame: &SimFrame, sim: &SimParams, odometry: &OdometryParams)
     let first_pose = pose.ok_or("the streaming odometry lost the pair at the picture")?;
     let mut window = MergedWindow::begin(placed.clone(), Some(&first.measured), *velocity, first.centre_ns, 0.0);
     for (k, (pair, placed, pose, _)) in followed.iter().enumerate() {
-        if let (false, Some(pose)) = (k == nearest, pose) {
-            window.add(placed, &(first_pose.inverse() * pose), Some(&pair.measured), pair.centre_ns);
-        }
+        let Some(pose) = pose.filter(|_| k != nearest) else { continue };
+        window.add(placed, &(first_pose.inverse() * pose), Some(&pair.measured), pair.centre_ns);
     }
     Ok(window.deskewed_else_placed(&CaptureVelocityParams::default()).0)
 }
