@@ -80,6 +80,10 @@ pub struct AccuracyArgs {
     /// `lcec sim --speed`), the picture at the window's centre.
     #[arg(long, default_value_t = 0.0)]
     pub speed: f64,
+    /// Seconds of points per synthetic capture, at most 10 [default: the
+    /// suite's: 1 s of Mid-70, 3 s of Mid-360, one spin64 revolution].
+    #[arg(long)]
+    pub seconds: Option<f64>,
     /// How a driving rig's clouds are deskewed before calibrating: not at
     /// all, by the true velocity, by the velocity measured from the capture
     /// itself (`lcec::capture_velocity`), or as `lcecd` follows the rig: the
@@ -301,6 +305,9 @@ const REAL_PERTURBATION_M: f64 = 0.15;
 /// Starts per rig of cameras in the real suite.
 const RIG_STARTS: u64 = 4;
 
+/// The longest `--seconds` of a synthetic capture: 10 s of Mid-360 are 2 M points.
+const MAX_SUITE_SECONDS: f64 = 10.0;
+
 /// Accumulation used for each model in the synthetic suite: 1 s of Livox
 /// Mid-70, 3 s of Mid-360 (its 360° spreads points thin in the camera's view),
 /// one revolution of the spinning LiDAR.
@@ -505,9 +512,15 @@ fn summarise_uncertainty(rows: &[Row]) -> Result<()> {
 }
 
 fn accuracy(args: &AccuracyArgs) -> Result<()> {
+    crate::sim::check_speed(args.speed)?;
+    if let Some(seconds) = args.seconds {
+        anyhow::ensure!(
+            seconds > 0.0 && seconds <= MAX_SUITE_SECONDS,
+            "--seconds must be in (0, {MAX_SUITE_SECONDS}] s, got {seconds}"
+        );
+    }
     say!("| group | scene | start (geodesic / e_t) | geodesic ° | e_r ° | e_t m | ε px | time s |");
     say!("|---|---|---|---|---|---|---|---|");
-    crate::sim::check_speed(args.speed)?;
     // A rig standing still has nothing to deskew.
     let deskew_by = if args.speed == 0.0 { DeskewBy::None } else { args.deskew };
     let mut odometry = OdometryParams::default();
@@ -521,7 +534,7 @@ fn accuracy(args: &AccuracyArgs) -> Result<()> {
     let mut rows = Vec::new();
     for &model in &args.models {
         for seed in args.first_seed..args.first_seed + args.seeds {
-            let seconds = suite_seconds(model);
+            let seconds = args.seconds.unwrap_or_else(|| suite_seconds(model));
             let params =
                 SimParams { seed, lidar: model, seconds: Some(seconds), speed_mps: args.speed, ..Default::default() };
             let frame = simulate(&params);
