@@ -16,9 +16,9 @@ use lcec::sim::LidarModel;
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 
 fn registration(c: &mut Criterion) {
-    let scene = Scene::generate(3);
+    // Twelve windows 1 m apart on a road cleared along them, as the odometry's own drive test takes them.
+    let scene = Scene::generate(3).with_road_driven(0.0, 11.0);
     for lidar in [LidarModel::Mid70, LidarModel::Mid360, LidarModel::Spin64] {
-        // Twelve windows 1 m apart, as the odometry's own drive test takes them.
         let windows: Vec<_> = (0..12)
             .map(|k| scan(&scene.driven(k as f64), lidar, k as f64 * 0.1, 0.1, &LidarNoise::default(), 3))
             .collect();
@@ -83,7 +83,7 @@ fn gap_sweep(c: &mut Criterion) {
 }
 
 fn capture_velocity(c: &mut Criterion) {
-    let scene = Scene::generate(3);
+    let scene = Scene::generate(3).with_road_driven(0.0, 10.0);
     let capture = scan_driving(&scene, LidarModel::Mid70, 0.0, 1.0, &LidarNoise::default(), 3, 10.0);
     c.bench_function("capture velocity, mid70, 1 s at 10 m/s", |b| {
         b.iter(|| measured_velocity(&capture, &CaptureVelocityParams::default()).is_ok())

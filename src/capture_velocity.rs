@@ -421,9 +421,11 @@ mod tests {
     }
 
     /// `seconds` of `lidar` over synthetic scene `seed`, the rig driving
-    /// forward at `speed_mps` (0: standing), as the LiDAR measures it.
+    /// forward at `speed_mps` (0: standing) on a road cleared along the
+    /// drive, as the LiDAR measures it.
     fn capture(lidar: LidarModel, seed: u64, seconds: f64, speed_mps: f64) -> PointCloud {
-        scan_driving(&Scene::generate(seed), lidar, 0.0, seconds, &LidarNoise::default(), seed, speed_mps)
+        let scene = Scene::generate(seed).with_road_driven(0.0, speed_mps * seconds);
+        scan_driving(&scene, lidar, 0.0, seconds, &LidarNoise::default(), seed, speed_mps)
     }
 
     /// Ten metres a second along LiDAR x: the simulator's drives.
@@ -439,8 +441,9 @@ mod tests {
     #[test]
     fn a_drives_velocity_is_measured_from_its_own_points() {
         // A second of a Mid-70 on a rig driving at 10 m/s, as the LiDAR
-        // measures it (`lcec sim --seed 29 --speed 10`): the windows alone
-        // put it 0.24 m/s and 0.13 rad/s off.
+        // measures it (`lcec sim --seed 29 --speed 10`, on its road): the
+        // windows alone put it 0.47 m/s off, jointly 0.003 m/s (driving
+        // through the scene's boxes, until stop 48: 0.24 m/s and 0.13 rad/s).
         let capture = capture(LidarModel::Mid70, 29, 1.0, 10.0);
         let truth = forward_at_10();
         let params = CaptureVelocityParams::default();
@@ -468,9 +471,13 @@ mod tests {
 
     #[test]
     fn the_joint_stage_mends_what_the_windows_alone_get_wrong() {
-        // Seed 0 at 10 m/s: the windows alone, on 1 m voxels, put the rig
-        // 1.2 m/s off sideways; the joint stage from there within 5 cm/s.
-        let capture = capture(LidarModel::Mid70, 0, 1.0, 10.0);
+        // Seed 9 at 10 m/s: the windows alone, on 1 m voxels, put the rig
+        // 1.06 m/s off; the joint stage from there within 5 cm/s (0.4 cm/s).
+        // On the road, seeds 0–23's windows alone were 0.01–3.4 m/s off and
+        // the joint stage brought every one within 1 cm/s. (Until stop 48 the
+        // drive went through the scene's boxes, and this was seed 0, 1.2 m/s
+        // off; on the road its windows alone are 0.23 m/s off.)
+        let capture = capture(LidarModel::Mid70, 9, 1.0, 10.0);
         let truth = forward_at_10();
         let odometry = OdometryParams { voxel_m: 1.0, ..OdometryParams::default() };
         let coarse = CaptureVelocityParams { odometry, ..CaptureVelocityParams::default() };

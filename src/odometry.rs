@@ -502,9 +502,10 @@ mod tests {
     use crate::sim::scene::Scene;
     use crate::sim::LidarModel;
 
-    /// 0.1 s LiDAR windows of a synthetic scene, the rig `at_m[k]` metres forward for the k-th.
+    /// 0.1 s LiDAR windows of a synthetic scene, the rig `at_m[k]` metres
+    /// forward for the k-th (increasing), on a road cleared along the drive.
     fn windows(lidar: LidarModel, seed: u64, at_m: &[f64]) -> Vec<PointCloud> {
-        let scene = Scene::generate(seed);
+        let scene = Scene::generate(seed).with_road_driven(at_m[0], at_m[at_m.len() - 1]);
         let noise = LidarNoise::default();
         at_m.iter()
             .enumerate()

@@ -44,6 +44,10 @@ pub struct SimParams {
     /// [`crate::deskew`]); 0 for a rig standing still. A driving rig's
     /// scene has a road cleared along its drive ([`Scene::with_road`]).
     pub speed_mps: f64,
+    /// How long the rig drove the same road before its capture began (s):
+    /// the road is cleared so far back too, for a caller that scans that
+    /// drive (`lcec bench accuracy` leads its odometry in so). 0 by default.
+    pub driven_before_s: f64,
 }
 
 impl SimParams {
@@ -64,6 +68,7 @@ impl Default for SimParams {
             lidar_noise: LidarNoise::default(),
             render: RenderParams::default(),
             speed_mps: 0.0,
+            driven_before_s: 0.0,
         }
     }
 }
@@ -95,9 +100,10 @@ pub fn random_mounting(seed: u64) -> Extrinsic {
 
 /// Renders the camera image and scans the LiDAR cloud of one scene.
 pub fn simulate(params: &SimParams) -> SimFrame {
-    let scene = Scene::generate(params.seed).with_road_ahead(params.speed_mps * params.capture_seconds());
-    let truth = params.extrinsic.unwrap_or_else(|| random_mounting(params.seed));
     let seconds = params.capture_seconds();
+    let scene = Scene::generate(params.seed)
+        .with_road_driven(-params.speed_mps * params.driven_before_s, params.speed_mps * seconds);
+    let truth = params.extrinsic.unwrap_or_else(|| random_mounting(params.seed));
     let at_picture = scene.driven(params.speed_mps * seconds / 2.0);
     let image = render::render_camera(&at_picture, &params.camera, &truth, &params.render, params.seed);
     let cloud =

@@ -242,15 +242,16 @@ impl Scene {
         Self { objects, ..self.clone() }
     }
 
-    /// The world as a rig driving `drive_m` straight ahead (along LiDAR x;
-    /// negative: reversing) from the origin sees it: with a road cleared
-    /// over the drive and [`ROAD_AHEAD_M`] on, [`ROAD_HALF_WIDTH_M`] either
-    /// side; for a rig standing still, as laid out.
-    pub fn with_road_ahead(&self, drive_m: f64) -> Self {
-        if drive_m == 0.0 {
+    /// The world as a rig driving straight along LiDAR x from `from_m` to
+    /// `to_m` sees it (`to_m < from_m`: reversing): with a road cleared over
+    /// the drive and [`ROAD_AHEAD_M`] on, [`ROAD_HALF_WIDTH_M`] either side;
+    /// for a rig standing still (`from_m == to_m`), as laid out.
+    pub fn with_road_driven(&self, from_m: f64, to_m: f64) -> Self {
+        if from_m == to_m {
             return self.clone();
         }
-        let road = Self::road_along(|s| Point3::new(s, 0.0, 0.0), drive_m + ROAD_AHEAD_M.copysign(drive_m));
+        let length = to_m - from_m + ROAD_AHEAD_M.copysign(to_m - from_m);
+        let road = Self::road_along(|s| Point3::new(from_m + s, 0.0, 0.0), length);
         self.with_road(road, ROAD_HALF_WIDTH_M)
     }
 
@@ -601,10 +602,13 @@ mod tests {
         let right = scene.with_road(Scene::road_along(arc, 6.0), 1.5);
         assert_eq!(kept(&right), vec![0, 1, 2, 4, 5]);
         // A rig driving 8 m keeps the road on for 2 m more, one reversing keeps it behind,
-        // one standing sees the scene as laid out.
-        assert_eq!(scene.with_road_ahead(8.0), straight);
-        assert_eq!(kept(&scene.with_road_ahead(-8.0)), vec![0, 1, 2, 3, 4, 5]);
-        assert_eq!(scene.with_road_ahead(0.0), scene);
+        // one setting out 1 m past the wall across clears it, 3 m past leaves it; one standing
+        // sees the scene as laid out.
+        assert_eq!(scene.with_road_driven(0.0, 8.0), straight);
+        assert_eq!(kept(&scene.with_road_driven(0.0, -8.0)), vec![0, 1, 2, 3, 4, 5]);
+        assert_eq!(kept(&scene.with_road_driven(10.0, 20.0)), vec![0, 1, 2, 3, 5]);
+        assert_eq!(kept(&scene.with_road_driven(12.0, 20.0)), vec![0, 1, 2, 3, 4, 5]);
+        assert_eq!(scene.with_road_driven(3.0, 3.0), scene);
     }
 
     #[test]

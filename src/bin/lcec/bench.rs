@@ -148,6 +148,8 @@ const PAIR_S: f64 = 0.1;
 /// way (a velocity measured) when the capture's first pair comes, as in a
 /// daemon that has followed the rig since it started.
 const LEAD_IN_PAIRS: usize = 3;
+/// The lead-in's length (s).
+const LEAD_IN_S: f64 = LEAD_IN_PAIRS as f64 * PAIR_S;
 
 /// `frame`'s capture as `lcecd` would merge it into one calibration window
 /// while driving ([`RigFollower`]): cut into pairs of [`PAIR_S`], each timed
@@ -215,20 +217,19 @@ fn led_in(
     odometry: &OdometryParams,
     first_s: f64,
 ) -> (RigFollower, Vec<StreamedPair>) {
-    let lead_in_s = LEAD_IN_PAIRS as f64 * PAIR_S;
-    let behind = frame.scene.driven(-sim.speed_mps * lead_in_s);
+    let behind = frame.scene.driven(-sim.speed_mps * LEAD_IN_S);
     let mut drive =
-        scan_driving(&behind, sim.lidar, 0.0, lead_in_s, &sim.lidar_noise, sim.seed ^ 0x1ead, sim.speed_mps);
-    drive.time.iter_mut().flatten().for_each(|t| *t -= lead_in_s);
+        scan_driving(&behind, sim.lidar, 0.0, LEAD_IN_S, &sim.lidar_noise, sim.seed ^ 0x1ead, sim.speed_mps);
+    drive.time.iter_mut().flatten().for_each(|t| *t -= LEAD_IN_S);
     // The lead-in and the capture on one time axis, as one drive.
     drive.extend_from(&frame.cloud);
     // Whole pairs only; the nudge keeps 1.0 / 0.1 (9.999…) at ten.
     let pairs = ((sim.capture_seconds() - first_s) / PAIR_S + 1e-9).floor() as usize;
-    let mut streamed = cut_into_windows(&drive, first_s - lead_in_s, PAIR_S, LEAD_IN_PAIRS + pairs).into_iter().map(
+    let mut streamed = cut_into_windows(&drive, first_s - LEAD_IN_S, PAIR_S, LEAD_IN_PAIRS + pairs).into_iter().map(
         |(start_s, mut measured)| {
             let centre_s = start_s + PAIR_S / 2.0;
             measured.time.iter_mut().flatten().for_each(|t| *t -= centre_s);
-            let centre_ns = ((centre_s + lead_in_s) * 1e9).round() as u64;
+            let centre_ns = ((centre_s + LEAD_IN_S) * 1e9).round() as u64;
             StreamedPair { centre_s, centre_ns, measured }
         },
     );
@@ -535,8 +536,16 @@ fn accuracy(args: &AccuracyArgs) -> Result<()> {
     for &model in &args.models {
         for seed in args.first_seed..args.first_seed + args.seeds {
             let seconds = args.seconds.unwrap_or_else(|| suite_seconds(model));
-            let params =
-                SimParams { seed, lidar: model, seconds: Some(seconds), speed_mps: args.speed, ..Default::default() };
+            // The road runs back over the lead-in the streaming rows scan
+            // (`led_in`), for every row alike: one scene per seed.
+            let params = SimParams {
+                seed,
+                lidar: model,
+                seconds: Some(seconds),
+                speed_mps: args.speed,
+                driven_before_s: LEAD_IN_S,
+                ..Default::default()
+            };
             let frame = simulate(&params);
             let (group, name) = (format!("synthetic {model}"), format!("seed {seed}"));
             let deskewed = match deskewed_capture(&frame, &params, deskew_by, &odometry) {

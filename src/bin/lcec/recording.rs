@@ -175,7 +175,7 @@ pub fn write_recording(dir: &Path, params: &RecordingParams) -> Result<Written> 
     };
     let scene = match params.drive {
         // A driving rig keeps to a road (`Scene::with_road`), a standing one sees the world as laid out.
-        Drive::Straight { speed_mps } => Scene::generate(params.seed).with_road_ahead(speed_mps * params.seconds),
+        Drive::Straight { speed_mps } => Scene::generate(params.seed).with_road_driven(0.0, speed_mps * params.seconds),
         // The shuttle goes out and back once a recording, at most π·L a period fast along its
         // line and, heading at most 45° off it, √2 times that along its path: 2π·L over the
         // period's samples keeps them within `ROAD_SAMPLE_M`.
