@@ -471,13 +471,15 @@ mod tests {
 
     #[test]
     fn the_joint_stage_mends_what_the_windows_alone_get_wrong() {
-        // Seed 9 at 10 m/s: the windows alone, on 1 m voxels, put the rig
-        // 1.06 m/s off; the joint stage from there within 5 cm/s (0.4 cm/s).
-        // On the road, seeds 0–23's windows alone were 0.01–3.4 m/s off and
-        // the joint stage brought every one within 1 cm/s. (Until stop 48 the
-        // drive went through the scene's boxes, and this was seed 0, 1.2 m/s
-        // off; on the road its windows alone are 0.23 m/s off.)
-        let capture = capture(LidarModel::Mid70, 9, 1.0, 10.0);
+        // Seed 0 at 10 m/s on its road: the windows alone, on 1 m voxels,
+        // put the rig 0.85 m/s off; the joint stage from there within
+        // 5 cm/s (0.2 cm/s). Over seeds 0–23 the windows alone were
+        // 0.02–0.85 m/s off on 1 m voxels and 0.008–0.056 m/s on 0.5 m,
+        // and the joint stage brought every one within 1 cm/s. (Until the
+        // odometry held its registrations to their predictions, stop 48,
+        // the windows alone on 1 m voxels were up to 3.4 m/s off; through
+        // the scene's boxes, until then, seed 0's 1.2 m/s.)
+        let capture = capture(LidarModel::Mid70, 0, 1.0, 10.0);
         let truth = forward_at_10();
         let odometry = OdometryParams { voxel_m: 1.0, ..OdometryParams::default() };
         let coarse = CaptureVelocityParams { odometry, ..CaptureVelocityParams::default() };

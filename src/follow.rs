@@ -653,10 +653,10 @@ mod tests {
         // picture to picture instead, 1.5 cm and 4.92–5.14 m/s, but see the
         // next test). Those figures were taken driving through the scene's
         // box 5.3 m on; on a road cleared through it (since stop 48) the
-        // pairs lie within 0.9 cm along the drive, where a skew timed wrong
-        // shows, and the speed reads 4.92–5.08 m/s, but from pair 19 on,
-        // 9.5 m down the road, the drive is poorly held sideways, up to
-        // 5.7 cm: nothing beside the road is in the Mid-70's view, and the
+        // pairs lie within 1.0 cm along the drive, where a skew timed wrong
+        // shows, and the speed reads 4.92–5.08 m/s, but from pair 18 on,
+        // 9 m down the road, the drive is poorly held sideways, up to
+        // 6.3 cm: nothing beside the road is in the Mid-70's view, and the
         // courtyard's walls are flat.
         let (scene, speed) = (road(12.0), 5.0);
         let mut follower = RigFollower::new(OdometryParams::default());
@@ -809,11 +809,12 @@ mod tests {
         // `lcecd` restarted on the road: the first motion is predicted as none, 3 m short.
         // (On 1 m voxels this drive is lost after three windows.) Six windows, 18 m: the
         // courtyard's front wall ends the drive soon after. Locked onto the speed: from
-        // window 3 each step within 0.3 m along the drive (measured 0.13). Sideways the
-        // road holds it within 1 m a step (measured 0.73): nothing beside the road is in
+        // window 3 each step within 0.3 m along the drive (measured 0.11). Sideways the
+        // road holds it within 1 m a step (measured 0.75): nothing beside the road is in
         // the Mid-70's view, and the walls are flat (through the scene's box 5.3 m on, as
         // until stop 48, each step was within 0.3 m every way; on the roads of seeds 0–15
-        // the worst step from window 3 is 0.2–3.2 m off, mostly sideways).
+        // the worst step from window 3 is 0.05–3.3 m off, mostly sideways, held to the
+        // predictions or not: `odometry::hold_to`).
         let scene = road(18.0);
         let mut follower = RigFollower::new(OdometryParams::default());
         for k in 0..6 {
@@ -908,8 +909,11 @@ mod tests {
         let truth = deskew(&window.timed.as_ref().expect("a capture").0, &true_velocity, 0.0).unwrap();
         let off = |cloud: &PointCloud| at_picture.median_off_surface(cloud);
         let (placed, jointly, truth) = (off(window.placed()), off(&jointly), off(&truth));
+        // Measured: placed 2.2 cm (7.9 cm before the odometry held its
+        // registrations to their predictions, stop 48), jointly 1.60 cm, by
+        // the true velocity 1.59 cm.
         assert!(
-            jointly < truth + 0.002 && jointly < 0.6 * placed,
+            jointly < truth + 0.002 && jointly < 0.8 * placed,
             "median off the scene: placed {placed:.4} m, jointly {jointly:.4} m, by the true velocity {truth:.4} m"
         );
         // A pair without its measured points leaves no capture to deskew.

@@ -8,14 +8,16 @@
 //! the LiDAR windows it receives anyway.
 //!
 //! The method is KISS-ICP's (Vizzo et al., "KISS-ICP: In Defense of
-//! Point-to-Point ICP", RA-L 2023) with one change: each window is
+//! Point-to-Point ICP", RA-L 2023) with two changes: each window is
 //! downsampled on a voxel grid, predicted by constant velocity, and
 //! registered to a local voxel map of the windows before it by Gauss–Newton
 //! with a Geman–McClure kernel, within a correspondence distance that adapts
 //! to how far the motions stray from their predictions; the map keeps at most
 //! `max_points_per_voxel` points per voxel and forgets voxels beyond
-//! `max_range_m`. The change: residuals are point-to-*plane* (the plane of the
-//! map points around the nearest one), see [`LidarOdometry::align`]'s note.
+//! `max_range_m`. The changes: residuals are point-to-*plane* (the plane of the
+//! map points around the nearest one), see [`LidarOdometry::align`]'s note;
+//! and a registration is held, weakly, to its constant-velocity prediction,
+//! which decides the directions its points barely constrain ([`hold_to`]).
 //! It registers windows as it is given them: `lcecd`'s supervisor deskews
 //! each one first (`crate::deskew`) with the velocity measured between the
 //! windows before, as KISS-ICP does, and again by the motion the first
@@ -58,6 +60,9 @@ pub struct OdometryParams {
     pub convergence: f64,
     /// Registration needs at least this many downsampled points.
     pub min_points: usize,
+    /// How hard a registration is held to its prediction, relative to the
+    /// best-constrained direction of its points (see [`hold_to`]); 0: not.
+    pub prediction_weight: f64,
 }
 
 impl Default for OdometryParams {
@@ -72,6 +77,7 @@ impl Default for OdometryParams {
             max_iterations: 50,
             convergence: 1e-4,
             min_points: 50,
+            prediction_weight: 1e-3,
         }
     }
 }
@@ -108,8 +114,11 @@ pub struct LidarOdometry {
     /// what a caller's predictions, and each motion's delta, are from.
     registered: Isometry3<f64>,
     /// One window's step of the last motion measured (over the windows
-    /// lost before it, if any): the constant-velocity prediction.
-    velocity: Isometry3<f64>,
+    /// lost before it, if any): the constant-velocity prediction; `None`
+    /// until a motion is measured (or a caller predicts one), when the rig
+    /// is predicted standing and the prediction does not hold the
+    /// registration ([`hold_to`]).
+    velocity: Option<Isometry3<f64>>,
     threshold: AdaptiveThreshold,
     /// Windows lost in a row since the last one registered.
     lost_in_a_row: usize,
@@ -134,7 +143,7 @@ impl LidarOdometry {
             map: VoxelMap::default(),
             pose: Isometry3::identity(),
             registered: Isometry3::identity(),
-            velocity: Isometry3::identity(),
+            velocity: None,
             threshold: AdaptiveThreshold::default(),
             lost_in_a_row: 0,
         }
@@ -158,7 +167,7 @@ impl LidarOdometry {
     /// pose in the frame of the one before), rather than none: where the
     /// rig's speed is known roughly, the first registration starts there.
     pub fn predicting(self, motion: Isometry3<f64>) -> Self {
-        Self { velocity: motion, ..self }
+        Self { velocity: Some(motion), ..self }
     }
 
     /// Whether the next window registered measures a step: the map holds
@@ -216,7 +225,7 @@ impl LidarOdometry {
         }
         let sigma = self.threshold.value(&p);
         let prediction = match predicted {
-            [] => self.pose * self.velocity,
+            [] => self.pose * self.velocity.unwrap_or_else(Isometry3::identity),
             [only] => self.registered * only,
             [first, others @ ..] => {
                 let fitted = |delta: &Isometry3<f64>| {
@@ -226,7 +235,9 @@ impl LidarOdometry {
                 others.iter().map(fitted).fold(fitted(first), |best, next| if next.0 > best.0 { next } else { best }).1
             }
         };
-        let first = match self.align(&source, &prediction, sigma) {
+        // A prediction from a measured motion holds the registration where the points do not.
+        let held = (!predicted.is_empty() || self.velocity.is_some()).then_some(&prediction);
+        let first = match self.align(&source, &prediction, held, sigma) {
             Ok(pose) => renormalised(pose),
             Err(error) => {
                 self.lose_the_window();
@@ -238,7 +249,7 @@ impl LidarOdometry {
             if source.len() < p.min_points {
                 return None;
             }
-            let pose = self.align(&source, &first, sigma).ok()?;
+            let pose = self.align(&source, &first, held, sigma).ok()?;
             Some((renormalised(pose), for_map))
         });
         let (pose, for_map) = refined.unwrap_or((first, for_map));
@@ -248,7 +259,7 @@ impl LidarOdometry {
         let delta = self.registered.inverse() * pose;
         (self.pose, self.registered) = (pose, pose);
         // One window's step of the motion since the last registered.
-        self.velocity = RigVelocity::from_motion(&delta, windows).map_or(delta, |v| v.pose_after(1.0));
+        self.velocity = Some(RigVelocity::from_motion(&delta, windows).map_or(delta, |v| v.pose_after(1.0)));
         self.map.add(&for_map, &pose, &self.params);
         self.map.forget_beyond(&pose.translation.vector.into(), self.params.max_range_m);
         Ok(Motion { delta, pose })
@@ -293,10 +304,10 @@ impl LidarOdometry {
     fn lose_the_window(&mut self) {
         self.lost_in_a_row += 1;
         if self.lost_in_a_row <= MAX_COASTED_WINDOWS {
-            self.pose = renormalised(self.pose * self.velocity);
+            self.pose = renormalised(self.pose * self.velocity.unwrap_or_else(Isometry3::identity));
         } else {
             self.map = VoxelMap::default();
-            self.velocity = Isometry3::identity();
+            self.velocity = None;
             self.threshold = AdaptiveThreshold::default();
         }
     }
@@ -313,6 +324,7 @@ impl LidarOdometry {
         &self,
         source: &[Point3<f64>],
         initial: &Isometry3<f64>,
+        held: Option<&Isometry3<f64>>,
         sigma: f64,
     ) -> Result<Isometry3<f64>, OdometryError> {
         let (max_distance, kernel) = (3.0 * sigma, sigma / 3.0);
@@ -344,6 +356,9 @@ impl LidarOdometry {
             if correspondences < self.params.min_points {
                 return Err(unconstrained());
             }
+            if let Some(prediction) = held {
+                hold_to(prediction, &pose, self.params.prediction_weight, &mut jtj, &mut jtr);
+            }
             let step = jtj.cholesky().ok_or_else(unconstrained)?.solve(&-jtr);
             let update = Isometry3::new(step.fixed_rows::<3>(0).into(), step.fixed_rows::<3>(3).into());
             pose = update * pose;
@@ -353,6 +368,41 @@ impl LidarOdometry {
         }
         Ok(pose)
     }
+}
+
+/// Adds to a registration's normal equations (`jtj`, `jtr`, of a left
+/// perturbation of `pose`) a prior holding it to `prediction`: the twist
+/// from the one to the other, weighted by `weight` times the largest
+/// eigenvalue of the points' translation block, and of their rotation
+/// block, alike in every direction. Why: a road with nothing beside it
+/// in a Mid-70's 70° view constrains a 0.1 s window's step sideways only
+/// by what lies ahead, and the registration slid: followed along the
+/// synthetic scenes' roads at 10 m/s, the worst step of a 20 m drive was
+/// 0.82 m off (median of 16 scenes; worst 3.7 m), held so 0.21 m (0.78);
+/// at 20 m/s 1.37 → 0.20 m (README, *Held to its prediction*). A
+/// direction the points constrain moves as they say (at 1e-3 the prior
+/// is a thousandth of their weight there), one they barely constrain
+/// stays where the prediction put it. Heavier weights held the roads
+/// better but not a weaving rig, whose sideways motion changes every
+/// window (at 1e-2 `crate::follow`'s weaving pairs 5–8 cm off).
+fn hold_to(
+    prediction: &Isometry3<f64>,
+    pose: &Isometry3<f64>,
+    weight: f64,
+    jtj: &mut Matrix6<f64>,
+    jtr: &mut Vector6<f64>,
+) {
+    if weight <= 0.0 {
+        return;
+    }
+    let off = pose * prediction.inverse();
+    let twist = Vector6::from_iterator(off.translation.vector.iter().chain(off.rotation.scaled_axis().iter()).copied());
+    let strongest = |block: Matrix3<f64>| weight * block.symmetric_eigenvalues().max();
+    let (linear, angular) =
+        (strongest(jtj.fixed_view::<3, 3>(0, 0).into_owned()), strongest(jtj.fixed_view::<3, 3>(3, 3).into_owned()));
+    let held = Vector6::new(linear, linear, linear, angular, angular, angular);
+    *jtj += Matrix6::from_diagonal(&held);
+    *jtr += held.component_mul(&twist);
 }
 
 /// `pose` with its rotation a unit quaternion again.
@@ -622,6 +672,41 @@ mod tests {
         }
         let swept = degrees_off(&[yawed(0.0), yawed(30.0), yawed(60.0)]);
         assert!(swept < 0.2, "{swept:.2}° off");
+    }
+
+    /// A window of a corridor along LiDAR x seen from anywhere in it: two
+    /// walls 3 m either side and the ground, every 0.25 m for 40 m ahead.
+    fn corridor() -> PointCloud {
+        let along = (0..160).map(|i| 1.0 + i as f32 * 0.25);
+        let across = |x: f32| (0..12).map(move |j| (x, j as f32 * 0.25 - 1.5));
+        let points = along
+            .flat_map(across)
+            .flat_map(|(x, h)| [Point3::new(x, 3.0, h), Point3::new(x, -3.0, h), Point3::new(x, h * 2.0, -1.5)])
+            .collect();
+        PointCloud { points, ..PointCloud::default() }
+    }
+
+    #[test]
+    fn a_corridor_registers_at_its_prediction_along_it() {
+        // Walls along the motion and the ground say nothing about how far
+        // the rig went along them: held to its prediction the registration
+        // keeps the step predicted there and measures the rest; unheld, its
+        // normal equations are singular.
+        let predicted = Isometry3::translation(1.0, 0.0, 0.0);
+        let mut held = LidarOdometry::new(OdometryParams::default()).predicting(predicted);
+        held.register(&corridor()).unwrap();
+        // The second window 0.2 m to the left of where the first was seen from.
+        let aside = PointCloud {
+            points: corridor().points.iter().map(|p| Point3::new(p.x, p.y - 0.2, p.z)).collect(),
+            ..PointCloud::default()
+        };
+        let step = held.register(&aside).unwrap().delta.translation.vector;
+        assert!((step - Vector3::new(1.0, 0.2, 0.0)).norm() < 0.01, "a step of {step:?}");
+        let unheld = OdometryParams { prediction_weight: 0.0, ..OdometryParams::default() };
+        let mut unheld = LidarOdometry::new(unheld).predicting(predicted);
+        unheld.register(&corridor()).unwrap();
+        let error = unheld.register(&aside).unwrap_err();
+        assert!(matches!(error, OdometryError::Unconstrained { .. }), "{error}");
     }
 
     #[test]
