@@ -165,7 +165,8 @@ impl LidarOdometry {
 
     /// The odometry predicting its first motion as `motion` (a window's
     /// pose in the frame of the one before), rather than none: where the
-    /// rig's speed is known roughly, the first registration starts there.
+    /// rig's speed is known roughly, the first registration starts there,
+    /// and is held to it where its points say little ([`hold_to`]).
     pub fn predicting(self, motion: Isometry3<f64>) -> Self {
         Self { velocity: Some(motion), ..self }
     }
@@ -384,7 +385,11 @@ impl LidarOdometry {
 /// is a thousandth of their weight there), one they barely constrain
 /// stays where the prediction put it. Heavier weights held the roads
 /// better but not a weaving rig, whose sideways motion changes every
-/// window (at 1e-2 `crate::follow`'s weaving pairs 5–8 cm off).
+/// window (at 1e-2 `crate::follow`'s weaving pairs 5–8 cm off). The
+/// cost: a registration held off its points' own optimum may oscillate
+/// by a millimetre between two sets of correspondences to the iteration
+/// cap (five of the weave's 24 in `cargo bench --bench odometry`, whose
+/// follower row takes 1.4 times as long).
 fn hold_to(
     prediction: &Isometry3<f64>,
     pose: &Isometry3<f64>,
