@@ -296,8 +296,9 @@ const MAX_TURN_DEPARTURE_DEG: f64 = 1.0;
 /// of 20 seeds, deskewed so on 17, where the true velocity gives 16; on a
 /// road cleared through them (stop 47), of 80 seeds, placed 72, jointly
 /// 75, the true velocity 75, and this window's choice between the two 72:
-/// alike within what a changed sample moves (README, *Calibrating while
-/// driving*).
+/// alike within what a changed sample moves; with the odometry held to
+/// its predictions (stop 48), placed 71, jointly 75, this window's choice
+/// 75 (README, *Calibrating while driving*, *Held to its prediction*).
 #[derive(Debug, Clone)]
 pub struct MergedWindow {
     placed: PointCloud,
