@@ -442,7 +442,7 @@ mod tests {
     fn a_drives_velocity_is_measured_from_its_own_points() {
         // A second of a Mid-70 on a rig driving at 10 m/s, as the LiDAR
         // measures it (`lcec sim --seed 29 --speed 10`, on its road): the
-        // windows alone put it 0.47 m/s off, jointly 0.003 m/s (driving
+        // windows alone put it 0.36 m/s off, jointly 0.003 m/s (driving
         // through the scene's boxes, until stop 48: 0.24 m/s and 0.13 rad/s).
         let capture = capture(LidarModel::Mid70, 29, 1.0, 10.0);
         let truth = forward_at_10();
@@ -456,7 +456,7 @@ mod tests {
         let truth = RigVelocity { linear: Vector3::new(8.0, 1.5, -0.3), angular: Vector3::new(0.01, -0.02, 0.2) };
         let capture = measured_while_moving(&standing, &truth);
         let params = CaptureVelocityParams::default();
-        // The windows alone: 0.037 m/s and 0.0027 rad/s off.
+        // The windows alone: 0.036 m/s and 0.0026 rad/s off.
         assert_near(&measured_velocity(&capture, &params).unwrap(), &truth, 0.02, 0.002);
     }
 
@@ -471,15 +471,15 @@ mod tests {
 
     #[test]
     fn the_joint_stage_mends_what_the_windows_alone_get_wrong() {
-        // Seed 0 at 10 m/s on its road: the windows alone, on 1 m voxels,
-        // put the rig 0.85 m/s off; the joint stage from there within
-        // 5 cm/s (0.2 cm/s). Over seeds 0–23 the windows alone were
-        // 0.02–0.85 m/s off on 1 m voxels and 0.008–0.056 m/s on 0.5 m,
+        // Seed 22 at 10 m/s on its road: the windows alone, on 1 m voxels,
+        // put the rig 0.58 m/s off; the joint stage from there within
+        // 5 cm/s (0.15 cm/s). Over seeds 0–23 the windows alone were
+        // 0.016–0.58 m/s off on 1 m voxels and 0.007–0.059 m/s on 0.5 m,
         // and the joint stage brought every one within 1 cm/s. (Until the
         // odometry held its registrations to their predictions, stop 48,
-        // the windows alone on 1 m voxels were up to 3.4 m/s off; through
-        // the scene's boxes, until then, seed 0's 1.2 m/s.)
-        let capture = capture(LidarModel::Mid70, 0, 1.0, 10.0);
+        // the windows alone on 1 m voxels were up to 3.4 m/s off; until it
+        // stopped on a cycle, stop 49, seed 0's were 0.85 m/s, now 0.39.)
+        let capture = capture(LidarModel::Mid70, 22, 1.0, 10.0);
         let truth = forward_at_10();
         let odometry = OdometryParams { voxel_m: 1.0, ..OdometryParams::default() };
         let coarse = CaptureVelocityParams { odometry, ..CaptureVelocityParams::default() };

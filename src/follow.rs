@@ -596,6 +596,34 @@ mod tests {
     }
 
     #[test]
+    fn a_weaving_rigs_poses_do_not_hang_on_the_odometrys_iteration_cap() {
+        // Held to their predictions, five of these registrations went round
+        // two or three poses millimetres apart until the odometry's cap of
+        // 50 iterations (README, *Held to its prediction*), so the pose
+        // each returned was whichever the cap stopped on: with a cap of 51
+        // the first pair to move, the fourth, lay 0.9 mm elsewhere. Stopping
+        // on a cycle, the cap is not reached and the poses are the same
+        // whatever it is.
+        let (windows, _) = weave();
+        let poses = |max_iterations| {
+            let mut follower = RigFollower::new(OdometryParams { max_iterations, ..OdometryParams::default() });
+            (windows.iter().take(17))
+                .map(|(measured, centre_ns)| follower.follow(&mut measured.clone(), *centre_ns, 0.0).map(|m| m.pose))
+                .collect::<Vec<_>>()
+        };
+        for (k, (fifty, more)) in poses(50).iter().zip(&poses(51)).enumerate() {
+            let (fifty, more) = (fifty.unwrap_or_else(|| panic!("pair {k} registered")), more.unwrap());
+            let apart = fifty.inverse() * more;
+            assert!(
+                apart.translation.vector.norm() < 1e-9 && apart.rotation.angle() < 1e-9,
+                "pair {k}: {:.1e} m, {:.1e} rad apart",
+                apart.translation.vector.norm(),
+                apart.rotation.angle()
+            );
+        }
+    }
+
+    #[test]
     fn a_weaving_rigs_pairs_are_placed_where_it_was_over_a_window() {
         // The 3 m shuttle weaving 0.1 m to the side (headings to ±12°,
         // turning at up to 49°/s, the rate changing by up to 166°/s²), as

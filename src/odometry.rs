@@ -32,6 +32,8 @@
 //! prints to stdout, neither of which a daemon can have; the algorithm is a
 //! page long and reuses nalgebra.
 
+use std::collections::VecDeque;
+
 use rustc_hash::{FxHashMap, FxHashSet};
 
 use nalgebra::{Isometry3, Matrix3, Matrix6, Point3, Vector3, Vector6};
@@ -56,7 +58,8 @@ pub struct OdometryParams {
     /// Deviations from the prediction below this (m) do not teach the threshold.
     pub min_motion_m: f64,
     pub max_iterations: usize,
-    /// Gauss–Newton stops when the update's norm falls below this.
+    /// Gauss–Newton stops when a pose comes within this (m and rad) of the
+    /// last, or of one of the few before (a cycle; see `LidarOdometry::align`).
     pub convergence: f64,
     /// Registration needs at least this many downsampled points.
     pub min_points: usize,
@@ -321,6 +324,18 @@ impl LidarOdometry {
     /// with themselves and holds the rig still (on a synthetic Mid-360 drive
     /// at 10 m/s it measured 0.3 m for 11 m); a point's distance to the
     /// plane there does not change as the rig slides along it.
+    ///
+    /// It stops when the pose comes back within `convergence` of one of
+    /// the last [`CYCLE_POSES`] it reached: of the last, when the steps
+    /// have died away; of one before, when it cycles. Why the second: the
+    /// correspondences, and so each step, are a function of the pose alone,
+    /// so an iteration back at a pose it has been at goes round the same
+    /// poses to the cap. Held to a prediction, a registration did so on two
+    /// or three sets of nearest map points a few millimetres apart (in
+    /// `cargo bench --bench odometry`'s weave, five of 24 to the cap of
+    /// 50); each pose of such a cycle is the optimum of the correspondences
+    /// of the one before, and none is better than the rest, so it returns
+    /// the last, as the cap did.
     fn align(
         &self,
         source: &[Point3<f64>],
@@ -331,6 +346,7 @@ impl LidarOdometry {
         let (max_distance, kernel) = (3.0 * sigma, sigma / 3.0);
         let mut planes = FxHashMap::default();
         let mut pose = *initial;
+        let mut reached = VecDeque::from([pose]);
         for _ in 0..self.params.max_iterations {
             let (mut jtj, mut jtr, mut correspondences) = (Matrix6::zeros(), Vector6::zeros(), 0);
             for point in source {
@@ -363,9 +379,13 @@ impl LidarOdometry {
             let step = jtj.cholesky().ok_or_else(unconstrained)?.solve(&-jtr);
             let update = Isometry3::new(step.fixed_rows::<3>(0).into(), step.fixed_rows::<3>(3).into());
             pose = update * pose;
-            if step.norm() < self.params.convergence {
+            if reached.iter().any(|before| twist_norm(&(pose * before.inverse())) < self.params.convergence) {
                 break;
             }
+            if reached.len() == CYCLE_POSES {
+                reached.pop_back();
+            }
+            reached.push_front(pose);
         }
         Ok(pose)
     }
@@ -385,11 +405,12 @@ impl LidarOdometry {
 /// is a thousandth of their weight there), one they barely constrain
 /// stays where the prediction put it. Heavier weights held the roads
 /// better but not a weaving rig, whose sideways motion changes every
-/// window (at 1e-2 `crate::follow`'s weaving pairs 5–8 cm off). The
-/// cost: a registration held off its points' own optimum may oscillate
-/// by a millimetre between two sets of correspondences to the iteration
-/// cap (five of the weave's 24 in `cargo bench --bench odometry`, whose
-/// follower row takes 1.4 times as long).
+/// window (at 1e-2 `crate::follow`'s weaving pairs 5–8 cm off). A
+/// registration held off its points' own optimum cycles the more often
+/// between sets of correspondences millimetres apart, which
+/// [`LidarOdometry::align`] stops on (until stop 49 it went on to the
+/// iteration cap, and `cargo bench --bench odometry`'s follower row took
+/// 1.4 times as long as unheld; now as long).
 fn hold_to(
     prediction: &Isometry3<f64>,
     pose: &Isometry3<f64>,
@@ -408,6 +429,17 @@ fn hold_to(
     let held = Vector6::new(linear, linear, linear, angular, angular, angular);
     *jtj += Matrix6::from_diagonal(&held);
     *jtr += held.component_mul(&twist);
+}
+
+/// How many of the poses a registration last reached it compares each new
+/// one with ([`LidarOdometry::align`]): the last, for convergence, and the
+/// three before, for a cycle (the weave's were of two and three poses).
+const CYCLE_POSES: usize = 4;
+
+/// The norm of the twist of `motion` (m and rad together), as of a
+/// Gauss–Newton step.
+fn twist_norm(motion: &Isometry3<f64>) -> f64 {
+    (motion.translation.vector.norm_squared() + motion.rotation.angle().powi(2)).sqrt()
 }
 
 /// `pose` with its rotation a unit quaternion again.
