@@ -199,7 +199,7 @@ impl RigFollower {
         };
         let delta = self.to_last_picture.inverse() * motion.delta * to_picture;
         self.to_last_picture = to_picture;
-        Some(Motion { delta, pose: motion.pose * to_picture })
+        Some(Motion { delta, pose: motion.pose * to_picture, map: motion.map })
     }
 
     /// Where the rig may be `period_s` after the last window registered,

@@ -103,6 +103,12 @@ pub struct Motion {
     pub delta: Isometry3<f64>,
     /// The rig's pose at this window in the odometry frame (see [`LidarOdometry::pose`]).
     pub pose: Isometry3<f64>,
+    /// The map the pose was measured in: 1 for the odometry's first, one
+    /// more each time it starts again. Poses of one map are measured from
+    /// each other; between two, the travel is a guess (coasted through
+    /// the windows lost, then held), so what places windows by their poses
+    /// (`lcecd`'s calibration windows) must not mix maps.
+    pub map: u64,
 }
 
 /// The estimator: feed it consecutive windows.
@@ -125,6 +131,8 @@ pub struct LidarOdometry {
     threshold: AdaptiveThreshold,
     /// Windows lost in a row since the last one registered.
     lost_in_a_row: usize,
+    /// Maps started, the current one among them ([`Motion::map`]).
+    maps_started: u64,
 }
 
 /// Lost windows in a row the odometry coasts through at its last velocity,
@@ -149,6 +157,7 @@ impl LidarOdometry {
             velocity: None,
             threshold: AdaptiveThreshold::default(),
             lost_in_a_row: 0,
+            maps_started: 0,
         }
     }
 
@@ -223,9 +232,10 @@ impl LidarOdometry {
         }
         if self.map.is_empty() {
             self.lost_in_a_row = 0;
+            self.maps_started += 1;
             self.registered = self.pose;
             self.map.add(&for_map, &self.pose, &p);
-            return Ok(Motion { delta: Isometry3::identity(), pose: self.pose });
+            return Ok(Motion { delta: Isometry3::identity(), pose: self.pose, map: self.maps_started });
         }
         let sigma = self.threshold.value(&p);
         let prediction = match predicted {
@@ -248,14 +258,16 @@ impl LidarOdometry {
                 return Err(error);
             }
         };
-        let refined = refine(&Motion { delta: self.registered.inverse() * first, pose: first }).and_then(|again| {
-            let (for_map, source) = self.downsampled(&again);
-            if source.len() < p.min_points {
-                return None;
-            }
-            let pose = self.align(&source, &first, held, sigma).ok()?;
-            Some((renormalised(pose), for_map))
-        });
+        let map = self.maps_started;
+        let refined =
+            refine(&Motion { delta: self.registered.inverse() * first, pose: first, map }).and_then(|again| {
+                let (for_map, source) = self.downsampled(&again);
+                if source.len() < p.min_points {
+                    return None;
+                }
+                let pose = self.align(&source, &first, held, sigma).ok()?;
+                Some((renormalised(pose), for_map))
+            });
         let (pose, for_map) = refined.unwrap_or((first, for_map));
         let windows = (self.lost_in_a_row + 1) as f64;
         self.lost_in_a_row = 0;
@@ -266,7 +278,7 @@ impl LidarOdometry {
         self.velocity = Some(RigVelocity::from_motion(&delta, windows).map_or(delta, |v| v.pose_after(1.0)));
         self.map.add(&for_map, &pose, &self.params);
         self.map.forget_beyond(&pose.translation.vector.into(), self.params.max_range_m);
-        Ok(Motion { delta, pose })
+        Ok(Motion { delta, pose, map })
     }
 
     /// How well the map fits `source` placed at `pose`: each point whose
@@ -667,6 +679,7 @@ mod tests {
         // (two steps), and the step it predicts the next by one window's.
         assert!((x(&odometry) - 1.0).abs() < 0.1, "{:.3} m at the lost window", x(&odometry));
         let after = odometry.register(&drive[3]).unwrap();
+        assert_eq!(after.map, 1, "coasted, in the first map still");
         assert!((after.delta.translation.x - 1.0).abs() < 0.1, "{after:?}");
         assert!((after.pose.translation.x - 1.5).abs() < 0.1, "the distance driven kept: {after:?}");
         let motion = odometry.register(&drive[4]).unwrap();
@@ -685,6 +698,8 @@ mod tests {
         assert!((held - (0.5 + 0.5 * MAX_COASTED_WINDOWS as f64)).abs() < 0.1, "{held:.3} m after the gap");
         let restarted = odometry.register(&drive[2]).unwrap();
         assert_eq!((restarted.delta, restarted.pose.translation.x), (Isometry3::identity(), held));
+        // In a second map, which the first's poses cannot be placed by.
+        assert_eq!(restarted.map, 2);
     }
 
     #[test]

@@ -259,12 +259,16 @@ struct Collection {
     /// The window being merged, and the pairs merged into it.
     current: Option<(MergedWindow, RgbImage)>,
     merged: usize,
-    /// The rig's pose at the window's first pair, where the odometry knew it.
-    window_pose: Option<Isometry3<f64>>,
+    /// The odometry's motion at the window's first pair, where it knew it.
+    window_first: Option<Motion>,
     /// What each window's first pair showed and where, collected or being merged.
     scenes: Vec<SceneView>,
     /// Pairs passed over because they showed a scene already collected.
     repeated_pairs: u64,
+    /// Windows given up on and begun again because their pairs could not
+    /// be placed together: the odometry started a new map amid them, or,
+    /// on a vehicle, did not know the first pair's pose.
+    windows_begun_again: u64,
 }
 
 impl Collection {
@@ -276,9 +280,10 @@ impl Collection {
             windows: Vec::new(),
             current: None,
             merged: 0,
-            window_pose: None,
+            window_first: None,
             scenes: Vec::new(),
             repeated_pairs: 0,
+            windows_begun_again: 0,
         }
     }
 
@@ -288,7 +293,13 @@ impl Collection {
     /// pairs are merged in the LiDAR frame of the window's first, the one its
     /// image was taken from: at 10 m/s a 1 s window would otherwise smear the
     /// scene over 10 m. A pair whose pose is not known, in a window whose
-    /// first pose is, cannot be placed and is passed over. Where the pairs
+    /// first pose is, cannot be placed and is passed over. Nor can a pair
+    /// in another of the odometry's maps than the window's first
+    /// ([`Motion::map`]: the travel between the two is a guess, coasted
+    /// then held, and at 10 m/s four windows lost leave it a metre or more
+    /// short), or, on a vehicle (odometry on), any pair after a first whose
+    /// pose the odometry did not know: the window is given up on and begun
+    /// again on that pair. Where the pairs
     /// come `measured` too (on a vehicle), the window also keeps them as one
     /// timed capture ([`MergedWindow`]).
     fn add(
@@ -299,9 +310,18 @@ impl Collection {
         params: &SupervisorParams,
     ) -> bool {
         let pose = motion.map(|motion| motion.pose);
+        let in_another_map = self.window_first.zip(motion).is_some_and(|(first, now)| first.map != now.map);
+        let first_unplaced = params.odometry.is_some() && self.window_first.is_none();
+        if self.current.is_some() && (in_another_map || first_unplaced) {
+            self.current = None;
+            self.merged = 0;
+            // The scene of the window given up on (the last begun) is not collected.
+            self.scenes.pop();
+            self.windows_begun_again += 1;
+        }
         match &mut self.current {
             Some(window) => {
-                let to_window = match (self.window_pose, pose) {
+                let to_window = match (self.window_first.map(|first| first.pose), pose) {
                     (Some(first), Some(now)) => first.inverse() * now,
                     (Some(_), None) => return false,
                     (None, _) => Isometry3::identity(),
@@ -323,7 +343,7 @@ impl Collection {
                 let window =
                     MergedWindow::begin(pair.cloud, measured.as_ref(), velocity, pair.sensor_time_ns, pair.skew_s);
                 self.current = Some((window, pair.image));
-                self.window_pose = pose;
+                self.window_first = motion;
             }
         }
         self.merged += 1;
@@ -337,10 +357,11 @@ impl Collection {
     /// How far it got, for a message.
     fn progress(&self) -> String {
         format!(
-            "{} of {} windows, each of a new scene ({} pairs of a scene already collected passed over)",
+            "{} of {} windows, each of a new scene ({} pairs of a scene already collected passed over, {} windows begun again, their pairs not placeable together)",
             self.windows.len(),
             self.needed,
-            self.repeated_pairs
+            self.repeated_pairs,
+            self.windows_begun_again
         )
     }
 }
@@ -999,7 +1020,8 @@ mod tests {
         let params = SupervisorParams { pairs_per_window: 3, ..params() };
         let pair =
             |k: usize| Pair { cloud: windows[k].clone(), image: frame.image.clone(), sensor_time_ns: 0, skew_s: 0.0 };
-        let ahead = |x: f64| Some(Motion { delta: Isometry3::identity(), pose: Isometry3::translation(x, 0.0, 0.0) });
+        let ahead =
+            |x: f64| Some(Motion { delta: Isometry3::identity(), pose: Isometry3::translation(x, 0.0, 0.0), map: 1 });
         let mut collection = Collection::new(Instant::now(), Purpose::Recalibration, 1);
         assert!(!collection.add(pair(0), ahead(0.0), None, &params));
         // A pair the odometry lost cannot be placed in the window: passed over.
@@ -1017,6 +1039,40 @@ mod tests {
                 assert!((seen - expected).norm() < 1e-4, "pair {k}: {seen:?} for {expected:?}");
             }
         }
+    }
+
+    #[test]
+    fn a_window_is_begun_again_where_its_pairs_cannot_be_placed_together() {
+        let (frame, windows) = rig();
+        let vehicle = SupervisorParams { pairs_per_window: 3, odometry: Some(OdometryParams::default()), ..params() };
+        let pair =
+            |k: usize| Pair { cloud: windows[k].clone(), image: frame.image.clone(), sensor_time_ns: 0, skew_s: 0.0 };
+        let at = |x: f64, map: u64| {
+            Some(Motion { delta: Isometry3::identity(), pose: Isometry3::translation(x, 0.0, 0.0), map })
+        };
+        let mut collection = Collection::new(Instant::now(), Purpose::Recalibration, 1);
+        assert!(!collection.add(pair(0), at(0.0, 1), None, &vehicle));
+        assert!(!collection.add(pair(1), at(1.0, 1), None, &vehicle));
+        // The odometry started a new map: this pose is not measured from the window's first.
+        assert!(!collection.add(pair(2), at(1.2, 2), None, &vehicle));
+        assert_eq!((collection.windows_begun_again, collection.windows.len()), (1, 0));
+        assert!(!collection.add(pair(0), at(2.2, 2), None, &vehicle));
+        assert!(collection.add(pair(1), at(3.7, 2), None, &vehicle));
+        // The window holds pairs 2, 0 and 1 of the second map, placed from pair 2's pose.
+        let merged = collection.windows[0].0.placed();
+        assert_eq!(merged.len(), windows[2].len() + windows[0].len() + windows[1].len());
+        let (second, third) = (windows[2].len(), windows[2].len() + windows[0].len());
+        for (index, original, moved) in [(second, &windows[0], 1.0f32), (third, &windows[1], 2.5)] {
+            let expected = original.points[0] + nalgebra::Vector3::new(moved, 0.0, 0.0);
+            assert!((merged.points[index] - expected).norm() < 1e-4, "{:?} for {expected:?}", merged.points[index]);
+        }
+        assert!(collection.progress().contains("1 windows begun again"), "{}", collection.progress());
+        // On a vehicle, a window whose first pair the odometry lost places no pair after it:
+        // begun again on the next.
+        let mut collection = Collection::new(Instant::now(), Purpose::Recalibration, 1);
+        assert!(!collection.add(pair(0), None, None, &vehicle));
+        assert!(!collection.add(pair(1), at(0.0, 1), None, &vehicle));
+        assert_eq!(collection.windows_begun_again, 1);
     }
 
     #[test]
@@ -1100,7 +1156,8 @@ mod tests {
         let vehicle = SupervisorParams { drift: DriftParams::default(), pairs_per_window: 1, ..params() };
         let pair =
             |image: &RgbImage| Pair { cloud: windows[0].clone(), image: image.clone(), sensor_time_ns: 0, skew_s: 0.0 };
-        let ahead = |x: f64| Some(Motion { delta: Isometry3::identity(), pose: Isometry3::translation(x, 0.0, 0.0) });
+        let ahead =
+            |x: f64| Some(Motion { delta: Isometry3::identity(), pose: Isometry3::translation(x, 0.0, 0.0), map: 1 });
         let collected = |c: &Collection| (c.windows.len(), c.repeated_pairs);
         let mut collection = Collection::new(Instant::now(), Purpose::Recalibration, 4);
         assert!(!collection.add(pair(&frame.image), ahead(0.0), None, &vehicle));
