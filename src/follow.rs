@@ -298,7 +298,9 @@ const MAX_TURN_DEPARTURE_DEG: f64 = 1.0;
 /// 75, the true velocity 75, and this window's choice between the two 72:
 /// alike within what a changed sample moves; with the odometry held to
 /// its predictions (stop 48), placed 71, jointly 75, this window's choice
-/// 75 (README, *Calibrating while driving*, *Held to its prediction*).
+/// 75; its registrations stopping on a cycle (stop 49), placed 73, jointly
+/// 75, this window's choice 77 (README, *Calibrating while driving*, *Held
+/// to its prediction*).
 #[derive(Debug, Clone)]
 pub struct MergedWindow {
     placed: PointCloud,
