@@ -252,13 +252,13 @@ impl DriftParams {
         if self.same_scene_correlation >= EVERY_FRAME_A_NEW_SCENE {
             return false;
         }
-        match (seen.pose, now.pose) {
-            (Some(from), Some(to)) => {
+        match seen.poses_with(now) {
+            Some((from, to)) => {
                 let driven_m = (to.translation.vector - from.translation.vector).norm();
                 let turned = from.rotation.angle_to(&to.rotation);
                 driven_m < self.sighting_distance_m && turned < self.sighting_turn_deg.to_radians()
             }
-            _ => self.same_scene(&seen.signature, &now.signature),
+            None => self.same_scene(&seen.signature, &now.signature),
         }
     }
 
@@ -268,13 +268,45 @@ impl DriftParams {
     }
 }
 
-/// What a frame shows and the rig's pose when it was taken (in any fixed
-/// frame, [`crate::odometry::LidarOdometry::pose`]; `None` where the
-/// odometry does not know): the two ways a scene is told apart.
+/// What a frame shows and where the rig was when it was taken (`None`
+/// where the odometry does not know): the two ways a scene is told apart.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SceneView {
     pub signature: SceneSignature,
-    pub pose: Option<Isometry3<f64>>,
+    pub pose: Option<RigPose>,
+}
+
+impl SceneView {
+    /// Both views' poses, where both are known in one map: what the
+    /// distance driven between them is measured from.
+    fn poses_with(&self, other: &SceneView) -> Option<(Isometry3<f64>, Isometry3<f64>)> {
+        let (a, b) = (self.pose?, other.pose?);
+        (a.map == b.map).then_some((a.pose, b.pose))
+    }
+}
+
+/// The rig's pose in one of the odometry's maps
+/// ([`crate::odometry::Motion::map`]; any fixed frame will do, as map 1).
+/// Poses of two maps are not compared: the travel between them is a guess
+/// (coasted through the windows lost, then held), and a frame in a new map
+/// is told apart from the scene before by its signature.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RigPose {
+    pub pose: Isometry3<f64>,
+    pub map: u64,
+}
+
+impl RigPose {
+    /// A pose in the one frame of a source without maps (map 1).
+    pub fn in_one_frame(pose: Isometry3<f64>) -> Self {
+        Self { pose, map: 1 }
+    }
+}
+
+impl From<crate::odometry::Motion> for RigPose {
+    fn from(motion: crate::odometry::Motion) -> Self {
+        Self { pose: motion.pose, map: motion.map }
+    }
 }
 
 /// A [`DriftParams::same_scene_correlation`] no two frames reach: every frame
@@ -610,7 +642,7 @@ impl Sighting {
         Self { start, first_slopes: slopes, slope_sums: slopes, frames: 1, suspected: false }
     }
 
-    fn add(&mut self, slopes: &[f64; PROBE_AXES], pose: Option<Isometry3<f64>>) {
+    fn add(&mut self, slopes: &[f64; PROBE_AXES], pose: Option<RigPose>) {
         self.slope_sums.iter_mut().zip(slopes).for_each(|(sum, slope)| *sum += slope);
         self.frames += 1;
         self.start.pose = self.start.pose.or(pose);
@@ -702,11 +734,12 @@ impl DriftMonitor {
         self.observe_at(score, None)
     }
 
-    /// [`Self::observe`] for a pair taken with the rig at `pose` (in any
-    /// fixed frame: [`crate::odometry::LidarOdometry::pose`]), where that is
-    /// known: sightings then end by the distance driven and the angle turned
-    /// ([`DriftParams::sighting_distance_m`], [`DriftParams::sighting_turn_deg`]).
-    pub fn observe_at(&mut self, score: Result<&FrameScore, &Skip>, pose: Option<Isometry3<f64>>) -> DriftState {
+    /// [`Self::observe`] for a pair taken with the rig at `pose`, where that
+    /// is known: sightings then end by the distance driven and the angle
+    /// turned ([`DriftParams::sighting_distance_m`],
+    /// [`DriftParams::sighting_turn_deg`]), measured within one of the
+    /// odometry's maps ([`RigPose`]).
+    pub fn observe_at(&mut self, score: Result<&FrameScore, &Skip>, pose: Option<RigPose>) -> DriftState {
         let score = match score {
             Ok(score) => score,
             Err(_) => {
@@ -735,7 +768,7 @@ impl DriftMonitor {
         let slopes = sighting.mean_slopes();
         // One scene is one piece of evidence however long it stays in view:
         // its frames' mean slope, on top of the evidence of the scenes before.
-        let slack = if sighting.start.pose.is_some() && view.pose.is_some() {
+        let slack = if sighting.start.poses_with(&view).is_some() {
             self.params.cusum_slack_by_distance
         } else {
             self.params.cusum_slack
@@ -1102,7 +1135,7 @@ mod tests {
         let sigma = 0.004;
         let prior = Baseline { mean: [0.0; PROBE_AXES], sigma: [sigma; PROBE_AXES] };
         let vehicle = DriftParams { prior, learn_frames: 10, sighting_distance_m: 4.0, ..DriftParams::default() };
-        let at = |x: f64| Some(Isometry3::translation(x, 0.0, 0.0));
+        let at = |x: f64| Some(RigPose::in_one_frame(Isometry3::translation(x, 0.0, 0.0)));
         // Driving at 1 m a frame, a new view every frame, each 3σ out: one sighting per 4 m.
         let mut monitor = DriftMonitor::new(vehicle);
         for k in 0..12 {
@@ -1122,7 +1155,7 @@ mod tests {
         let mut turning = DriftMonitor::new(vehicle);
         for k in 0..30 {
             let heading = Isometry3::rotation(Vector3::z() * (2.0 * k as f64).to_radians());
-            turning.observe_at(Ok(&tilted_scene(1, CAMERA_X, 3.0 * sigma)), Some(heading));
+            turning.observe_at(Ok(&tilted_scene(1, CAMERA_X, 3.0 * sigma)), Some(RigPose::in_one_frame(heading)));
         }
         assert_eq!(turning.counts().sightings, 3);
         // Where the odometry lost a frame, the signature decides: a new view is a new sighting.
@@ -1136,6 +1169,15 @@ mod tests {
         assert_eq!(monitor.counts().sightings, 2);
         monitor.observe_at(Ok(&tilted_scene(102, CAMERA_X, 0.0)), at(14.0));
         assert_eq!(monitor.counts().sightings, 3);
+        // In the odometry's next map (it started again) the distance is not measured
+        // from the sighting's start, 0.5 m on though it reads: the signature decides.
+        let next_map = |x: f64| Some(RigPose { map: 2, ..at(x).unwrap() });
+        monitor.observe_at(Ok(&tilted_scene(102, CAMERA_X, 0.0)), next_map(14.5));
+        assert_eq!(monitor.counts().sightings, 3, "the same view in the next map");
+        monitor.observe_at(Ok(&tilted_scene(104, CAMERA_X, 0.0)), next_map(14.5));
+        assert_eq!(monitor.counts().sightings, 4, "a new view in the next map");
+        monitor.observe_at(Ok(&tilted_scene(106, CAMERA_X, 0.0)), next_map(15.0));
+        assert_eq!(monitor.counts().sightings, 4, "measured again in the map it started in");
         // A fixed installation counts every frame, positions or not.
         let fixed = DriftParams { same_scene_correlation: EVERY_FRAME_A_NEW_SCENE, ..vehicle };
         let mut monitor = DriftMonitor::new(fixed);

@@ -52,7 +52,7 @@ use crate::daemon::state::{now_unix_s, Decision, Persisted};
 use crate::deskew::RigVelocity;
 use crate::drift::{
     monitor_samples, score_pair, Baseline, DriftMonitor, DriftParams, DriftState, FrameScore, MonitorCounts,
-    MonitorImage, SceneSignature, SceneView,
+    MonitorImage, RigPose, SceneSignature, SceneView,
 };
 use crate::follow::{FollowCounts, JointDeskewError, MergedWindow, RigFollower};
 use crate::geometry::{CameraModel, Extrinsic};
@@ -332,7 +332,7 @@ impl Collection {
             None => {
                 let scene = SceneView {
                     signature: SceneSignature::of_image(&pair.image, &params.drift),
-                    pose: motion.map(|motion| motion.pose),
+                    pose: motion.map(RigPose::from),
                 };
                 if self.scenes.iter().any(|seen| params.drift.shows_scene(seen, &scene)) {
                     self.repeated_pairs += 1;
@@ -452,7 +452,7 @@ impl Supervisor {
         let collecting = matches!(self.phase, Phase::Collecting(_));
         let (motion, measured) = self.follow_the_rig(&mut pair, collecting);
         match &mut self.phase {
-            Phase::Monitoring => self.monitor_pair(now, &pair, motion.map(|motion| motion.pose)),
+            Phase::Monitoring => self.monitor_pair(now, &pair, motion.map(RigPose::from)),
             Phase::Collecting(collection) => {
                 if collection.add(pair, motion, measured, &self.params) {
                     return self.windows_collected();
@@ -478,7 +478,7 @@ impl Supervisor {
     }
 
     /// Scores `pair` (taken with the rig at `pose`, where the odometry knows it).
-    fn monitor_pair(&mut self, now: Instant, pair: &Pair, pose: Option<Isometry3<f64>>) -> Vec<Output> {
+    fn monitor_pair(&mut self, now: Instant, pair: &Pair, pose: Option<RigPose>) -> Vec<Output> {
         // At most rate_hz on average: the next slot is one interval after the previous
         // *slot*, not after the previous pair, so pairs arriving at the rate with jitter
         // are all scored, while a faster stream is thinned.

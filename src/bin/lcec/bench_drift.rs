@@ -16,13 +16,12 @@
 use anyhow::Result;
 use clap::Args;
 use lcec::drift::{
-    monitor_samples, score_pair, DriftMonitor, DriftParams, DriftState, FrameScore, Leading, MonitorImage, Skip,
-    PROBE_AXES,
+    monitor_samples, score_pair, DriftMonitor, DriftParams, DriftState, FrameScore, Leading, MonitorImage, RigPose,
+    Skip, PROBE_AXES,
 };
 use lcec::metrics::perturb_in_lidar_frame;
 use lcec::sim::lidar::{scan, LidarNoise};
 use lcec::sim::{random_mounting, simulate, LidarModel, SimParams};
-use nalgebra::Isometry3;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use std::time::Instant;
@@ -276,7 +275,7 @@ pub(crate) fn learn_baseline<'a>(
 
 /// A frame's score and the rig's position when it was taken, where
 /// odometry measured it (`DriftMonitor::observe_at`).
-pub(crate) type Observed<'a> = (&'a Result<FrameScore, Skip>, Option<Isometry3<f64>>);
+pub(crate) type Observed<'a> = (&'a Result<FrameScore, Skip>, Option<RigPose>);
 
 /// A frame whose position is not known: its sighting ends by signature.
 pub(crate) fn unplaced(score: &Result<FrameScore, Skip>) -> Observed<'_> {

@@ -35,7 +35,8 @@ use anyhow::Result;
 use clap::Args;
 use lcec::cloud::PointCloud;
 use lcec::drift::{
-    monitor_samples, score_pair, DriftMonitor, DriftParams, DriftState, FrameScore, MonitorImage, Skip, PROBE_AXES,
+    monitor_samples, score_pair, DriftMonitor, DriftParams, DriftState, FrameScore, MonitorImage, RigPose, Skip,
+    PROBE_AXES,
 };
 use lcec::geometry::Extrinsic;
 use lcec::metrics::perturb_in_lidar_frame;
@@ -203,7 +204,9 @@ impl Road {
         let last = poses.iter().rev().flatten().next().copied().unwrap_or_else(Isometry3::identity);
         let step_m = self.stride as f64 * STEP_M;
         self.next = offset * last * along_the_drive(step_m, self.turn);
-        frames.iter().step_by(self.stride).zip(poses).map(|(score, pose)| (score, pose.map(|p| offset * p))).collect()
+        // The drives joined into one road, in one frame (each scene's odometry map placed after the last).
+        let on_the_road = |pose: &Option<Isometry3<f64>>| pose.map(|p| RigPose::in_one_frame(offset * p));
+        frames.iter().step_by(self.stride).zip(poses).map(|(score, pose)| (score, on_the_road(pose))).collect()
     }
 }
 
