@@ -391,7 +391,7 @@ impl LidarOdometry {
             let step = jtj.cholesky().ok_or_else(unconstrained)?.solve(&-jtr);
             let update = Isometry3::new(step.fixed_rows::<3>(0).into(), step.fixed_rows::<3>(3).into());
             pose = update * pose;
-            if reached.iter().any(|before| twist_norm(&(pose * before.inverse())) < self.params.convergence) {
+            if reached.iter().any(|before| twist(&(pose * before.inverse())).norm() < self.params.convergence) {
                 break;
             }
             if reached.len() == CYCLE_POSES {
@@ -433,8 +433,7 @@ fn hold_to(
     if weight <= 0.0 {
         return;
     }
-    let off = pose * prediction.inverse();
-    let twist = Vector6::from_iterator(off.translation.vector.iter().chain(off.rotation.scaled_axis().iter()).copied());
+    let twist = twist(&(pose * prediction.inverse()));
     let strongest = |block: Matrix3<f64>| weight * block.symmetric_eigenvalues().max();
     let (linear, angular) =
         (strongest(jtj.fixed_view::<3, 3>(0, 0).into_owned()), strongest(jtj.fixed_view::<3, 3>(3, 3).into_owned()));
@@ -448,10 +447,10 @@ fn hold_to(
 /// three before, for a cycle (the weave's were of two and three poses).
 const CYCLE_POSES: usize = 4;
 
-/// The norm of the twist of `motion` (m and rad together), as of a
-/// Gauss–Newton step.
-fn twist_norm(motion: &Isometry3<f64>) -> f64 {
-    (motion.translation.vector.norm_squared() + motion.rotation.angle().powi(2)).sqrt()
+/// `motion` as a Gauss–Newton step's twist: its translation, then its
+/// rotation's scaled axis.
+fn twist(motion: &Isometry3<f64>) -> Vector6<f64> {
+    Vector6::from_iterator(motion.translation.vector.iter().chain(motion.rotation.scaled_axis().iter()).copied())
 }
 
 /// `pose` with its rotation a unit quaternion again.
