@@ -16,6 +16,7 @@ use std::process::{Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
+use lcec::daemon::queue::PAIR_BACKLOG;
 use lcec::geometry::Extrinsic;
 use lcec::io::extrinsic::{read_extrinsic_json, write_extrinsic_json};
 use lcec::metrics::{extrinsic_errors, perturb_in_lidar_frame};
@@ -503,9 +504,12 @@ fn a_drifted_extrinsic_is_recalibrated_while_the_rig_drives_and_a_replay_ends_th
     let live: serde_json::Value = serde_json::from_str(&live).unwrap();
     let (odometry, pairs) = (&live["odometry"], live["sync"]["pairs"].as_u64().unwrap());
     let dropped = live["counters"]["pairs_dropped"].as_u64().unwrap();
+    let in_a_row = live["counters"]["pairs_dropped_in_a_row_max"].as_u64().unwrap();
+    assert!(in_a_row <= dropped, "{live}");
     assert_eq!(odometry["failed"], 0, "{live}");
-    // Up to three pairs are not yet followed: two waiting in the queue, one in hand.
-    assert!(odometry["registered"].as_u64().unwrap() + dropped + 3 >= pairs, "every pair followed: {live}");
+    // Up to PAIR_BACKLOG + 1 pairs are not yet followed: those waiting in the queue, one in hand.
+    let not_yet = PAIR_BACKLOG as u64 + 1;
+    assert!(odometry["registered"].as_u64().unwrap() + dropped + not_yet >= pairs, "every pair followed: {live}");
     // A gap bridged is a pair registered after pairs the core dropped or
     // windows left without a frame (none lost, above).
     let unpaired = live["sync"]["unpaired_windows"].as_u64().unwrap();

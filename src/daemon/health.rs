@@ -176,6 +176,9 @@ pub struct Telemetry {
     pub camera_errors: AtomicU64,
     /// Pairs dropped by the core's queue.
     pub pairs_dropped: AtomicU64,
+    /// The most pairs the queue dropped in a row: the longest gap the
+    /// odometry had to bridge by prediction (`lcec::daemon::queue`).
+    pub pairs_dropped_in_a_row: AtomicU64,
     pub published: AtomicU64,
     pub publish_errors: AtomicU64,
     pub state_write_errors: AtomicU64,
@@ -213,6 +216,7 @@ impl Telemetry {
             camera_overflow: AtomicU64::new(0),
             camera_errors: AtomicU64::new(0),
             pairs_dropped: AtomicU64::new(0),
+            pairs_dropped_in_a_row: AtomicU64::new(0),
             published: AtomicU64::new(0),
             publish_errors: AtomicU64::new(0),
             state_write_errors: AtomicU64::new(0),
@@ -252,6 +256,7 @@ impl Telemetry {
             "lidar_points": n(&self.lidar.points),
             "camera_frames": n(&self.camera_frames),
             "pairs_dropped": n(&self.pairs_dropped),
+            "pairs_dropped_in_a_row_max": n(&self.pairs_dropped_in_a_row),
             "published": n(&self.published),
         });
         body["sync_skew_s"] = serde_json::json!(self.io().last_skew_s);
@@ -376,6 +381,12 @@ impl Telemetry {
             "counter",
             "Pairs dropped because the core fell behind.",
             &[("", n(&self.pairs_dropped))],
+        );
+        e.metric(
+            "pairs_dropped_in_a_row_max",
+            "gauge",
+            "The most pairs dropped in a row: the longest gap the odometry bridged by prediction.",
+            &[("", n(&self.pairs_dropped_in_a_row))],
         );
         e.metric(
             "published_total",
@@ -512,10 +523,15 @@ mod tests {
         telemetry.faults.set("camera", Some("unplugged".into()));
         telemetry.stages().follow.add(0.012);
         telemetry.stages().follow.add(0.018);
+        telemetry.pairs_dropped_in_a_row.store(3, Ordering::Relaxed);
         let text = telemetry.prometheus();
         assert!(text.contains("# TYPE lcecd_lidar_packets_total counter\nlcecd_lidar_packets_total 7\n"), "{text}");
         assert!(text.contains("lcecd_fault{source=\"camera\"} 1\n"), "{text}");
         assert!(text.contains("lcecd_fault{source=\"lidar\"} 0\n"), "{text}");
+        assert!(
+            text.contains("# TYPE lcecd_pairs_dropped_in_a_row_max gauge\nlcecd_pairs_dropped_in_a_row_max 3\n"),
+            "{text}"
+        );
         assert!(text.contains("lcecd_stage_last_seconds{stage=\"follow\"} 0.018\n"), "{text}");
         assert!(text.contains("lcecd_stage_seconds_sum{stage=\"follow\"} 0.03"), "{text}");
         assert!(text.contains("lcecd_stage_seconds_count{stage=\"follow\"} 2\n"), "{text}");

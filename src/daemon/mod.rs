@@ -1,6 +1,6 @@
 //! The always-on service's parts that are not calibration, kept free of
 //! sockets and threads where they can be: configuration, the pairing of
-//! LiDAR windows with camera frames, the drop-oldest hand-over queue, the
+//! LiDAR windows with camera frames, the thinning hand-over queue, the
 //! decision core (monitor → recalibrate → gate), persistence, and what
 //! health and metrics report. The `lcecd` binary wires them to the drivers,
 //! iceoryx2, HTTP and systemd.

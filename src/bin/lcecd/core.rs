@@ -20,7 +20,7 @@ use lcec::daemon::config::Config;
 use lcec::daemon::gate::GateParams;
 use lcec::daemon::health::{DriftSample, LiveFrame};
 use lcec::daemon::health::{FaultChange, Telemetry};
-use lcec::daemon::queue::DropOldest;
+use lcec::daemon::queue::ThinningQueue;
 use lcec::daemon::state::{Decision, Persisted, StateStore};
 use lcec::daemon::supervisor::{CalibrationJob, CalibrationReport, Output, Pair, Supervisor, SupervisorParams};
 use lcec::geometry::{CameraModel, Extrinsic};
@@ -72,7 +72,7 @@ pub struct CoreSetup {
     pub calibrator: Arc<Calibrator>,
     pub service: Persisted,
     pub store: Option<StateStore>,
-    pub pairs: Arc<DropOldest<Pair>>,
+    pub pairs: Arc<ThinningQueue<Pair>>,
     pub telemetry: Arc<Telemetry>,
     pub shutdown: watch::Receiver<bool>,
 }
@@ -135,7 +135,7 @@ struct Core {
     calibrations: rayon::ThreadPool,
     config: Config,
     telemetry: Arc<Telemetry>,
-    pairs: Arc<DropOldest<Pair>>,
+    pairs: Arc<ThinningQueue<Pair>>,
     shutdown: watch::Receiver<bool>,
     progress: Progress,
     publisher: Option<ExtrinsicPublisher>,
@@ -220,6 +220,7 @@ impl Core {
                 self.carry_out(outputs);
             }
             self.telemetry.pairs_dropped.store(self.pairs.dropped(), Ordering::Relaxed);
+            self.telemetry.pairs_dropped_in_a_row.store(self.pairs.longest_run_dropped(), Ordering::Relaxed);
             self.poll_calibration();
             while let Ok(request) = self.manual.try_recv() {
                 let answer =

@@ -21,7 +21,7 @@ use clap::Parser;
 use lcec::calibrate::{CalibrateParams, Calibrator};
 use lcec::daemon::config::{Config, SegmenterKind};
 use lcec::daemon::health::Telemetry;
-use lcec::daemon::queue::DropOldest;
+use lcec::daemon::queue::{ThinningQueue, PAIR_BACKLOG};
 use lcec::daemon::state::{now_unix_s, Persisted, Restore, StateStore};
 use lcec::geometry::{CameraModel, Extrinsic};
 use lcec::publish::Origin;
@@ -159,7 +159,7 @@ fn run(config_path: &Path) -> Result<()> {
         }
     };
     let service = extrinsic_at_start(store.as_ref(), inputs.initial);
-    let pairs = Arc::new(DropOldest::new(2));
+    let pairs = Arc::new(ThinningQueue::new(PAIR_BACKLOG));
     let (shutdown_tx, shutdown) = tokio::sync::watch::channel(false);
 
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;

@@ -2,7 +2,7 @@
 //! the pairing of LiDAR windows with camera frames (policy in
 //! [`lcec::daemon::sync`]). Every hand-over is bounded: driver → pairing
 //! (`mpsc`, the driver drops and counts when full), camera → pairing (drops
-//! and counts), pairing → core ([`DropOldest`]). A sensor that fails to open
+//! and counts), pairing → core ([`ThinningQueue`], which spreads what it drops). A sensor that fails to open
 //! is retried every [`RETRY`] with its reason on health; one that goes silent is
 //! noticed by the core from the ages below.
 //!
@@ -22,7 +22,7 @@ use anyhow::{Context, Result};
 use lcec::cloud::PointCloud;
 use lcec::daemon::config::{CameraConfig, Config, LidarModel};
 use lcec::daemon::health::{ReplayGauge, Telemetry};
-use lcec::daemon::queue::DropOldest;
+use lcec::daemon::queue::ThinningQueue;
 use lcec::daemon::supervisor::Pair;
 use lcec::daemon::sync::Synchroniser;
 use lcec_camera::frame::DeviceClockMap;
@@ -152,7 +152,7 @@ fn camera_in_step(frames: &[Duration], first: Duration, span: Duration, looping:
 pub async fn run(
     config: Config,
     recording: Option<LidarRecording>,
-    pairs: Arc<DropOldest<Pair>>,
+    pairs: Arc<ThinningQueue<Pair>>,
     telemetry: Arc<Telemetry>,
     first_pair: Arc<Notify>,
     ended: Arc<Notify>,
@@ -504,7 +504,7 @@ enum PairingEnd {
 async fn pairing(
     config: &Config,
     inputs: Inputs,
-    pairs: Arc<DropOldest<Pair>>,
+    pairs: Arc<ThinningQueue<Pair>>,
     telemetry: Arc<Telemetry>,
     first_pair: Arc<Notify>,
     mut shutdown: watch::Receiver<bool>,
@@ -539,9 +539,8 @@ async fn pairing(
                     // batch updates the clock (it may be the first after a time jump).
                     for (window, end) in accumulator.push(&batch) {
                         if let Some(pair) = pair_window(window, end, &clock, &mut sync, &telemetry) {
-                            if !pairs.push(pair) {
-                                telemetry.pairs_dropped.fetch_add(1, Ordering::Relaxed);
-                            }
+                            // Dropped pairs are counted by the queue; the core reports them.
+                            pairs.push(pair);
                             if !announced {
                                 announced = true;
                                 first_pair.notify_one();
@@ -655,7 +654,7 @@ mod tests {
         );
         let config = Config::parse(&text).unwrap();
         let recording = LidarRecording { path: "drive.pcap".into(), packets, looping: false, speed };
-        let pairs = Arc::new(DropOldest::new(64));
+        let pairs = Arc::new(ThinningQueue::new(64));
         let telemetry = Arc::new(Telemetry::new(Arc::default()));
         let (_stop, shutdown) = watch::channel(false);
         let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
