@@ -21,10 +21,11 @@ use std::sync::{Condvar, Mutex, MutexGuard};
 use std::time::Duration;
 
 /// How many pairs wait for `lcecd`'s core at most. Enough that a stall of
-/// a second at a 10 Hz LiDAR costs one pair in two, not ten in a row; few
-/// enough that a core behind by all of them scores a pair 0.8 s late (an
-/// extrinsic in service is published at once whatever the backlog), and
-/// they hold eight images (about 23 MB at 1200×800).
+/// two seconds at a 10 Hz LiDAR (20 pairs) loses runs of at most three,
+/// which the follower bridges, where a drop-oldest queue of two lost 18 in
+/// a row; few enough that a core behind by all of them scores a pair 0.8 s
+/// late (an extrinsic in service is published at once whatever the
+/// backlog), and they hold eight images (about 23 MB at 1200×800).
 pub const PAIR_BACKLOG: usize = 8;
 
 /// An item waiting, and how many were dropped in a row just before it.
