@@ -2,9 +2,10 @@
 //! the pairing of LiDAR windows with camera frames (policy in
 //! [`lcec::daemon::sync`]). Every hand-over is bounded: driver → pairing
 //! (`mpsc`, the driver drops and counts when full), camera → pairing (drops
-//! and counts), pairing → core ([`ThinningQueue`], which spreads what it drops). A sensor that fails to open
-//! is retried every [`RETRY`] with its reason on health; one that goes silent is
-//! noticed by the core from the ages below.
+//! and counts), pairing → core ([`ThinningQueue`], which spreads what it
+//! drops). A sensor that fails to open is retried every [`RETRY`] with its
+//! reason on health; one that goes silent is noticed by the core from the
+//! ages below.
 //!
 //! A LiDAR recording (`[lidar] replay`) stands in for the network: its
 //! packets and the camera's recorded frames are paced from one origin, at
