@@ -18,7 +18,7 @@
 //! --deskew streaming`, which measures how well a capture cut into such
 //! pairs ([`cut_into_windows`]) calibrates, run the same steps.
 
-use nalgebra::{Isometry3, UnitQuaternion, UnitVector3};
+use nalgebra::{Isometry3, UnitQuaternion, UnitVector3, Vector3};
 use serde::Serialize;
 use thiserror::Error;
 
@@ -206,7 +206,11 @@ impl RigFollower {
     /// which it left at `velocity`, the mean of a step `step_s` long: that
     /// velocity's pose then, and `across_a_gap` (windows dropped or lost
     /// between), that pose turned about the rig's last turn axis by every
-    /// [`TURN_SWEEP_STEP_RAD`] within what its turn may be off by. The rate
+    /// [`TURN_SWEEP_STEP_RAD`] within what its turn may be off by; before
+    /// any step turned, about the LiDAR's own z (a LiDAR is mounted with z
+    /// near the vertical, and the registration mends a tilt; until stop 50
+    /// such a gap went unswept, and a rig that began to turn in it was
+    /// lost). The rate
     /// was measured half a step before the last window, so at
     /// [`MAX_TURN_ACCELERATION_RADPS2`] (α) the turn over `period_s` (T) is
     /// off by up to α·T·(T + step)/2. Why: a dropped pair
@@ -223,9 +227,10 @@ impl RigFollower {
         across_a_gap: bool,
     ) -> Vec<Isometry3<f64>> {
         let predicted = velocity.pose_after(period_s);
-        let Some(axis) = self.turn_axis.filter(|_| across_a_gap) else {
+        if !across_a_gap {
             return vec![predicted];
-        };
+        }
+        let axis = self.turn_axis.unwrap_or_else(Vector3::z_axis);
         let spread = MAX_TURN_ACCELERATION_RADPS2 * period_s * (period_s + step_s) / 2.0;
         let steps = (spread.min(MAX_TURN_SWEEP_RAD) / TURN_SWEEP_STEP_RAD).round() as i32;
         (-steps..=steps)
@@ -813,6 +818,47 @@ mod tests {
             let counts =
                 assert_followed_within_5_cm(&windows, &rig, taken, None, &format!("{gap} dropped from {from}"));
             assert_eq!(counts.across_gaps, 1, "{gap} dropped from {from}");
+        }
+    }
+
+    #[test]
+    fn a_rig_that_begins_to_turn_while_pairs_are_dropped_is_followed() {
+        // Standing for a second, then turning on the spot at 150°/s² (the
+        // most `MAX_TURN_ACCELERATION_RADPS2` allows for) up to 45°/s, the
+        // first pairs of the turn dropped. No step before the gap turned,
+        // so none showed the rig's vertical: until the sweep took the
+        // LiDAR's z for it, four dropped went unswept, 15° of turn, and the
+        // rig was lost (14.5° off). Each pair through the turn's first 36°
+        // within 0.5° (measured up to 0.06°) and 5 cm (3.3 cm) of where it stood.
+        let scene = Scene::generate(3);
+        let (acceleration, top_rate) = (MAX_TURN_ACCELERATION_RADPS2, 45_f64.to_radians());
+        let yaw = move |t: f64| {
+            let (turning_s, ramp_s) = ((t - 1.0).max(0.0), top_rate / acceleration);
+            let ramped_s = turning_s.min(ramp_s);
+            0.5 * acceleration * ramped_s * ramped_s + top_rate * (turning_s - ramped_s)
+        };
+        let rig = move |t: f64| {
+            Isometry3::from_parts(Default::default(), UnitQuaternion::from_euler_angles(0.0, 0.0, yaw(t)))
+        };
+        for gap in 2..=4 {
+            let mut follower = RigFollower::new(OdometryParams::default());
+            for k in (0..20).filter(|k| !(10..10 + gap).contains(k)) {
+                let (mut cloud, centre_ns) = drive_window_from(&scene, k, rig);
+                let motion = follower.follow(&mut cloud, centre_ns, 0.0);
+                let pose = motion.unwrap_or_else(|| panic!("{gap} dropped: pair {k} registered")).pose;
+                let (_, _, measured_yaw) = pose.rotation.euler_angles();
+                let turned = yaw(centre_ns as f64 * 1e-9) - yaw(0.05);
+                let off = (measured_yaw - turned + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                    - std::f64::consts::PI;
+                assert!(
+                    off.abs() < 0.5_f64.to_radians() && pose.translation.vector.norm() < 0.05,
+                    "{gap} dropped: pair {k} at {:.2}° for {:.2}°, {:.3} m from where it stood",
+                    measured_yaw.to_degrees(),
+                    turned.to_degrees(),
+                    pose.translation.vector.norm()
+                );
+            }
+            assert_eq!(follower.counts().across_gaps, 1, "{gap} dropped");
         }
     }
 
