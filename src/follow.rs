@@ -304,8 +304,10 @@ const MAX_TURN_DEPARTURE_DEG: f64 = 1.0;
 /// alike within what a changed sample moves; with the odometry held to
 /// its predictions (stop 48), placed 71, jointly 75, this window's choice
 /// 75; its registrations stopping on a cycle (stop 49), placed 73, jointly
-/// 75, this window's choice 77 (README, *Calibrating while driving*, *Held
-/// to its prediction*).
+/// 75, this window's choice 77; on seeds 80–159, 76, 76 and 73: on a
+/// steady road the choice is no better than either alone, and it is made
+/// for the rigs that are not steady (README, *Calibrating while driving*,
+/// *Held to its prediction*).
 #[derive(Debug, Clone)]
 pub struct MergedWindow {
     placed: PointCloud,
