@@ -506,6 +506,7 @@ fn a_drifted_extrinsic_is_recalibrated_while_the_rig_drives_and_a_replay_ends_th
     let dropped = live["counters"]["pairs_dropped"].as_u64().unwrap();
     let in_a_row = live["counters"]["pairs_dropped_in_a_row_max"].as_u64().unwrap();
     assert!(in_a_row <= dropped, "{live}");
+    assert!(live["counters"]["pairs_waiting"].as_u64().unwrap() <= PAIR_BACKLOG as u64, "{live}");
     assert_eq!(odometry["failed"], 0, "{live}");
     // Up to PAIR_BACKLOG + 1 pairs are not yet followed: those waiting in the queue, one in hand.
     let not_yet = PAIR_BACKLOG as u64 + 1;

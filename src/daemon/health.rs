@@ -179,6 +179,9 @@ pub struct Telemetry {
     /// The most pairs the queue dropped in a row: the longest gap the
     /// odometry had to bridge by prediction (`lcec::daemon::queue`).
     pub pairs_dropped_in_a_row: AtomicU64,
+    /// Pairs waiting for the core when it last took one: above zero for
+    /// long, the core is behind and about to drop pairs.
+    pub pairs_waiting: AtomicU64,
     pub published: AtomicU64,
     pub publish_errors: AtomicU64,
     pub state_write_errors: AtomicU64,
@@ -217,6 +220,7 @@ impl Telemetry {
             camera_errors: AtomicU64::new(0),
             pairs_dropped: AtomicU64::new(0),
             pairs_dropped_in_a_row: AtomicU64::new(0),
+            pairs_waiting: AtomicU64::new(0),
             published: AtomicU64::new(0),
             publish_errors: AtomicU64::new(0),
             state_write_errors: AtomicU64::new(0),
@@ -257,6 +261,7 @@ impl Telemetry {
             "camera_frames": n(&self.camera_frames),
             "pairs_dropped": n(&self.pairs_dropped),
             "pairs_dropped_in_a_row_max": n(&self.pairs_dropped_in_a_row),
+            "pairs_waiting": n(&self.pairs_waiting),
             "published": n(&self.published),
         });
         body["sync_skew_s"] = serde_json::json!(self.io().last_skew_s);
@@ -387,6 +392,12 @@ impl Telemetry {
             "gauge",
             "The most pairs dropped in a row: the longest gap the odometry bridged by prediction.",
             &[("", n(&self.pairs_dropped_in_a_row))],
+        );
+        e.metric(
+            "pairs_waiting",
+            "gauge",
+            "Pairs waiting for the core when it last took one; at the backlog's bound the core drops pairs.",
+            &[("", n(&self.pairs_waiting))],
         );
         e.metric(
             "published_total",
@@ -524,6 +535,7 @@ mod tests {
         telemetry.stages().follow.add(0.012);
         telemetry.stages().follow.add(0.018);
         telemetry.pairs_dropped_in_a_row.store(3, Ordering::Relaxed);
+        telemetry.pairs_waiting.store(5, Ordering::Relaxed);
         let text = telemetry.prometheus();
         assert!(text.contains("# TYPE lcecd_lidar_packets_total counter\nlcecd_lidar_packets_total 7\n"), "{text}");
         assert!(text.contains("lcecd_fault{source=\"camera\"} 1\n"), "{text}");
@@ -532,6 +544,7 @@ mod tests {
             text.contains("# TYPE lcecd_pairs_dropped_in_a_row_max gauge\nlcecd_pairs_dropped_in_a_row_max 3\n"),
             "{text}"
         );
+        assert!(text.contains("# TYPE lcecd_pairs_waiting gauge\nlcecd_pairs_waiting 5\n"), "{text}");
         assert!(text.contains("lcecd_stage_last_seconds{stage=\"follow\"} 0.018\n"), "{text}");
         assert!(text.contains("lcecd_stage_seconds_sum{stage=\"follow\"} 0.03"), "{text}");
         assert!(text.contains("lcecd_stage_seconds_count{stage=\"follow\"} 2\n"), "{text}");

@@ -187,6 +187,7 @@ impl Core {
         while !*self.shutdown.borrow() {
             self.progress.mark();
             if let Some(pair) = self.pairs.pop_timeout(Duration::from_millis(100)) {
+                self.telemetry.pairs_waiting.store(self.pairs.len() as u64, Ordering::Relaxed);
                 if self.last_live_frame.is_none_or(|t| t.elapsed() >= LIVE_FRAME_EVERY) {
                     self.last_live_frame = Some(Instant::now());
                     self.telemetry.set_live_frame(LiveFrame { image: pair.image.clone(), cloud: pair.cloud.clone() });
