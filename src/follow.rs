@@ -524,6 +524,11 @@ mod tests {
         assert!(cut_into_windows(&PointCloud { time: None, ..capture.clone() }, first, 0.1, 3).is_empty());
     }
 
+    /// How far apart two headings are (rad, 0 to π), across the ±π wrap.
+    fn heading_off(a: f64, b: f64) -> f64 {
+        ((a - b + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI).abs()
+    }
+
     /// Follows a rig turning on the spot to heading `yaw(t)` (rad) for
     /// `windows` 0.1 s windows of scene 3: a point shot at time t is seen
     /// from that heading, so a window smears by its turn. Asserts each
@@ -556,10 +561,8 @@ mod tests {
             let (_, _, measured_yaw) = motion.pose.rotation.euler_angles();
             // The pose is the heading of the window's centre relative to the first's.
             let turned = yaw(centre_s) - yaw(0.05);
-            let off =
-                (measured_yaw - turned + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
             assert!(
-                off.abs() < 0.5_f64.to_radians(),
+                heading_off(measured_yaw, turned) < 0.5_f64.to_radians(),
                 "window {k}: yaw {:.2}° for {:.2}°",
                 measured_yaw.to_degrees(),
                 turned.to_degrees()
@@ -829,8 +832,8 @@ mod tests {
         // most `MAX_TURN_ACCELERATION_RADPS2` allows for) up to 45°/s, the
         // first pairs of the turn dropped. No step before the gap turned,
         // so none showed the rig's vertical: until the sweep took the
-        // LiDAR's z for it, four dropped went unswept, 15° of turn, and the
-        // rig was lost (14.5° off). Each pair through the turn's first 36°
+        // LiDAR's z for it, four dropped went unswept, and the pair after
+        // them, 13.5° on, was registered at 0.02°: the rig was lost. Each pair through the turn's first 36°
         // within 0.5° (measured up to 0.06°) and 5 cm (3.3 cm) of where it stood.
         let scene = Scene::generate(3);
         let (acceleration, top_rate) = (MAX_TURN_ACCELERATION_RADPS2, 45_f64.to_radians());
@@ -839,9 +842,7 @@ mod tests {
             let ramped_s = turning_s.min(ramp_s);
             0.5 * acceleration * ramped_s * ramped_s + top_rate * (turning_s - ramped_s)
         };
-        let rig = move |t: f64| {
-            Isometry3::from_parts(Default::default(), UnitQuaternion::from_euler_angles(0.0, 0.0, yaw(t)))
-        };
+        let rig = move |t: f64| Isometry3::rotation(Vector3::z() * yaw(t));
         for gap in 2..=4 {
             let mut follower = RigFollower::new(OdometryParams::default());
             for k in (0..20).filter(|k| !(10..10 + gap).contains(k)) {
@@ -850,10 +851,8 @@ mod tests {
                 let pose = motion.unwrap_or_else(|| panic!("{gap} dropped: pair {k} registered")).pose;
                 let (_, _, measured_yaw) = pose.rotation.euler_angles();
                 let turned = yaw(centre_ns as f64 * 1e-9) - yaw(0.05);
-                let off = (measured_yaw - turned + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
-                    - std::f64::consts::PI;
                 assert!(
-                    off.abs() < 0.5_f64.to_radians() && pose.translation.vector.norm() < 0.05,
+                    heading_off(measured_yaw, turned) < 0.5_f64.to_radians() && pose.translation.vector.norm() < 0.05,
                     "{gap} dropped: pair {k} at {:.2}° for {:.2}°, {:.3} m from where it stood",
                     measured_yaw.to_degrees(),
                     turned.to_degrees(),
