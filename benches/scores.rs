@@ -1,14 +1,15 @@
 //! The calibration's kernels at one pose, on a scene of the speed bench's
 //! kind (`lcec bench speed`: Mid-70, 5.5 s of points, 1200×800; seed 0 here,
-//! seed 1 there, so the figures in the README stay comparable): one NID tally of
-//! the fitting samples (alone, and with the consistency score's segment
-//! landings, as the judge tallies them) and one edge score, per pyramid
-//! level — a calibration runs about a thousand of each (README, *Speed*) —
-//! (and both in the samples' order before the scorer sorts them), one LIP
-//! render and its segmentation, which each iteration of the virtual-camera
-//! loop runs in sequence while the other core searches, and the camera
-//! image's partition, which the scorer cuts once. `RAYON_NUM_THREADS=1 cargo
-//! bench --bench scores` gives the per-thread cost.
+//! seed 1 there, so the figures in docs/measurements/calibration.md stay
+//! comparable): one NID tally of the fitting samples (alone, and with the
+//! consistency score's segment landings, as the judge tallies them) and one
+//! edge score, per pyramid level — a calibration runs about a thousand of
+//! each (docs/measurements/calibration.md, *Speed*) — (and both in the
+//! samples' order before the scorer sorts them), one LIP render and its
+//! segmentation, which each iteration of the virtual-camera loop runs in
+//! sequence while the other core searches, and the camera image's partition,
+//! which the scorer cuts once. `RAYON_NUM_THREADS=1 cargo bench --bench
+//! scores` gives the per-thread cost.
 use criterion::{criterion_group, criterion_main, Criterion};
 use lcec::calibrate::CalibrateParams;
 use lcec::consistency::nid_and_unexplained_variance;

@@ -138,10 +138,10 @@ pub struct CalibrateParams {
     /// about half as much between two poses as one camera's, so the absolute
     /// NID margin, set on single frames, refused most good rig answers; the
     /// judge's gain is in the landscape's own units. 10 was chosen on 32
-    /// starts of the nuScenes rig (README, *What the guard refused*): its
-    /// answers within 1° / 0.1 m gained 7.4–15.8, the others at most 8.7;
-    /// on 32 starts more it returned 15 answers, all within, where the NID
-    /// margin alone returned 6.
+    /// starts of the nuScenes rig (docs/measurements/calibration.md, *What
+    /// the guard refused*): its answers within 1° / 0.1 m gained 7.4–15.8,
+    /// the others at most 8.7; on 32 starts more it returned 15 answers, all
+    /// within, where the NID margin alone returned 6.
     pub min_judged_gain: f64,
     /// How far (m) the final NID polish may move the judged result on NID
     /// alone. The polish is there for the last digits; a longer walk is kept
@@ -152,7 +152,8 @@ pub struct CalibrateParams {
     /// 0.87 worse), while the long walks that help are ones the judge
     /// prefers too (Mid-360 seed 20: 0.18 m, 0.64° / 0.25 m → 0.30° /
     /// 0.075 m, judged 0.94 better). On the 120 scenes of `bench accuracy
-    /// --seeds 40` every other polish walked at most 0.08 m (README).
+    /// --seeds 40` every other polish walked at most 0.08 m
+    /// (docs/measurements/calibration.md, *The NID polish's reach*).
     pub polish_free_walk_m: f64,
     /// Coarse grid over yaw and pitch before the first LIP, scored by NID and
     /// edges (`None`: start the virtual camera exactly at the initial
@@ -219,13 +220,14 @@ impl Default for CoarseSearch {
 /// Swings of the judged result along the valley that a sideways shift of
 /// the camera and a yaw make together (see [`scan_the_valley`]).
 ///
-/// Chosen on `lcec bench accuracy --seeds 80` (README, *The valley scan*):
-/// the scenes a search had left 1.8–3.2° and 0.16–0.38 m along that valley
-/// (Mid-70 seed 31, spin64 seeds 11, 58 and 74) came within, and no other
-/// synthetic answer moved; vertical swings and a 21 m pivot as well (2.5
-/// times the scorings) solved none more. On seeds 80–119, never seen while
-/// choosing, it moved one answer (spin64 seed 113: 1.33° / 0.22 m → 0.46° /
-/// 0.20 m) and no within-count.
+/// Chosen on `lcec bench accuracy --seeds 80`
+/// (docs/measurements/calibration.md, *The valley scan*): the scenes a
+/// search had left 1.8–3.2° and 0.16–0.38 m along that valley (Mid-70 seed
+/// 31, spin64 seeds 11, 58 and 74) came within, and no other synthetic
+/// answer moved; vertical swings and a 21 m pivot as well (2.5 times the
+/// scorings) solved none more. On seeds 80–119, never seen while choosing,
+/// it moved one answer (spin64 seed 113: 1.33° / 0.22 m → 0.46° / 0.20 m)
+/// and no within-count.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ValleyScan {
     /// Turns (°), each tried both ways.
@@ -506,10 +508,10 @@ impl Calibrator {
         times.refine += t.elapsed();
         let mut found = self.search(frames, &primary, &scorer, initial, &mut times)?;
         // A rig's pooled scores have a wide basin that a search from several
-        // degrees off often misses by stopping short (README, *Cameras of one
-        // rig*): later rounds start again, coarse grid and all, from the
-        // answer before, and replace it when the held-out NID and the edges
-        // are no worse there.
+        // degrees off often misses by stopping short
+        // (docs/measurements/calibration.md, *Cameras of one rig*): later
+        // rounds start again, coarse grid and all, from the answer before, and
+        // replace it when the held-out NID and the edges are no worse there.
         // What the scores say of the answer kept, for the rounds and the guard.
         let judge = found.judge;
         let mut evidence = Evidence::of(&scorer, &judge, &found.t_camera_lidar);
@@ -544,7 +546,8 @@ impl Calibrator {
         // dense refinement usually moved — so a result they disagree with
         // reports a wide one. At the estimate instead, the true error lay
         // inside the 95 % ellipsoid on 14 of 20 scenes of each synthetic
-        // suite; here on 17–18 of 20 (`lcec bench accuracy`, README).
+        // suite; here on 17–18 of 20 (`lcec bench accuracy`,
+        // docs/measurements/calibration.md).
         let (solution, pooled) = (&found.solution, &found.pooled);
         let covariance = match solution {
             Some(s) => {
@@ -643,7 +646,8 @@ impl Calibrator {
         // further out (Pandar64 ours_1 was returned 3.7° off, worse than its
         // 3° start), and in the NID polish, meant for the last digits, NID
         // alone carried some Mid-360 scenes 3–7 cm along the valley to where
-        // it is biased (README, *Measured*).
+        // it is biased (docs/measurements/calibration.md, *Accuracy: how
+        // each choice was made*).
         let pivot = params.refine.then(|| scorer.median_depth(start)).flatten();
         let beside_loop = || {
             if !params.refine {

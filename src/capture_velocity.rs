@@ -14,8 +14,8 @@
 //!    few surfaces, and one window registered a little sideways along a
 //!    wall — the direction such a scene constrains least — stays in the
 //!    estimate: of 40 synthetic Mid-70 drives at 10 m/s, 4 came out more
-//!    than 0.3 m/s or 0.03 rad/s off, up to 0.96 m/s (README, *Calibrating
-//!    while driving*).
+//!    than 0.3 m/s or 0.03 rad/s off, up to 0.96 m/s
+//!    (docs/measurements/driving.md, *Calibrating while driving*).
 //! 2. **The capture jointly**: the whole capture deskewed by that estimate,
 //!    every (downsampled) point paired with the nearest points of *other*
 //!    windows (their centroid), and Gauss–Newton on the velocity itself. Two points on one
@@ -52,8 +52,8 @@ pub struct CaptureVelocityParams {
     /// The first stage's registration. Its voxels are half `lcecd`'s: a
     /// 0.1 s Mid-70 window downsampled at 1.5 m keeps about 200 points, too
     /// few (0.14 m/s median error over 40 synthetic drives, against 0.03 at
-    /// 0.5 m, whose windows keep about 550; README, *Calibrating while
-    /// driving*).
+    /// 0.5 m, whose windows keep about 550; docs/measurements/driving.md,
+    /// *Calibrating while driving*).
     pub odometry: OdometryParams,
     /// Voxel edge (m) of the joint stage: its points downsampled per window
     /// at this edge, the map's at half of it, and a point's nearest map
@@ -218,7 +218,7 @@ fn downsampled(
 /// move at, as `lcecd`'s streaming odometry knows it), every source point
 /// paired with its nearest map points of other windows. `initial` must lie
 /// within about the 1 m pairing distance over the capture; from standing
-/// still it converged on no 10 m/s drive (README).
+/// still it converged on no 10 m/s drive (docs/measurements/driving.md).
 pub fn refined_velocity(
     cloud: &PointCloud,
     initial: RigVelocity,

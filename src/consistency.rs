@@ -12,12 +12,12 @@
 //! Why beside NID and the edges ([`crate::refine`], [`crate::edges`]): both of
 //! those pool the whole image into one histogram or one mean, so on a sparse
 //! real sweep a pose can trade a few misaligned objects for many points on
-//! texture. This score asks every segment on its own. Measured with
-//! `lcec bench landscape` on the 16 real frames of `../shared/data/real/`
-//! (±6° rotation grid, full resolution): NID and edges combined rank a pose
-//! within 1° of the reference first on 8; with this score added, on 11
-//! (with the points that bench sampled then; the README says how much the
-//! sample alone moves such counts).
+//! texture. This score asks every segment on its own. Measured with `lcec
+//! bench landscape` on the 16 real frames of `../shared/data/real/` (±6°
+//! rotation grid, full resolution): NID and edges combined rank a pose within
+//! 1° of the reference first on 8; with this score added, on 11 (with the
+//! points that bench sampled then; docs/measurements/calibration.md, *Why the
+//! real frames fail*, says how much the sample alone moves such counts).
 //!
 //! The segments are the weight-free segmenter's whole partition
 //! ([`crate::segment::Partition`]), not its size-limited masks: the road and

@@ -126,10 +126,10 @@ pub struct DriftParams {
     /// The slack of a sighting that ends by distance: lower, because such
     /// sightings are fewer and nearer independent (a scene's offset half gone
     /// 4 m on), so each carries more of the road's evidence. On a simulated
-    /// drive, 4 m sightings with 0.75 found the bench's drifts within 3 s
-    /// in 67–100 % of trials at 10–30 m/s, against 59–100 % with 1, for
-    /// 51 / 12 / 8 false alarms an hour against 34 / 10 / 8 (README,
-    /// *Sightings that end by distance*).
+    /// drive, 4 m sightings with 0.75 found the bench's drifts within 3 s in
+    /// 67–100 % of trials at 10–30 m/s, against 59–100 % with 1, for
+    /// 51 / 12 / 8 false alarms an hour against 34 / 10 / 8
+    /// (docs/measurements/lcecd.md, *Sightings that end by distance*).
     pub cusum_slack_by_distance: f64,
     pub suspect_at: f64,
     pub degraded_at: f64,
@@ -149,15 +149,15 @@ pub struct DriftParams {
     /// drive a sighting so lasts about a metre while a scene's slope offset
     /// is half gone only about 4 m on (`lcec bench sightings`); from 0.6 the
     /// sightings would last about 3 m and the monitor false-alarm less, but a
-    /// third of different scenes would be called the same (README, *On a
-    /// continuous drive*).
+    /// third of different scenes would be called the same
+    /// (docs/measurements/lcecd.md, *On a continuous drive*).
     pub same_scene_correlation: f64,
     /// Where the rig's position is known ([`DriftMonitor::observe_at`], from
     /// [`crate::odometry`]), a sighting lasts until the rig is this far (m)
     /// from where it began, and the signature is not asked: a scene's offset
     /// is half gone about 4 m on, and sightings that end by distance do not
-    /// count one stretch of road several times (README, *Sightings that end
-    /// by distance*).
+    /// count one stretch of road several times (docs/measurements/lcecd.md,
+    /// *Sightings that end by distance*).
     pub sighting_distance_m: f64,
     /// Where the rig's pose is known, a sighting also ends once the rig has
     /// turned this far (°) from its heading at the sighting's start: a rig

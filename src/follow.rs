@@ -296,18 +296,18 @@ const MAX_TURN_DEPARTURE_DEG: f64 = 1.0;
 /// points as measured, on one time axis from that picture's instant. The
 /// second is what [`MergedWindow::deskewed_jointly`] deskews as one capture
 /// by one velocity, refined over the whole window: on synthetic 10 m/s
-/// Mid-70 drives through the scenes' boxes, 1 s captures cut into pairs
-/// and placed by the streaming odometry calibrated within 1° / 0.1 m on 11
-/// of 20 seeds, deskewed so on 17, where the true velocity gives 16; on a
-/// road cleared through them (stop 47), of 80 seeds, placed 72, jointly
-/// 75, the true velocity 75, and this window's choice between the two 72:
-/// alike within what a changed sample moves; with the odometry held to
-/// its predictions (stop 48), placed 71, jointly 75, this window's choice
-/// 75; its registrations stopping on a cycle (stop 49), placed 73, jointly
-/// 75, this window's choice 77; on seeds 80–159, 76, 76 and 73: on a
-/// steady road the choice is no better than either alone, and it is made
-/// for the rigs that are not steady (README, *Calibrating while driving*,
-/// *Held to its prediction*).
+/// Mid-70 drives through the scenes' boxes, 1 s captures cut into pairs and
+/// placed by the streaming odometry calibrated within 1° / 0.1 m on 11 of
+/// 20 seeds, deskewed so on 17, where the true velocity gives 16; on a road
+/// cleared through them (stop 47), of 80 seeds, placed 72, jointly 75, the
+/// true velocity 75, and this window's choice between the two 72: alike
+/// within what a changed sample moves; with the odometry held to its
+/// predictions (stop 48), placed 71, jointly 75, this window's choice 75;
+/// its registrations stopping on a cycle (stop 49), placed 73, jointly 75,
+/// this window's choice 77; on seeds 80–159, 76, 76 and 73: on a steady
+/// road the choice is no better than either alone, and it is made for the
+/// rigs that are not steady (docs/measurements/driving.md, *Calibrating
+/// while driving*; docs/measurements/lcecd.md, *Held to its prediction*).
 #[derive(Debug, Clone)]
 pub struct MergedWindow {
     placed: PointCloud,
@@ -611,11 +611,11 @@ mod tests {
     fn a_weaving_rigs_poses_do_not_hang_on_the_odometrys_iteration_cap() {
         // Held to their predictions, five of these registrations went round
         // two or three poses millimetres apart until the odometry's cap of
-        // 50 iterations (README, *Held to its prediction*), so the pose
-        // each returned was whichever the cap stopped on: with a cap of 51
-        // the first pair to move, the fourth, lay 0.9 mm elsewhere. Stopping
-        // on a cycle, the cap is not reached and the poses are the same
-        // whatever it is.
+        // 50 iterations (docs/measurements/lcecd.md, *Held to its
+        // prediction*), so the pose each returned was whichever the cap
+        // stopped on: with a cap of 51 the first pair to move, the fourth,
+        // lay 0.9 mm elsewhere. Stopping on a cycle, the cap is not reached
+        // and the poses are the same whatever it is.
         let (windows, _) = weave();
         let poses = |max_iterations| {
             let mut follower = RigFollower::new(OdometryParams { max_iterations, ..OdometryParams::default() });

@@ -212,7 +212,7 @@ impl ScoredFrame {
 /// within 1° / 0.1 m. At 0.5 and at 1, Pandar64 ours_1 is returned with a
 /// rotation worse than its 3° start (3.4°, 4.8°). At 0.75 the synthetic suites
 /// keep their gains and no real result comes back with a worse rotation than
-/// its start (the README has the figures).
+/// its start (docs/measurements/calibration.md has the figures).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct JudgeWeights {
     pub edge: f64,

@@ -1,11 +1,11 @@
 //! LiDAR odometry: how far the rig has moved, from its own point windows.
 //!
 //! The drift monitor needs to know when the view in front of the camera is
-//! new ground (README, *On a continuous drive*): a scene's slope offset
-//! persists for metres of travel, while the image signature calls a frame new
-//! after about one, so a road's correlated offsets count many times over.
-//! `lcecd` has no wheel odometry or vehicle bus, so it measures travel from
-//! the LiDAR windows it receives anyway.
+//! new ground (docs/measurements/lcecd.md, *On a continuous drive*): a
+//! scene's slope offset persists for metres of travel, while the image
+//! signature calls a frame new after about one, so a road's correlated
+//! offsets count many times over. `lcecd` has no wheel odometry or vehicle
+//! bus, so it measures travel from the LiDAR windows it receives anyway.
 //!
 //! The method is KISS-ICP's (Vizzo et al., "KISS-ICP: In Defense of
 //! Point-to-Point ICP", RA-L 2023) with two changes: each window is
@@ -412,7 +412,8 @@ impl LidarOdometry {
 /// by what lies ahead, and the registration slid: followed along the
 /// synthetic scenes' roads at 10 m/s, the worst step of a 20 m drive was
 /// 0.82 m off (median of 16 scenes; worst 3.7 m), held so 0.21 m (0.78);
-/// at 20 m/s 1.37 → 0.20 m (README, *Held to its prediction*). A
+/// at 20 m/s 1.37 → 0.20 m (docs/measurements/lcecd.md, *Held to its
+/// prediction*). A
 /// direction the points constrain moves as they say (at 1e-3 the prior
 /// is a thousandth of their weight there), one they barely constrain
 /// stays where the prediction put it. Heavier weights held the roads

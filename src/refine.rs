@@ -671,10 +671,10 @@ pub fn pattern_search_levels(
 /// one level: each score is a whole pass over the samples, and a search
 /// returns to poses it has scored — a level entered where the last one
 /// ended, the answer's own score, and two half steps landing, bit for bit,
-/// where one whole step was tried and refused (11–18 % of the scorings on
-/// a smooth bowl, 13 % of a calibration's: README, *Speed*). Keyed by the
-/// pose's bits: a score is a function of its pose, so reuse cannot change
-/// a result.
+/// where one whole step was tried and refused (11–18 % of the scorings on a
+/// smooth bowl, 13 % of a calibration's: docs/measurements/calibration.md,
+/// *Speed*). Keyed by the pose's bits: a score is a function of its pose,
+/// so reuse cannot change a result.
 struct ScoreMemo<F> {
     score: F,
     known: FxHashMap<(usize, [u64; 7]), Option<f64>>,

@@ -52,9 +52,9 @@ fn a_capture_taken_while_driving_calibrates_once_deskewed() {
     // Mid-70 seed 1, 1 s of points while the rig drives 10 m forward; the
     // picture at the window's centre. As measured (each point from where the
     // rig was at its time) the scene is smeared over those 10 m and the
-    // calibration misses (README, *Calibrating while driving*: 0.60° /
-    // 0.46 m); deskewed by the rig's velocity into the picture's instant, it
-    // is within the standing targets.
+    // calibration misses (docs/measurements/driving.md, *Calibrating while
+    // driving*: 0.60° / 0.46 m); deskewed by the rig's velocity into the
+    // picture's instant, it is within the standing targets.
     let (speed, seconds) = (10.0, 1.0);
     let f = simulate(&SimParams { seed: 1, seconds: Some(seconds), speed_mps: speed, ..Default::default() });
     let calibrate = |cloud: &PointCloud| {

@@ -14,7 +14,7 @@ use serde::Deserialize;
 /// packets are paced by the host's timer, whose 1 ms resolution is, at 10×,
 /// 10 ms of the recording the pairing reads its clock from: a sixth of its
 /// default 60 ms skew limit. (On this project's 2-core machine the core fell
-/// behind before that: README, *Replayed faster*.)
+/// behind before that: docs/measurements/lcecd.md, *Replayed faster*.)
 pub const MAX_REPLAY_SPEED: f64 = 10.0;
 
 /// A configuration that cannot be used.
