@@ -185,32 +185,36 @@ struct Timed {
     window: i64,
 }
 
-/// The first point of each window's voxels of edge `size`, within the
-/// first stage's ranges; the windows counted from `first_s`.
-fn downsampled(
+/// The joint stage's two samples of a capture, in one pass: the first point
+/// of each window's voxels of edge `voxel_m` (the points paired) and of edge
+/// `voxel_m / 2` (the map they are paired with), within the first stage's
+/// ranges; the windows counted from `first_s`.
+fn source_and_map(
     cloud: &PointCloud,
     times: &[f64],
     (first_s, middle_s): (f64, f64),
-    size: f64,
     params: &CaptureVelocityParams,
-) -> Vec<Timed> {
+) -> (Vec<Timed>, Vec<Timed>) {
     let (min2, max2) = (params.odometry.min_range_m.powi(2), params.odometry.max_range_m.powi(2));
-    let mut seen = FxHashSet::default();
-    cloud
-        .points
-        .iter()
-        .zip(times)
-        .filter_map(|(p, &t)| {
-            let point = p.cast::<f64>();
-            let window = window_of(t, first_s, params.window_s);
-            let [x, y, z] = voxel_of(&point, size);
-            ((min2..=max2).contains(&point.coords.norm_squared()) && seen.insert((x, y, z, window))).then_some(Timed {
-                point,
-                tau: t - middle_s,
-                window,
-            })
-        })
-        .collect()
+    let (mut source, mut map) = (Vec::new(), Vec::new());
+    let (mut source_voxels, mut map_voxels) = (FxHashSet::default(), FxHashSet::default());
+    for (p, &t) in cloud.points.iter().zip(times) {
+        let point = p.cast::<f64>();
+        if !(min2..=max2).contains(&point.coords.norm_squared()) {
+            continue;
+        }
+        let window = window_of(t, first_s, params.window_s);
+        let timed = Timed { point, tau: t - middle_s, window };
+        for (voxel_m, seen, kept) in
+            [(params.voxel_m, &mut source_voxels, &mut source), (0.5 * params.voxel_m, &mut map_voxels, &mut map)]
+        {
+            let [x, y, z] = voxel_of(&point, voxel_m);
+            if seen.insert((x, y, z, window)) {
+                kept.push(timed);
+            }
+        }
+    }
+    (source, map)
 }
 
 /// The second stage, also on its own: the capture's velocity by
@@ -227,8 +231,7 @@ pub fn refined_velocity(
     let times = cloud.time.as_deref().ok_or(VelocityError::NoTimes)?;
     let (first_s, last_s) = cloud.time_span().ok_or(VelocityError::NoTimes)?;
     let span = (first_s, 0.5 * (first_s + last_s));
-    let source = downsampled(cloud, times, span, params.voxel_m, params);
-    let map = downsampled(cloud, times, span, 0.5 * params.voxel_m, params);
+    let (source, map) = source_and_map(cloud, times, span, params);
     let mut velocity = initial;
     let mut last_step = f64::INFINITY;
     for _ in 0..params.max_iterations {
@@ -278,8 +281,8 @@ pub fn cross_window_spread(placed: &PointCloud, capture: &PointCloud, params: &C
     let times = capture.time.as_deref().filter(|times| times.len() == placed.len())?;
     let span = capture.time_span()?;
     let span = (span.0, 0.5 * (span.0 + span.1));
-    let source = downsampled(placed, times, span, params.voxel_m, params);
-    let map = PlacedMap::new(downsampled(placed, times, span, 0.5 * params.voxel_m, params), params.voxel_m);
+    let (source, map) = source_and_map(placed, times, span, params);
+    let map = PlacedMap::new(map, params.voxel_m);
     let mut distances: Vec<f64> =
         source.par_iter().filter_map(|timed| map.pair(timed, params).map(|(residual, _)| residual.abs())).collect();
     distances.sort_by(f64::total_cmp);
