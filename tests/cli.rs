@@ -258,9 +258,9 @@ fn calibrate_deskews_a_capture_taken_while_driving() {
     assert!(stderr(&out).contains("short") && stderr(&out).contains("at least two windows"), "{}", stderr(&out));
     let out = lcec(&["sim", "fast", "--speed", "100"], dir.path());
     assert!(!out.status.success() && stderr(&out).contains("--speed must be within"));
-    for seconds in ["0", "11", "nan"] {
+    for seconds in ["0", "16", "nan"] {
         let out = lcec(&["bench", "accuracy", "--no-real", "--seconds", seconds], dir.path());
-        assert!(!out.status.success() && stderr(&out).contains("--seconds must be in (0, 10] s"), "{seconds}");
+        assert!(!out.status.success() && stderr(&out).contains("--seconds must be in (0, 15] s"), "{seconds}");
     }
 }
 

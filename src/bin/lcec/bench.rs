@@ -80,7 +80,7 @@ pub struct AccuracyArgs {
     /// `lcec sim --speed`), the picture at the window's centre.
     #[arg(long, default_value_t = 0.0)]
     pub speed: f64,
-    /// Seconds of points per synthetic capture, at most 10 [default: the
+    /// Seconds of points per synthetic capture, at most 15 [default: the
     /// suite's: 1 s of Mid-70, 3 s of Mid-360, one spin64 revolution].
     #[arg(long)]
     pub seconds: Option<f64>,
@@ -306,8 +306,10 @@ const REAL_PERTURBATION_M: f64 = 0.15;
 /// Starts per rig of cameras in the real suite.
 const RIG_STARTS: u64 = 4;
 
-/// The longest `--seconds` of a synthetic capture: 10 s of Mid-360 are 2 M points.
-const MAX_SUITE_SECONDS: f64 = 10.0;
+/// The longest `--seconds` of a synthetic capture: enough for the dense
+/// accumulated clouds the calibration must handle (15 s of Mid-70 are about
+/// 1.05 M returns, of Mid-360 1.2 M), few enough to simulate in seconds.
+const MAX_SUITE_SECONDS: f64 = 15.0;
 
 /// Accumulation used for each model in the synthetic suite: 1 s of Livox
 /// Mid-70, 3 s of Mid-360 (its 360° spreads points thin in the camera's view),
