@@ -81,7 +81,8 @@ pub struct AccuracyArgs {
     #[arg(long, default_value_t = 0.0)]
     pub speed: f64,
     /// Seconds of points per synthetic capture, at most 15 [default: the
-    /// suite's: 1 s of Mid-70, 3 s of Mid-360, one spin64 revolution].
+    /// suite's: 1 s of Mid-70, 3 s of Mid-360, one spin64 revolution; for a
+    /// driving rig at most 10 m of travel].
     #[arg(long)]
     pub seconds: Option<f64>,
     /// How a driving rig's clouds are deskewed before calibrating: not at
@@ -313,14 +314,27 @@ const MAX_SUITE_SECONDS: f64 = 15.0;
 
 /// Accumulation used for each model in the synthetic suite: 1 s of Livox
 /// Mid-70, 3 s of Mid-360 (its 360° spreads points thin in the camera's view),
-/// one revolution of the spinning LiDAR.
-fn suite_seconds(model: LidarModel) -> f64 {
-    match model {
+/// one revolution of the spinning LiDAR — and, for a rig driving at
+/// `speed_mps`, no longer than it takes to drive [`MAX_SUITE_DRIVE_M`].
+fn suite_seconds(model: LidarModel, speed_mps: f64) -> f64 {
+    let standing: f64 = match model {
         LidarModel::Mid70 => 1.0,
         LidarModel::Mid360 => 3.0,
         LidarModel::Spin64 => 0.1,
+    };
+    if speed_mps > 0.0 {
+        standing.min(MAX_SUITE_DRIVE_M / speed_mps)
+    } else {
+        standing
     }
 }
+
+/// The farthest a suite's capture drives (m): the Mid-70's second at
+/// 10 m/s. A Mid-360's 3 s at 10 m/s would drive 30 m, out of the simulated
+/// courtyard through where its front wall stands (22–32 m ahead; the road
+/// clears it), and a capture spread over 30 m is not one a calibration is
+/// built for.
+const MAX_SUITE_DRIVE_M: f64 = 10.0;
 
 struct Row {
     group: String,
@@ -537,7 +551,7 @@ fn accuracy(args: &AccuracyArgs) -> Result<()> {
     let mut rows = Vec::new();
     for &model in &args.models {
         for seed in args.first_seed..args.first_seed + args.seeds {
-            let seconds = args.seconds.unwrap_or_else(|| suite_seconds(model));
+            let seconds = args.seconds.unwrap_or_else(|| suite_seconds(model, args.speed));
             // The road runs back over the lead-in the streaming rows scan
             // (`led_in`), for every row alike: one scene per seed.
             let params = SimParams {
