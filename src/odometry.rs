@@ -37,6 +37,7 @@ use std::collections::VecDeque;
 use rustc_hash::{FxHashMap, FxHashSet};
 
 use nalgebra::{Isometry3, Matrix3, Matrix6, Point3, Vector3, Vector6};
+use rayon::prelude::*;
 use thiserror::Error;
 
 use crate::cloud::PointCloud;
@@ -147,6 +148,11 @@ const MAX_COASTED_WINDOWS: usize = 3;
 /// of 31 turns 14–22 → 3–5 ms in the test build, 1.9 ms in release).
 const FITNESS_POINTS: usize = 250;
 
+/// Source points a task of [`LidarOdometry::align`]'s parallel search takes
+/// at least: a Mid-70 window's ~1200 make four or five, enough for two
+/// cores, each worth far more than handing it over.
+const MIN_POINTS_PER_TASK: usize = 256;
+
 impl LidarOdometry {
     pub fn new(params: OdometryParams) -> Self {
         Self {
@@ -241,12 +247,21 @@ impl LidarOdometry {
         let prediction = match predicted {
             [] => self.pose * self.velocity.unwrap_or_else(Isometry3::identity),
             [only] => self.registered * only,
-            [first, others @ ..] => {
-                let fitted = |delta: &Isometry3<f64>| {
-                    let pose = self.registered * delta;
-                    (self.fitness(&source, &pose), pose)
-                };
-                others.iter().map(fitted).fold(fitted(first), |best, next| if next.0 > best.0 { next } else { best }).1
+            several => {
+                // Scored side by side (a gap's sweep has up to 33), then the
+                // first of the fittest taken, as one by one.
+                let fitted: Vec<(f64, Isometry3<f64>)> = several
+                    .par_iter()
+                    .map(|delta| {
+                        let pose = self.registered * delta;
+                        (self.fitness(&source, &pose), pose)
+                    })
+                    .collect();
+                fitted
+                    .into_iter()
+                    .reduce(|best, next| if next.0 > best.0 { next } else { best })
+                    .expect("two predictions or more")
+                    .1
             }
         };
         // A prediction from a measured motion holds the registration where the points do not.
@@ -355,20 +370,31 @@ impl LidarOdometry {
         held: Option<&Isometry3<f64>>,
         sigma: f64,
     ) -> Result<Isometry3<f64>, OdometryError> {
-        let (max_distance, kernel) = (3.0 * sigma, sigma / 3.0);
+        let (max_distance, kernel, voxel_m) = (3.0 * sigma, sigma / 3.0, self.params.voxel_m);
         let mut planes = FxHashMap::default();
         let mut pose = *initial;
         let mut reached = VecDeque::from([pose]);
         for _ in 0..self.params.max_iterations {
+            // The nearest map points, and the planes of voxels not met
+            // before, searched in parallel: most of an iteration, and on
+            // `lcecd`'s core thread the registration is what each pair waits
+            // for. The sums below then run in the points' order as ever, so
+            // a registration's every bit is what one thread computed.
+            let nearest: Vec<Option<(Point3<f64>, Voxel)>> = source
+                .par_iter()
+                .with_min_len(MIN_POINTS_PER_TASK)
+                .map(|point| {
+                    let moved = pose * point;
+                    self.map.nearest(&moved, voxel_m, max_distance).map(|target| (moved, voxel_of(&target, voxel_m)))
+                })
+                .collect();
+            let unseen: FxHashSet<Voxel> =
+                nearest.iter().flatten().map(|(_, voxel)| *voxel).filter(|voxel| !planes.contains_key(voxel)).collect();
+            let unseen: Vec<Voxel> = unseen.into_iter().collect();
+            planes.par_extend(unseen.par_iter().map(|&voxel| (voxel, self.map.plane_around(voxel))));
             let (mut jtj, mut jtr, mut correspondences) = (Matrix6::zeros(), Vector6::zeros(), 0);
-            for point in source {
-                let moved = pose * point;
-                let Some(target) = self.map.nearest(&moved, self.params.voxel_m, max_distance) else {
-                    continue;
-                };
-                let voxel = voxel_of(&target, self.params.voxel_m);
-                let Some((centre, normal)) = *planes.entry(voxel).or_insert_with(|| self.map.plane_around(voxel))
-                else {
+            for (moved, voxel) in nearest.iter().flatten() {
+                let Some((centre, normal)) = planes[voxel] else {
                     continue;
                 };
                 correspondences += 1;
