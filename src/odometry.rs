@@ -390,8 +390,7 @@ impl LidarOdometry {
                 .collect();
             let unseen: FxHashSet<Voxel> =
                 nearest.iter().flatten().map(|(_, voxel)| *voxel).filter(|voxel| !planes.contains_key(voxel)).collect();
-            let unseen: Vec<Voxel> = unseen.into_iter().collect();
-            planes.par_extend(unseen.par_iter().map(|&voxel| (voxel, self.map.plane_around(voxel))));
+            planes.par_extend(unseen.into_par_iter().map(|voxel| (voxel, self.map.plane_around(voxel))));
             let (mut jtj, mut jtr, mut correspondences) = (Matrix6::zeros(), Vector6::zeros(), 0);
             for (moved, voxel) in nearest.iter().flatten() {
                 let Some((centre, normal)) = planes[voxel] else {
