@@ -10,6 +10,7 @@
 //! cannot pin down is not published, however well it happens to score.
 
 use serde::Serialize;
+use thiserror::Error;
 
 use crate::calibrate::Calibration;
 use crate::cloud::PointCloud;
@@ -63,7 +64,23 @@ pub struct GateEvidence {
 #[derive(Debug, Clone, PartialEq)]
 pub enum Verdict {
     Accept,
-    Reject(String),
+    Reject(Rejection),
+}
+
+/// Why the gate kept the extrinsic in service: the first test the candidate
+/// failed, in the order they are made.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum Rejection {
+    #[error("no validation frame could be scored")]
+    NothingScored,
+    #[error("the candidate does not score better on validation frame {frame} (gain {gain:.4})")]
+    NotBetter { frame: usize, gain: f64 },
+    #[error("mean NID gain {gain:.4} is below the required {required:.4}")]
+    SmallGain { gain: f64, required: f64 },
+    #[error("rotation uncertainty {sigma_deg:.3}° exceeds {bound_deg:.3}°")]
+    RotationUncertainty { sigma_deg: f64, bound_deg: f64 },
+    #[error("translation uncertainty {sigma_m:.3} m exceeds {bound_m:.3} m")]
+    TranslationUncertainty { sigma_m: f64, bound_m: f64 },
 }
 
 /// `value ≤ bound`, false for NaN (an unknown uncertainty).
@@ -138,20 +155,17 @@ pub fn judge(
     }
     let gains: Vec<f64> = evidence.service_nid.iter().zip(&evidence.candidate_nid).map(|(s, c)| s - c).collect();
     if gains.is_empty() {
-        return (Verdict::Reject("no validation frame could be scored".into()), evidence);
+        return (Verdict::Reject(Rejection::NothingScored), evidence);
     }
     evidence.mean_gain = gains.iter().sum::<f64>() / gains.len() as f64;
-    let verdict = if let Some(worse) = gains.iter().position(|&g| g <= 0.0) {
-        Verdict::Reject(format!(
-            "the candidate does not score better on validation frame {worse} (gain {:.4})",
-            gains[worse]
-        ))
+    let verdict = if let Some(frame) = gains.iter().position(|&g| g <= 0.0) {
+        Verdict::Reject(Rejection::NotBetter { frame, gain: gains[frame] })
     } else if evidence.mean_gain < params.min_gain {
-        Verdict::Reject(format!("mean NID gain {:.4} is below the required {:.4}", evidence.mean_gain, params.min_gain))
+        Verdict::Reject(Rejection::SmallGain { gain: evidence.mean_gain, required: params.min_gain })
     } else if let Some(r) = evidence.rotation_sigma_deg.filter(|&r| !within(r, params.max_rotation_sigma_deg)) {
-        Verdict::Reject(format!("rotation uncertainty {r:.3}° exceeds {:.3}°", params.max_rotation_sigma_deg))
+        Verdict::Reject(Rejection::RotationUncertainty { sigma_deg: r, bound_deg: params.max_rotation_sigma_deg })
     } else if let Some(t) = evidence.translation_sigma_m.filter(|&t| !within(t, params.max_translation_sigma_m)) {
-        Verdict::Reject(format!("translation uncertainty {t:.3} m exceeds {:.3} m", params.max_translation_sigma_m))
+        Verdict::Reject(Rejection::TranslationUncertainty { sigma_m: t, bound_m: params.max_translation_sigma_m })
     } else {
         Verdict::Accept
     };
@@ -212,10 +226,13 @@ mod tests {
         assert!(evidence.mean_gain > 0.01 && evidence.change_deg > 1.4, "{evidence:?}");
         // The same candidate with an uncertainty above the bound.
         let (verdict, _) = judge(&candidate(truth, 0.8), &drifted, &validation, &drift, &params);
-        assert!(matches!(&verdict, Verdict::Reject(r) if r.contains("rotation uncertainty")), "{verdict:?}");
+        assert!(
+            matches!(&verdict, Verdict::Reject(Rejection::RotationUncertainty { sigma_deg, .. }) if *sigma_deg > 0.79),
+            "{verdict:?}"
+        );
         // A "correction" that makes things worse, and one that changes nothing.
         let (verdict, _) = judge(&candidate(drifted, 0.1), &truth, &validation, &drift, &params);
-        assert!(matches!(&verdict, Verdict::Reject(r) if r.contains("does not score better")), "{verdict:?}");
+        assert!(matches!(&verdict, Verdict::Reject(Rejection::NotBetter { gain, .. }) if *gain < 0.0), "{verdict:?}");
         let (verdict, evidence) = judge(&candidate(truth, 0.1), &truth, &validation, &drift, &params);
         assert!(matches!(verdict, Verdict::Reject(_)), "{evidence:?}");
         // A manual candidate has no uncertainty to bound: only the NID test applies.
@@ -223,6 +240,6 @@ mod tests {
         assert_eq!(verdict, Verdict::Accept);
         // No validation frame can be scored.
         let (verdict, _) = judge(&candidate(truth, 0.1), &drifted, &[], &drift, &params);
-        assert_eq!(verdict, Verdict::Reject("no validation frame could be scored".into()));
+        assert_eq!(verdict, Verdict::Reject(Rejection::NothingScored));
     }
 }

@@ -670,7 +670,7 @@ impl Supervisor {
         let evidence_json =
             json!({ "gate": evidence, "calibration": details, "drift_evidence": self.monitor.evidence() });
         if let Verdict::Reject(reason) = verdict {
-            return self.reject(now, origin, reason, Some(&candidate.extrinsic), evidence_json);
+            return self.reject(now, origin, reason.to_string(), Some(&candidate.extrinsic), evidence_json);
         }
         let old = self.service.extrinsic;
         self.service = Persisted {
