@@ -146,6 +146,11 @@ fn bad_inputs_fail_with_a_message_naming_the_file() {
         assert!(!out.status.success());
         assert!(String::from_utf8_lossy(&out.stderr).contains(flag), "{flag}");
     }
+    for (flag, value) in [("--drifts", "1.5"), ("--drifts", "1/-0.1"), ("--frames", "0"), ("--window-s", "0")] {
+        let out = lcec(&["bench", "recalibration", flag, value], dir.path());
+        assert!(!out.status.success());
+        assert!(String::from_utf8_lossy(&out.stderr).contains(flag), "{flag} {value}");
+    }
 }
 
 #[test]

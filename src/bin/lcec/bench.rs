@@ -46,6 +46,9 @@ pub enum BenchKind {
     /// Score landscapes around the reference: where NID, the edge score, the
     /// segment consistency and the judge put their minimum when no search is involved.
     Landscape(crate::bench_landscape::LandscapeArgs),
+    /// Recalibration through `lcecd`'s safety gate: from a drifted extrinsic,
+    /// what the gate lets into service and how often that is worse.
+    Recalibration(crate::bench_recalibration::RecalibrationArgs),
     /// SAM automatic mask generator: time per 1200×800 image for several grids.
     #[cfg(feature = "sam")]
     Sam(crate::bench_sam::SamBenchArgs),
@@ -296,6 +299,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         BenchKind::Drift(d) => crate::bench_drift::drift(d),
         BenchKind::Sightings(s) => crate::bench_sightings::sightings(s),
         BenchKind::Landscape(l) => crate::bench_landscape::landscape(l),
+        BenchKind::Recalibration(r) => crate::bench_recalibration::recalibration(r),
         #[cfg(feature = "sam")]
         BenchKind::Sam(s) => crate::bench_sam::sam(s),
     }
@@ -437,7 +441,7 @@ fn print_row(row: &Row) -> Result<()> {
     Ok(())
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
+pub fn median(mut v: Vec<f64>) -> f64 {
     if v.is_empty() {
         return f64::NAN;
     }

@@ -12,6 +12,7 @@ macro_rules! say {
 mod bench;
 mod bench_drift;
 mod bench_landscape;
+mod bench_recalibration;
 #[cfg(feature = "sam")]
 mod bench_sam;
 mod bench_sightings;
