@@ -33,6 +33,7 @@ use crate::edges::EdgeParams;
 use crate::geometry::{CameraModel, Extrinsic};
 use crate::judge::{standard_deviation, Judge, JudgeWeights, Scorer, Scores};
 use crate::lip::{render_lip, LipImage, LipParams};
+use crate::local_covariance::local_covariance;
 use crate::metrics::perturb_in_lidar_frame;
 use crate::pnp::{
     pose_covariance, rotation_sigma_deg, solve_pnp_ransac, translation_sigma_m, PnpError, PnpParams, PnpSolution,
@@ -169,6 +170,11 @@ pub struct CalibrateParams {
     pub clip_rgb_to_lip: Option<f64>,
     /// Keep LIPs, masks and matches of every iteration (for `--debug-dir` and the UI).
     pub keep_debug: bool,
+    /// Also measure the answer's local precision from the curvature of the
+    /// judge's cost around it ([`crate::local_covariance`]; 73 judged
+    /// scorings, a few percent of a calibration): what `lcecd`'s gate bounds
+    /// (`daemon::gate::recalibration_params`). Off by default.
+    pub local_covariance: bool,
 }
 
 /// Douglas–Peucker tolerance for the corners of clipped masks (px), as the segmenter's.
@@ -279,6 +285,7 @@ impl Default for CalibrateParams {
             valley_scan: Some(ValleyScan::default()),
             clip_rgb_to_lip: None,
             keep_debug: false,
+            local_covariance: false,
         }
     }
 }
@@ -443,6 +450,9 @@ pub struct Calibration {
     pub covariance: Matrix6<f64>,
     pub rotation_sigma_deg: [f64; 3],
     pub translation_sigma_m: [f64; 3],
+    /// The result's local precision by the dense scores' curvature, in the
+    /// same convention (`Some` with [`CalibrateParams::local_covariance`]).
+    pub local_covariance: Option<Matrix6<f64>>,
     /// NID at the initial extrinsic and at the result.
     pub start_nid: Option<f64>,
     pub final_nid: Option<f64>,
@@ -556,6 +566,7 @@ impl Calibrator {
             }
             None => Matrix6::from_diagonal_element(f64::INFINITY),
         };
+        let local_covariance = params.local_covariance.then(|| local_covariance(&scorer, &judge, &t_camera_lidar));
         let mut warnings = match solution {
             Some(solution) => assess(solution, &covariance, pooled, camera),
             None => {
@@ -575,6 +586,7 @@ impl Calibrator {
             covariance,
             rotation_sigma_deg: rotation_sigma_deg(&covariance),
             translation_sigma_m: translation_sigma_m(&covariance),
+            local_covariance,
             start_nid: found.start_nid,
             final_nid: found.final_nid,
             refined: found.refined,
@@ -1243,6 +1255,7 @@ impl Calibration {
             covariance: Matrix6::identity() * 1e-6,
             rotation_sigma_deg: [rotation_sigma_deg; 3],
             translation_sigma_m: [0.01; 3],
+            local_covariance: None,
             start_nid: None,
             final_nid: None,
             refined: true,
@@ -1281,6 +1294,8 @@ impl Calibration {
             "mean_error_px": finite(self.mean_error_px),
             "rotation_sigma_deg": self.rotation_sigma_deg.map(finite),
             "translation_sigma_m": self.translation_sigma_m.map(finite),
+            "local_rotation_sigma_deg": self.local_covariance.map(|c| rotation_sigma_deg(&c).map(finite)),
+            "local_translation_sigma_m": self.local_covariance.map(|c| translation_sigma_m(&c).map(finite)),
             "start_nid": self.start_nid,
             "final_nid": self.final_nid,
             "refined": self.refined,

@@ -21,6 +21,7 @@ pub mod imgproc;
 pub mod io;
 pub mod judge;
 pub mod lip;
+pub mod local_covariance;
 pub mod metrics;
 pub mod odometry;
 pub mod overlay;

@@ -346,7 +346,7 @@ pub fn solve_pnp_ransac(
 }
 
 /// Applies the left perturbation exp(δ)·T with δ = (ω, v).
-fn perturb(pose: &Extrinsic, delta: &Vector6<f64>) -> Extrinsic {
+pub(crate) fn perturb(pose: &Extrinsic, delta: &Vector6<f64>) -> Extrinsic {
     let step = Isometry3::from_parts(
         Translation3::new(delta[3], delta[4], delta[5]),
         UnitQuaternion::from_scaled_axis(Vector3::new(delta[0], delta[1], delta[2])),

@@ -6,17 +6,25 @@
 //! every validation frame, and lower by at least `min_gain` on average (NID
 //! differences between unrelated poses on one frame are a few 0.001, so a
 //! margin of that size is what noise alone rarely clears). Its 1-σ uncertainty
-//! must also be known and below the configured bounds — a candidate the PnP
-//! cannot pin down is not published, however well it happens to score.
+//! must also be known and below the configured bounds — a candidate the
+//! scores cannot pin down is not published, however well it happens to score.
+//! That 1σ is the calibration's local precision by the dense scores'
+//! curvature ([`crate::local_covariance`], which [`recalibration_params`]
+//! asks for) where it has one, the mask-matching correspondences' otherwise:
+//! those scatter on a Mid-360's one-second windows, and bounded by them the
+//! gate kept out 27 of 30 recalibrations that had each come within 0.2° /
+//! 0.06 m (`lcec bench recalibration`, docs/measurements/lcecd.md,
+//! *Recalibration through the gate*).
 
 use serde::Serialize;
 use thiserror::Error;
 
-use crate::calibrate::Calibration;
+use crate::calibrate::{CalibrateParams, Calibration};
 use crate::cloud::PointCloud;
 use crate::drift::{DriftParams, MonitorImage};
 use crate::geometry::Extrinsic;
 use crate::metrics::extrinsic_errors;
+use crate::pnp::{rotation_sigma_deg, translation_sigma_m};
 use crate::refine::{distance_between, points_in_reach, LidarSamples, NidParams};
 
 /// The gate's thresholds (`[recalibration]` in the configuration).
@@ -102,16 +110,24 @@ pub struct Candidate {
 }
 
 impl Candidate {
+    /// A calibration's result, with its local precision where it has one (module docs).
     pub fn computed(calibration: &Calibration) -> Self {
-        Self {
-            extrinsic: calibration.t_camera_lidar,
-            sigma: Some((calibration.rotation_sigma_deg, calibration.translation_sigma_m)),
-        }
+        let sigma = match &calibration.local_covariance {
+            Some(local) => (rotation_sigma_deg(local), translation_sigma_m(local)),
+            None => (calibration.rotation_sigma_deg, calibration.translation_sigma_m),
+        };
+        Self { extrinsic: calibration.t_camera_lidar, sigma: Some(sigma) }
     }
 
     pub fn manual(extrinsic: Extrinsic) -> Self {
         Self { extrinsic, sigma: None }
     }
+}
+
+/// How `lcecd` recalibrates: the calibrator's defaults, with the answer's
+/// local precision measured for [`Candidate::computed`] (module docs).
+pub fn recalibration_params() -> CalibrateParams {
+    CalibrateParams { local_covariance: true, ..CalibrateParams::default() }
 }
 
 /// Judges `candidate` against the extrinsic in service on `validation`.

@@ -18,7 +18,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use lcec::calibrate::{CalibrateParams, Calibrator};
+use lcec::calibrate::Calibrator;
 use lcec::daemon::config::{Config, SegmenterKind};
 use lcec::daemon::health::Telemetry;
 use lcec::daemon::queue::{ThinningQueue, PAIR_BACKLOG};
@@ -73,7 +73,7 @@ fn calibrator(config: &Config) -> Result<Calibrator> {
                 .with_context(|| format!("segmenter.model_dir = {}", dir.display()))?
         }
     };
-    Ok(Calibrator::new(CalibrateParams::default(), segmenter))
+    Ok(Calibrator::new(lcec::daemon::gate::recalibration_params(), segmenter))
 }
 
 fn check_config(path: &Path) -> Result<()> {
