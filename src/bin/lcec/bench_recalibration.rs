@@ -4,12 +4,15 @@
 //! extrinsic in service on `--frames` LiDAR windows and their pictures,
 //! solved jointly, and publishes the result only if the gate
 //! ([`lcec::daemon::gate`]) finds it better on `--validation-frames` further
-//! windows the solver never saw, with a 1σ inside its bounds. This bench
+//! windows the solver never saw, with a 1σ inside its bounds
+//! ([`lcec::daemon::gate::recalibration_params`]). This bench
 //! plays that out on the synthetic scenes of a standing rig, with the
 //! daemon's defaults: the extrinsic in service is the truth moved by each
 //! `--drifts` step in a random direction (fixed per scene), and what is
 //! measured is what ends up in service — the candidate if the gate accepts
-//! it, the drifted extrinsic if not.
+//! it, the drifted extrinsic if not — in rotation and translation, and as ε,
+//! the mean pixel distance of the scene's points projected by it and by the
+//! truth (what an overlay, and a perception process, sees).
 //!
 //! `bench accuracy` asks how close a calibration from the canonical pose
 //! gets; this one asks what the whole loop of recalibration and gate does
@@ -20,10 +23,11 @@
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use lcec::calibrate::{Calibrator, FrameInput};
-use lcec::daemon::gate::{judge, Candidate, GateParams, Rejection, ValidationFrame, Verdict};
+use lcec::daemon::gate::{judge, recalibration_params, Candidate, GateParams, Rejection, ValidationFrame, Verdict};
 use lcec::drift::{DriftParams, MonitorImage};
 use lcec::geometry::{CameraModel, Extrinsic};
-use lcec::metrics::{extrinsic_errors, perturb_randomly};
+use lcec::metrics::{extrinsic_errors, perturb_randomly, projection_displacement};
+use lcec::segment::GraphSegmenter;
 use lcec::sim::lidar::scan;
 use lcec::sim::render::render_camera;
 use lcec::sim::{simulate, LidarModel, SimParams};
@@ -64,6 +68,10 @@ struct Case {
     /// The drift's error and the error of what ended in service (geodesic °, e_t m).
     drifted: (f64, f64),
     in_service: (f64, f64),
+    /// The same two as ε: the mean pixel distance between the scene's points
+    /// projected by each and by the truth — what an overlay shows.
+    drifted_px: f64,
+    in_service_px: f64,
     outcome: Outcome,
 }
 
@@ -91,8 +99,9 @@ impl Outcome {
 /// The longest window: as `bench accuracy`'s longest capture.
 const MAX_WINDOW_S: f64 = 15.0;
 
-/// An extrinsic that ended in service more than this much further from the
-/// truth than the drifted one (°, m) counts as made worse.
+/// An extrinsic that ended in service further from the truth than the
+/// drifted one by more than this, in rotation (°) or translation (m),
+/// counts as worse there.
 const WORSE_BY_DEG: f64 = 0.1;
 const WORSE_BY_M: f64 = 0.01;
 
@@ -136,7 +145,7 @@ pub fn recalibration(args: &RecalibrationArgs) -> Result<()> {
         bail!("--window-s must be in (0, {MAX_WINDOW_S}] s, got {}", args.window_s);
     }
     let (drift_params, gate) = (DriftParams::default(), GateParams::default());
-    let calibrator = Calibrator::default();
+    let calibrator = Calibrator::new(recalibration_params(), Box::new(GraphSegmenter::default()));
     say!(
         "Standing rigs, {} calibration and {} validation windows of {} s each; gate: NID gain ≥ {}, 1σ ≤ {}° / {} m.",
         args.frames,
@@ -179,10 +188,16 @@ pub fn recalibration(args: &RecalibrationArgs) -> Result<()> {
                 };
                 let in_service =
                     if matches!(outcome, Outcome::Accepted) { candidate.unwrap_or(service) } else { service };
+                // No point in view would be as bad as it gets.
+                let displacement = |e: &Extrinsic| {
+                    projection_displacement(&camera, e, &truth, &windows[0].0.points).unwrap_or(f64::INFINITY)
+                };
                 let case = Case {
                     group: format!("{model}, drift {deg}° / {m} m"),
                     drifted: error(&service),
                     in_service: error(&in_service),
+                    drifted_px: displacement(&service),
+                    in_service_px: displacement(&in_service),
                     outcome,
                 };
                 let show = |(g, t): (f64, f64)| format!("{g:.3}° / {t:.3} m");
@@ -211,29 +226,36 @@ fn summarise(cases: &[Case]) -> Result<()> {
     say!("");
     say!(
         "| model, drift | scenes | accepted | no candidate | rejected: not better | rejected: uncertainty | \
-         made worse (> {WORSE_BY_DEG}° or {WORSE_BY_M} m) | median drifted | median in service |"
+         ε worse | rotation worse (> {WORSE_BY_DEG}°) / translation worse (> {WORSE_BY_M} m) | \
+         median drifted | median in service | median ε drifted / in service |"
     );
-    say!("|---|---|---|---|---|---|---|---|---|");
+    say!("|---|---|---|---|---|---|---|---|---|---|---|");
     for (group, of) in by_group(cases, |c| &c.group) {
         let mut columns = [0usize; 4];
         of.iter().for_each(|c| columns[c.outcome.column()] += 1);
-        let worse = of
-            .iter()
-            .filter(|c| c.in_service.0 > c.drifted.0 + WORSE_BY_DEG || c.in_service.1 > c.drifted.1 + WORSE_BY_M)
-            .count();
+        let count = |worse: fn(&Case) -> bool| of.iter().filter(|c| worse(c)).count();
+        let (worse_px, worse_deg, worse_m) = (
+            count(|c| c.in_service_px > c.drifted_px),
+            count(|c| c.in_service.0 > c.drifted.0 + WORSE_BY_DEG),
+            count(|c| c.in_service.1 > c.drifted.1 + WORSE_BY_M),
+        );
         let medians = |pick: fn(&Case) -> (f64, f64)| {
             let (g, t): (Vec<f64>, Vec<f64>) = of.iter().map(|c| pick(c)).unzip();
             format!("{:.3}° / {:.3} m", median(g), median(t))
         };
+        let (drifted_px, in_service_px): (Vec<f64>, Vec<f64>) =
+            of.iter().map(|c| (c.drifted_px, c.in_service_px)).unzip();
         say!(
-            "| {group} | {} | {} | {} | {} | {} | {worse} | {} | {} |",
+            "| {group} | {} | {} | {} | {} | {} | {worse_px} | {worse_deg} / {worse_m} | {} | {} | {:.2} / {:.2} px |",
             of.len(),
             columns[0],
             columns[1],
             columns[2],
             columns[3],
             medians(|c| c.drifted),
-            medians(|c| c.in_service)
+            medians(|c| c.in_service),
+            median(drifted_px),
+            median(in_service_px)
         );
     }
     Ok(())
