@@ -57,6 +57,7 @@ use crate::drift::{
 use crate::follow::{FollowCounts, JointDeskewError, MergedWindow, RigFollower};
 use crate::geometry::{CameraModel, Extrinsic};
 use crate::odometry::{Motion, OdometryParams};
+use crate::pnp::{rotation_sigma_deg, translation_sigma_m};
 use crate::publish::{EventKind, Origin};
 use nalgebra::Isometry3;
 
@@ -631,10 +632,14 @@ impl Supervisor {
                     "mean_error_px": calibration.mean_error_px,
                     "rotation_sigma_deg": calibration.rotation_sigma_deg,
                     "translation_sigma_m": calibration.translation_sigma_m,
+                    "local_rotation_sigma_deg": calibration.local_covariance.map(|c| rotation_sigma_deg(&c)),
+                    "local_translation_sigma_m": calibration.local_covariance.map(|c| translation_sigma_m(&c)),
                     "start_nid": calibration.start_nid,
                     "final_nid": calibration.final_nid,
                 });
-                (Candidate::computed(&calibration), Some(calibration.covariance), details)
+                // Published with the precision the gate bounded (`Candidate::computed`).
+                let covariance = calibration.local_covariance.unwrap_or(calibration.covariance);
+                (Candidate::computed(&calibration), Some(covariance), details)
             }
             (Purpose::Recalibration, result) => {
                 let reason = result.and_then(Result::err).unwrap_or_else(|| "the worker ran none".into());
