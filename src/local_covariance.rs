@@ -101,39 +101,42 @@ mod tests {
     use crate::pnp::{rotation_sigma_deg, translation_sigma_m};
     use crate::refine::NidParams;
     use crate::segment::GraphSegmenterParams;
-    use crate::sim::{simulate, LidarModel, SimParams};
+    use crate::sim::{simulate, LidarModel, SimFrame, SimParams};
 
-    #[test]
-    fn the_truth_is_placed_to_a_few_hundredths_and_a_nearby_pose_lies_inside_it() {
+    /// `check` with a synthetic Mid-70 frame of `seconds` and its scorer, built around the truth.
+    fn with_scorer(seconds: f64, check: impl FnOnce(&SimFrame, &Scorer<'_>, &Judge)) {
         let frame =
-            simulate(&SimParams { seed: 4, lidar: LidarModel::Mid70, seconds: Some(1.0), ..Default::default() });
+            simulate(&SimParams { seed: 4, lidar: LidarModel::Mid70, seconds: Some(seconds), ..Default::default() });
         let (nid, edges) = (NidParams::default(), EdgeParams::default());
         let input = FrameInput::new(&frame.cloud, &frame.image, &frame.camera);
         let scorer = Scorer::new(&[input], &frame.truth, &nid, &edges, &GraphSegmenterParams::default());
-        let judge = Judge::typical(JudgeWeights::default());
-        let covariance = local_covariance(&scorer, &judge, &frame.truth);
-        assert!(covariance.symmetric_eigen().eigenvalues.iter().all(|&e| e > 0.0 && e.is_finite()), "{covariance}");
-        let (rotation, translation) = (rotation_sigma_deg(&covariance), translation_sigma_m(&covariance));
-        assert!(rotation.iter().all(|&s| s > 0.005 && s < 0.3), "{rotation:?}");
-        assert!(translation.iter().all(|&s| s > 0.001 && s < 0.05), "{translation:?}");
-        // A pose 0.05° and 5 mm off is well inside the 95 % ellipsoid; 2° and 20 cm is far outside.
-        let near = perturb_in_lidar_frame(&frame.truth, [0.05, 0.0, 0.0], [0.0, 0.005, 0.0]);
-        let far = perturb_in_lidar_frame(&frame.truth, [2.0, 0.0, 0.0], [0.0, 0.2, 0.0]);
-        let d2 = |estimate: &Extrinsic| error_mahalanobis_squared(estimate, &frame.truth, &covariance).unwrap();
-        assert!(d2(&near) < CHI2_6DOF_95, "{}", d2(&near));
-        assert!(d2(&far) > 10.0 * CHI2_6DOF_95, "{}", d2(&far));
+        check(&frame, &scorer, &Judge::typical(JudgeWeights::default()));
+    }
+
+    #[test]
+    fn the_truth_is_placed_precisely_and_a_nearby_pose_lies_inside_its_ellipsoid() {
+        with_scorer(1.0, |frame, scorer, judge| {
+            let covariance = local_covariance(scorer, judge, &frame.truth);
+            assert!(covariance.symmetric_eigen().eigenvalues.iter().all(|&e| e > 0.0 && e.is_finite()), "{covariance}");
+            let (rotation, translation) = (rotation_sigma_deg(&covariance), translation_sigma_m(&covariance));
+            assert!(rotation.iter().all(|&s| s > 0.005 && s < 0.3), "{rotation:?}");
+            assert!(translation.iter().all(|&s| s > 0.001 && s < 0.05), "{translation:?}");
+            // A pose 0.05° and 5 mm off is well inside the 95 % ellipsoid; 2° and 20 cm is far outside.
+            let near = perturb_in_lidar_frame(&frame.truth, [0.05, 0.0, 0.0], [0.0, 0.005, 0.0]);
+            let far = perturb_in_lidar_frame(&frame.truth, [2.0, 0.0, 0.0], [0.0, 0.2, 0.0]);
+            let d2 = |estimate: &Extrinsic| error_mahalanobis_squared(estimate, &frame.truth, &covariance).unwrap();
+            assert!(d2(&near) < CHI2_6DOF_95, "{}", d2(&near));
+            assert!(d2(&far) > 10.0 * CHI2_6DOF_95, "{}", d2(&far));
+        });
     }
 
     #[test]
     fn a_pose_that_cannot_be_scored_has_no_precision() {
-        let frame =
-            simulate(&SimParams { seed: 4, lidar: LidarModel::Mid70, seconds: Some(0.3), ..Default::default() });
-        let (nid, edges) = (NidParams::default(), EdgeParams::default());
-        let input = FrameInput::new(&frame.cloud, &frame.image, &frame.camera);
-        let scorer = Scorer::new(&[input], &frame.truth, &nid, &edges, &GraphSegmenterParams::default());
-        // Looking away from every point: nothing lands in the image.
-        let away = perturb_in_lidar_frame(&frame.truth, [180.0, 0.0, 0.0], [0.0; 3]);
-        let covariance = local_covariance(&scorer, &Judge::typical(JudgeWeights::default()), &away);
-        assert!(covariance[(0, 0)].is_infinite(), "{covariance}");
+        with_scorer(0.3, |frame, scorer, judge| {
+            // Looking away from every point: nothing lands in the image.
+            let away = perturb_in_lidar_frame(&frame.truth, [180.0, 0.0, 0.0], [0.0; 3]);
+            let covariance = local_covariance(scorer, judge, &away);
+            assert!(covariance[(0, 0)].is_infinite(), "{covariance}");
+        });
     }
 }
