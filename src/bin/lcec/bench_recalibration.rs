@@ -178,16 +178,20 @@ pub fn recalibration(args: &RecalibrationArgs) -> Result<()> {
                     let e = extrinsic_errors(e, &truth);
                     (e.geodesic_deg, e.e_t_m)
                 };
-                let calibration = calibrator.calibrate(&inputs, &service);
-                let (outcome, candidate) = match &calibration {
-                    Err(_) => (Outcome::NoCandidate, None),
-                    Ok(c) => match judge(&Candidate::computed(c), &service, &validation, &drift_params, &gate).0 {
-                        Verdict::Accept => (Outcome::Accepted, Some(c.t_camera_lidar)),
-                        Verdict::Reject(why) => (Outcome::Rejected(why), Some(c.t_camera_lidar)),
-                    },
+                // The outcome, the candidate, what ends in service and what the gate said of it.
+                let (outcome, candidate, in_service, said) = match calibrator.calibrate(&inputs, &service) {
+                    Err(e) => (Outcome::NoCandidate, None, service, format!("no candidate: {e}")),
+                    Ok(c) => {
+                        let candidate = c.t_camera_lidar;
+                        match judge(&Candidate::computed(&c), &service, &validation, &drift_params, &gate).0 {
+                            Verdict::Accept => (Outcome::Accepted, Some(candidate), candidate, "accepted".into()),
+                            Verdict::Reject(why) => {
+                                let said = format!("rejected: {why}");
+                                (Outcome::Rejected(why), Some(candidate), service, said)
+                            }
+                        }
+                    }
                 };
-                let in_service =
-                    if matches!(outcome, Outcome::Accepted) { candidate.unwrap_or(service) } else { service };
                 // No point in view would be as bad as it gets.
                 let displacement = |e: &Extrinsic| {
                     projection_displacement(&camera, e, &truth, &windows[0].0.points).unwrap_or(f64::INFINITY)
@@ -201,14 +205,8 @@ pub fn recalibration(args: &RecalibrationArgs) -> Result<()> {
                     outcome,
                 };
                 let show = |(g, t): (f64, f64)| format!("{g:.3}° / {t:.3} m");
-                let gate_said = match (&case.outcome, &calibration) {
-                    (Outcome::Accepted, _) => "accepted".to_string(),
-                    (Outcome::Rejected(why), _) => format!("rejected: {why}"),
-                    (Outcome::NoCandidate, Err(e)) => format!("no candidate: {e}"),
-                    (Outcome::NoCandidate, Ok(_)) => unreachable!("a calibration that answered has a candidate"),
-                };
                 say!(
-                    "| {model} | seed {seed} | {deg}° / {m} m | {} | {} | {gate_said} | {} |",
+                    "| {model} | seed {seed} | {deg}° / {m} m | {} | {} | {said} | {} |",
                     show(case.drifted),
                     candidate.map_or("—".into(), |c| show(error(&c))),
                     show(case.in_service)
