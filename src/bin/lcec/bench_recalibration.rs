@@ -26,7 +26,9 @@ use lcec::calibrate::{Calibrator, FrameInput};
 use lcec::daemon::gate::{judge, recalibration_params, Candidate, GateParams, Rejection, ValidationFrame, Verdict};
 use lcec::drift::{DriftParams, MonitorImage};
 use lcec::geometry::{CameraModel, Extrinsic};
-use lcec::metrics::{extrinsic_errors, perturb_randomly, projection_displacement};
+use lcec::metrics::{
+    error_mahalanobis_squared, extrinsic_errors, perturb_randomly, projection_displacement, CHI2_6DOF_95,
+};
 use lcec::segment::GraphSegmenter;
 use lcec::sim::lidar::scan;
 use lcec::sim::render::render_camera;
@@ -72,6 +74,9 @@ struct Case {
     /// projected by each and by the truth — what an overlay shows.
     drifted_px: f64,
     in_service_px: f64,
+    /// The candidate's true error as d² under the covariance the gate
+    /// bounded (`None`: no candidate, or an infinite covariance).
+    candidate_d2: Option<f64>,
     outcome: Outcome,
 }
 
@@ -179,15 +184,18 @@ pub fn recalibration(args: &RecalibrationArgs) -> Result<()> {
                     (e.geodesic_deg, e.e_t_m)
                 };
                 // The outcome, the candidate, what ends in service and what the gate said of it.
-                let (outcome, candidate, in_service, said) = match calibrator.calibrate(&inputs, &service) {
-                    Err(e) => (Outcome::NoCandidate, None, service, format!("no candidate: {e}")),
+                let (outcome, candidate, in_service, said, candidate_d2) = match calibrator.calibrate(&inputs, &service)
+                {
+                    Err(e) => (Outcome::NoCandidate, None, service, format!("no candidate: {e}"), None),
                     Ok(c) => {
                         let candidate = c.t_camera_lidar;
+                        let bounded = c.local_covariance.unwrap_or(c.covariance);
+                        let d2 = error_mahalanobis_squared(&candidate, &truth, &bounded);
                         match judge(&Candidate::computed(&c), &service, &validation, &drift_params, &gate).0 {
-                            Verdict::Accept => (Outcome::Accepted, Some(candidate), candidate, "accepted".into()),
+                            Verdict::Accept => (Outcome::Accepted, Some(candidate), candidate, "accepted".into(), d2),
                             Verdict::Reject(why) => {
                                 let said = format!("rejected: {why}");
-                                (Outcome::Rejected(why), Some(candidate), service, said)
+                                (Outcome::Rejected(why), Some(candidate), service, said, d2)
                             }
                         }
                     }
@@ -202,6 +210,7 @@ pub fn recalibration(args: &RecalibrationArgs) -> Result<()> {
                     in_service: error(&in_service),
                     drifted_px: displacement(&service),
                     in_service_px: displacement(&in_service),
+                    candidate_d2,
                     outcome,
                 };
                 let show = |(g, t): (f64, f64)| format!("{g:.3}° / {t:.3} m");
@@ -225,9 +234,10 @@ fn summarise(cases: &[Case]) -> Result<()> {
     say!(
         "| model, drift | scenes | accepted | no candidate | rejected: not better | rejected: uncertainty | \
          ε worse | rotation worse (> {WORSE_BY_DEG}°) / translation worse (> {WORSE_BY_M} m) | \
-         median drifted | median in service | median ε drifted / in service |"
+         median drifted | median in service | median ε drifted / in service | \
+         candidates inside the gate's 95 % ellipsoid, median d² (χ²₆: 5.3) |"
     );
-    say!("|---|---|---|---|---|---|---|---|---|---|---|");
+    say!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     for (group, of) in by_group(cases, |c| &c.group) {
         let mut columns = [0usize; 4];
         of.iter().for_each(|c| columns[c.outcome.column()] += 1);
@@ -243,8 +253,11 @@ fn summarise(cases: &[Case]) -> Result<()> {
         };
         let (drifted_px, in_service_px): (Vec<f64>, Vec<f64>) =
             of.iter().map(|c| (c.drifted_px, c.in_service_px)).unzip();
+        let d2: Vec<f64> = of.iter().filter_map(|c| c.candidate_d2).collect();
+        let inside = d2.iter().filter(|&&d| d <= CHI2_6DOF_95).count();
         say!(
-            "| {group} | {} | {} | {} | {} | {} | {worse_px} | {worse_deg} / {worse_m} | {} | {} | {:.2} / {:.2} px |",
+            "| {group} | {} | {} | {} | {} | {} | {worse_px} | {worse_deg} / {worse_m} | {} | {} | {:.2} / {:.2} px | \
+             {inside}/{}, {:.1} |",
             of.len(),
             columns[0],
             columns[1],
@@ -253,7 +266,9 @@ fn summarise(cases: &[Case]) -> Result<()> {
             medians(|c| c.drifted),
             medians(|c| c.in_service),
             median(drifted_px),
-            median(in_service_px)
+            median(in_service_px),
+            d2.len(),
+            median(d2)
         );
     }
     Ok(())
